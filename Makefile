@@ -1,0 +1,34 @@
+# The two README commands: `make demo` (set-up, then reproduce the paper) and `make test`.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test install lint typecheck build clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev,fea]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy components harness fmus
+
+build: $(STAMP)
+	$(BIN)/capsule-cosim build
+
+test: $(STAMP) lint typecheck
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/capsule-cosim reproduce --out report
+
+clean:
+	rm -rf $(VENV) fmus/*.fmu fmus/.build ssp_scenarios/*.ssp report analysis bench

@@ -1,0 +1,55 @@
+"""``capsule-cosim`` command line: one subcommand per module, imported only when used.
+
+Each subcommand module exposes ``add_arguments(parser)`` and ``main(args) -> int``.
+Errors that a user can fix (:class:`harness.errors.UserError`) print one line and
+exit with status 2; nothing prints a traceback for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from harness.errors import UserError
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "lut": ("harness.lut_commands", "generate or import magnetic actuation lookup tables"),
+    "build": ("harness.build", "build every FMU into fmus/ and pack the SSP scenarios"),
+    "run": ("harness.run_commands", "run one scenario (.ssp path or scenario name)"),
+    "reproduce": ("harness.reproduce", "run the paper's eight scenarios and write the report"),
+    "analyze": ("harness.analysis_commands", "linear analysis of every operating point"),
+    "bench": ("harness.bench", "benchmarks: MPC step, co-simulation speed, peers"),
+}
+
+
+def build_parser(selected: str | None) -> argparse.ArgumentParser:
+    """Parser with every subcommand listed; only ``selected`` gets its arguments."""
+    parser = argparse.ArgumentParser(prog="capsule-cosim", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == selected:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    selected = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(selected if selected in SUBCOMMANDS else None)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(SUBCOMMANDS[args.command][0])
+    try:
+        return int(module.main(args) or 0)
+    except UserError as exc:
+        print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
