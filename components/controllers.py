@@ -1,0 +1,298 @@
+"""Pitch controllers for the controller slot: the MPC (paper III-B) and the on-off baseline.
+
+Both have the same interface: inputs ``theta_ref, theta_hat, omega_hat, i1..i4``;
+outputs ``u1..u4`` (coil current commands, A). Both follow the same schedule
+(paper IV-B): zero command, then the open-loop pre-actuation of the diagonal pair
+during ``[control_start_s - preact_duration_s, control_start_s)``, then control.
+The schedule is evaluated at each communication point, so it is exact to the
+communication step whatever the controller's own rate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from components.actuation import TorqueMap, load_table
+from components.base import Block, Port, SampleClock
+from components.dynamics import PitchModel, discretize_affine
+from components.parameters import DIAGONAL, VERTICAL, G, MpcParams, OnOffParams, PlantParams
+
+CONTROLLER_INPUTS = (
+    Port("theta_ref", "rad", "pitch reference theta_ref", math.radians(30.0), display_unit="deg"),
+    Port("theta_hat", "rad", "pitch estimate", display_unit="deg"),
+    Port("omega_hat", "rad/s", "pitch-rate estimate"),
+    *(Port(f"i{k}", "A", f"measured current of coil {k}") for k in range(1, 5)),
+)
+CONTROLLER_OUTPUTS = tuple(Port(f"u{k}", "A", f"current command of coil {k}") for k in range(1, 5))
+
+
+def controller_model(params: MpcParams | OnOffParams, pattern: tuple[float, ...]) -> PitchModel:
+    """The controller's copy of the pitch model (its own alpha, c_theta, table)."""
+    plant = PlantParams(alpha=params.alpha, c_theta=params.c_theta, table_path=params.table_path)
+    tau_c = getattr(params, "tau_c", 0.03)
+    return PitchModel.from_params(
+        plant,
+        pattern=(pattern[0], pattern[1], pattern[2], pattern[3]),
+        tau_c=tau_c,
+        torque_map=TorqueMap(load_table(params.table_path or None)),
+    )
+
+
+class _ScheduledController(Block):
+    """Pre-actuation, control start and a computation delay, shared by both controllers."""
+
+    INPUTS = CONTROLLER_INPUTS
+    OUTPUTS = CONTROLLER_OUTPUTS
+    SAMPLE_RATE_ATTR = "rate_hz"
+
+    params: MpcParams | OnOffParams
+    pattern: tuple[float, float, float, float]
+
+    def _init_schedule(self, rate_hz: float, delay_s: float) -> None:
+        p = self.params
+        self.clock = SampleClock(rate_hz, phase_s=p.control_start_s)
+        self.delay_s = delay_s
+        self.pending: deque[tuple[float, float]] = deque()
+        self.command = 0.0
+        self.set_pattern_output(0.0, DIAGONAL)
+
+    def set_pattern_output(self, value: float, pattern: tuple[float, ...]) -> None:
+        """Write ``u_k = p_k * value``."""
+        for k in range(4):
+            self.y[f"u{k + 1}"] = pattern[k] * value
+
+    def measured_current(self) -> float:
+        """Pattern current i = (p . i_vec) / (p . p), A."""
+        p = self.pattern
+        num = sum(p[k] * self.u[f"i{k + 1}"] for k in range(4))
+        return num / sum(pk * pk for pk in p)
+
+    def _step(self, t: float, h: float) -> None:
+        p = self.params
+        for instant in self.clock.due(t, h):
+            self.pending.append((instant + self.delay_s, self.compute(instant)))
+        end = t + h
+        while self.pending and self.pending[0][0] <= end + 1e-9:
+            self.command = self.pending.popleft()[1]
+        if end < p.control_start_s - p.preact_duration_s - 1e-9:
+            self.set_pattern_output(0.0, DIAGONAL)
+        elif end < p.control_start_s - 1e-9:
+            self.set_pattern_output(p.preact_current, DIAGONAL)
+        else:
+            self.set_pattern_output(self.command, self.pattern)
+
+    def compute(self, t: float) -> float:
+        """Pattern current command from the inputs sampled at ``t``."""
+        raise NotImplementedError
+
+
+class OnOffController(_ScheduledController):
+    """On-off baseline (paper IV-B, case A): a fixed current on the diagonal pair.
+
+    The current is ``params.current`` or, when that is negative, the static
+    equilibrium current at the reference from the table,
+    ``i_on = m g L cos(theta_ref) / (alpha tau_diag(theta_ref))``, clipped to 1 A.
+    """
+
+    def __init__(self, params: OnOffParams | None = None) -> None:
+        super().__init__()
+        self.params = params or OnOffParams()
+        self.pattern = DIAGONAL
+        self.model = controller_model(self.params, DIAGONAL)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to before control start."""
+        self._init_schedule(self.params.rate_hz, 0.0)
+
+    def compute(self, t: float) -> float:
+        p = self.params
+        if p.current >= 0.0:
+            return p.current
+        i0 = self.model.equilibrium_current(self.u["theta_ref"])
+        return min(max(i0, 0.0), 1.0) if math.isfinite(i0) else 1.0
+
+
+class MpcController(_ScheduledController):
+    """Constrained linear-time-varying MPC (paper III-B) on OSQP.
+
+    State ``x = [theta, omega, i]`` (i: the pattern current measured from the
+    drivers), input ``u_cmd``. Each step, the model :func:`components.dynamics.actuated_rhs`
+    is re-linearised at the current state and discretised with zero-order hold over
+    T_s = 1/rate_hz: ``x_{j+1} = A_k x_j + B_k u_j + d_k``. The QP over
+    ``z = [x_1..x_Np, u_0..u_Np-1]`` minimises the paper's
+
+        J = sum_{j=1}^{Np} Q_theta (theta_j - theta_ref)^2 + Q_omega omega_j^2
+            + sum_{j=0}^{Np-1} R u_j^2 + sum_{j=0}^{Np-2} S (u_{j+1} - u_j)^2
+
+    subject to the dynamics, ``|u_j| <= u_max`` and ``|u_j - u_{j-1}| <= du_max``
+    (u_{-1}: the command in force). The problem is set up once; each step updates
+    the constraint matrix values, bounds and linear cost and warm-starts OSQP. A
+    failed solve keeps the previous command (bounded, slew-feasible) and records
+    the status in :attr:`last_status`.
+    """
+
+    def __init__(self, params: MpcParams | None = None) -> None:
+        super().__init__()
+        self.params = params or MpcParams()
+        p = self.params
+        self.pattern = DIAGONAL if p.pattern == 0 else VERTICAL
+        self.model = controller_model(p, self.pattern)
+        self.ts = 1.0 / p.rate_hz
+        self._build_qp()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to before control start; the OSQP workspace is kept (set up once)."""
+        p = self.params
+        self._init_schedule(p.rate_hz, self.ts if p.delay_s < 0 else p.delay_s)
+        self.u_prev = 0.0
+        self.last_status = "not run"
+        self.solves = 0
+        self.failures = 0
+
+    # --- QP structure -------------------------------------------------------------
+    def _build_qp(self) -> None:
+        p = self.params
+        N, nx = p.N_p, 3
+        nz = N * nx + N
+        self._nz = nz
+        xi = lambda j, s: (j - 1) * nx + s  # noqa: E731  index of state s of x_j, j >= 1
+        ui = lambda j: N * nx + j  # noqa: E731  index of u_j
+
+        # Cost (1/2 z'Pz + q'z): constant P.
+        P = sp.lil_matrix((nz, nz))
+        for j in range(1, N + 1):
+            P[xi(j, 0), xi(j, 0)] += 2 * p.Q_theta
+            P[xi(j, 1), xi(j, 1)] += 2 * p.Q_omega
+        for j in range(N):
+            P[ui(j), ui(j)] += 2 * p.R
+        for j in range(N - 1):
+            a, b = ui(j), ui(j + 1)
+            P[a, a] += 2 * p.S
+            P[b, b] += 2 * p.S
+            P[a, b] -= 2 * p.S
+            P[b, a] -= 2 * p.S
+        P = sp.triu(P.tocsc(), format="csc")
+
+        # Constraint rows: dynamics (3N), amplitude (N), slew (N).
+        rows: list[int] = []
+        cols: list[int] = []
+        self._slot: list[tuple[str, int, int]] = []  # what each entry holds
+
+        def add(r: int, c: int, slot: tuple[str, int, int]) -> None:
+            rows.append(r)
+            cols.append(c)
+            self._slot.append(slot)
+
+        for j in range(N):
+            for s in range(nx):
+                r = j * nx + s
+                add(r, xi(j + 1, s), ("one", 0, 0))
+                if j > 0:
+                    for c in range(nx):
+                        add(r, xi(j, c), ("A", s, c))
+                add(r, ui(j), ("B", s, 0))
+        base = N * nx
+        for j in range(N):
+            add(base + j, ui(j), ("one", 0, 0))
+        base += N
+        for j in range(N):
+            add(base + j, ui(j), ("one", 0, 0))
+            if j > 0:
+                add(base + j, ui(j - 1), ("minus_one", 0, 0))
+        n_rows = base + N
+        coo = sp.coo_matrix(
+            (np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(n_rows, nz)
+        )
+        csc = coo.tocsc()
+        self._perm = csc.data.astype(int) - 1  # CSC position -> entry index
+        self._A_csc = csc
+        self._n_rows = n_rows
+        values = self._constraint_values(np.eye(3), np.zeros((3, 1)))
+        csc.data = values
+        self._l = np.zeros(n_rows)
+        self._u = np.zeros(n_rows)
+        self._q = np.zeros(nz)
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            P,
+            self._q,
+            csc,
+            self._l,
+            self._u,
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            max_iter=p.max_iter,
+            eps_abs=1e-5,
+            eps_rel=1e-5,
+        )
+
+    def _constraint_values(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        vals = np.empty(len(self._slot))
+        for n, (kind, a, b) in enumerate(self._slot):
+            if kind == "one":
+                vals[n] = 1.0
+            elif kind == "minus_one":
+                vals[n] = -1.0
+            elif kind == "A":
+                vals[n] = -A[a, b]
+            else:
+                vals[n] = -B[a, 0]
+        return vals[self._perm]
+
+    # --- one control step ---------------------------------------------------------
+    def compute(self, t: float) -> float:
+        p = self.params
+        N, nx = p.N_p, 3
+        x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
+        if p.delay_compensation and self.delay_s > 0:
+            Ad, Bd, dd = discretize_affine(x0, self.u_prev, self.delay_s, self.model)
+            x0 = Ad @ x0 + Bd[:, 0] * self.u_prev + dd
+        A, B, d = discretize_affine(x0, self.u_prev, self.ts, self.model)
+        Ax = self._constraint_values(A, B)
+        lo, hi = self._l, self._u
+        first = A @ x0 + d
+        lo[:nx] = hi[:nx] = first
+        for j in range(1, N):
+            lo[j * nx : (j + 1) * nx] = hi[j * nx : (j + 1) * nx] = d
+        base = N * nx
+        lo[base : base + N] = -p.u_max
+        hi[base : base + N] = p.u_max
+        base += N
+        lo[base : base + N] = -p.du_max
+        hi[base : base + N] = p.du_max
+        lo[base] += self.u_prev
+        hi[base] += self.u_prev
+        q = self._q
+        q[:] = 0.0
+        q[0 : N * nx : nx] = -2.0 * p.Q_theta * self.u["theta_ref"]
+        self.solver.update(q=q, l=lo, u=hi, Ax=Ax)
+        res = self.solver.solve()
+        self.solves += 1
+        status = str(res.info.status)
+        self.last_status = status
+        if (
+            status in ("solved", "solved inaccurate")
+            and res.x is not None
+            and np.all(np.isfinite(res.x))
+        ):
+            cmd = float(np.clip(res.x[N * nx], -p.u_max, p.u_max))
+            cmd = min(max(cmd, self.u_prev - p.du_max), self.u_prev + p.du_max)
+        else:
+            self.failures += 1
+            cmd = min(max(self.u_prev, -p.u_max), p.u_max)
+        self.u_prev = cmd
+        return cmd
+
+
+def gravity_moment(theta: float, plant: PlantParams | None = None) -> float:
+    """m g L cos(theta), N m (helper for tests and reports)."""
+    plant = plant or PlantParams()
+    return plant.m * G * plant.L * math.cos(theta)

@@ -1,0 +1,159 @@
+"""The one pitch-dynamics model, in python-control's ``f(t, x, u, params)`` form.
+
+The plant (:mod:`components.plant`), the MPC's prediction model
+(:mod:`components.mpc`) and the linear analysis (``harness.analysis``) all call
+these functions, so they cannot disagree.
+
+Pitch dynamics (paper, section III-A, with the contact damping of the issue)::
+
+    I_p theta'' = alpha * sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'
+
+With the driver (paper III-B) ``i' = (u_cmd - i) / tau_c`` and a fixed excitation
+pattern p (coil currents ``i_k = p_k i``), the control-oriented state is
+``x = [theta, omega, i]`` with input ``u = u_cmd`` (paper III-B).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from components.actuation import TorqueMap, load_table
+from components.parameters import DIAGONAL, G, PlantParams
+
+
+@dataclass(frozen=True)
+class PitchModel:
+    """Numbers of the pitch dynamics, resolved once from the parameters.
+
+    Attributes
+    ----------
+    I_p : float
+        Moment of inertia about the contact point, kg m^2.
+    mgL : float
+        Gravity moment amplitude m g L, N m.
+    alpha : float
+        Torque-map scale, 1.
+    c_theta : float
+        Contact damping, N m s/rad.
+    torque_map : TorqueMap
+        Per-ampere pitch moment of each coil, tau_k(theta), N m/A.
+    pattern : tuple of 4 float
+        Excitation pattern p (coil currents per ampere of u), 1.
+    tau_c : float
+        Driver time constant, s.
+    """
+
+    I_p: float
+    mgL: float
+    alpha: float
+    c_theta: float
+    torque_map: TorqueMap
+    pattern: tuple[float, float, float, float] = DIAGONAL
+    tau_c: float = 0.03
+
+    @classmethod
+    def from_params(
+        cls,
+        plant: PlantParams,
+        *,
+        pattern: tuple[float, float, float, float] = DIAGONAL,
+        tau_c: float = 0.03,
+        torque_map: TorqueMap | None = None,
+    ) -> PitchModel:
+        """Build from :class:`PlantParams` (loads the actuation table unless given)."""
+        if torque_map is None:
+            torque_map = TorqueMap(load_table(plant.table_path or None))
+        return cls(
+            I_p=plant.I_p,
+            mgL=plant.m * G * plant.L,
+            alpha=plant.alpha,
+            c_theta=plant.c_theta,
+            torque_map=torque_map,
+            pattern=pattern,
+            tau_c=tau_c,
+        )
+
+    def pattern_tau(self, theta: float) -> float:
+        """alpha * sum_k p_k tau_k(theta): pitch moment per ampere of the pattern, N m/A."""
+        t = self.torque_map.tau_per_amp(theta)
+        p = self.pattern
+        return self.alpha * (t[0] * p[0] + t[1] * p[1] + t[2] * p[2] + t[3] * p[3])
+
+    def pattern_dtau(self, theta: float) -> float:
+        """d/dtheta of :meth:`pattern_tau`, N m/(A rad)."""
+        t = self.torque_map.dtau_per_amp(theta)
+        p = self.pattern
+        return self.alpha * (t[0] * p[0] + t[1] * p[1] + t[2] * p[2] + t[3] * p[3])
+
+    def equilibrium_current(self, theta0: float) -> float:
+        """Pattern current i0 (A) with alpha i0 tau_p(theta0) = m g L cos(theta0) (static balance)."""
+        tau = self.pattern_tau(theta0)
+        if tau == 0.0:
+            return math.inf
+        return self.mgL * math.cos(theta0) / tau
+
+
+def pitch_acceleration(theta: float, omega: float, torque: float, p: PitchModel) -> float:
+    """theta'' (rad/s^2) for a magnetic moment ``torque`` = sum_k i_k tau_k (N m, before alpha)."""
+    return (p.alpha * torque - p.mgL * math.cos(theta) - p.c_theta * omega) / p.I_p
+
+
+def pitch_rhs(
+    t: float, x: tuple[float, float], u: tuple[float, float, float, float], params: PitchModel
+) -> tuple[float, float]:
+    """Plant dynamics: x = (theta [rad], omega [rad/s]), u = coil currents i1..i4 [A].
+
+    Returns (theta', omega'). Free flight only: the hard stops are the plant's contact law.
+    """
+    theta, omega = x
+    return omega, pitch_acceleration(theta, omega, params.torque_map.torque(theta, u), params)
+
+
+def actuated_rhs(t: float, x: np.ndarray, u: np.ndarray, params: PitchModel) -> np.ndarray:
+    """Control-oriented dynamics: x = [theta, omega, i] (rad, rad/s, A), u = [u_cmd] (A).
+
+    Returns x', shape (3,). Coil currents are ``p_k * i`` for the pattern p.
+    """
+    theta, omega, i = float(x[0]), float(x[1]), float(x[2])
+    ucmd = float(np.asarray(u).reshape(-1)[0])
+    p = params.pattern
+    _, acc = pitch_rhs(t, (theta, omega), (p[0] * i, p[1] * i, p[2] * i, p[3] * i), params)
+    return np.array([omega, acc, (ucmd - i) / params.tau_c])
+
+
+def actuated_jacobian(x: np.ndarray, params: PitchModel) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians A = df/dx (3, 3) and B = df/du (3, 1) of :func:`actuated_rhs`."""
+    theta, _, i = float(x[0]), float(x[1]), float(x[2])
+    dacc_dtheta = (i * params.pattern_dtau(theta) + params.mgL * math.sin(theta)) / params.I_p
+    A = np.array(
+        [
+            [0.0, 1.0, 0.0],
+            [dacc_dtheta, -params.c_theta / params.I_p, params.pattern_tau(theta) / params.I_p],
+            [0.0, 0.0, -1.0 / params.tau_c],
+        ]
+    )
+    B = np.array([[0.0], [0.0], [1.0 / params.tau_c]])
+    return A, B
+
+
+def discretize_affine(
+    x0: np.ndarray, u0: float, ts: float, params: PitchModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation of the linearisation at (x0, u0) over T_s.
+
+    Returns (A_k (3, 3), B_k (3, 1), d_k (3,)) with
+    ``x_{k+1} = A_k x_k + B_k u_k + d_k`` (paper III-B): exact for the affine model
+    ``x' = f(x0, u0) + A (x - x0) + B (u - u0)``.
+    """
+    A, B = actuated_jacobian(x0, params)
+    c = actuated_rhs(0.0, x0, np.array([u0]), params) - A @ x0 - B[:, 0] * u0
+    M = np.zeros((5, 5))
+    M[:3, :3] = A
+    M[:3, 3] = B[:, 0]
+    M[:3, 4] = c
+    E = expm(M * ts)
+    return E[:3, :3], E[:3, 3:4], E[:3, 4]

@@ -1,0 +1,153 @@
+"""Pitch estimators for the estimator slot: the EKF (paper III-C) and camera-only (cases B, C).
+
+Both have the same interface: inputs ``gyro, acc_x, acc_z, theta_cam, frame``;
+outputs ``theta_hat, omega_hat, bias_hat, var_theta``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from components.base import Block, Port, SampleClock
+from components.parameters import G, CameraOnlyParams, EkfParams
+
+ESTIMATOR_INPUTS = (
+    Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),
+    Port("acc_x", "m/s2", "accelerometer, body axis"),
+    Port("acc_z", "m/s2", "accelerometer, normal to the body axis", G),
+    Port("theta_cam", "rad", "held camera pitch measurement", display_unit="deg"),
+    Port("frame", "1", "camera held-sample counter", kind="Integer"),
+)
+ESTIMATOR_OUTPUTS = (
+    Port("theta_hat", "rad", "pitch estimate", display_unit="deg"),
+    Port("omega_hat", "rad/s", "pitch-rate estimate"),
+    Port("bias_hat", "rad/s", "gyro bias estimate"),
+    Port("var_theta", "rad2", "variance of the pitch estimate"),
+)
+
+
+def accel_model(x: np.ndarray) -> np.ndarray:
+    """h_a(x) = g [sin(theta), cos(theta)], m/s^2, shape (2, 1) (paper III-C)."""
+    th = float(x[0, 0])
+    return np.array([[G * math.sin(th)], [G * math.cos(th)]])
+
+
+def accel_jacobian(x: np.ndarray) -> np.ndarray:
+    """dh_a/dx, shape (2, 2)."""
+    th = float(x[0, 0])
+    return np.array([[G * math.cos(th), 0.0], [-G * math.sin(th), 0.0]])
+
+
+def camera_model(x: np.ndarray) -> np.ndarray:
+    """h_c(x) = theta, rad, shape (1, 1)."""
+    return x[:1, :]
+
+
+def camera_jacobian(x: np.ndarray) -> np.ndarray:
+    """dh_c/dx, shape (1, 2)."""
+    return np.array([[1.0, 0.0]])
+
+
+class Ekf(Block):
+    """Extended Kalman filter on x = [theta, b_g] (paper III-C), on filterpy.
+
+    Propagation at ``rate_hz`` with the gyro as input::
+
+        theta_k+1 = theta_k + (y_g,k - b_g,k) dt + w_theta,   b_g,k+1 = b_g,k + w_b
+
+    i.e. ``F = [[1, -dt], [0, 1]]``, ``B = [dt, 0]^T``, ``Q = diag(sigma_g^2 dt^2,
+    sigma_w^2 dt)``. Each sample then updates with the accelerometer through
+    ``h_a = g [sin theta, cos theta]`` (R = sigma_acc^2 I) and, only when ``frame``
+    has changed, with the camera ``h_c = theta`` (R = sigma_cam^2).
+    Outputs: theta_hat, bias_hat, omega_hat = y_g - bias_hat, var_theta = P[0, 0].
+    """
+
+    SAMPLE_RATE_ATTR = "rate_hz"
+    INPUTS = ESTIMATOR_INPUTS
+    OUTPUTS = ESTIMATOR_OUTPUTS
+
+    def __init__(self, params: EkfParams | None = None) -> None:
+        super().__init__()
+        self.params = params or EkfParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Initial estimate and covariance from the parameters."""
+        p = self.params
+        dt = 1.0 / p.rate_hz
+        f = ExtendedKalmanFilter(dim_x=2, dim_z=2)
+        f.x = np.array([[p.theta0], [0.0]])
+        f.P = np.diag([p.var_theta0, p.var_bias0])
+        f.F = np.array([[1.0, -dt], [0.0, 1.0]])
+        f.B = np.array([[dt], [0.0]])
+        f.Q = np.diag([(p.sigma_gyro * dt) ** 2, p.sigma_bias_walk**2 * dt])
+        self.filter = f
+        self.R_acc = np.eye(2) * p.sigma_acc**2
+        self.R_cam = np.array([[p.sigma_cam**2]])
+        self.clock = SampleClock(p.rate_hz)
+        self.last_frame = 0.0
+        self._publish(0.0)
+
+    def _step(self, t: float, h: float) -> None:
+        u = self.u
+        f = self.filter
+        for _ in self.clock.due(t, h):
+            f.predict(u=np.array([[u["gyro"]]]))
+            z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])
+            f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc)
+            if u["frame"] != self.last_frame:
+                self.last_frame = u["frame"]
+                f.update(np.array([[u["theta_cam"]]]), camera_jacobian, camera_model, R=self.R_cam)
+            self._publish(u["gyro"])
+
+    def _publish(self, gyro: float) -> None:
+        x, P = self.filter.x, self.filter.P
+        self.y["theta_hat"] = float(x[0, 0])
+        self.y["bias_hat"] = float(x[1, 0])
+        self.y["omega_hat"] = gyro - float(x[1, 0])
+        self.y["var_theta"] = float(P[0, 0])
+
+
+class CameraOnlyEstimator(Block):
+    """Camera-only feedback (paper IV-B, cases B and C).
+
+    theta_hat is the latest held camera sample; omega_hat is the least-squares slope
+    of the last ``window`` held samples against their arrival times (with window 2, the
+    finite difference of the last two). The frame counter is polled at ``rate_hz``.
+    bias_hat = 0 and var_theta = sigma_cam^2.
+    """
+
+    SAMPLE_RATE_ATTR = "rate_hz"
+    INPUTS = ESTIMATOR_INPUTS
+    OUTPUTS = ESTIMATOR_OUTPUTS
+
+    def __init__(self, params: CameraOnlyParams | None = None) -> None:
+        super().__init__()
+        self.params = params or CameraOnlyParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """No samples yet: theta_hat = theta0, omega_hat = 0."""
+        p = self.params
+        self.clock = SampleClock(p.rate_hz)
+        self.samples: deque[tuple[float, float]] = deque(maxlen=p.window)
+        self.last_frame = 0.0
+        self.y.update(theta_hat=p.theta0, omega_hat=0.0, bias_hat=0.0, var_theta=p.sigma_cam**2)
+
+    def _step(self, t: float, h: float) -> None:
+        u = self.u
+        for instant in self.clock.due(t, h):
+            if u["frame"] == self.last_frame:
+                continue
+            self.last_frame = u["frame"]
+            self.samples.append((instant, u["theta_cam"]))
+            self.y["theta_hat"] = u["theta_cam"]
+            if len(self.samples) >= 2:
+                ts = np.array([s[0] for s in self.samples])
+                th = np.array([s[1] for s in self.samples])
+                ts = ts - ts.mean()
+                self.y["omega_hat"] = float(ts @ (th - th.mean()) / (ts @ ts))

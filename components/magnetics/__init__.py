@@ -1,0 +1,1 @@
+"""Magnetic actuation tables: FE model (NGSolve), cross-check, ANSYS Maxwell import."""

@@ -1,0 +1,419 @@
+"""Every parameter of the capsule components, with its unit and source.
+
+Sources are marked *paper* (with the section), *derived* (how), *datasheet* (part
+named by the paper), or *calibrated* (against which of the paper's reported results).
+The paper does not give damping, alpha, tau_c, du_max, noise levels or the gyro bias;
+``docs/calibration.md`` says how each calibrated value was chosen.
+
+All values are SI: m, kg, s, rad, A, V, ohm, H.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from components.base import Parameters, parameter
+from components.geometry import CapsuleGeometry, CoilGeometry
+
+G = 9.81
+"""Gravitational acceleration, m/s^2."""
+
+DIAGONAL = (1.0, 0.0, 1.0, 0.0)
+"""Diagonal excitation pattern (coils 1 and 3), paper section II-D mode (i)."""
+VERTICAL = (1.0, 1.0, 1.0, 1.0)
+"""Vertical excitation pattern (all four coils), paper section II-D mode (ii)."""
+PATTERNS = {"diagonal": DIAGONAL, "vertical": VERTICAL}
+
+
+@dataclass(frozen=True)
+class PlantParams(Parameters):
+    """Pitch dynamics of the capsule (paper, section III-A).
+
+    ``I_p theta'' = alpha sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'``,
+    hard stops at theta_min and theta_max.
+    """
+
+    alpha: float = parameter(
+        1.0,
+        "1",
+        "scale alpha of the FE torque map (remanence, tolerances, idealisations)",
+        "calibrated: 1.0, the FE table is used as computed (paper III-A introduces alpha)",
+        low=0.0,
+        low_open=True,
+    )
+    c_theta: float = parameter(
+        2.0e-6,
+        "N.m.s/rad",
+        "viscous contact damping of the rolling contact on the silicone surface",
+        "calibrated: on-off baseline decays over more than 20 s (paper V-A, 'low inherent damping')",
+        low=0.0,
+    )
+    restitution: float = parameter(
+        0.2,
+        "1",
+        "coefficient of restitution at the hard stops (0 deg surface, 90 deg upright)",
+        "assumed: soft silicone (Shore A 18) absorbs most of an impact",
+        low=0.0,
+        high=1.0,
+    )
+    theta_min: float = parameter(
+        0.0, "rad", "lower hard stop: lying on the surface", "paper III-A: theta in [0, pi/2]"
+    )
+    theta_max: float = parameter(
+        math.pi / 2, "rad", "upper hard stop: upright", "paper III-A: theta in [0, pi/2]"
+    )
+    theta0: float = parameter(
+        0.0, "rad", "initial pitch", "scenario (0 or 90 deg, paper IV-B)", low=0.0, high=math.pi / 2
+    )
+    omega0: float = parameter(0.0, "rad/s", "initial pitch rate", "scenario: at rest")
+    substep_s: float = parameter(
+        2.5e-4,
+        "s",
+        "fixed RK4 sub-step inside a communication step",
+        "derived: 0.01 deg accuracy over 10 s against solve_ivp (tests/test_plant.py)",
+        low=0.0,
+        low_open=True,
+        high=0.01,
+    )
+    table_path: str = parameter(
+        "",
+        "",
+        "actuation table CSV; empty: the committed FE table",
+        "components/data/actuation_table.csv",
+        fmi=False,
+    )
+    capsule: CapsuleGeometry = field(default_factory=CapsuleGeometry, metadata={"fmi": False})
+    coils: CoilGeometry = field(default_factory=CoilGeometry, metadata={"fmi": False})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.theta_min < self.theta_max:
+            raise ValueError("PlantParams: theta_min must be below theta_max")
+
+    @property
+    def m(self) -> float:
+        """m, kg (paper II-A: 7.42 g)."""
+        return self.capsule.mass
+
+    @property
+    def L(self) -> float:
+        """L, contact to centre of mass, m (derived, see geometry)."""
+        return self.capsule.com_distance
+
+    @property
+    def I_p(self) -> float:
+        """I_p, moment of inertia about the contact point, kg m^2 (derived, see geometry)."""
+        return self.capsule.inertia_contact
+
+
+@dataclass(frozen=True)
+class DriverParams(Parameters):
+    """Current drivers (NI 9505, paper II-E and III-B), four channels."""
+
+    tau_c: float = parameter(
+        0.03,
+        "s",
+        "first-order time constant of the current loop, di/dt = (u_cmd - i)/tau_c",
+        "calibrated: within the coil's L/R of tens of ms (FIELD_NOTES); paper III-B form",
+        low=0.0,
+        low_open=True,
+    )
+    i_max: float = parameter(
+        1.0, "A", "current limit per coil", "paper II-B: |i| <= 1 A", low=0.0, low_open=True
+    )
+    model: int = parameter(
+        0,
+        "1",
+        "0: first-order lag (paper); 1: coil R-L with PI current loop and supply saturation",
+        "paper III-B (0); derived from the winding data (1)",
+        low=0,
+        high=1,
+    )
+    supply_v: float = parameter(
+        9.0, "V", "driver supply voltage", "paper IV-A: 9 V per driver", low=0.0, low_open=True
+    )
+    coil_r: float = parameter(
+        6.1,
+        "ohm",
+        "coil resistance",
+        "derived: 1500 turns x pi (20+38)/2 mm of 0.7 mm copper (CoilGeometry.resistance)",
+        low=0.0,
+        low_open=True,
+    )
+    coil_l: float = parameter(
+        0.18,
+        "H",
+        "coil inductance with its iron core",
+        "derived: mu0 mu_eff N^2 A / l with mu_eff = 10 for an open core of aspect 5 (assumed)",
+        low=0.0,
+        low_open=True,
+    )
+    substep_s: float = parameter(
+        2.5e-4, "s", "integration sub-step of the R-L model", "derived", low=0.0, low_open=True
+    )
+
+
+@dataclass(frozen=True)
+class ImuParams(Parameters):
+    """ICM-20948 IMU at the capsule centre (paper II-C and III-C)."""
+
+    rate_hz: float = parameter(50.0, "Hz", "IMU sample rate", "paper III-C", low=0.0, low_open=True)
+    gyro_noise: float = parameter(
+        1.3e-3,
+        "rad/s",
+        "gyro white noise n_g, standard deviation per sample",
+        "datasheet: 0.015 dps/sqrt(Hz) over a 25 Hz bandwidth",
+        low=0.0,
+    )
+    gyro_bias0: float = parameter(
+        0.02,
+        "rad/s",
+        "initial gyro bias b_g",
+        "assumed: within the ICM-20948 zero-rate offset (+-5 dps)",
+    )
+    gyro_bias_walk: float = parameter(
+        2.0e-4,
+        "rad/s/sqrt(s)",
+        "gyro bias random-walk density (b_g slowly varying, paper III-C)",
+        "assumed: ICM-20948 class MEMS gyro",
+        low=0.0,
+    )
+    acc_noise: float = parameter(
+        0.011,
+        "m/s2",
+        "accelerometer white noise n_a, standard deviation per sample",
+        "datasheet: 230 ug/sqrt(Hz) over a 25 Hz bandwidth",
+        low=0.0,
+    )
+    seed: int = parameter(1, "1", "random seed", "scenario", low=0)
+
+
+@dataclass(frozen=True)
+class CameraParams(Parameters):
+    """Front-facing camera tracking the fiducial bands (paper II-A, III-C, IV-B)."""
+
+    frame_rate_hz: float = parameter(
+        30.0, "Hz", "acquisition rate", "paper III-C: 30 fps", low=0.0, low_open=True
+    )
+    hold_rate_hz: float = parameter(
+        30.0,
+        "Hz",
+        "rate of the sample-and-hold downsampling (30, 5 or 1 Hz in the paper)",
+        "paper IV-B",
+        low=0.0,
+        low_open=True,
+    )
+    latency_s: float = parameter(
+        0.033,
+        "s",
+        "delay from capture to the held output (image processing, TCP/IP)",
+        "calibrated: one frame at 30 fps (assumed processing time)",
+        low=0.0,
+    )
+    noise: float = parameter(
+        math.radians(0.3),
+        "rad",
+        "camera pitch noise v_cam, standard deviation",
+        "assumed: sub-degree fiducial tracking",
+        low=0.0,
+    )
+    seed: int = parameter(2, "1", "random seed", "scenario", low=0)
+
+
+@dataclass(frozen=True)
+class EkfParams(Parameters):
+    """EKF on [theta, b_g] (paper III-C)."""
+
+    rate_hz: float = parameter(
+        50.0, "Hz", "propagation rate (IMU rate)", "paper III-C", low=0.0, low_open=True
+    )
+    sigma_gyro: float = parameter(
+        1.3e-3,
+        "rad/s",
+        "gyro noise assumed by the filter",
+        "= ImuParams.gyro_noise",
+        low=0.0,
+        low_open=True,
+    )
+    sigma_bias_walk: float = parameter(
+        2.0e-4,
+        "rad/s/sqrt(s)",
+        "bias random walk assumed by the filter",
+        "= ImuParams",
+        low=0.0,
+        low_open=True,
+    )
+    sigma_acc: float = parameter(
+        0.5,
+        "m/s2",
+        "accelerometer noise assumed by the filter, inflated for a_lin",
+        "calibrated: |a_lin| = L |theta''| reaches ~1 m/s2 in transients (paper III-C)",
+        low=0.0,
+        low_open=True,
+    )
+    sigma_cam: float = parameter(
+        math.radians(0.3),
+        "rad",
+        "camera noise assumed by the filter",
+        "= CameraParams.noise",
+        low=0.0,
+        low_open=True,
+    )
+    theta0: float = parameter(0.0, "rad", "initial estimate", "scenario")
+    var_theta0: float = parameter(
+        math.radians(5.0) ** 2, "rad2", "initial pitch variance", "assumed", low=0.0, low_open=True
+    )
+    var_bias0: float = parameter(
+        0.03**2,
+        "rad2/s2",
+        "initial bias variance",
+        "assumed: ICM-20948 offset spread",
+        low=0.0,
+        low_open=True,
+    )
+
+
+@dataclass(frozen=True)
+class CameraOnlyParams(Parameters):
+    """Camera-only estimator, the paper's cases B and C."""
+
+    rate_hz: float = parameter(
+        50.0, "Hz", "polling rate of the frame counter", "assumed", low=0.0, low_open=True
+    )
+    window: int = parameter(
+        2,
+        "1",
+        "number of held camera samples in the least-squares velocity fit",
+        "assumed: finite difference of the last two samples",
+        low=2,
+        high=50,
+    )
+    sigma_cam: float = parameter(
+        math.radians(0.3),
+        "rad",
+        "camera noise, reported as var_theta",
+        "= CameraParams.noise",
+        low=0.0,
+    )
+    theta0: float = parameter(0.0, "rad", "estimate before the first frame", "scenario")
+
+
+@dataclass(frozen=True)
+class ScheduleParams(Parameters):
+    """When control starts, and the open-loop pre-actuation before it (paper IV-B)."""
+
+    control_start_s: float = parameter(1.0, "s", "control starts", "paper IV-C: t = 1 s", low=0.0)
+    preact_current: float = parameter(
+        0.0,
+        "A",
+        "pre-actuation current on the diagonal pair",
+        "paper IV-B: 0.3 A (90->30)",
+        low=-1.0,
+        high=1.0,
+    )
+    rate_hz: float = parameter(
+        100.0, "Hz", "switching-logic rate", "assumed (LabVIEW loop)", low=0.0, low_open=True
+    )
+    preact_duration_s: float = parameter(
+        0.0,
+        "s",
+        "pre-actuation duration, ending at control start",
+        "paper IV-B: 0.15 s (90->30)",
+        low=0.0,
+    )
+
+
+@dataclass(frozen=True)
+class ModelKnowledge(Parameters):
+    """What a model-based controller assumes about the plant (its own copy, by name)."""
+
+    alpha: float = parameter(
+        1.0,
+        "1",
+        "torque-map scale in the controller's model",
+        "= PlantParams.alpha",
+        low=0.0,
+        low_open=True,
+    )
+    c_theta: float = parameter(
+        2.0e-6,
+        "N.m.s/rad",
+        "contact damping in the controller's model",
+        "= PlantParams.c_theta",
+        low=0.0,
+    )
+    table_path: str = parameter(
+        "", "", "actuation table CSV; empty: the committed FE table", "components/data", fmi=False
+    )
+
+
+@dataclass(frozen=True)
+class MpcParams(ScheduleParams, ModelKnowledge):
+    """Constrained linear-time-varying MPC (paper III-B)."""
+
+    rate_hz: float = parameter(
+        8.0,
+        "Hz",
+        "control update rate 1/T_s",
+        "paper III-C: 6-10 Hz (QP 100-150 ms)",
+        low=0.0,
+        low_open=True,
+    )
+    delay_s: float = parameter(
+        -1.0,
+        "s",
+        "computation delay from sampling to command; negative: one period",
+        "paper III-C: the QP takes one period",
+    )
+    N_p: int = parameter(20, "1", "prediction horizon", "calibrated", low=1, high=200)
+    Q_theta: float = parameter(1.0e3, "1/rad2", "pitch error weight", "calibrated", low=0.0)
+    Q_omega: float = parameter(5.0, "s2/rad2", "pitch rate weight", "calibrated", low=0.0)
+    R: float = parameter(1.0, "1/A2", "input weight", "calibrated", low=0.0)
+    S: float = parameter(20.0, "1/A2", "input-variation weight", "calibrated", low=0.0)
+    du_max: float = parameter(
+        0.2,
+        "A",
+        "slew limit per control step |u_k - u_k-1|",
+        "calibrated (NI 9505 slew, paper III-B)",
+        low=0.0,
+        low_open=True,
+    )
+    u_max: float = parameter(1.0, "A", "amplitude limit |u|", "paper III-B", low=0.0, low_open=True)
+    tau_c: float = parameter(
+        0.03,
+        "s",
+        "driver time constant in the prediction model",
+        "= DriverParams.tau_c",
+        low=0.0,
+        low_open=True,
+    )
+    delay_compensation: int = parameter(
+        0,
+        "1",
+        "1: predict the state over the computation delay before solving",
+        "design option",
+        low=0,
+        high=1,
+    )
+    pattern: int = parameter(
+        0, "1", "0: diagonal pair (paper); 1: vertical (all four)", "paper II-D", low=0, high=1
+    )
+    max_iter: int = parameter(4000, "1", "OSQP iteration limit", "solver setting", low=1)
+
+
+@dataclass(frozen=True)
+class OnOffParams(ScheduleParams, ModelKnowledge):
+    """On-off baseline (paper IV-B, case A)."""
+
+    current: float = parameter(
+        -1.0,
+        "A",
+        "fixed current on the diagonal pair; negative: from the table, static equilibrium at theta_ref",
+        "paper IV-B: fixed current until quasi-steady",
+        low=-1.0,
+        high=1.0,
+    )
+    rate_hz: float = parameter(
+        100.0, "Hz", "switching-logic rate", "assumed (LabVIEW loop)", low=0.0, low_open=True
+    )

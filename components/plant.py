@@ -1,0 +1,111 @@
+"""FEA-LUT pitch plant with hard stops (paper, section III-A)."""
+
+from __future__ import annotations
+
+import math
+
+from components.base import Block, Port
+from components.dynamics import PitchModel, pitch_acceleration
+from components.parameters import G, PlantParams
+
+_REST_SPEED = 1e-3
+"""rad/s: a rebound slower than this ends in rest at the stop."""
+
+
+class Plant(Block):
+    """Capsule pitch dynamics driven by four coil currents.
+
+    ``I_p theta'' = alpha sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'``
+    (:func:`components.dynamics.pitch_rhs`), integrated by fixed-step RK4 with sub-step
+    ``substep_s`` and the currents held over the communication step.
+
+    Contact law at the hard stops theta_min (lying on the surface) and theta_max
+    (upright): unilateral. At a stop with the net moment pushing into it, the capsule
+    rests (theta' = 0) and the stop carries the moment; it leaves when the net moment
+    pulls it away. Reaching a stop while moving is an impact with restitution e:
+    ``theta' -> -e theta'``; a rebound slower than 1e-3 rad/s ends in rest.
+
+    Derivation of I_p and L: see :class:`components.geometry.CapsuleGeometry`
+    (``L = 13 mm``, ``I_p = I_G + m L^2 = 1.97e-6 kg m^2``).
+
+    Outputs: theta (rad), omega (rad/s) and the specific force at the capsule centre
+    G = L e(theta) in body axes. With ``a_G = L (theta'' n - theta'^2 e)`` and
+    ``f = a_G - g_vec``: ``f_x = g sin(theta) - L theta'^2`` along the body axis,
+    ``f_z = g cos(theta) + L theta''`` normal to it (paper III-C, gravity projection
+    plus a_lin).
+    """
+
+    INPUTS = tuple(Port(f"i{k}", "A", f"current of coil {k}") for k in range(1, 5))
+    OUTPUTS = (
+        Port("theta", "rad", "pitch angle from the horizontal", display_unit="deg"),
+        Port("omega", "rad/s", "pitch rate"),
+        Port("f_x", "m/s2", "specific force at the capsule centre, along the body axis"),
+        Port("f_z", "m/s2", "specific force at the capsule centre, normal to the body axis", G),
+    )
+
+    def __init__(self, params: PlantParams | None = None, model: PitchModel | None = None) -> None:
+        super().__init__()
+        self.params = params or PlantParams()
+        self.model = model or PitchModel.from_params(self.params)
+        self.reset()
+
+    def reset(self) -> None:
+        """Initial pitch and rate from the parameters."""
+        p = self.params
+        self.theta = min(max(p.theta0, p.theta_min), p.theta_max)
+        self.omega = p.omega0
+        self.acc = 0.0
+        self._publish((0.0, 0.0, 0.0, 0.0))
+
+    def _acc(self, theta: float, omega: float, cur: tuple[float, float, float, float]) -> float:
+        torque = self.model.torque_map.torque(theta, cur)
+        return pitch_acceleration(theta, omega, torque, self.model)
+
+    def _resting(self, cur: tuple[float, float, float, float]) -> bool:
+        """True when at a stop, at rest, with the net moment pushing into the stop."""
+        p = self.params
+        if self.omega != 0.0:
+            return False
+        if self.theta <= p.theta_min:
+            return self._acc(p.theta_min, 0.0, cur) <= 0.0
+        if self.theta >= p.theta_max:
+            return self._acc(p.theta_max, 0.0, cur) >= 0.0
+        return False
+
+    def _step(self, t: float, h: float) -> None:
+        u = self.u
+        cur = (u["i1"], u["i2"], u["i3"], u["i4"])
+        p = self.params
+        n = max(1, math.ceil(h / p.substep_s - 1e-9))
+        dt = h / n
+        acc = self._acc
+        for _ in range(n):
+            if self._resting(cur):
+                continue
+            th, om = self.theta, self.omega
+            k1v = acc(th, om, cur)
+            k2x = om + 0.5 * dt * k1v
+            k2v = acc(th + 0.5 * dt * om, k2x, cur)
+            k3x = om + 0.5 * dt * k2v
+            k3v = acc(th + 0.5 * dt * k2x, k3x, cur)
+            k4x = om + dt * k3v
+            k4v = acc(th + dt * k3x, k4x, cur)
+            th += dt / 6.0 * (om + 2 * k2x + 2 * k3x + k4x)
+            om += dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            if th < p.theta_min or th > p.theta_max:
+                th = p.theta_min if th < p.theta_min else p.theta_max
+                om = -p.restitution * om
+                if abs(om) < _REST_SPEED:
+                    om = 0.0
+            self.theta, self.omega = th, om
+        self._publish(cur)
+
+    def _publish(self, cur: tuple[float, float, float, float]) -> None:
+        th, om = self.theta, self.omega
+        self.acc = 0.0 if self._resting(cur) else self._acc(th, om, cur)
+        L = self.params.L
+        y = self.y
+        y["theta"] = th
+        y["omega"] = om
+        y["f_x"] = G * math.sin(th) - L * om * om
+        y["f_z"] = G * math.cos(th) + L * self.acc

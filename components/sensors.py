@@ -1,0 +1,122 @@
+"""Sensor models: the IMU at the capsule centre and the front-facing camera (paper II-C, III-C)."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from components.base import Block, Port, SampleClock
+from components.parameters import G, CameraParams, ImuParams
+
+
+class Imu(Block):
+    """ICM-20948 gyro and accelerometer, sampled at ``rate_hz``.
+
+    At each sample instant ``t_k = k / rate_hz`` (paper III-C)::
+
+        y_g = omega + b_g + n_g,          b_g(t_k+1) = b_g(t_k) + sigma_w sqrt(dt) w_k
+        [a_x, a_z] = [f_x, f_z] + n_a     (gravity projection + a_lin from the plant)
+
+    n_g, n_a and w_k are independent standard normals scaled by their standard
+    deviations, drawn from a PCG64 generator seeded by ``seed``; the outputs hold
+    between samples.
+    """
+
+    SAMPLE_RATE_ATTR = "rate_hz"
+    INPUTS = (
+        Port("omega", "rad/s", "true pitch rate"),
+        Port("f_x", "m/s2", "true specific force along the body axis"),
+        Port("f_z", "m/s2", "true specific force normal to the body axis", G),
+    )
+    OUTPUTS = (
+        Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),
+        Port("acc_x", "m/s2", "accelerometer, body axis"),
+        Port("acc_z", "m/s2", "accelerometer, normal to the body axis", G),
+    )
+
+    def __init__(self, params: ImuParams | None = None) -> None:
+        super().__init__()
+        self.params = params or ImuParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Seeded generator, initial bias, first sample at t = 0."""
+        p = self.params
+        self.rng = np.random.Generator(np.random.PCG64(p.seed))
+        self.clock = SampleClock(p.rate_hz)
+        self.bias = p.gyro_bias0
+        self.y.update(gyro=0.0, acc_x=0.0, acc_z=G)
+
+    def _step(self, t: float, h: float) -> None:
+        p = self.params
+        dt = 1.0 / p.rate_hz
+        for _ in self.clock.due(t, h):
+            n = self.rng.standard_normal(4)
+            self.y["gyro"] = self.u["omega"] + self.bias + p.gyro_noise * float(n[0])
+            self.y["acc_x"] = self.u["f_x"] + p.acc_noise * float(n[1])
+            self.y["acc_z"] = self.u["f_z"] + p.acc_noise * float(n[2])
+            self.bias += p.gyro_bias_walk * math.sqrt(dt) * float(n[3])
+
+
+class Camera(Block):
+    """Pitch observation ``y_cam = theta + v_cam`` with sample-and-hold and latency.
+
+    The camera acquires at ``frame_rate_hz``; the sample-and-hold keeps the latest
+    frame acquired at or before each hold instant ``m / hold_rate_hz`` (paper III-C,
+    "downsampled and held"). That frame's value appears on ``theta_cam`` at
+    ``m / hold_rate_hz + latency_s`` and ``frame`` then counts ``m + 1``, so ``frame``
+    changes only when a new held sample appears. Before the first, ``frame = 0``.
+    """
+
+    SAMPLE_RATE_ATTR = "hold_rate_hz"
+    INPUTS = (Port("theta", "rad", "true pitch angle", display_unit="deg"),)
+    OUTPUTS = (
+        Port("theta_cam", "rad", "held camera pitch measurement", display_unit="deg"),
+        Port("frame", "1", "count of held samples published", kind="Integer"),
+    )
+
+    def __init__(self, params: CameraParams | None = None) -> None:
+        super().__init__()
+        self.params = params or CameraParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Seeded generator, empty pipeline, frame 0."""
+        p = self.params
+        self.rng = np.random.Generator(np.random.PCG64(p.seed))
+        self.hold_clock = SampleClock(p.hold_rate_hz)
+        self.frame_clock = SampleClock(p.frame_rate_hz)
+        self.last_frame_value = math.nan
+        self.pipeline: deque[tuple[float, float]] = deque()
+        self.published = 0
+        self.y.update(theta_cam=0.0, frame=0.0)
+
+    def _step(self, t: float, h: float) -> None:
+        p = self.params
+        # Merge acquisition and hold instants in time order within [t, t + h).
+        frames = list(self.frame_clock.due(t, h))
+        holds = list(self.hold_clock.due(t, h))
+        fi = 0
+        for th in holds:
+            while fi < len(frames) and frames[fi] <= th + 1e-9:
+                self._acquire()
+                fi += 1
+            if math.isnan(self.last_frame_value):
+                self._acquire()  # hold instant before any acquisition: grab one now
+            self.pipeline.append((th + p.latency_s, self.last_frame_value))
+        while fi < len(frames):
+            self._acquire()
+            fi += 1
+        end = t + h + 1e-9
+        while self.pipeline and self.pipeline[0][0] <= end:
+            _, value = self.pipeline.popleft()
+            self.published += 1
+            self.y["theta_cam"] = value
+            self.y["frame"] = float(self.published)
+
+    def _acquire(self) -> None:
+        self.last_frame_value = self.u["theta"] + self.params.noise * float(
+            self.rng.standard_normal()
+        )
