@@ -62,13 +62,13 @@ def paper_config(strategy: str, maneuver: str, **overrides: object) -> LoopConfi
         raise ValueError(f"unknown maneuver {maneuver!r}; expected one of {tuple(MANEUVERS)}")
     theta0_deg, preact = MANEUVERS[maneuver]
     theta0 = math.radians(theta0_deg)
-    sched = {
-        "preact_current": preact,
-        "preact_duration_s": PREACT_DURATION_S if preact else 0.0,
-    }
+    preact_duration = PREACT_DURATION_S if preact else 0.0
     hold = {"onoff": 30.0, "mpc_cam30": 30.0, "mpc_cam5": 5.0, "mpc_ekf_cam1": 1.0}[strategy]
     controller: MpcParams | OnOffParams
-    controller = OnOffParams(**sched) if strategy == "onoff" else MpcParams(**sched)
+    if strategy == "onoff":
+        controller = OnOffParams(preact_current=preact, preact_duration_s=preact_duration)
+    else:
+        controller = MpcParams(preact_current=preact, preact_duration_s=preact_duration)
     estimator: EkfParams | CameraOnlyParams
     if strategy == "mpc_ekf_cam1":
         estimator = EkfParams(theta0=theta0)
@@ -118,7 +118,7 @@ def run_closed_loop(
         b["estimator"],
         b["controller"],
     )
-    n = int(round(stop_time / step))
+    n = round(stop_time / step)
     names = ("theta", "omega", "theta_hat", "omega_hat", "theta_cam", "i1", "u1")
     out = {k: np.empty(n + 1) for k in ("time", *names)}
     ctl.u["theta_ref"] = cfg.theta_ref

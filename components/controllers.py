@@ -20,7 +20,15 @@ import scipy.sparse as sp
 from components.actuation import TorqueMap, load_table
 from components.base import Block, Port, SampleClock
 from components.dynamics import PitchModel, discretize_affine
-from components.parameters import DIAGONAL, VERTICAL, G, MpcParams, OnOffParams, PlantParams
+from components.parameters import (
+    DIAGONAL,
+    VERTICAL,
+    G,
+    MpcParams,
+    OnOffParams,
+    PlantParams,
+    ScheduleParams,
+)
 
 CONTROLLER_INPUTS = (
     Port("theta_ref", "rad", "pitch reference theta_ref", math.radians(30.0), display_unit="deg"),
@@ -50,7 +58,7 @@ class _ScheduledController(Block):
     OUTPUTS = CONTROLLER_OUTPUTS
     SAMPLE_RATE_ATTR = "rate_hz"
 
-    params: MpcParams | OnOffParams
+    params: ScheduleParams
     pattern: tuple[float, float, float, float]
 
     def _init_schedule(self, rate_hz: float, delay_s: float) -> None:
@@ -99,6 +107,8 @@ class OnOffController(_ScheduledController):
     ``i_on = m g L cos(theta_ref) / (alpha tau_diag(theta_ref))``, clipped to 1 A.
     """
 
+    params: OnOffParams
+
     def __init__(self, params: OnOffParams | None = None) -> None:
         super().__init__()
         self.params = params or OnOffParams()
@@ -128,14 +138,17 @@ class MpcController(_ScheduledController):
     ``z = [x_1..x_Np, u_0..u_Np-1]`` minimises the paper's
 
         J = sum_{j=1}^{Np} Q_theta (theta_j - theta_ref)^2 + Q_omega omega_j^2
-            + sum_{j=0}^{Np-1} R u_j^2 + sum_{j=0}^{Np-2} S (u_{j+1} - u_j)^2
+            + sum_{j=0}^{Np-1} R u_j^2 + sum_{j=0}^{Np-2} S (u_j - u_{j-1})^2
 
-    subject to the dynamics, ``|u_j| <= u_max`` and ``|u_j - u_{j-1}| <= du_max``
-    (u_{-1}: the command in force). The problem is set up once; each step updates
+    subject to the dynamics, ``|u_j| <= u_max`` and ``|u_j - u_{j-1}| <= du_max``,
+    with ``Delta u_{k+j} = u_{k+j} - u_{k+j-1}`` as in the paper, so ``u_{-1}`` is the
+    command in force and the first move is penalised too. The problem is set up once; each step updates
     the constraint matrix values, bounds and linear cost and warm-starts OSQP. A
     failed solve keeps the previous command (bounded, slew-feasible) and records
     the status in :attr:`last_status`.
     """
+
+    params: MpcParams
 
     def __init__(self, params: MpcParams | None = None) -> None:
         super().__init__()
@@ -144,6 +157,8 @@ class MpcController(_ScheduledController):
         self.pattern = DIAGONAL if p.pattern == 0 else VERTICAL
         self.model = controller_model(p, self.pattern)
         self.ts = 1.0 / p.rate_hz
+        tm = self.model.torque_map
+        self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
         self._build_qp()
         self.reset()
 
@@ -172,8 +187,10 @@ class MpcController(_ScheduledController):
             P[xi(j, 1), xi(j, 1)] += 2 * p.Q_omega
         for j in range(N):
             P[ui(j), ui(j)] += 2 * p.R
-        for j in range(N - 1):
-            a, b = ui(j), ui(j + 1)
+        # S (u_j - u_{j-1})^2 for j = 0..Np-2, u_{-1} = u_prev (its linear part is in q).
+        P[ui(0), ui(0)] += 2 * p.S
+        for j in range(1, N - 1):
+            a, b = ui(j - 1), ui(j)
             P[a, a] += 2 * p.S
             P[b, b] += 2 * p.S
             P[a, b] -= 2 * p.S
@@ -251,11 +268,16 @@ class MpcController(_ScheduledController):
     def compute(self, t: float) -> float:
         p = self.params
         N, nx = p.N_p, 3
-        x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
+        # The model is defined on the table range: linearise at the clipped estimate.
+        theta = min(
+            max(self.u["theta_hat"], self.model.torque_map.theta_min),
+            self.model.torque_map.theta_max,
+        )
+        x0 = np.array([theta, self.u["omega_hat"], self.measured_current()])
         if p.delay_compensation and self.delay_s > 0:
-            Ad, Bd, dd = discretize_affine(x0, self.u_prev, self.delay_s, self.model)
+            Ad, Bd, dd = discretize_affine(x0, self.u_prev, self.delay_s, self.model, self.contact)
             x0 = Ad @ x0 + Bd[:, 0] * self.u_prev + dd
-        A, B, d = discretize_affine(x0, self.u_prev, self.ts, self.model)
+        A, B, d = discretize_affine(x0, self.u_prev, self.ts, self.model, self.contact)
         Ax = self._constraint_values(A, B)
         lo, hi = self._l, self._u
         first = A @ x0 + d
@@ -273,8 +295,9 @@ class MpcController(_ScheduledController):
         q = self._q
         q[:] = 0.0
         q[0 : N * nx : nx] = -2.0 * p.Q_theta * self.u["theta_ref"]
+        q[N * nx] = -2.0 * p.S * self.u_prev
         self.solver.update(q=q, l=lo, u=hi, Ax=Ax)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         self.solves += 1
         status = str(res.info.status)
         self.last_status = status

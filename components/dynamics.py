@@ -113,6 +113,22 @@ def pitch_rhs(
     return omega, pitch_acceleration(theta, omega, params.torque_map.torque(theta, u), params)
 
 
+def contact_acceleration(
+    theta: float, omega: float, acc: float, theta_min: float, theta_max: float, tol: float = 0.0
+) -> float:
+    """Unilateral contact at the hard stops: the stop carries a moment pushing into it.
+
+    Within ``tol`` (rad) of a stop, not moving away from it, a free acceleration into
+    the stop is cancelled by the contact reaction (returns 0); otherwise ``acc``.
+    This is the plant's resting rule (:class:`components.plant.Plant`).
+    """
+    if theta <= theta_min + tol and omega <= 0.0 and acc < 0.0:
+        return 0.0
+    if theta >= theta_max - tol and omega >= 0.0 and acc > 0.0:
+        return 0.0
+    return acc
+
+
 def actuated_rhs(t: float, x: np.ndarray, u: np.ndarray, params: PitchModel) -> np.ndarray:
     """Control-oriented dynamics: x = [theta, omega, i] (rad, rad/s, A), u = [u_cmd] (A).
 
@@ -141,16 +157,29 @@ def actuated_jacobian(x: np.ndarray, params: PitchModel) -> tuple[np.ndarray, np
 
 
 def discretize_affine(
-    x0: np.ndarray, u0: float, ts: float, params: PitchModel
+    x0: np.ndarray,
+    u0: float,
+    ts: float,
+    params: PitchModel,
+    contact: tuple[float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation of the linearisation at (x0, u0) over T_s.
 
     Returns (A_k (3, 3), B_k (3, 1), d_k (3,)) with
     ``x_{k+1} = A_k x_k + B_k u_k + d_k`` (paper III-B): exact for the affine model
     ``x' = f(x0, u0) + A (x - x0) + B (u - u0)``.
+
+    ``contact = (theta_min, theta_max, tol)`` applies :func:`contact_acceleration` to
+    f(x0, u0): resting on a stop, the model's drift is the contact-held rest, not a
+    free fall through the stop (which would make the QP's predictions diverge).
     """
     A, B = actuated_jacobian(x0, params)
-    c = actuated_rhs(0.0, x0, np.array([u0]), params) - A @ x0 - B[:, 0] * u0
+    f0 = actuated_rhs(0.0, x0, np.array([u0]), params)
+    if contact is not None:
+        held = contact_acceleration(float(x0[0]), float(x0[1]), float(f0[1]), *contact)
+        if held != f0[1]:  # resting on a stop: no motion, no acceleration
+            f0[0] = f0[1] = 0.0
+    c = f0 - A @ x0 - B[:, 0] * u0
     M = np.zeros((5, 5))
     M[:3, :3] = A
     M[:3, 3] = B[:, 0]

@@ -13,7 +13,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from components.base import Block, Port, SampleClock
-from components.parameters import G, CameraOnlyParams, EkfParams
+from components.parameters import CameraOnlyParams, EkfParams, G
 
 ESTIMATOR_INPUTS = (
     Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),
@@ -55,7 +55,9 @@ def camera_jacobian(x: np.ndarray) -> np.ndarray:
 class Ekf(Block):
     """Extended Kalman filter on x = [theta, b_g] (paper III-C), on filterpy.
 
-    Propagation at ``rate_hz`` with the gyro as input::
+    At each sample t_k the prior is corrected with the measurements of t_k, the
+    estimate is published, and it is propagated to t_k+1 at ``rate_hz`` with the gyro
+    sample as input::
 
         theta_k+1 = theta_k + (y_g,k - b_g,k) dt + w_theta,   b_g,k+1 = b_g,k + w_b
 
@@ -96,16 +98,19 @@ class Ekf(Block):
         u = self.u
         f = self.filter
         for _ in self.clock.due(t, h):
-            f.predict(u=np.array([[u["gyro"]]]))
+            # x is the prior for this sample instant: correct it with the measurements
+            # taken now, publish the estimate at t_k, then propagate to t_k+1 with y_g,k.
             z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])
             f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc)
             if u["frame"] != self.last_frame:
                 self.last_frame = u["frame"]
                 f.update(np.array([[u["theta_cam"]]]), camera_jacobian, camera_model, R=self.R_cam)
             self._publish(u["gyro"])
+            f.predict(u=np.array([[u["gyro"]]]))
 
     def _publish(self, gyro: float) -> None:
         x, P = self.filter.x, self.filter.P
+        self.posterior = (x.copy(), P.copy())
         self.y["theta_hat"] = float(x[0, 0])
         self.y["bias_hat"] = float(x[1, 0])
         self.y["omega_hat"] = gyro - float(x[1, 0])

@@ -43,7 +43,7 @@ class PlantParams(Parameters):
         low_open=True,
     )
     c_theta: float = parameter(
-        2.0e-6,
+        4.7e-7,
         "N.m.s/rad",
         "viscous contact damping of the rolling contact on the silicone surface",
         "calibrated: on-off baseline decays over more than 20 s (paper V-A, 'low inherent damping')",
@@ -245,10 +245,10 @@ class EkfParams(Parameters):
         low_open=True,
     )
     sigma_acc: float = parameter(
-        0.5,
+        2.0,
         "m/s2",
         "accelerometer noise assumed by the filter, inflated for a_lin",
-        "calibrated: |a_lin| = L |theta''| reaches ~1 m/s2 in transients (paper III-C)",
+        "calibrated: |a_lin| = L |theta''| reaches 1-3 m/s2 in transients (paper III-C)",
         low=0.0,
         low_open=True,
     )
@@ -337,7 +337,7 @@ class ModelKnowledge(Parameters):
         low_open=True,
     )
     c_theta: float = parameter(
-        2.0e-6,
+        4.7e-7,
         "N.m.s/rad",
         "contact damping in the controller's model",
         "= PlantParams.c_theta",
@@ -398,6 +398,13 @@ class MpcParams(ScheduleParams, ModelKnowledge):
     )
     pattern: int = parameter(
         0, "1", "0: diagonal pair (paper); 1: vertical (all four)", "paper II-D", low=0, high=1
+    )
+    contact_tol: float = parameter(
+        math.radians(1.0),
+        "rad",
+        "an estimate this close to a hard stop, not moving away, counts as resting on it",
+        "assumed: a few camera noise standard deviations",
+        low=0.0,
     )
     max_iter: int = parameter(4000, "1", "OSQP iteration limit", "solver setting", low=1)
 

@@ -58,7 +58,9 @@ class Plant(Block):
         self._publish((0.0, 0.0, 0.0, 0.0))
 
     def _acc(self, theta: float, omega: float, cur: tuple[float, float, float, float]) -> float:
-        torque = self.model.torque_map.torque(theta, cur)
+        # RK stages may probe just past a stop: the table is read at the stop there.
+        p = self.params
+        torque = self.model.torque_map.torque(min(max(theta, p.theta_min), p.theta_max), cur)
         return pitch_acceleration(theta, omega, torque, self.model)
 
     def _resting(self, cur: tuple[float, float, float, float]) -> bool:

@@ -8,7 +8,7 @@ from collections import deque
 import numpy as np
 
 from components.base import Block, Port, SampleClock
-from components.parameters import G, CameraParams, ImuParams
+from components.parameters import CameraParams, G, ImuParams
 
 
 class Imu(Block):

@@ -84,10 +84,11 @@ def build_coil(
                     orientation=rot_ax,
                 )
             )
+    sq = np.sqrt(np.pi)  # side of the square of equal area to a disc of unit radius
     iron = [
-        magpy.magnet.Cylinder(
+        magpy.magnet.Cuboid(
             polarization=(0.0, 0.0, 0.0),
-            dimension=(2 * r_in, coils.bobbin_length),
+            dimension=(sq * r_in, sq * r_in, coils.bobbin_length),
             position=base + 0.5 * coils.bobbin_length * out,
             orientation=rot_out,
         )
@@ -101,9 +102,9 @@ def build_coil(
         rc = rt + (rb - rt) * (i + 1) / n_cone_slices
         r_eq = np.sqrt((ra**2 + ra * rc + rc**2) / 3)
         iron.append(
-            magpy.magnet.Cylinder(
+            magpy.magnet.Cuboid(
                 polarization=(0.0, 0.0, 0.0),
-                dimension=(2 * r_eq, hs),
+                dimension=(sq * r_eq, sq * r_eq, hs),
                 position=tip + (i + 0.5) * hs * out,
                 orientation=rot_out,
             )
