@@ -1,5 +1,9 @@
 # The two README commands: `make demo` (set-up, then reproduce the paper) and `make test`.
 PYTHON ?= python3.11
+# Small matrices everywhere: one BLAS thread avoids oversubscription (a 5x5 expm took
+# 2 ms with the default thread pool under load, 16 us with one thread).
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed

@@ -30,7 +30,7 @@ import csv
 import io
 import math
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -214,6 +214,9 @@ class TorqueMap:
         self.theta_min = self._knots[0]
         self.theta_max = self._knots[-1]
         self._warned = False
+        steps = np.diff(table.theta_rad)
+        # A uniform grid is located by one division instead of a bisection.
+        self._uniform_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-9) else 0.0
 
     def _locate(self, theta: float) -> tuple[int, float]:
         if not math.isfinite(theta):
@@ -230,6 +233,9 @@ class TorqueMap:
                 self._warned = True
             theta = min(max(theta, self.theta_min), self.theta_max)
         knots = self._knots
+        if self._uniform_step:
+            s = min(int((theta - knots[0]) / self._uniform_step), len(knots) - 2)
+            return s, theta - knots[s]
         lo, hi = 0, len(knots) - 2
         while lo < hi:
             mid = (lo + hi + 1) // 2
@@ -257,6 +263,35 @@ class TorqueMap:
         for a, b, c, _ in self._coef[s]:
             out.append((3 * a * x + 2 * b) * x + c)
         return (out[0], out[1], out[2], out[3])
+
+    def moment_function(
+        self, currents: tuple[float, float, float, float]
+    ) -> Callable[[float], float]:
+        """``theta -> sum_k i_k tau_k(theta)`` (N m, before alpha) for fixed currents.
+
+        The four coils' cubic pieces are combined once per grid interval and cached, so
+        a plant step with held currents evaluates one cubic per call.
+        """
+        coef = self._coef
+        c0, c1, c2, c3 = currents
+        cache: dict[int, tuple[float, float, float, float]] = {}
+        locate = self._locate
+
+        def moment(theta: float) -> float:
+            s, x = locate(theta)
+            poly = cache.get(s)
+            if poly is None:
+                k0, k1, k2, k3 = coef[s]
+                poly = cache[s] = (
+                    k0[0] * c0 + k1[0] * c1 + k2[0] * c2 + k3[0] * c3,
+                    k0[1] * c0 + k1[1] * c1 + k2[1] * c2 + k3[1] * c3,
+                    k0[2] * c0 + k1[2] * c1 + k2[2] * c2 + k3[2] * c3,
+                    k0[3] * c0 + k1[3] * c1 + k2[3] * c2 + k3[3] * c3,
+                )
+            a, b, c, d = poly
+            return ((a * x + b) * x + c) * x + d
+
+        return moment
 
     def torque(self, theta: float, currents: tuple[float, float, float, float]) -> float:
         """sum_k i_k tau_k(theta), N m (before alpha)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from components.base import Block, Port
 from components.dynamics import PitchModel, pitch_acceleration
@@ -58,10 +59,19 @@ class Plant(Block):
         self._publish((0.0, 0.0, 0.0, 0.0))
 
     def _acc(self, theta: float, omega: float, cur: tuple[float, float, float, float]) -> float:
-        # RK stages may probe just past a stop: the table is read at the stop there.
-        p = self.params
-        torque = self.model.torque_map.torque(min(max(theta, p.theta_min), p.theta_max), cur)
-        return pitch_acceleration(theta, omega, torque, self.model)
+        return self._acc_fn(self.model.torque_map.moment_function(cur))(theta, omega)
+
+    def _acc_fn(self, moment: Callable[[float], float]) -> Callable[[float, float], float]:
+        """theta'' (theta, omega) for the held currents, via :func:`pitch_acceleration`."""
+        p, model = self.params, self.model
+        lo, hi = p.theta_min, p.theta_max
+
+        def acc(theta: float, omega: float) -> float:
+            # RK stages may probe just past a stop: the table is read at the stop there.
+            torque = moment(lo if theta < lo else hi if theta > hi else theta)
+            return pitch_acceleration(theta, omega, torque, model)
+
+        return acc
 
     def _resting(self, cur: tuple[float, float, float, float]) -> bool:
         """True when at a stop, at rest, with the net moment pushing into the stop."""
@@ -80,18 +90,18 @@ class Plant(Block):
         p = self.params
         n = max(1, math.ceil(h / p.substep_s - 1e-9))
         dt = h / n
-        acc = self._acc
+        acc = self._acc_fn(self.model.torque_map.moment_function(cur))
         for _ in range(n):
             if self._resting(cur):
                 continue
             th, om = self.theta, self.omega
-            k1v = acc(th, om, cur)
+            k1v = acc(th, om)
             k2x = om + 0.5 * dt * k1v
-            k2v = acc(th + 0.5 * dt * om, k2x, cur)
+            k2v = acc(th + 0.5 * dt * om, k2x)
             k3x = om + 0.5 * dt * k2v
-            k3v = acc(th + 0.5 * dt * k2x, k3x, cur)
+            k3v = acc(th + 0.5 * dt * k2x, k3x)
             k4x = om + dt * k3v
-            k4v = acc(th + dt * k3x, k4x, cur)
+            k4v = acc(th + dt * k3x, k4x)
             th += dt / 6.0 * (om + 2 * k2x + 2 * k3x + k4x)
             om += dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
             if th < p.theta_min or th > p.theta_max:

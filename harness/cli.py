@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# The models use tiny matrices: one BLAS thread (a thread pool oversubscribes the cores
+# and made a 5x5 expm 100x slower). Set before any subcommand imports numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from harness.errors import UserError
 

@@ -1,0 +1,350 @@
+"""Build every component as an FMI 2.0 co-simulation FMU, deterministically and incrementally.
+
+Archive layout (``<Model>.fmu``)::
+
+    modelDescription.xml                       from BlockSlave.to_xml (the shipped code)
+    binaries/linux64/<Model>.so, win64/<Model>.dll   pythonfmu's loader
+    resources/slavemodule.txt                  "<script>_<fmu hash>"
+    resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
+    resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
+    resources/capsule-cosim-bundle/components/...    the components package and its data
+    resources/pythonfmu/*.py                   pythonfmu's Python side
+    resources/capsule_cosim_build.json         hashes of every source (rebuild check)
+
+Module names inside the FMU carry content hashes, and ``components`` is imported as
+a private alias per extracted FMU (:func:`fmus.capsule_fmu_adapter.private_registry`),
+so FMUs loaded together never pick up each other's (possibly different) copy.
+Same sources give a byte-identical archive (sorted entries, fixed timestamps and
+permissions, GUID derived from the content); an FMU is rebuilt only when the hash of
+its sources differs from the one stored in the existing archive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import importlib
+import json
+import sys
+import tempfile
+import zipfile
+from collections.abc import Iterable
+from pathlib import Path
+from xml.dom import minidom
+from xml.etree.ElementTree import tostring
+
+import pythonfmu
+
+REPO = Path(__file__).resolve().parents[1]
+BUILDER_VERSION = "1"
+BUNDLE_DIR = "capsule-cosim-bundle"
+MANIFEST = "resources/capsule_cosim_build.json"
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+SCRIPTS: dict[str, str] = {
+    "CapsulePlant": "capsule_plant_fmu",
+    "CurrentDriver": "capsule_driver_fmu",
+    "Imu": "capsule_imu_fmu",
+    "Camera": "capsule_camera_fmu",
+    "Ekf": "capsule_ekf_fmu",
+    "CameraOnlyEstimator": "capsule_camera_only_fmu",
+    "MpcController": "capsule_mpc_fmu",
+    "OnOffController": "capsule_onoff_fmu",
+}
+"""Registry name (FMU model identifier) -> adapter script in ``fmus/`` (unique stems)."""
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _component_files(source_root: Path) -> list[Path]:
+    """Files of the components package shipped in an FMU (sources and data), sorted."""
+    root = source_root / "components"
+    files = [
+        p
+        for p in root.rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix in (".py", ".csv")
+    ]
+    return sorted(files, key=lambda p: p.relative_to(source_root).as_posix())
+
+
+def _pythonfmu_files() -> tuple[list[Path], dict[str, Path]]:
+    """pythonfmu's Python modules and loader binaries (arch folder/suffix -> file)."""
+    here = Path(pythonfmu.__file__).parent
+    py = sorted(here.glob("*.py"))
+    bins: dict[str, Path] = {}
+    src = here / "resources" / "binaries"
+    for f in sorted(src.rglob("*")):
+        if f.is_file() and f.suffix in (".so", ".dll", ".dylib"):
+            bins[f"{f.parent.relative_to(src).as_posix()}/{f.suffix}"] = f
+    return py, bins
+
+
+def source_hashes(name: str, source_root: Path = REPO) -> dict[str, object]:
+    """Content hashes deciding whether the FMU ``name`` must be rebuilt.
+
+    Parameters
+    ----------
+    name : str
+        Registry name.
+    source_root : Path
+        Tree holding ``components/`` and ``fmus/``.
+
+    Returns
+    -------
+    dict
+        ``bundle`` (adapter + components + pythonfmu, 12 hex), ``fmu`` (bundle + script
+        + builder, 12 hex) and ``files`` (relative path -> sha256).
+    """
+    files: dict[str, str] = {}
+    adapter = source_root / "fmus" / "capsule_fmu_adapter.py"
+    files["fmus/capsule_fmu_adapter.py"] = _sha(adapter.read_bytes())
+    for f in _component_files(source_root):
+        files[f.relative_to(source_root).as_posix()] = _sha(f.read_bytes())
+    py, bins = _pythonfmu_files()
+    for f in py:
+        files[f"pythonfmu/{f.name}"] = _sha(f.read_bytes())
+    for key, f in bins.items():
+        files[f"pythonfmu/binaries/{key}"] = _sha(f.read_bytes())
+    bundle = _sha(json.dumps(files, sort_keys=True).encode())[:12]
+    script = source_root / "fmus" / f"{SCRIPTS[name]}.py"
+    files[f"fmus/{script.name}"] = _sha(script.read_bytes())
+    fmu = _sha(json.dumps([BUILDER_VERSION, bundle, files], sort_keys=True).encode())[:12]
+    return {"bundle": bundle, "fmu": fmu, "files": files}
+
+
+def _stage(
+    name: str, source_root: Path, stage: Path, hashes: dict[str, object]
+) -> dict[str, bytes]:
+    """Write the resources of FMU ``name`` into ``stage`` and return archive entries."""
+    entries: dict[str, bytes] = {}
+    script = SCRIPTS[name]
+    module = f"{script}_{hashes['fmu']}"
+    entries["resources/slavemodule.txt"] = module.encode()
+    entries[f"resources/{module}.py"] = (source_root / "fmus" / f"{script}.py").read_bytes()
+    entries[f"resources/capsule_fmu_adapter_{hashes['bundle']}.py"] = (
+        source_root / "fmus" / "capsule_fmu_adapter.py"
+    ).read_bytes()
+    for f in _component_files(source_root):
+        rel = f.relative_to(source_root).as_posix()
+        entries[f"resources/{BUNDLE_DIR}/{rel}"] = f.read_bytes()
+    py, bins = _pythonfmu_files()
+    for f in py:
+        entries[f"resources/pythonfmu/{f.name}"] = f.read_bytes()
+    for key, f in bins.items():
+        arch, suffix = key.rsplit("/", 1)
+        entries[f"binaries/{arch}/{name}{suffix}"] = f.read_bytes()
+    manifest = {"model": name, "builder": BUILDER_VERSION, **hashes}
+    entries[MANIFEST] = (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode()
+    for arcname, data in entries.items():
+        if arcname.startswith("resources/"):
+            target = stage / arcname
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+    return entries
+
+
+def _model_description(name: str, resources: Path, module: str) -> bytes:
+    """Instantiate the staged slave as the FMU would and serialise its ``to_xml``.
+
+    The staged modules are removed from ``sys.modules`` afterwards (the stage folder
+    is deleted), so a later load of the FMU imports its own extracted copy.
+    """
+    before = set(sys.modules)
+    sys.path.insert(0, str(resources))
+    try:
+        mod = importlib.import_module(module)
+        slave = getattr(mod, name)(instance_name="build", resources=str(resources))
+        xml = slave.to_xml()
+    finally:
+        sys.path.remove(str(resources))
+        for added in set(sys.modules) - before:
+            if added == module or added.startswith(
+                ("capsule_fmu_adapter_", "_capsule_components_")
+            ):
+                del sys.modules[added]
+    pretty = minidom.parseString(tostring(xml, encoding="utf-8")).toprettyxml(
+        indent="  ", encoding="UTF-8"
+    )
+    return pretty
+
+
+def _write_zip(path: Path, entries: dict[str, bytes]) -> None:
+    """Deterministic archive: sorted names, fixed time stamps, permissions, compression."""
+    tmp = path.with_name(path.name + ".tmp")
+    with zipfile.ZipFile(tmp, "w") as zf:
+        for arcname in sorted(entries):
+            info = zipfile.ZipInfo(arcname, date_time=ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = (0o755 if arcname.startswith("binaries/") else 0o644) << 16
+            info.create_system = 3
+            zf.writestr(info, entries[arcname], compresslevel=9)
+    tmp.replace(path)
+
+
+def stored_hash(fmu: Path) -> str | None:
+    """The ``fmu`` hash recorded in an existing archive, or None."""
+    try:
+        with zipfile.ZipFile(fmu) as zf:
+            return str(json.loads(zf.read(MANIFEST))["fmu"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+
+
+def build_fmu(name: str, dest: Path, source_root: Path = REPO, force: bool = False) -> Path:
+    """Build one FMU ``dest/<name>.fmu`` unless an up-to-date one exists.
+
+    Parameters
+    ----------
+    name : str
+        Registry name (model identifier).
+    dest : Path
+        Output folder.
+    source_root : Path
+        Tree holding ``components/`` and ``fmus/``.
+    force : bool
+        Rebuild even when the stored hash matches.
+
+    Returns
+    -------
+    Path
+        The archive.
+    """
+    if name not in SCRIPTS:
+        raise KeyError(f"no FMU adapter script for component {name!r}")
+    dest.mkdir(parents=True, exist_ok=True)
+    target = dest / f"{name}.fmu"
+    hashes = source_hashes(name, source_root)
+    if not force and target.exists() and stored_hash(target) == hashes["fmu"]:
+        return target
+    with tempfile.TemporaryDirectory(prefix="capsule_fmu_") as tmp:
+        stage = Path(tmp)
+        entries = _stage(name, source_root, stage, hashes)
+        module = entries["resources/slavemodule.txt"].decode()
+        entries["modelDescription.xml"] = _model_description(name, stage / "resources", module)
+    _write_zip(target, entries)
+    return target
+
+
+def build_fmus(
+    dest: Path = Path("fmus"),
+    names: Iterable[str] | None = None,
+    force: bool = False,
+    source_root: Path = REPO,
+) -> dict[str, Path]:
+    """Build the FMUs of the registry components (only those whose sources changed).
+
+    Parameters
+    ----------
+    dest : Path
+        Output folder (the built ``.fmu`` files are not committed).
+    names : iterable of str, optional
+        Registry names; default all eight.
+    force : bool
+        Rebuild all requested FMUs.
+    source_root : Path
+        Tree holding ``components/`` and ``fmus/`` (default: this repository).
+
+    Returns
+    -------
+    dict
+        Registry name -> archive path.
+    """
+    selected = list(SCRIPTS) if names is None else list(names)
+    return {n: build_fmu(n, Path(dest), source_root, force) for n in selected}
+
+
+# --- interface contract ---------------------------------------------------------------
+def interface_markdown() -> str:
+    """The interface contract of every FMU as Markdown, generated from the registry.
+
+    Returns
+    -------
+    str
+        Text of ``docs/interface.md``.
+    """
+    from components.registry import COMPONENTS
+
+    lines = [
+        "# FMU interface contract",
+        "",
+        "Generated by `harness.fmu_build.interface_markdown()` from `components/registry.py`;",
+        "`tests/test_fmu_interface.py` checks that this file is up to date. A model swapped",
+        "in for one of these FMUs must offer the same variable names, causalities, types and",
+        "units. Every FMU is FMI 2.0 co-simulation; outputs change only in `doStep` (no",
+        "direct feedthrough), parameters are `fixed` (set before initialization). Sampled",
+        "blocks act at exactly k/rate whatever the communication step.",
+        "",
+    ]
+    for name, ct in COMPONENTS.items():
+        block = ct.block
+        rate = block.SAMPLE_RATE_ATTR
+        lines += [
+            f"## {name}",
+            "",
+            f"{ct.description} (slot: {ct.role}; script `fmus/{SCRIPTS[name]}.py`; "
+            + (f"own sample rate: parameter `{rate}`)." if rate else "continuous).")
+            + "",
+            "",
+            "| name | causality | variability | type | unit | description | default |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        out_var = "discrete" if rate else "continuous"
+        for p in block.INPUTS:
+            var = "discrete" if p.kind == "Integer" else "continuous"
+            unit = "" if p.kind == "Integer" else p.unit
+            if p.display_unit:
+                unit += f" (display {p.display_unit})"
+            row = [p.name, "input", var, p.kind, unit, p.description, f"{p.start:g}"]
+            lines.append("| " + " | ".join(row) + " |")
+        for p in block.OUTPUTS:
+            var = "discrete" if p.kind == "Integer" else out_var
+            unit = "" if p.kind == "Integer" else p.unit
+            if p.display_unit:
+                unit += f" (display {p.display_unit})"
+            row = [p.name, "output", var, p.kind, unit, p.description, "calculated"]
+            lines.append("| " + " | ".join(row) + " |")
+        for f in ct.fmi_parameters():
+            integer = f.type in ("int", int)
+            unit = "" if integer else str(f.metadata.get("unit") or "1")
+            if unit == "rad":
+                unit += " (display deg)"
+            row = [
+                f.name,
+                "parameter",
+                "fixed",
+                "Integer" if integer else "Real",
+                unit,
+                str(f.metadata.get("description", "")).replace("|", "/"),
+                f"{f.default:g}" if isinstance(f.default, float) else str(f.default),
+            ]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_interface_doc(path: Path = REPO / "docs" / "interface.md") -> Path:
+    """Write :func:`interface_markdown` to ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(interface_markdown(), encoding="utf-8")
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m harness.fmu_build [--dest DIR] [--force] [--doc] [NAME ...]``."""
+    parser = argparse.ArgumentParser(description="build the component FMUs")
+    parser.add_argument("names", nargs="*", help="registry names (default: all)")
+    parser.add_argument("--dest", type=Path, default=Path("fmus"))
+    parser.add_argument("--force", action="store_true")
+    parser.add_argument("--doc", action="store_true", help="also rewrite docs/interface.md")
+    args = parser.parse_args(argv)
+    for name, path in build_fmus(args.dest, args.names or None, args.force).items():
+        print(f"{name}: {path}")
+    if args.doc:
+        print(write_interface_doc())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

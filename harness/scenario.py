@@ -1,0 +1,142 @@
+"""A scenario as data: components, connections, steps, parameters, events, recording.
+
+This is what an SSP archive (``SystemStructure.ssd`` plus ``.ssv`` parameter sets,
+see :mod:`harness.ssp` and ``docs/scenarios.md``) is read into and written from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import PurePosixPath
+from typing import Literal
+
+from harness.execution import TimedEvent
+
+ParamValue = float | int | str | bool
+
+
+@dataclass(frozen=True)
+class ConnectorSpec:
+    """A connector of a component: one FMU variable exposed in the SSD.
+
+    Attributes
+    ----------
+    name : str
+        Variable name.
+    kind : {'input', 'output'}
+        SSD connector kind.
+    type : {'Real', 'Integer'}
+        SSC type element.
+    """
+
+    name: str
+    kind: Literal["input", "output"]
+    type: Literal["Real", "Integer"] = "Real"
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    """One component instance.
+
+    Attributes
+    ----------
+    name : str
+        Instance name (unique in the system).
+    source : str
+        Archive member of its FMU, e.g. ``resources/CapsulePlant.fmu``.
+    step : Fraction
+        Communication step size, s (the OSP ``StepSizeHint``).
+    connectors : tuple of ConnectorSpec
+        Declared connectors.
+    parameters : tuple of (str, value)
+        Start values from its ``.ssv`` (parameters and unconnected inputs).
+    description : str
+        One line.
+    """
+
+    name: str
+    source: str
+    step: Fraction
+    connectors: tuple[ConnectorSpec, ...]
+    parameters: tuple[tuple[str, ParamValue], ...] = ()
+    description: str = ""
+
+    @property
+    def model(self) -> str:
+        """Model name: the FMU file's stem (``CapsulePlant`` for ``resources/CapsulePlant.fmu``)."""
+        return PurePosixPath(self.source).stem
+
+    @property
+    def ssv_member(self) -> str:
+        """Archive member of its parameter set."""
+        return f"resources/{self.name}.ssv"
+
+    def connector(self, name: str) -> ConnectorSpec | None:
+        """The connector called ``name``, if declared."""
+        return next((c for c in self.connectors if c.name == name), None)
+
+    def parameter(self, name: str, default: ParamValue | None = None) -> ParamValue | None:
+        """Start value of ``name`` from the parameter set, or ``default``."""
+        return next((v for k, v in self.parameters if k == name), default)
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """``start_element.start_connector -> end_element.end_connector``."""
+
+    start_element: str
+    start_connector: str
+    end_element: str
+    end_connector: str
+
+    def __str__(self) -> str:
+        return (
+            f"{self.start_element}.{self.start_connector} -> "
+            f"{self.end_element}.{self.end_connector}"
+        )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole co-simulation.
+
+    Attributes
+    ----------
+    name : str
+        Scenario name (SSD ``name``).
+    description : str
+        One line.
+    components : tuple of ComponentSpec
+        In execution order (the Gauss-Seidel order along the signal chain).
+    connections : tuple of ConnectionSpec
+        The data flow.
+    base_step : Fraction
+        OSP ``FixedStepAlgorithm/@baseStepSize``, s.
+    start_time, stop_time : Fraction
+        ``DefaultExperiment``, s.
+    events : tuple of TimedEvent
+        Timed events (master annotation).
+    recorded : tuple of str
+        ``component.output`` names recorded.
+    record_step : Fraction
+        Recording period, s.
+    """
+
+    name: str
+    description: str
+    components: tuple[ComponentSpec, ...]
+    connections: tuple[ConnectionSpec, ...]
+    base_step: Fraction
+    start_time: Fraction = Fraction(0)
+    stop_time: Fraction = Fraction(20)
+    events: tuple[TimedEvent, ...] = ()
+    recorded: tuple[str, ...] = ()
+    record_step: Fraction = Fraction(1, 1000)
+
+    def component(self, name: str) -> ComponentSpec:
+        """The component called ``name`` (KeyError if none)."""
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise KeyError(name)

@@ -1,0 +1,433 @@
+"""The slave abstraction: one component instance the master steps, with two backends.
+
+* :class:`BlockSlave` runs the plain-Python :class:`components.base.Block` in-process;
+* :class:`FmuSlave` runs an FMI 2.0 co-simulation FMU through FMPy's ``FMU2Slave``,
+  with preallocated value-reference and value arrays and raw ctypes calls, so a step
+  costs one ``fmi2SetReal``/``fmi2SetInteger``, one ``fmi2DoStep`` and one
+  ``fmi2GetReal``/``fmi2GetInteger``.
+
+Both expose the same calls: the master binds the connected inputs and the observed
+outputs once (:meth:`Slave.bind`), then per step passes the input values as one list
+and reads the outputs as one list. All values travel as Python floats; Integer
+variables are converted at the FMU boundary (exactly, for |n| < 2^53).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import shutil
+import tempfile
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from components.base import Block
+from components.registry import COMPONENTS, ComponentType
+
+ParamValue = float | int | str | bool
+
+
+class SlaveError(RuntimeError):
+    """A slave failed: names the component, the simulation time and the slave's message.
+
+    Attributes
+    ----------
+    component : str
+        Instance name in the scenario.
+    time : float
+        Communication point at which the call failed, s (NaN during set-up).
+    detail : str
+        The component's own message (for an FMU, its logged messages).
+    """
+
+    def __init__(self, component: str, time: float, detail: str) -> None:
+        where = "during set-up" if math.isnan(time) else f"at t = {time:.6f} s"
+        super().__init__(f"component {component} failed {where}: {detail}")
+        self.component = component
+        self.time = time
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One variable of a slave's model.
+
+    Attributes
+    ----------
+    name : str
+        Variable name.
+    causality : str
+        'input', 'output', 'parameter' (FMI 2.0 causality; 'local' etc. also possible).
+    type : str
+        'Real', 'Integer', 'Boolean' or 'String'.
+    start : float or None
+        Declared start value, if any.
+    """
+
+    name: str
+    causality: str
+    type: str
+    start: float | None = None
+
+
+class Slave(ABC):
+    """One component instance.
+
+    Parameters
+    ----------
+    name : str
+        Instance name (the SSD component name).
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.inputs: tuple[str, ...] = ()
+        self.outputs: tuple[str, ...] = ()
+
+    @property
+    @abstractmethod
+    def variables(self) -> Mapping[str, Variable]:
+        """The model's variables by name."""
+
+    @abstractmethod
+    def setup(self, start_values: Mapping[str, ParamValue], start_time: float) -> None:
+        """Instantiate and initialise with parameter and input start values."""
+
+    def bind(self, inputs: Sequence[str], outputs: Sequence[str]) -> None:
+        """Fix the inputs :meth:`set_inputs` takes and the outputs :meth:`get_outputs` gives."""
+        self.inputs = tuple(inputs)
+        self.outputs = tuple(outputs)
+
+    @abstractmethod
+    def set_inputs(self, values: Sequence[float]) -> None:
+        """Set the bound inputs, in :attr:`inputs` order."""
+
+    @abstractmethod
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from ``t`` to ``t + h`` s; raises :class:`SlaveError` on failure."""
+
+    @abstractmethod
+    def get_outputs(self) -> list[float]:
+        """The bound outputs, in :attr:`outputs` order."""
+
+    @abstractmethod
+    def set_value(self, name: str, value: float) -> None:
+        """Set one variable now (a timed event on an unconnected input or a tunable)."""
+
+    @abstractmethod
+    def get_value(self, name: str) -> float:
+        """Read one variable now."""
+
+    def terminate(self) -> None:  # noqa: B027 - optional hook
+        """End the run and free resources."""
+
+
+def block_variables(ctype: ComponentType) -> dict[str, Variable]:
+    """The variables of a registry component (inputs, outputs, FMI parameters)."""
+    out: dict[str, Variable] = {}
+    for p in ctype.block.INPUTS:
+        out[p.name] = Variable(p.name, "input", p.kind, float(p.start))
+    for p in ctype.block.OUTPUTS:
+        out[p.name] = Variable(p.name, "output", p.kind, float(p.start))
+    for f in ctype.fmi_parameters():
+        kind = "Integer" if f.type in ("int", int) else "Real"
+        default = f.default
+        start = float(default) if isinstance(default, (int, float)) else None
+        out[f.name] = Variable(f.name, "parameter", kind, start)
+    return out
+
+
+class BlockSlave(Slave):
+    """In-process backend: a :class:`components.base.Block` from the registry.
+
+    Parameters
+    ----------
+    name : str
+        Instance name.
+    model : str
+        Registry model name (``components.registry.COMPONENTS``).
+    """
+
+    def __init__(self, name: str, model: str) -> None:
+        super().__init__(name)
+        if model not in COMPONENTS:
+            raise KeyError(model)
+        self.ctype = COMPONENTS[model]
+        self._variables = block_variables(self.ctype)
+        self.block: Block | None = None
+
+    @property
+    def variables(self) -> Mapping[str, Variable]:
+        return self._variables
+
+    def setup(self, start_values: Mapping[str, ParamValue], start_time: float) -> None:
+        params = {k: v for k, v in start_values.items() if self._variables[k].causality != "input"}
+        try:
+            self.block = self.ctype.make(**params)  # type: ignore[arg-type]
+        except (KeyError, ValueError, OSError) as exc:
+            raise SlaveError(self.name, math.nan, str(exc)) from exc
+        for k, v in start_values.items():
+            if self._variables[k].causality == "input":
+                self.block.u[k] = float(v)
+
+    def set_inputs(self, values: Sequence[float]) -> None:
+        u = self._block.u
+        for name, v in zip(self.inputs, values, strict=True):
+            u[name] = v
+
+    @property
+    def _block(self) -> Block:
+        if self.block is None:
+            raise RuntimeError(f"slave {self.name} is not set up")
+        return self.block
+
+    def do_step(self, t: float, h: float) -> None:
+        try:
+            self._block.do_step(t, h)
+        except Exception as exc:  # the component's own error, with the time
+            raise SlaveError(self.name, t, f"{type(exc).__name__}: {exc}") from exc
+
+    def get_outputs(self) -> list[float]:
+        y = self._block.y
+        return [y[n] for n in self.outputs]
+
+    def set_value(self, name: str, value: float) -> None:
+        b = self._block
+        if name in b.u:
+            b.u[name] = float(value)
+        elif name in b.y:
+            b.y[name] = float(value)
+        else:
+            raise KeyError(f"{self.name}: cannot set {name!r} in process (not an input)")
+
+    def get_value(self, name: str) -> float:
+        b = self._block
+        if name in b.u:
+            return b.u[name]
+        if name in b.y:
+            return b.y[name]
+        return float(getattr(b.params, name))  # type: ignore[attr-defined]
+
+
+class FmuSlave(Slave):
+    """FMU backend: an FMI 2.0 co-simulation FMU through FMPy's ``FMU2Slave``.
+
+    The FMU's log messages are collected (logging on); a failing call raises
+    :class:`SlaveError` with the last messages.
+
+    Parameters
+    ----------
+    name : str
+        Instance name.
+    fmu_path : Path
+        The .fmu file.
+    unzip_root : Path or None
+        Where to extract it (a fresh temporary folder if None; removed at terminate).
+    """
+
+    def __init__(self, name: str, fmu_path: Path, unzip_root: Path | None = None) -> None:
+        super().__init__(name)
+        from fmpy import read_model_description
+
+        self.fmu_path = Path(fmu_path)
+        self.md = read_model_description(str(self.fmu_path), validate=False)
+        if self.md.coSimulation is None:
+            raise SlaveError(name, math.nan, f"{self.fmu_path.name} does not support co-simulation")
+        self._variables: dict[str, Variable] = {}
+        self._vr: dict[str, int] = {}
+        for v in self.md.modelVariables:
+            start = None
+            if v.start is not None and v.type in ("Real", "Integer", "Boolean"):
+                try:
+                    start = float(v.start in ("true", True) if v.type == "Boolean" else v.start)
+                except (TypeError, ValueError):
+                    start = None
+            self._variables[v.name] = Variable(v.name, v.causality, v.type, start)
+            self._vr[v.name] = v.valueReference
+        self._own_dir = unzip_root is None
+        self._unzip_root = (
+            Path(tempfile.mkdtemp(prefix=f"cosim-{name}-")) if unzip_root is None else unzip_root
+        )
+        self.messages: list[str] = []
+        self.fmu: Any = None
+        self._t = math.nan
+        self._failed = False
+
+    @property
+    def variables(self) -> Mapping[str, Variable]:
+        return self._variables
+
+    def model_identifier(self) -> str:
+        """The FMU's co-simulation model identifier."""
+        return str(self.md.coSimulation.modelIdentifier)
+
+    def _categories(self) -> list[str]:
+        return [str(c.name) for c in (getattr(self.md, "logCategories", None) or [])]
+
+    def _logger(
+        self, env: Any, instance: bytes, status: int, category: bytes, message: bytes
+    ) -> None:
+        text = message.decode("utf-8", "replace") if message else ""
+        self.messages.append(text)
+        if len(self.messages) > 50:
+            del self.messages[:-50]
+
+    def _fail(self, what: str, exc: Exception) -> SlaveError:
+        log = " | ".join(m.strip() for m in self.messages[-3:] if m.strip())
+        detail = f"{what}: {exc}" + (f"; FMU log: {log}" if log else "; FMU logged nothing")
+        self._failed = True
+        return SlaveError(self.name, self._t, detail)
+
+    def setup(self, start_values: Mapping[str, ParamValue], start_time: float) -> None:
+        from fmpy import extract
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            defaultCallbacks,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        unzip = extract(str(self.fmu_path), unzipdir=str(self._unzip_root / self.name))
+        self._unzipdir = unzip
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=self.model_identifier(),
+            instanceName=self.name,
+        )
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(self._logger)
+        cb.allocateMemory = defaultCallbacks.allocateMemory
+        cb.freeMemory = defaultCallbacks.freeMemory
+        # No FMPy logger proxy: with it the messages did not reach this callback. The
+        # message arrives unformatted (printf arguments are not expanded).
+        self._callbacks = cb  # keep alive
+        try:
+            self.fmu.instantiate(callbacks=cb, loggingOn=True)
+            # Error messages only: every category on would log each call.
+            cats = [c for c in ("logStatusError", "logStatusFatal") if c in self._categories()]
+            if cats:
+                self.fmu.setDebugLogging(True, cats)
+            self.fmu.setupExperiment(startTime=start_time)
+            for k, v in start_values.items():
+                self._set_one(k, v)
+            self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+        except Exception as exc:
+            raise self._fail("initialisation", exc) from exc
+        self._t = start_time
+
+    def _set_one(self, name: str, value: ParamValue) -> None:
+        var = self._variables[name]
+        vr = [self._vr[name]]
+        if var.type == "Real":
+            self.fmu.setReal(vr, [float(value)])
+        elif var.type in ("Integer", "Enumeration"):
+            self.fmu.setInteger(vr, [int(float(value))])
+        elif var.type == "Boolean":
+            truth = value if isinstance(value, bool) else str(value).lower() in ("true", "1", "1.0")
+            self.fmu.setBoolean(vr, [bool(truth)])
+        else:
+            self.fmu.setString(vr, [str(value)])
+
+    def bind(self, inputs: Sequence[str], outputs: Sequence[str]) -> None:
+        super().bind(inputs, outputs)
+        from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
+
+        def split(names: Sequence[str]) -> tuple[list[int], list[int]]:
+            real = [i for i, n in enumerate(names) if self._variables[n].type == "Real"]
+            other = [i for i, n in enumerate(names) if self._variables[n].type != "Real"]
+            return real, other
+
+        self._in_real, self._in_int = split(self.inputs)
+        self._out_real, self._out_int = split(self.outputs)
+
+        def vr_array(names: Sequence[str], idx: list[int]) -> Any:
+            return (fmi2ValueReference * len(idx))(*[self._vr[names[i]] for i in idx])
+
+        self._vr_in_r = vr_array(self.inputs, self._in_real)
+        self._vr_in_i = vr_array(self.inputs, self._in_int)
+        self._vr_out_r = vr_array(self.outputs, self._out_real)
+        self._vr_out_i = vr_array(self.outputs, self._out_int)
+        self._val_in_r = (fmi2Real * len(self._in_real))()
+        self._val_in_i = (fmi2Integer * len(self._in_int))()
+        self._val_out_r = (fmi2Real * len(self._out_real))()
+        self._val_out_i = (fmi2Integer * len(self._out_int))()
+        self._n_out = len(self.outputs)
+        self._out_buf = [0.0] * self._n_out
+        # Raw library functions: one ctypes call each, no per-call array building.
+        lib = self.fmu.dll
+        self._c = self.fmu.component
+        self._fSetReal = lib.fmi2SetReal
+        self._fSetInteger = lib.fmi2SetInteger
+        self._fGetReal = lib.fmi2GetReal
+        self._fGetInteger = lib.fmi2GetInteger
+        self._fDoStep = lib.fmi2DoStep
+
+    def set_inputs(self, values: Sequence[float]) -> None:
+        if self._in_real:
+            arr = self._val_in_r
+            for j, i in enumerate(self._in_real):
+                arr[j] = values[i]
+            if self._fSetReal(self._c, self._vr_in_r, len(self._in_real), arr) > 1:
+                raise self._fail("fmi2SetReal", RuntimeError("status error"))
+        if self._in_int:
+            iarr = self._val_in_i
+            for j, i in enumerate(self._in_int):
+                iarr[j] = int(values[i])
+            if self._fSetInteger(self._c, self._vr_in_i, len(self._in_int), iarr) > 1:
+                raise self._fail("fmi2SetInteger", RuntimeError("status error"))
+
+    def do_step(self, t: float, h: float) -> None:
+        self._t = t
+        status = self._fDoStep(self._c, t, h, 1)
+        if status > 1:
+            label = ["ok", "warning", "discard", "error", "fatal", "pending"][min(status, 5)]
+            raise self._fail("fmi2DoStep", RuntimeError(f"status {status} ({label})"))
+
+    def get_outputs(self) -> list[float]:
+        out = self._out_buf
+        if self._out_real:
+            arr = self._val_out_r
+            if self._fGetReal(self._c, self._vr_out_r, len(self._out_real), arr) > 1:
+                raise self._fail("fmi2GetReal", RuntimeError("status error"))
+            for j, i in enumerate(self._out_real):
+                out[i] = arr[j]
+        if self._out_int:
+            iarr = self._val_out_i
+            if self._fGetInteger(self._c, self._vr_out_i, len(self._out_int), iarr) > 1:
+                raise self._fail("fmi2GetInteger", RuntimeError("status error"))
+            for j, i in enumerate(self._out_int):
+                out[i] = float(iarr[j])
+        return list(out)
+
+    def set_value(self, name: str, value: float) -> None:
+        try:
+            self._set_one(name, value)
+        except Exception as exc:
+            raise self._fail(f"setting {name}", exc) from exc
+
+    def get_value(self, name: str) -> float:
+        var = self._variables[name]
+        vr = [self._vr[name]]
+        if var.type == "Real":
+            return float(self.fmu.getReal(vr)[0])
+        if var.type == "Boolean":
+            return float(self.fmu.getBoolean(vr)[0])
+        return float(self.fmu.getInteger(vr)[0])
+
+    def terminate(self) -> None:
+        if self.fmu is not None:
+            # After a fatal error the instance is unusable and fmi2Terminate may crash
+            # (pythonfmu): only free it.
+            if not self._failed:
+                with contextlib.suppress(Exception):
+                    self.fmu.terminate()
+            with contextlib.suppress(Exception):
+                self.fmu.freeInstance()
+            self.fmu = None
+        if self._own_dir:
+            shutil.rmtree(self._unzip_root, ignore_errors=True)

@@ -1,0 +1,123 @@
+"""FMU build: determinism, incremental rebuild, validity of the model descriptions."""
+
+from __future__ import annotations
+
+import shutil
+import time
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree
+
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+from test_fmu_support import built_fmus, temp_copy_of_sources
+
+from components.registry import COMPONENTS
+from harness.fmu_build import SCRIPTS, build_fmus, stored_hash
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return built_fmus(tmp_path_factory.getbasetemp())
+
+
+def test_every_component_has_a_unique_script() -> None:
+    assert set(SCRIPTS) == set(COMPONENTS)
+    assert len(set(SCRIPTS.values())) == len(SCRIPTS)
+    here = Path(__file__).resolve().parents[1] / "fmus"
+    for stem in SCRIPTS.values():
+        assert (here / f"{stem}.py").is_file()
+
+
+def test_build_all_fast_deterministic_incremental(tmp_path: Path) -> None:
+    t0 = time.perf_counter()
+    first = build_fmus(tmp_path / "a")
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 30.0, f"building 8 FMUs took {elapsed:.1f} s"
+    second = build_fmus(tmp_path / "b", force=True)
+    for name in first:
+        assert first[name].read_bytes() == second[name].read_bytes(), name
+    # Up to date: nothing rewritten.
+    stamps = {n: p.stat().st_mtime_ns for n, p in first.items()}
+    time.sleep(0.01)
+    build_fmus(tmp_path / "a")
+    assert {n: p.stat().st_mtime_ns for n, p in first.items()} == stamps
+
+
+def test_only_changed_fmu_is_rebuilt(tmp_path: Path) -> None:
+    src = temp_copy_of_sources()
+    try:
+        before = build_fmus(tmp_path, source_root=src)
+        hashes = {n: stored_hash(p) for n, p in before.items()}
+        script = src / "fmus" / "capsule_imu_fmu.py"
+        script.write_text(script.read_text() + "\n# changed\n")
+        after = build_fmus(tmp_path, source_root=src)
+        hashes_after = {n: stored_hash(p) for n, p in after.items()}
+        changed = {n for n in after if hashes_after[n] != hashes[n]}
+        assert changed == {"Imu"}
+        (src / "components" / "base.py").write_text(
+            (src / "components" / "base.py").read_text() + "\n# changed\n"
+        )
+        again = build_fmus(tmp_path, source_root=src)
+        assert all(stored_hash(p) != hashes_after[n] for n, p in again.items())
+    finally:
+        shutil.rmtree(src)
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_validate_fmu_zero_problems(fmus: dict[str, Path], name: str) -> None:
+    assert validate_fmu(str(fmus[name])) == []
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_model_description_is_complete(fmus: dict[str, Path], name: str) -> None:
+    md = read_model_description(str(fmus[name]))
+    assert md.author and md.version and md.license and md.description
+    assert md.defaultExperiment is not None and md.defaultExperiment.stepSize
+    units = {u.name: u for u in md.unitDefinitions}
+    for v in md.modelVariables:
+        assert v.description, v.name
+        assert v.variability is not None, v.name
+        if v.type == "Real":
+            assert v.unit in units, v.name
+            if v.unit == "rad":
+                assert v.displayUnit == "deg", v.name
+    assert units.get("rad") is None or [d.name for d in units["rad"].displayUnits] == ["deg"]
+    with zipfile.ZipFile(fmus[name]) as zf:
+        root = ElementTree.fromstring(zf.read("modelDescription.xml"))
+    sv = root.find("ModelVariables")
+    assert sv is not None
+    for var in sv:
+        assert var.get("variability") is not None
+        if var.get("causality") == "output":
+            assert var.get("initial") == "calculated"
+    structure = root.find("ModelStructure")
+    assert structure is not None
+    for unknown in structure.iter("Unknown"):
+        assert unknown.get("dependencies") is not None
+    for unknown in structure.find("Outputs") or []:
+        assert unknown.get("dependencies") == ""  # no direct feedthrough
+    frame = [v for v in md.modelVariables if v.name == "frame"]
+    assert all(v.type == "Integer" for v in frame)
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_capability_flags_match_implementation(fmus: dict[str, Path], name: str) -> None:
+    cs = read_model_description(str(fmus[name])).coSimulation
+    assert cs.canSerializeFMUstate is False
+    assert cs.canGetAndSetFMUstate is (name != "MpcController")
+    assert cs.canBeInstantiatedOnlyOncePerProcess is False
+
+
+def test_fmu_carries_its_sources(fmus: dict[str, Path]) -> None:
+    with zipfile.ZipFile(fmus["CapsulePlant"]) as zf:
+        names = zf.namelist()
+        module = zf.read("resources/slavemodule.txt").decode()
+    assert names == sorted(names)
+    assert f"resources/{module}.py" in names
+    assert module.startswith("capsule_plant_fmu_")
+    assert "resources/capsule-cosim-bundle/components/registry.py" in names
+    assert "resources/capsule-cosim-bundle/components/data/actuation_table.csv" in names
+    assert not any(n.startswith("resources/components/") for n in names)
+    assert all(zf.getinfo(n).date_time == (1980, 1, 1, 0, 0, 0) for n in names)

@@ -1,0 +1,21 @@
+"""docs/interface.md is generated from the registry and must not go stale."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from harness.fmu_build import interface_markdown
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "interface.md"
+
+
+def test_interface_doc_is_up_to_date() -> None:
+    assert DOC.read_text(encoding="utf-8") == interface_markdown(), (
+        "docs/interface.md is stale: run `python -m harness.fmu_build --doc --dest /tmp/x`"
+    )
+
+
+def test_interface_doc_lists_the_contract() -> None:
+    text = interface_markdown()
+    for needle in ("| theta | output |", "| frame | output | discrete | Integer |", "| N_p |"):
+        assert needle in text

@@ -1,0 +1,71 @@
+"""The master on the in-process backend: reference equality, events, failures."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from components.closed_loop import paper_config, run_closed_loop
+from harness.execution import TimedEvent
+from harness.runner import run_loaded
+from harness.scenarios import paper_scenario
+from harness.ssp import LoadedScenario, load_scenario, write_sources
+
+
+def _load(name: str, tmp: Path | None = None) -> LoadedScenario:
+    """The scenario generated from the current parameters (independent of the committed copy)."""
+    import tempfile
+
+    dest = Path(tempfile.mkdtemp(prefix="cosim-test-")) if tmp is None else tmp
+    write_sources(paper_scenario(name), dest / name)
+    return load_scenario(dest / name, backend="inprocess")
+
+
+def test_multirate_master_reproduces_the_reference_loop() -> None:
+    """IMU and EKF at 20 ms, MPC at 25 ms: bit for bit the trajectory of the 1 ms reference."""
+    loaded = _load("mpc_ekf_cam1_90to30")
+    steps = {c.name: c.step for c in loaded.scenario.components}
+    assert steps["estimator"] == Fraction(1, 50) and steps["controller"] == Fraction(1, 40)
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(3, 2))
+    ref = run_closed_loop(paper_config("mpc_ekf_cam1", "90to30"), stop_time=1.5)
+    assert np.array_equal(r.data["plant.theta"], ref["theta"])
+    assert np.array_equal(r.data["driver.i1"], ref["i1"])
+    assert r.steps["estimator"] == 75 and r.steps["controller"] == 60 and r.steps["plant"] == 1500
+
+
+def test_reference_step_and_camera_dropout_events() -> None:
+    loaded = _load("mpc_cam30_0to30")
+    s = loaded.scenario
+    events = (
+        TimedEvent(Fraction(1, 2), "controller.theta_ref", "set", math.radians(40.0)),
+        TimedEvent(Fraction(3, 10), "camera.frame", "override", None),
+        TimedEvent(Fraction(6, 10), "camera.frame", "release"),
+    )
+    loaded.scenario = dataclasses.replace(s, events=events)
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(1))
+    t, frame = r.data["time"], r.data["camera.frame"]
+    held = frame[(t >= 0.3) & (t < 0.6)]
+    assert held.size and np.all(held == held[0])  # dropout: no new frame for 0.3 s
+    assert frame[-1] > held[0]  # frames again after the release
+    base = run_loaded(_load("mpc_cam30_0to30"), "inprocess", stop_time=Fraction(1))
+    est = r.data["estimator.theta_hat"]
+    assert np.array_equal(est[t < 0.3], base.data["estimator.theta_hat"][t < 0.3])
+
+
+def test_failing_step_stops_with_component_and_time(tmp_path: Path) -> None:
+    loaded = _load("onoff_0to30")
+    ev = (TimedEvent(Fraction(1, 2), "estimator.theta_hat", "override", float("nan")),)
+    loaded.scenario = dataclasses.replace(loaded.scenario, events=ev)
+    csv = tmp_path / "results.csv"
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(1), csv_path=csv)
+    assert r.error is not None
+    assert r.error.component == "controller"
+    assert r.error.time == pytest.approx(0.5)
+    assert "theta_hat" in str(r.error) and "not finite" in str(r.error)
+    assert csv.read_text().count("\n") == 1 + r.data["time"].size
+    assert r.data["time"][-1] == pytest.approx(0.5)
