@@ -120,9 +120,12 @@ class Ekf(Block):
 class CameraOnlyEstimator(Block):
     """Camera-only feedback (paper IV-B, cases B and C).
 
-    theta_hat is the latest held camera sample; omega_hat is the least-squares slope
-    of the last ``window`` held samples against their arrival times (with window 2, the
-    finite difference of the last two). The frame counter is polled at ``rate_hz``.
+    theta_hat is the latest held camera sample. omega_hat differences the held camera
+    value over ``velocity_window_s`` (what a controller that only receives the latest
+    measurement can do: with a 10 Hz MPC and a 5 Hz camera it alternates between 0 and
+    twice the mean rate, the paper's "acting on stale state information"); with
+    ``velocity_window_s = 0`` it is the least-squares slope of the last ``window`` held
+    samples against their arrival times. The inputs are polled at ``rate_hz``.
     bias_hat = 0 and var_theta = sigma_cam^2.
     """
 
@@ -141,17 +144,32 @@ class CameraOnlyEstimator(Block):
         self.clock = SampleClock(p.rate_hz)
         self.samples: deque[tuple[float, float]] = deque(maxlen=p.window)
         self.last_frame = 0.0
+        self.held: deque[tuple[float, float]] = deque()
         self.y.update(theta_hat=p.theta0, omega_hat=0.0, bias_hat=0.0, var_theta=p.sigma_cam**2)
+
+    def _difference(self, instant: float, window: float) -> None:
+        """omega_hat from the held camera value now and one window ago (once frames exist)."""
+        u = self.u
+        value = u["theta_cam"] if u["frame"] > 0 else math.nan
+        self.held.append((instant, value))
+        while len(self.held) > 1 and self.held[1][0] <= instant - window + 1e-9:
+            self.held.popleft()
+        t0, v0 = self.held[0]
+        if instant - t0 >= window - 1e-9 and not (math.isnan(v0) or math.isnan(value)):
+            self.y["omega_hat"] = (value - v0) / (instant - t0)
 
     def _step(self, t: float, h: float) -> None:
         u = self.u
+        window = self.params.velocity_window_s
         for instant in self.clock.due(t, h):
+            if window > 0.0:
+                self._difference(instant, window)
             if u["frame"] == self.last_frame:
                 continue
             self.last_frame = u["frame"]
             self.samples.append((instant, u["theta_cam"]))
             self.y["theta_hat"] = u["theta_cam"]
-            if len(self.samples) >= 2:
+            if window == 0.0 and len(self.samples) >= 2:
                 ts = np.array([s[0] for s in self.samples])
                 th = np.array([s[1] for s in self.samples])
                 ts = ts - ts.mean()

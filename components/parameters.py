@@ -167,7 +167,7 @@ class ImuParams(Parameters):
         low=0.0,
     )
     gyro_bias0: float = parameter(
-        0.02,
+        0.05,
         "rad/s",
         "initial gyro bias b_g",
         "assumed: within the ICM-20948 zero-rate offset (+-5 dps)",
@@ -205,10 +205,10 @@ class CameraParams(Parameters):
         low_open=True,
     )
     latency_s: float = parameter(
-        0.033,
+        0.0,
         "s",
         "delay from capture to the held output (image processing, TCP/IP)",
-        "calibrated: one frame at 30 fps (assumed processing time)",
+        "calibrated: frames aligned with the MPC instants (docs/calibration.md)",
         low=0.0,
     )
     noise: float = parameter(
@@ -245,7 +245,7 @@ class EkfParams(Parameters):
         low_open=True,
     )
     sigma_acc: float = parameter(
-        2.0,
+        5.0,
         "m/s2",
         "accelerometer noise assumed by the filter, inflated for a_lin",
         "calibrated: |a_lin| = L |theta''| reaches 1-3 m/s2 in transients (paper III-C)",
@@ -297,6 +297,13 @@ class CameraOnlyParams(Parameters):
         low=0.0,
     )
     theta0: float = parameter(0.0, "rad", "estimate before the first frame", "scenario")
+    velocity_window_s: float = parameter(
+        0.1,
+        "s",
+        "omega_hat = (held theta now - held theta one window ago) / window; 0: fit over frames",
+        "paper IV-B: the MPC differences the latest measurement at its own update (10 Hz)",
+        low=0.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -353,10 +360,10 @@ class MpcParams(ScheduleParams, ModelKnowledge):
     """Constrained linear-time-varying MPC (paper III-B)."""
 
     rate_hz: float = parameter(
-        8.0,
+        10.0,
         "Hz",
         "control update rate 1/T_s",
-        "paper III-C: 6-10 Hz (QP 100-150 ms)",
+        "paper III-C: 6-10 Hz (QP 100-150 ms); calibrated: 10 Hz, the upper end",
         low=0.0,
         low_open=True,
     )
@@ -367,12 +374,18 @@ class MpcParams(ScheduleParams, ModelKnowledge):
         "paper III-C: the QP takes one period",
     )
     N_p: int = parameter(20, "1", "prediction horizon", "calibrated", low=1, high=200)
-    Q_theta: float = parameter(1.0e3, "1/rad2", "pitch error weight", "calibrated", low=0.0)
-    Q_omega: float = parameter(5.0, "s2/rad2", "pitch rate weight", "calibrated", low=0.0)
-    R: float = parameter(1.0, "1/A2", "input weight", "calibrated", low=0.0)
-    S: float = parameter(20.0, "1/A2", "input-variation weight", "calibrated", low=0.0)
+    Q_theta: float = parameter(
+        1.0e3, "1/rad2", "pitch error weight", "calibrated (docs/calibration.md)", low=0.0
+    )
+    Q_omega: float = parameter(
+        0.1, "s2/rad2", "pitch rate weight", "calibrated (docs/calibration.md)", low=0.0
+    )
+    R: float = parameter(0.01, "1/A2", "input weight", "calibrated (docs/calibration.md)", low=0.0)
+    S: float = parameter(
+        400.0, "1/A2", "input-variation weight", "calibrated (docs/calibration.md)", low=0.0
+    )
     du_max: float = parameter(
-        0.2,
+        0.05,
         "A",
         "slew limit per control step |u_k - u_k-1|",
         "calibrated (NI 9505 slew, paper III-B)",
@@ -389,7 +402,7 @@ class MpcParams(ScheduleParams, ModelKnowledge):
         low_open=True,
     )
     delay_compensation: int = parameter(
-        0,
+        1,
         "1",
         "1: predict the state over the computation delay before solving",
         "design option",

@@ -41,20 +41,29 @@ def build_parser(selected: str | None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script."""
+    """Entry point of the console script (``argv`` None: the process's own arguments)."""
+    as_script = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     selected = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(selected if selected in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     module = importlib.import_module(SUBCOMMANDS[args.command][0])
     try:
-        return int(module.main(args) or 0)
+        code = int(module.main(args) or 0)
     except UserError as exc:
         print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except KeyboardInterrupt:
         print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+        code = 130
+    slaves = sys.modules.get("harness.slaves")
+    if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):
+        # Every FMU is freed by now and every file closed; skip the interpreter's
+        # teardown, where pythonfmu's runtime sometimes aborts (FIELD_NOTES).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

@@ -30,6 +30,12 @@ from components.registry import COMPONENTS, ComponentType
 ParamValue = float | int | str | bool
 
 
+PYTHONFMU_LOADED = False
+"""True once this process instantiated an FMU: pythonfmu's C++ runtime can abort the
+interpreter at exit ("corrupted double-linked list", FIELD_NOTES), so the CLI then
+ends the process with ``os._exit`` after flushing (see :func:`harness.cli.main`)."""
+
+
 class SlaveError(RuntimeError):
     """A slave failed: names the component, the simulation time and the slave's message.
 
@@ -305,6 +311,8 @@ class FmuSlave(Slave):
         # No FMPy logger proxy: with it the messages did not reach this callback. The
         # message arrives unformatted (printf arguments are not expanded).
         self._callbacks = cb  # keep alive
+        global PYTHONFMU_LOADED
+        PYTHONFMU_LOADED = True
         try:
             self.fmu.instantiate(callbacks=cb, loggingOn=True)
             # Error messages only: every category on would log each call.
@@ -358,6 +366,9 @@ class FmuSlave(Slave):
         self._val_out_i = (fmi2Integer * len(self._out_int))()
         self._n_out = len(self.outputs)
         self._out_buf = [0.0] * self._n_out
+        # All Real, in bound order (the common case): one slice copy instead of a loop.
+        self._in_all_real = not self._in_int and self._in_real == list(range(len(self.inputs)))
+        self._out_all_real = not self._out_int and self._out_real == list(range(self._n_out))
         # Raw library functions: one ctypes call each, no per-call array building.
         lib = self.fmu.dll
         self._c = self.fmu.component
@@ -368,6 +379,13 @@ class FmuSlave(Slave):
         self._fDoStep = lib.fmi2DoStep
 
     def set_inputs(self, values: Sequence[float]) -> None:
+        if self._in_all_real:
+            if self._in_real:
+                arr = self._val_in_r
+                arr[:] = values
+                if self._fSetReal(self._c, self._vr_in_r, len(self._in_real), arr) > 1:
+                    raise self._fail("fmi2SetReal", RuntimeError("status error"))
+            return
         if self._in_real:
             arr = self._val_in_r
             for j, i in enumerate(self._in_real):
@@ -389,6 +407,13 @@ class FmuSlave(Slave):
             raise self._fail("fmi2DoStep", RuntimeError(f"status {status} ({label})"))
 
     def get_outputs(self) -> list[float]:
+        if self._out_all_real:
+            if not self._out_real:
+                return []
+            arr = self._val_out_r
+            if self._fGetReal(self._c, self._vr_out_r, len(self._out_real), arr) > 1:
+                raise self._fail("fmi2GetReal", RuntimeError("status error"))
+            return arr[:]  # a new list of floats
         out = self._out_buf
         if self._out_real:
             arr = self._val_out_r

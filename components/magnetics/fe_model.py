@@ -48,7 +48,9 @@ import datetime as _dt
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -120,15 +122,15 @@ class FieldSolution:
         Solver name and version, mesh size, number of elements, DOFs, times, iterations.
     """
 
-    evaluate: object
+    evaluate: Callable[[np.ndarray], np.ndarray]
     info: dict[str, str] = field(default_factory=dict)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Flux density per ampere of each coil at ``points`` (shape (n, 3), m), T/A."""
-        return self.evaluate(points)  # type: ignore[operator]
+        return self.evaluate(points)
 
 
-def _import_ngsolve() -> tuple[object, object]:
+def _import_ngsolve() -> tuple[Any, Any]:
     try:
         import ngsolve
         from netgen import occ
@@ -143,7 +145,7 @@ def _to3(v: np.ndarray) -> tuple[float, float, float]:
     return (float(v[0]), 0.0, float(v[1]))
 
 
-def build_geometry(capsule: CapsuleGeometry, coils: CoilGeometry, settings: MeshSettings) -> object:
+def build_geometry(capsule: CapsuleGeometry, coils: CoilGeometry, settings: MeshSettings) -> Any:
     """OCC geometry of the air box, refinement box, cores and windings.
 
     Materials: ``air``, ``fine`` (refinement box, air), ``core1..4``, ``coil1..4``.
@@ -231,11 +233,11 @@ def solve_coil_fields(
     capsule = capsule or CapsuleGeometry()
     coils = coils or CoilGeometry()
     n_threads = threads or min(os.cpu_count() or 1, 8)
-    ng.SetNumThreads(n_threads)  # type: ignore[attr-defined]
+    ng.SetNumThreads(n_threads)
     t0 = time.perf_counter()
     geo = build_geometry(capsule, coils, settings)
-    ngmesh = geo.GenerateMesh(maxh=settings.air_h)  # type: ignore[attr-defined]
-    mesh = ng.Mesh(ngmesh)  # type: ignore[attr-defined]
+    ngmesh = geo.GenerateMesh(maxh=settings.air_h)
+    mesh = ng.Mesh(ngmesh)
     mesh.Curve(settings.curvature_order)
     t_mesh = time.perf_counter() - t0
 
@@ -251,12 +253,12 @@ def solve_coil_fields(
     window = (coils.bobbin_outer_diameter - coils.bobbin_inner_diameter) / 2 * coils.bobbin_length
     j0 = coils.turns / window  # A/m^2 per ampere
 
-    with ng.TaskManager():  # type: ignore[attr-defined]
-        fes = ng.HCurl(mesh, order=settings.order, nograds=True)  # type: ignore[attr-defined]
+    with ng.TaskManager():
+        fes = ng.HCurl(mesh, order=settings.order, nograds=True)
         u, v = fes.TnT()
-        a_form = ng.BilinearForm(fes)  # type: ignore[attr-defined]
-        a_form += nu * ng.curl(u) * ng.curl(v) * ng.dx + eps * u * v * ng.dx  # type: ignore[attr-defined]
-        pre = ng.Preconditioner(a_form, "bddc")  # type: ignore[attr-defined]
+        a_form = ng.BilinearForm(fes)
+        a_form += nu * ng.curl(u) * ng.curl(v) * ng.dx + eps * u * v * ng.dx
+        pre = ng.Preconditioner(a_form, "bddc")
         t1 = time.perf_counter()
         a_form.Assemble()
         t_asm = time.perf_counter() - t1
@@ -267,14 +269,14 @@ def solve_coil_fields(
             out = (tips[k] - w) / np.linalg.norm(tips[k] - w)
             c0 = tips[k] + coils.cone_height * out
             ax = np.array(_to3(axes[k]))
-            d = ng.CF((ng.x - c0[0], ng.y, ng.z - c0[1]))  # type: ignore[attr-defined]
-            ax_cf = ng.CF(tuple(float(a) for a in ax))  # type: ignore[attr-defined]
+            d = ng.CF((ng.x - c0[0], ng.y, ng.z - c0[1]))
+            ax_cf = ng.CF(tuple(float(a) for a in ax))
             d_perp = d - (d * ax_cf) * ax_cf
-            phi = ng.Cross(ax_cf, d_perp) / ng.Norm(d_perp)  # type: ignore[attr-defined]
-            jcf = mesh.MaterialCF({f"coil{k + 1}": j0 * phi}, default=ng.CF((0, 0, 0)))  # type: ignore[attr-defined]
-            f = ng.LinearForm(jcf * v * ng.dx(bonus_intorder=2)).Assemble()  # type: ignore[attr-defined]
-            gf = ng.GridFunction(fes)  # type: ignore[attr-defined]
-            solver = ng.solvers.CGSolver(  # type: ignore[attr-defined]
+            phi = ng.Cross(ax_cf, d_perp) / ng.Norm(d_perp)
+            jcf = mesh.MaterialCF({f"coil{k + 1}": j0 * phi}, default=ng.CF((0, 0, 0)))
+            f = ng.LinearForm(jcf * v * ng.dx(bonus_intorder=2)).Assemble()
+            gf = ng.GridFunction(fes)
+            solver = ng.solvers.CGSolver(
                 mat=a_form.mat, pre=pre.mat, tol=tol, maxiter=2000, printrates=False
             )
             gf.vec.data = solver * f.vec
@@ -282,7 +284,7 @@ def solve_coil_fields(
             gfs.append(gf)
         t_solve = time.perf_counter() - t2
 
-    bfields = [ng.curl(gf) for gf in gfs]  # type: ignore[attr-defined]
+    bfields = [ng.curl(gf) for gf in gfs]
 
     def evaluate(points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -290,7 +292,7 @@ def solve_coil_fields(
         return np.stack([np.asarray(b(mips)).reshape(-1, 3) for b in bfields])
 
     info = {
-        "solver": f"NGSolve {ng.__version__} (netgen OCC geometry; A-formulation, "  # type: ignore[attr-defined]
+        "solver": f"NGSolve {ng.__version__} (netgen OCC geometry; A-formulation, "
         f"HCurl order {settings.order} nograds, eps-regularised; CG + BDDC, tol {tol:g})",
         "mesh": (
             f"fine_h {settings.fine_h * 1e3:g} mm (magnet sweep box), iron_h "
@@ -320,11 +322,14 @@ class GenerationResult:
         Full 3-D loads (including ``F_Y``), per coil.
     field_at_center : ndarray, shape (4, 3)
         Per-ampere flux density of each coil at W, T/A.
+    solution : FieldSolution
+        The solved fields (evaluate ``B`` anywhere in the mesh).
     """
 
     table: ActuationTable
     loads: MagnetLoads
     field_at_center: np.ndarray
+    solution: FieldSolution
 
     def vertical_field_angle_deg(self) -> float:
         """Direction of ``B`` at W with all four coils at +1 A, deg from +X in the X-Z plane."""
@@ -414,7 +419,7 @@ def generate_table(
     prov["time_loads_s"] = f"{time.perf_counter() - t1:.1f}"
     prov["wall_time_s"] = f"{t_total:.1f}"
     prov.update(geometry_provenance(capsule, coils))
-    result = GenerationResult(loads_to_table(loads, prov), loads, b_w)
+    result = GenerationResult(loads_to_table(loads, prov), loads, b_w, sol)
     prov["field_at_W_all_four_deg"] = f"{result.vertical_field_angle_deg():.2f}"
     prov["field_at_W_per_A_mT"] = " ".join(
         f"coil{k + 1}=({b_w[k, 0] * 1e3:.4f},{b_w[k, 1] * 1e3:.4f},{b_w[k, 2] * 1e3:.4f})"

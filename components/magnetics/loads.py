@@ -166,9 +166,9 @@ def magnet_loads(
     rxb = np.cross(offs[None], b)
     torque = m_density * np.einsum("ktjfpc,f,p->tkjc", rxb, sign, w)
     pitch = -torque[..., 1]
-    s = np.asarray(capsule.magnet_axial_positions)
-    rx = s[None, :] * np.cos(theta_rad)[:, None]  # (n, 2)
-    rz = s[None, :] * np.sin(theta_rad)[:, None]
+    s_arr = np.asarray(capsule.magnet_axial_positions)
+    rx = s_arr[None, :] * np.cos(theta_rad)[:, None]  # (n, 2)
+    rz = s_arr[None, :] * np.sin(theta_rad)[:, None]
     moment_f = rx[:, None, :] * force[..., 2] - rz[:, None, :] * force[..., 0]
     tau = (pitch + moment_f).sum(axis=2)
     return MagnetLoads(theta_rad, force, torque, pitch, tau)

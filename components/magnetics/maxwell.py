@@ -1,0 +1,358 @@
+"""Import of ANSYS Maxwell CSV exports (parametric sweeps over the pitch angle).
+
+Maxwell writes one column per swept variable, then one per output expression, each
+header ``Name [unit]`` with an automatic unit prefix (``"theta [deg]"``,
+``"F_magnet1.Force_x [mNewton]"``, ``"Torque1.Torque [uNewtonMeter]"``), optionally with
+a solution suffix (``"... [mNewton] - Setup1 : LastAdaptive"``). Force parameters give
+``_mag, _x, _y, _z`` columns; a torque parameter is one scalar about its axis.
+
+Mapping
+-------
+A mapping names, for each table quantity, the column that holds it: keys are column
+names (without unit and suffix), values are targets ``coilK.magnetJ.Q`` with
+``Q`` one of ``Fx``, ``Fz``, ``Ty``, optionally with a leading ``-`` to flip the sign
+(a Maxwell torque about +Y is minus the pitch moment of :mod:`components.actuation`,
+because theta turns from +X towards +Z), and optionally a scale ``*FACTOR``. A target
+``coilsKL.magnetJ.Q`` (e.g. ``coils13``) splits the column equally among those coils:
+valid when they are always driven together with equal currents (the paper's diagonal
+pair). As text (the CLI's ``--map``): ``COL=TARGET,COL=TARGET,...``. Without a mapping,
+columns named like the table's own (``coil1_magnet1_Fx``) are taken. Unmapped
+quantities are zero (a coil the export does not describe contributes nothing); they
+are listed in the provenance. ``tau`` is computed from ``Fx, Fz, Ty`` and the magnet
+positions of the capsule geometry, as the table defines it.
+
+The values are divided by ``current`` (A, the excitation current of the export) to
+give per-ampere values; the angle is the first column with an angle unit unless named.
+
+Errors are :class:`MaxwellFormatError` (a :class:`components.actuation.TableError`,
+hence a ``ValueError``); the message names the file, the line and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from components.actuation import N_COILS, N_MAGNETS, ActuationTable, TableError
+from components.geometry import CapsuleGeometry
+
+
+class MaxwellFormatError(TableError):
+    """A Maxwell export that cannot be imported (file, line and column named)."""
+
+
+#: Base units (matched case-insensitively) -> (dimension, factor to SI).
+_BASES: dict[str, tuple[str, float]] = {
+    "deg": ("angle", math.pi / 180),
+    "degree": ("angle", math.pi / 180),
+    "rad": ("angle", 1.0),
+    "m": ("length", 1.0),
+    "meter": ("length", 1.0),
+    "newton": ("force", 1.0),
+    "n": ("force", 1.0),
+    "newtonmeter": ("torque", 1.0),
+    "a": ("current", 1.0),
+    "amp": ("current", 1.0),
+}
+#: SI prefixes (case-sensitive, as Maxwell writes them).
+_PREFIXES: dict[str, float] = {
+    "G": 1e9,
+    "M": 1e6,
+    "k": 1e3,
+    "c": 1e-2,
+    "m": 1e-3,
+    "u": 1e-6,
+    "n": 1e-9,
+    "p": 1e-12,
+}
+_HEADER = re.compile(r"^\s*(?P<name>.*?)\s*\[(?P<unit>[^\]]*)\]\s*(?:-\s*(?P<suffix>.*?))?\s*$")
+_TARGET = re.compile(
+    r"^\s*(?P<sign>-?)\s*coils?(?P<coils>[1-4]+)\.magnet(?P<magnet>[12])\.(?P<q>Fx|Fz|Ty)"
+    r"\s*(?:\*\s*(?P<scale>[-+0-9.eE]+))?\s*$"
+)
+
+
+def parse_unit(unit: str) -> tuple[str, float]:
+    """Dimension and SI factor of a Maxwell unit string.
+
+    Parameters
+    ----------
+    unit : str
+        E.g. ``"deg"``, ``"mm"``, ``"mNewton"``, ``"uNewtonMeter"``, ``"mA"``.
+
+    Returns
+    -------
+    (dimension, factor) : tuple[str, float]
+        Dimension is ``angle``, ``length``, ``force``, ``torque`` or ``current``;
+        ``value_SI = value * factor``.
+
+    Raises
+    ------
+    KeyError
+        Unknown unit.
+    """
+    u = unit.strip()
+    if u.lower() in _BASES:
+        return _BASES[u.lower()]
+    if len(u) > 1 and u[0] in _PREFIXES and u[1:].lower() in _BASES:
+        dim, f = _BASES[u[1:].lower()]
+        if dim != "angle":
+            return dim, f * _PREFIXES[u[0]]
+    raise KeyError(unit)
+
+
+@dataclass(frozen=True)
+class Column:
+    """One parsed header cell: name, unit, dimension, SI factor, solution suffix."""
+
+    index: int
+    name: str
+    unit: str
+    dimension: str
+    factor: float
+    suffix: str
+
+
+@dataclass(frozen=True)
+class Target:
+    """Where a column goes: coils (0-based), magnet (0-based), quantity, scale."""
+
+    coils: tuple[int, ...]
+    magnet: int
+    quantity: str
+    scale: float
+
+
+def parse_mapping(spec: str | Mapping[str, str]) -> dict[str, Target]:
+    """Parse a mapping ``COL=TARGET,...`` (or a dict) into targets.
+
+    Raises
+    ------
+    ValueError
+        Malformed entry (the entry is named).
+    """
+    items = (
+        list(spec.items())
+        if isinstance(spec, Mapping)
+        else [tuple(e.split("=", 1)) for e in _split_spec(spec)]
+    )
+    out: dict[str, Target] = {}
+    for item in items:
+        if len(item) != 2 or not item[0].strip():
+            raise ValueError(f"mapping entry {'='.join(item)!r} is not COLUMN=TARGET")
+        col, target = item[0].strip(), item[1]
+        m = _TARGET.match(target)
+        if m is None:
+            raise ValueError(
+                f"mapping entry {col}={target}: target must look like coil1.magnet2.Fx, "
+                "-coil1.magnet1.Ty, coils13.magnet1.Fz or coil2.magnet1.Fx*0.5"
+            )
+        coils = tuple(sorted({int(c) - 1 for c in m["coils"]}))
+        scale = float(m["scale"]) if m["scale"] else 1.0
+        if m["sign"]:
+            scale = -scale
+        out[col] = Target(coils, int(m["magnet"]) - 1, m["q"], scale / len(coils))
+    return out
+
+
+def _split_spec(spec: str) -> list[str]:
+    return [e for e in (p.strip() for p in spec.split(",")) if e]
+
+
+def default_mapping() -> dict[str, Target]:
+    """Columns named like the table's own quantities: ``coilK_magnetJ_Q``."""
+    return {
+        f"coil{k + 1}_magnet{j + 1}_{q}": Target((k,), j, q, 1.0)
+        for k in range(N_COILS)
+        for j in range(N_MAGNETS)
+        for q in ("Fx", "Fz", "Ty")
+    }
+
+
+def read_maxwell_csv(
+    path: str | Path,
+    mapping: str | Mapping[str, str] | None = None,
+    angle_column: str | None = None,
+    current: float = 1.0,
+    capsule: CapsuleGeometry | None = None,
+) -> ActuationTable:
+    """Read a Maxwell CSV export into an :class:`ActuationTable` (per ampere, SI).
+
+    Parameters
+    ----------
+    path : str or Path
+        The export.
+    mapping : str or mapping, optional
+        Column name -> target (see the module docstring); default: columns named like the
+        table's quantities.
+    angle_column : str, optional
+        Name of the pitch angle column (default: the first column with an angle unit).
+    current : float
+        Excitation current of the export, A (values are divided by it).
+    capsule : CapsuleGeometry, optional
+        Magnet positions for ``tau`` (default: the paper's).
+
+    Returns
+    -------
+    ActuationTable
+
+    Raises
+    ------
+    MaxwellFormatError
+        Missing column, unknown unit, unsorted or repeated angles, NaN, non-numeric cell,
+        bad mapping; the message names the file, line and column.
+    """
+    path = Path(path)
+    capsule = capsule or CapsuleGeometry()
+    if not (math.isfinite(current) and current != 0):
+        raise MaxwellFormatError(f"{path}: excitation current must be finite and non-zero")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise MaxwellFormatError(f"{path}: cannot read ({exc.strerror})") from exc
+    rows = [(n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1) if r]
+    if not rows:
+        raise MaxwellFormatError(f"{path}: empty file, no header row")
+    header_line, header = rows[0]
+    columns: dict[str, Column] = {}
+    for i, cell in enumerate(header):
+        m = _HEADER.match(cell)
+        if m is None:
+            columns[cell.strip()] = Column(i, cell.strip(), "", "", 1.0, "")
+            continue
+        name, unit = m["name"], m["unit"]
+        try:
+            dim, factor = parse_unit(unit)
+        except KeyError:
+            dim, factor = "unknown", math.nan
+        columns[name] = Column(i, name, unit, dim, factor, m["suffix"] or "")
+    try:
+        targets = default_mapping() if mapping is None else parse_mapping(mapping)
+    except ValueError as exc:
+        raise MaxwellFormatError(f"{path}: {exc}") from None
+    if mapping is None:
+        targets = {c: t for c, t in targets.items() if c in columns}
+        if not targets:
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: no column named like coil1_magnet1_Fx; "
+                "give a mapping (--map COLUMN=coil1.magnet1.Fx,...)"
+            )
+    # angle column
+    if angle_column is None:
+        angle = next((c for c in columns.values() if c.dimension == "angle"), None)
+        if angle is None:
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: missing angle column (no header with unit deg or rad)"
+            )
+    elif angle_column not in columns:
+        raise MaxwellFormatError(f"{path}:{header_line}: missing angle column {angle_column!r}")
+    else:
+        angle = columns[angle_column]
+    needed = [angle] + [_need(path, header_line, columns, c) for c in targets]
+    expected = {"Fx": "force", "Fz": "force", "Ty": "torque"}
+    for col in needed:
+        if col.dimension == "unknown":
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: column {col.name!r}: unknown unit [{col.unit}]"
+            )
+        if not col.unit:
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: column {col.name!r}: header has no [unit]"
+            )
+    if angle.dimension != "angle":
+        raise MaxwellFormatError(
+            f"{path}:{header_line}: column {angle.name!r}: unit [{angle.unit}] is not an angle"
+        )
+    for name, tgt in targets.items():
+        col = columns[name]
+        if col.dimension != expected[tgt.quantity]:
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: column {name!r}: unit [{col.unit}] is a "
+                f"{col.dimension}, but {tgt.quantity} needs a {expected[tgt.quantity]}"
+            )
+    data_rows = rows[1:]
+    if len(data_rows) < 4:
+        raise MaxwellFormatError(f"{path}: needs at least 4 angle rows, found {len(data_rows)}")
+    n = len(data_rows)
+    values = np.empty((n, len(needed)))
+    for r, (line, row) in enumerate(data_rows):
+        for c, col in enumerate(needed):
+            if col.index >= len(row):
+                raise MaxwellFormatError(f"{path}:{line}: column {col.name!r}: cell missing")
+            cell = row[col.index].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise MaxwellFormatError(
+                    f"{path}:{line}: column {col.name!r}: non-numeric cell {cell!r}"
+                ) from None
+            if not math.isfinite(v):
+                raise MaxwellFormatError(
+                    f"{path}:{line}: column {col.name!r}: NaN or infinite value {cell!r}"
+                )
+            values[r, c] = v * col.factor
+    theta = values[:, 0]
+    for r in range(1, n):
+        line, row = data_rows[r]
+        here = row[angle.index].strip()
+        before = data_rows[r - 1][1][angle.index].strip()
+        if theta[r] == theta[r - 1]:
+            raise MaxwellFormatError(
+                f"{path}:{line}: column {angle.name!r}: repeated angle {here} [{angle.unit}]"
+            )
+        if theta[r] < theta[r - 1]:
+            raise MaxwellFormatError(
+                f"{path}:{line}: column {angle.name!r}: angles not sorted ascending "
+                f"({here} after {before} [{angle.unit}])"
+            )
+    arrays = {q: np.zeros((n, N_COILS, N_MAGNETS)) for q in ("Fx", "Fz", "Ty")}
+    filled = set()
+    for c, tgt in enumerate(targets.values(), start=1):
+        for k in tgt.coils:
+            arrays[tgt.quantity][:, k, tgt.magnet] += tgt.scale * values[:, c] / current
+            filled.add(f"coil{k + 1}.magnet{tgt.magnet + 1}.{tgt.quantity}")
+    s = np.asarray(capsule.magnet_axial_positions)
+    rx = s[None, :] * np.cos(theta)[:, None]
+    rz = s[None, :] * np.sin(theta)[:, None]
+    fx, fz, ty = arrays["Fx"], arrays["Fz"], arrays["Ty"]
+    tau = (ty + rx[:, None, :] * fz - rz[:, None, :] * fx).sum(axis=2)
+    unmapped = [
+        f"coil{k + 1}.magnet{j + 1}.{q}"
+        for k in range(N_COILS)
+        for j in range(N_MAGNETS)
+        for q in ("Fx", "Fz", "Ty")
+        if f"coil{k + 1}.magnet{j + 1}.{q}" not in filled
+    ]
+    suffixes = sorted({columns[c].suffix for c in targets if columns[c].suffix})
+    provenance = {
+        "source": f"ANSYS Maxwell export {path.name}",
+        "angle_column": f"{angle.name} [{angle.unit}]",
+        "mapping": ", ".join(
+            f"{c} [{columns[c].unit}] -> {'+'.join(str(k + 1) for k in t.coils)}."
+            f"magnet{t.magnet + 1}.{t.quantity} x {t.scale:g}"
+            for c, t in targets.items()
+        ),
+        "solution": "; ".join(suffixes) or "not given",
+        "excitation_current_A": f"{current:g}",
+        "unmapped_zero": ", ".join(unmapped) or "none",
+        "tau": "computed: sum_j Ty_j + r_jx F_jz - r_jz F_jx with r_j = s_j e(theta), "
+        f"s = {s[0]:.6g}, {s[1]:.6g} m",
+    }
+    try:
+        return ActuationTable(theta, fx, fz, ty, tau, provenance)
+    except TableError as exc:
+        raise MaxwellFormatError(f"{path}: {exc}") from None
+
+
+def _need(path: Path, line: int, columns: Mapping[str, Column], name: str) -> Column:
+    if name not in columns:
+        raise MaxwellFormatError(
+            f"{path}:{line}: missing column {name!r} (columns: {', '.join(columns)})"
+        )
+    return columns[name]
