@@ -265,18 +265,22 @@ class MpcController(_ScheduledController):
         return vals[self._perm]
 
     # --- one control step ---------------------------------------------------------
+    def _clip(self, x: np.ndarray) -> np.ndarray:
+        """The model is defined on the table range: linearise at the clipped pitch."""
+        tm = self.model.torque_map
+        x = x.copy()
+        x[0] = min(max(float(x[0]), tm.theta_min), tm.theta_max)
+        return x
+
     def compute(self, t: float) -> float:
         p = self.params
         N, nx = p.N_p, 3
-        # The model is defined on the table range: linearise at the clipped estimate.
-        theta = min(
-            max(self.u["theta_hat"], self.model.torque_map.theta_min),
-            self.model.torque_map.theta_max,
-        )
-        x0 = np.array([theta, self.u["omega_hat"], self.measured_current()])
+        x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.delay_compensation and self.delay_s > 0:
+            x0 = self._clip(x0)
             Ad, Bd, dd = discretize_affine(x0, self.u_prev, self.delay_s, self.model, self.contact)
             x0 = Ad @ x0 + Bd[:, 0] * self.u_prev + dd
+        x0 = self._clip(x0)
         A, B, d = discretize_affine(x0, self.u_prev, self.ts, self.model, self.contact)
         Ax = self._constraint_values(A, B)
         lo, hi = self._l, self._u
