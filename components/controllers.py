@@ -249,6 +249,10 @@ class MpcController(_ScheduledController):
             max_iter=p.max_iter,
             eps_abs=1e-5,
             eps_rel=1e-5,
+            # The QP cannot be infeasible (u_j = u_prev is always admissible); OSQP's
+            # default certificate tolerance flagged badly scaled steps as infeasible.
+            eps_prim_inf=1e-9,
+            eps_dual_inf=1e-9,
         )
 
     def _constraint_values(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:

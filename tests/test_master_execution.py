@@ -27,15 +27,26 @@ def _load(name: str, tmp: Path | None = None) -> LoadedScenario:
 
 
 def test_multirate_master_reproduces_the_reference_loop() -> None:
-    """IMU and EKF at 20 ms, MPC at 25 ms: bit for bit the trajectory of the 1 ms reference."""
+    """IMU and EKF at 20 ms, MPC at the gcd of its period and the pre-actuation instants:
+    bit for bit the trajectory of the 1 ms reference."""
     loaded = _load("mpc_ekf_cam1_90to30")
     steps = {c.name: c.step for c in loaded.scenario.components}
-    assert steps["estimator"] == Fraction(1, 50) and steps["controller"] == Fraction(1, 40)
+    mpc = paper_config("mpc_ekf_cam1", "90to30").controller
+    period = Fraction(1) / Fraction(mpc.rate_hz).limit_denominator(10**6)
+    instants = [Fraction(str(mpc.control_start_s)), Fraction(str(mpc.preact_duration_s))]
+    expected = period
+    for x in instants:
+        expected = Fraction(
+            math.gcd(expected.numerator * x.denominator, x.numerator * expected.denominator),
+            expected.denominator * x.denominator,
+        )
+    assert steps["estimator"] == Fraction(1, 50) and steps["controller"] == expected
     r = run_loaded(loaded, "inprocess", stop_time=Fraction(3, 2))
     ref = run_closed_loop(paper_config("mpc_ekf_cam1", "90to30"), stop_time=1.5)
     assert np.array_equal(r.data["plant.theta"], ref["theta"])
     assert np.array_equal(r.data["driver.i1"], ref["i1"])
-    assert r.steps["estimator"] == 75 and r.steps["controller"] == 60 and r.steps["plant"] == 1500
+    assert r.steps["estimator"] == 75 and r.steps["plant"] == 1500
+    assert r.steps["controller"] == Fraction(3, 2) / expected
 
 
 def test_reference_step_and_camera_dropout_events() -> None:

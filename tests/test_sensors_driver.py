@@ -123,7 +123,7 @@ def test_camera_samples_at_the_hold_rate_with_latency(hold: float, latency: floa
 
 
 def test_camera_frame_counter_changes_only_on_new_samples() -> None:
-    cam = Camera(CameraParams(hold_rate_hz=1.0))
+    cam = Camera(CameraParams(hold_rate_hz=1.0, latency_s=0.05))
     frames = []
     for k in range(2500):
         cam.u["theta"] = 0.3

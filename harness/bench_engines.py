@@ -1,0 +1,335 @@
+"""One timed co-simulation run per engine, for ``capsule-cosim bench``.
+
+Each run happens in a fresh interpreter (``python -m harness.bench_engines ENGINE
+ARCHIVE STOP PREFIX``), so every engine starts from the same state, a crash at
+teardown (pythonfmu, FIELD_NOTES) cannot take the benchmark down, and the runs of
+different engines can be interleaved. A run writes ``PREFIX.json`` (timings, counts)
+and ``PREFIX.npz`` (``time`` s, ``theta`` rad: the plant pitch) before it tears down.
+
+Engines
+-------
+``master_fmu``
+    This master, FMU backend (FMPy ``FMU2Slave``, raw ctypes calls).
+``master_fmu_timed``
+    The same, with every FMU call (``fmi2SetReal/SetInteger/DoStep/GetReal/GetInteger``)
+    wrapped in ``perf_counter_ns`` accumulation: the time spent inside FMU calls.
+``master_inprocess``
+    This master, in-process backend (the registry's plain-Python blocks).
+``master_noop``
+    This master with no-op slaves of the same shape (inputs, outputs, steps): the
+    master loop alone (cross-check of the overhead).
+``profile_fmu``
+    ``master_fmu`` under :mod:`cProfile`; also writes ``PREFIX.prof.txt``.
+``fmpy_ssp``
+    ``fmpy.ssp.simulate_ssp`` on the archive (1 ms global step, its own loop).
+``libcosim``
+    libcosim through libcosimpy on the archive (:mod:`harness.bench_libcosim`).
+
+Wall times are of the simulation loop: set-up (extraction, instantiation,
+initialisation) is reported separately as ``setup_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.slaves import ParamValue, Slave, Variable
+
+ENGINES = (
+    "master_fmu",
+    "master_fmu_timed",
+    "master_inprocess",
+    "master_noop",
+    "profile_fmu",
+    "fmpy_ssp",
+    "libcosim",
+)
+PITCH = "plant.theta"
+"""The compared trajectory."""
+FMU_CALLS = ("_fSetReal", "_fSetInteger", "_fGetReal", "_fGetInteger", "_fDoStep")
+"""The raw ctypes functions of :class:`harness.slaves.FmuSlave` that are timed."""
+
+
+class NoopSlave(Slave):
+    """A slave of the same shape as another that does nothing (master overhead alone).
+
+    Parameters
+    ----------
+    like : Slave
+        Set-up and bound slave whose name, bound inputs and outputs, and present
+        outputs are copied.
+    """
+
+    def __init__(self, like: Slave) -> None:
+        super().__init__(like.name)
+        self._variables = dict(like.variables)
+        self.bind(like.inputs, like.outputs)
+        self._out = like.get_outputs()
+
+    @property
+    def variables(self) -> Mapping[str, Variable]:
+        return self._variables
+
+    def setup(self, start_values: Mapping[str, ParamValue], start_time: float) -> None:
+        """Nothing to set up."""
+
+    def set_inputs(self, values: Sequence[float]) -> None:
+        """Ignore the inputs."""
+
+    def do_step(self, t: float, h: float) -> None:
+        """Do nothing."""
+
+    def get_outputs(self) -> list[float]:
+        return list(self._out)
+
+    def set_value(self, name: str, value: float) -> None:
+        """Ignore timed events."""
+
+    def get_value(self, name: str) -> float:
+        return 0.0
+
+
+class CallTimer:
+    """Accumulates the time spent inside wrapped callables (``perf_counter_ns``).
+
+    Attributes
+    ----------
+    ns : int
+        Total time inside the wrapped calls, ns (each interval includes one timer
+        read; :attr:`timer_ns` estimates that cost).
+    calls : int
+        Number of wrapped calls made.
+    timer_ns : float
+        Median length of an empty timed interval, ns.
+    """
+
+    def __init__(self) -> None:
+        self.ns = 0
+        self.calls = 0
+        self.timer_ns = self.calibrate()
+        self.outside_ns = self.calibrate_wrapper()
+
+    def calibrate_wrapper(self, n: int = 50001) -> float:
+        """Cost of the wrapper outside its timed interval, ns per call.
+
+        Times ``n`` calls of a trivial ctypes function (libc ``labs``) raw and wrapped:
+        the difference per call is the wrapper's cost, of which one timer read
+        (:attr:`timer_ns`) falls inside the interval.
+        """
+        import ctypes
+
+        try:
+            labs = ctypes.CDLL(None).labs
+        except (OSError, AttributeError):
+            return 0.0
+        labs.argtypes, labs.restype = [ctypes.c_long], ctypes.c_long
+        probe = CallTimer.__new__(CallTimer)
+        probe.ns, probe.calls = 0, 0
+        wrapped = probe.wrap(labs)
+        best_raw = best_wrapped = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter_ns()
+            for _ in range(n):
+                labs(-3)
+            best_raw = min(best_raw, time.perf_counter_ns() - t0)
+            t0 = time.perf_counter_ns()
+            for _ in range(n):
+                wrapped(-3)
+            best_wrapped = min(best_wrapped, time.perf_counter_ns() - t0)
+        return max(0.0, (best_wrapped - best_raw) / n - self.timer_ns)
+
+    @staticmethod
+    def calibrate(n: int = 20001) -> float:
+        """Median length of an empty ``perf_counter_ns`` interval, ns."""
+        pc = time.perf_counter_ns
+        d = np.empty(n)
+        for k in range(n):
+            t0 = pc()
+            d[k] = pc() - t0
+        return float(np.median(d))
+
+    def wrap(self, f: Callable[..., Any]) -> Callable[..., Any]:
+        """``f`` with its call time added to :attr:`ns`."""
+        pc = time.perf_counter_ns
+
+        def timed(*args: Any) -> Any:
+            t0 = pc()
+            r = f(*args)
+            self.ns += pc() - t0
+            self.calls += 1
+            return r
+
+        return timed
+
+    def inside_s(self) -> float:
+        """Time inside the wrapped calls, s, less the timer's own share."""
+        return max(0.0, (self.ns - self.calls * self.timer_ns) * 1e-9)
+
+    def wrapper_s(self) -> float:
+        """Estimated cost of the wrappers outside the timed intervals, s."""
+        return self.calls * self.outside_ns * 1e-9
+
+
+def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any], np.ndarray]:
+    """Run this master (``master_*`` and ``profile_fmu``); returns (results, [time, theta])."""
+    from harness.runner import build_execution
+    from harness.slaves import FmuSlave
+    from harness.ssp import load_scenario
+    from harness.timebase import to_fraction
+
+    backend = "inprocess" if engine in ("master_inprocess", "master_noop") else "fmu"
+    t0 = time.perf_counter()
+    loaded = load_scenario(archive, backend=backend)
+    try:
+        ex, obs = build_execution(loaded, backend, record=(PITCH,))
+        alg = ex.algorithm
+        setup = time.perf_counter() - t0
+        timer: CallTimer | None = None
+        if engine == "master_noop":
+            noop = [NoopSlave(s) for s in alg.slaves]
+            alg.slaves[:] = noop
+        if engine == "master_fmu_timed":
+            timer = CallTimer()
+            for s in alg.slaves:
+                if isinstance(s, FmuSlave):
+                    for attr in FMU_CALLS:
+                        setattr(s, attr, timer.wrap(getattr(s, attr)))
+        stop_f: Fraction = to_fraction(repr(stop))
+        profile_text = None
+        c1 = time.process_time()
+        t1 = time.perf_counter()
+        if engine == "profile_fmu":
+            import cProfile
+            import io
+            import pstats
+
+            prof = cProfile.Profile()
+            prof.enable()
+            ex.run(stop_f)
+            prof.disable()
+            wall = time.perf_counter() - t1
+            buf = io.StringIO()
+            st = pstats.Stats(prof, stream=buf)
+            st.sort_stats("tottime").print_stats(35)
+            st.sort_stats("cumulative").print_stats(45)
+            profile_text = buf.getvalue()
+        else:
+            ex.run(stop_f)
+            wall = time.perf_counter() - t1
+        cpu = time.process_time() - c1
+        t2 = time.perf_counter()
+        ex.terminate()
+        teardown = time.perf_counter() - t2
+        steps = {s.name: n for s, n in zip(alg.slaves, alg.steps_taken, strict=True)}
+        periods = {s.name: float(h) for s, h in zip(alg.slaves, alg.steps, strict=True)}
+    finally:
+        loaded.cleanup()
+    data = obs.arrays()
+    res: dict[str, Any] = {
+        "engine": engine,
+        "backend": backend,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "setup_s": setup,
+        "teardown_s": teardown,
+        "sim_s": stop,
+        "component_steps": steps,
+        "component_step_s": periods,
+        "total_component_steps": int(sum(steps.values())),
+    }
+    if timer is not None:
+        res["fmu_call_s"] = timer.inside_s()
+        res["fmu_calls"] = timer.calls
+        res["timer_ns"] = timer.timer_ns
+        res["wrapper_outside_ns"] = timer.outside_ns
+        res["wrapper_s"] = timer.wrapper_s()
+    if profile_text is not None:
+        res["profile_text"] = profile_text
+    return res, np.vstack([data["time"], data[PITCH]])
+
+
+def run_fmpy(archive: Path, stop: float) -> tuple[dict[str, Any], np.ndarray]:
+    """``fmpy.ssp.simulate_ssp``: total call time, and the loop time estimated as the total
+    minus the time of a one-step call (read_ssd, extraction, instantiation, teardown)."""
+    from harness.fmpy_compat import simulate_with_fmpy
+
+    step = 1e-3
+    t0 = time.perf_counter()
+    simulate_with_fmpy(archive, step, step)
+    one_step = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    r = simulate_with_fmpy(archive, stop, step)
+    total = time.perf_counter() - t1
+    # Row t holds the outputs of t + h (FIELD_NOTES): restamp to the time they describe.
+    traj = np.vstack([np.asarray(r["time"], dtype=float) + step, np.asarray(r[PITCH], float)])
+    components = sorted({n.partition(".")[0] for n in (r.dtype.names or ()) if "." in n})
+    steps = len(r)  # one row per global step
+    res = {
+        "engine": "fmpy_ssp",
+        "wall_s": max(total - one_step, 1e-9),
+        "total_s": total,
+        "setup_s": one_step,
+        "sim_s": stop,
+        "step_s": step,
+        "rows": len(r),
+        "total_component_steps": steps * len(components),
+        "note": "every component at one global 1 ms step, Jacobi exchange; rows restamped t + h",
+    }
+    return res, traj
+
+
+def run_engine(engine: str, archive: Path, stop: float) -> tuple[dict[str, Any], np.ndarray]:
+    """Dispatch one engine run."""
+    if engine.startswith("master_") or engine == "profile_fmu":
+        return run_master(archive, stop, engine)
+    if engine == "fmpy_ssp":
+        return run_fmpy(archive, stop)
+    if engine == "libcosim":
+        from harness.bench_libcosim import run_libcosim
+
+        return run_libcosim(archive, stop)
+    raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES}")
+
+
+def worker(argv: Sequence[str]) -> int:
+    """``python -m harness.bench_engines ENGINE ARCHIVE STOP PREFIX``."""
+    engine, archive, stop, prefix = argv[0], Path(argv[1]), float(argv[2]), Path(argv[3])
+    try:
+        res, traj = run_engine(engine, archive, stop)
+    except Exception as exc:  # recorded, not raised: the bench records null with the reason
+        res, traj = {"engine": engine, "error": f"{type(exc).__name__}: {exc}"}, np.zeros((2, 0))
+    prof = res.pop("profile_text", None)
+    if prof is not None:
+        prefix.with_suffix(".prof.txt").write_text(prof)
+    np.savez(prefix.with_suffix(".npz"), time=traj[0], theta=traj[1])
+    prefix.with_suffix(".json").write_text(json.dumps(res, indent=1, default=_jsonable))
+    sys.stdout.flush()
+    return 0 if "error" not in res else 3
+
+
+def _jsonable(x: object) -> object:
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return str(x)
+
+
+if __name__ == "__main__":
+    code = worker(sys.argv[1:])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # The results are written: skip the interpreter teardown, where pythonfmu's runtime
+    # can abort the process after several FMUs were freed (FIELD_NOTES).
+    os._exit(code)

@@ -1,0 +1,154 @@
+"""``capsule-cosim bench``: the quick run finishes and writes the documented shape.
+
+The test checks the shape of ``bench.json`` and ``bench.md``, not the times.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.bench import (
+    HORIZONS,
+    evaluate_goals,
+    markdown,
+    max_pitch_diff_deg,
+    summarize_engine,
+)
+from harness.scenarios import REPO, SCENARIO_DIR
+
+TOP_KEYS = (
+    "mpc_step_ms",
+    "rtf_fmu",
+    "rtf_inprocess",
+    "overhead_us_per_step",
+    "libcosim_wall_ratio",
+    "fmpy_ssp_wall_ratio",
+    "machine",
+    "scenario",
+    "engines",
+    "peers",
+    "goals",
+)
+
+
+def _number_or_none(x: object) -> bool:
+    return x is None or (isinstance(x, (int, float)) and math.isfinite(float(x)))
+
+
+@pytest.mark.slow
+def test_bench_quick_shape(tmp_path: Path) -> None:
+    if not (SCENARIO_DIR / "mpc_ekf_cam1_0to30.ssp").is_file():
+        pytest.skip("scenario archives not built (capsule-cosim build)")
+    out = tmp_path / "bench"
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "harness.cli", "bench", "--quick", "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    elapsed = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert elapsed < 120
+    data = json.loads((out / "bench.json").read_text())
+    for key in TOP_KEYS:
+        assert key in data, key
+    assert data["quick"] is True and data["reps"] == 1
+    assert data["scenario"]["stop_time_s"] > 0  # the shortened --quick stop time is recorded
+    assert data["machine"]["cpu_model"] and data["machine"]["logical_cores"] >= 1
+    for n_p in HORIZONS:
+        entry = data["mpc_step_ms"][str(n_p)]
+        for stat in ("median", "p99", "max"):
+            assert isinstance(entry[stat], float) and entry[stat] > 0
+        assert entry["median"] <= entry["p99"] <= entry["max"]
+    for key in ("rtf_fmu", "rtf_inprocess", "overhead_us_per_step"):
+        assert isinstance(data[key], float) and math.isfinite(data[key]), key
+    for peer in ("libcosim", "fmpy_ssp"):
+        ratio = data[f"{peer}_wall_ratio"]
+        assert _number_or_none(ratio)
+        if ratio is None:  # unavailable: null with the reason
+            assert data["peers"][peer]["reason"]
+        else:
+            assert _number_or_none(data["peers"][peer]["max_pitch_diff_deg"])
+    assert {g["goal"] for g in data["goals"]} >= {"mpc_median", "rtf_fmu", "libcosim"}
+    md = (out / "bench.md").read_text()
+    assert "| N_p |" in md and "libcosim" in md and "fmpy.ssp" in md
+
+
+def test_max_pitch_diff() -> None:
+    t = np.linspace(0.0, 2.0, 2001)
+    ref = (t, np.zeros_like(t))
+    other_t = t[:1500]
+    other = (other_t, np.where(other_t > 1.0, np.radians(2.0), 0.0))
+    assert max_pitch_diff_deg(ref, other) == pytest.approx(2.0)
+    assert max_pitch_diff_deg(ref, other, t_max=1.0) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_unavailable_peer_is_null_with_reason() -> None:
+    failed = summarize_engine([{"engine": "libcosim", "error": "ImportError: no libcosimpy"}], 30)
+    assert failed["wall_s"] is None and "libcosimpy" in failed["error"]
+    ok = summarize_engine(
+        [
+            {"engine": "master_fmu", "wall_s": 2.0, "setup_s": 0.5, "total_component_steps": 10},
+            {"engine": "master_fmu", "wall_s": 4.0, "setup_s": 0.5, "total_component_steps": 10},
+            {"engine": "master_fmu", "wall_s": 3.0, "setup_s": 0.5, "total_component_steps": 10},
+        ],
+        30.0,
+    )
+    assert ok["wall_s"] == 3.0 and ok["rtf"] == 10.0
+    stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
+    empty = {"median": None}
+    mpc = {
+        str(n): {
+            **stats,
+            "linearize": empty,
+            "update": empty,
+            "solve": empty,
+            "osqp_iterations": {"median": 25.0, "max": 40},
+        }
+        for n in HORIZONS
+    }
+    result = {
+        "machine": {
+            "cpu_model": "cpu",
+            "logical_cores": 2,
+            "physical_cores": 2,
+            "load_average_start": None,
+            "python": "3",
+            "packages": {},
+        },
+        "scenario": {"name": "x", "stop_time_s": 30.0},
+        "reps": 5,
+        "quick": False,
+        "quick_note": None,
+        "created": "now",
+        "mpc_case": "mpc_ekf_cam1_0to30",
+        "mpc_stop_time_s": 30.0,
+        "mpc_step_ms": mpc,
+        "engines": {"master_fmu": ok, "libcosim": failed},
+        "peers": {"libcosim": {"wall_ratio": None, "reason": failed["error"]}},
+        "rtf_fmu": 10.0,
+        "rtf_inprocess": None,
+        "overhead_us_per_step": None,
+        "overhead": {
+            "fmu_call_us_per_step": None,
+            "noop_slaves_us_per_step": None,
+            "method": "m",
+        },
+        "libcosim_wall_ratio": None,
+        "fmpy_ssp_wall_ratio": None,
+    }
+    result["goals"] = evaluate_goals(result)
+    by_goal = {g["goal"]: g for g in result["goals"]}
+    assert by_goal["libcosim"]["met"] is None and by_goal["rtf_fmu"]["met"] is True
+    md = markdown(result)
+    assert "n/a (ImportError: no libcosimpy)" in md

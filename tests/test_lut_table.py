@@ -1,0 +1,103 @@
+"""Behaviour of the committed default actuation table and of its interpolation."""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from components.actuation import TorqueMap, load_table
+from components.geometry import CapsuleGeometry
+from harness import cli
+
+G = 9.81
+DIAG = (1.0, 0.0, 1.0, 0.0)
+ALL4 = (1.0, 1.0, 1.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def tmap() -> TorqueMap:
+    return TorqueMap(load_table())
+
+
+def test_grid_covers_paper_range() -> None:
+    t = load_table()
+    deg = np.degrees(t.theta_rad)
+    assert deg[0] == pytest.approx(0.0) and deg[-1] == pytest.approx(90.0)
+    assert np.all(np.diff(deg) <= 5.0 + 1e-9)
+    for key in ("solver", "dofs", "wall_time_s", "mesh", "date", "assumptions"):
+        assert key in t.provenance
+
+
+def test_diagonal_pair_holds_30deg_in_restoring_equilibrium(tmap: TorqueMap) -> None:
+    cap = CapsuleGeometry()
+    mgl = cap.mass * G * cap.com_distance
+    th = math.radians(30.0)
+    tau_diag = tmap.torque(th, DIAG)
+    i0 = mgl * math.cos(th) / tau_diag
+    assert 0.0 < i0 <= 1.0
+    dtau = sum(d * c for d, c in zip(tmap.dtau_per_amp(th), DIAG, strict=True))
+    stiffness = i0 * dtau + mgl * math.sin(th)  # d/dtheta [i0 tau - m g L cos]
+    assert stiffness < 0.0
+
+
+def test_vertical_mode_field_and_fy() -> None:
+    t = load_table()
+    angle = float(t.provenance["field_at_W_all_four_deg"])
+    assert abs(angle - 90.0) < 5.0  # predominantly vertical
+    assert float(t.provenance["fy_ratio_vertical"]) < 0.02  # |F_y| negligible
+
+
+def test_vertical_mode_torque_drives_towards_upright(tmap: TorqueMap) -> None:
+    # a vertical field turns the magnets (moment along +e) towards theta = 90 deg
+    for deg in (10.0, 30.0, 60.0, 80.0):
+        assert tmap.torque(math.radians(deg), ALL4) > 0.0
+
+
+def test_interpolation_reproduces_grid(tmap: TorqueMap) -> None:
+    t = tmap.table
+    for r, th in enumerate(t.theta_rad):
+        assert np.allclose(tmap.tau_per_amp(float(th)), t.tau[r], rtol=0, atol=1e-15)
+
+
+def test_interpolation_is_c2(tmap: TorqueMap) -> None:
+    spline = tmap._spline
+    knots = tmap.table.theta_rad[1:-1]
+    h = 1e-9
+    for nu in (0, 1, 2):
+        left = spline(knots - h, nu)
+        right = spline(knots + h, nu)
+        scale = np.abs(spline(tmap.table.theta_rad, nu)).max()
+        assert np.abs(left - right).max() < 1e-5 * scale
+    # the fast path agrees with scipy between the knots
+    mid = 0.5 * (tmap.table.theta_rad[:-1] + tmap.table.theta_rad[1:])
+    for th in mid:
+        assert np.allclose(tmap.tau_per_amp(float(th)), spline(th), rtol=1e-12, atol=1e-16)
+        assert np.allclose(tmap.dtau_per_amp(float(th)), spline(th, 1), rtol=1e-10, atol=1e-15)
+
+
+def test_clamps_with_warning_outside_range() -> None:
+    tmap = TorqueMap(load_table())
+    with pytest.warns(RuntimeWarning, match="outside the table range"):
+        below = tmap.tau_per_amp(-0.1)
+    assert below == tmap.tau_per_amp(0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert tmap.tau_per_amp(2.0) == tmap.tau_per_amp(math.pi / 2)
+        assert tmap.dtau_per_amp(2.0) == (0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        tmap.tau_per_amp(math.nan)
+
+
+def test_generate_without_ngsolve_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "ngsolve", None)  # makes `import ngsolve` fail
+    rc = cli.main(["lut", "generate", "--coarse", "--out", str(tmp_path / "t.csv")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install .[fea]" in err[0]
