@@ -19,7 +19,9 @@ Three layers, all built from the one dynamics model :mod:`components.dynamics`:
    same 1 ms communication grid, in the same Gauss-Seidel order and with the same
    sample clocks: zero-order hold on the command, the computation delay, the camera's
    frame acquisition, sample-and-hold and latency, the 50 Hz polling and
-   finite-difference velocity of the camera-only estimator, and the EKF with its
+   velocity of the camera-only estimator (held-value difference over
+   ``velocity_window_s``, or the least-squares slope over frames when it is 0, with
+   the held history in the lifted state), and the EKF with its
    periodic (not merely steady-state) Kalman gains. Its monodromy matrix over the
    least common period is a discrete-time :class:`control.StateSpace`; the loop is
    stable iff its spectral radius is below one. An LTI approximation at the MPC rate
@@ -680,7 +682,9 @@ class MeasurementRecord:
     theta_age : float
         Age of theta_hat's information, s.
     omega_terms : list of (float, float)
-        Camera-only: (weight 1/s, age s) of each held sample in the slope;
+        Camera-only: (weight 1/s, age s) of each held sample in omega_hat: the
+        difference over ``velocity_window_s`` (+1/dt on the newest held value, -1/dt on
+        the one a window old) or, with window 0, the least-squares slope;
         EKF: [(1, age of the gyro sample)].
     """
 
@@ -801,6 +805,10 @@ class _LinearLoopSim:
         self.samples: deque[tuple[float, _Value]] = deque(
             maxlen=getattr(case.estimator, "window", 2)
         )
+        # camera-only, velocity_window_s > 0: (poll instant, held theta_cam, frame > 0)
+        self.velocity_window = float(getattr(case.estimator, "velocity_window_s", 0.0))
+        self.held: deque[tuple[float, _Value, bool]] = deque()
+        self._omega_terms: list[tuple[float, float]] = []
         self.gain_index = 0
 
     # ---- lifted state ---------------------------------------------------------------
@@ -832,6 +840,16 @@ class _LinearLoopSim:
                     q[k] = (q[k][0], v)
 
                 s.append((f"{label}[{k}]", get, put))
+        for k in range(len(self.held)):
+
+            def get_held(k: int = k) -> _Value:
+                return self.held[k][1]
+
+            def put_held(v: _Value, k: int = k) -> None:
+                t_k, _, valid = self.held[k]
+                self.held[k] = (t_k, v, valid)
+
+            s.append((f"held[{k}]", get_held, put_held))
         return s
 
     def start_numeric(self) -> list[str]:
@@ -914,12 +932,31 @@ class _LinearLoopSim:
             else:
                 self._camera_only_step(instant)
 
+    def _held_difference(self, instant: float, window: float) -> None:
+        """:meth:`CameraOnlyEstimator._difference`: omega_hat from the held camera value
+        now and the newest one at least one window old (``frame > 0`` for both)."""
+        held = self.held
+        held.append((instant, self.theta_cam, self.published > 0))
+        while len(held) > 1 and held[1][0] <= instant - window + 1e-9:
+            held.popleft()
+        t0, v0, ok0 = held[0]
+        if instant - t0 >= window - 1e-9 and ok0 and self.published > 0:
+            dt = instant - t0
+            self.omega_hat = _Value(self.lin((1.0 / dt, self.theta_cam), (-1.0 / dt, v0)))
+            self._omega_terms = [(1.0 / dt, self.theta_cam.t_acq), (-1.0 / dt, v0.t_acq)]
+
     def _camera_only_step(self, instant: float) -> None:
+        """One poll of :class:`components.estimators.CameraOnlyEstimator`."""
+        window = self.velocity_window
+        if window > 0.0:
+            self._held_difference(instant, window)
         if self.published == self.last_frame:
             return
         self.last_frame = self.published
-        self.samples.append((instant, self.theta_cam))
         self.theta_hat = self.theta_cam
+        if window > 0.0:
+            return  # the frame samples only feed the least-squares slope (window = 0)
+        self.samples.append((instant, self.theta_cam))
         if len(self.samples) >= 2:
             ts = np.array([s[0] for s in self.samples])
             ts = ts - ts.mean()
@@ -1008,9 +1045,10 @@ class _LinearLoopSim:
                 [(1.0, instant - self.omega_hat.t_src)],
             )
         else:
-            terms = getattr(self, "_omega_terms", [])
             rec = MeasurementRecord(
-                instant, instant - self.theta_hat.t_acq, [(w, instant - ta) for w, ta in terms]
+                instant,
+                instant - self.theta_hat.t_acq,
+                [(w, instant - ta) for w, ta in self._omega_terms],
             )
         self.records.append(rec)
 
@@ -1278,7 +1316,8 @@ class EquivalentDelays:
     theta : float
         Mean age of theta_hat, s.
     omega : list of (float, float)
-        Camera-only: (mean weight 1/s, mean age s) of each sample in the slope;
+        Camera-only: (mean weight 1/s, mean age s) of each sample in omega_hat
+        (difference or slope, see :class:`MeasurementRecord`);
         EKF: [(1, mean age of the gyro sample)] (omega read directly).
     """
 

@@ -134,14 +134,14 @@ The sampled closed loop at theta_ref = 30 deg over MPC rate x camera hold rate, 
 camera-only estimator and the EKF (camera rate = the EKF's camera updates). Each cell is
 an exact linear periodic ("lifted") model of the simulated loop on its 1 ms grid: ZOH
 command, computation delay, camera frame acquisition / sample-and-hold / latency, the
-50 Hz polling and finite-difference velocity of the camera-only estimator, and the EKF
+50 Hz polling and held-value difference velocity of the camera-only estimator, and the EKF
 with its periodic Kalman gains; the MPC is its unconstrained linearisation at its fixed
 point. `spectral_radius` is per MPC period (rho_L^(T_s/T_L) of the monodromy over the
 least common period `period_s`), `stable` is rho < 1, `growth_rate_1_s` = ln(rho_L)/T_L.
 
 ## paper_cases.csv, bode_30deg.png
 The paper's three MPC cases (camera-only 30 Hz and 5 Hz, EKF with 1 Hz camera) at the
-default 8 Hz MPC: the lifted verdict, the MPC gain, and `control.margin` of an LTI
+default MPC rate (10 Hz): the lifted verdict, the MPC gain, and `control.margin` of an LTI
 approximation of the loop broken at the plant input at the MPC rate (measurement
 replaced by its mean delays; `lti_stable` says whether that approximation agrees with
 the exact lifted verdict). `lifted_gain_low/high` is the exact range of a gain on the
