@@ -68,10 +68,11 @@ class PlantParams(Parameters):
     )
     omega0: float = parameter(0.0, "rad/s", "initial pitch rate", "scenario: at rest")
     substep_s: float = parameter(
-        2.5e-4,
+        5.0e-4,
         "s",
         "fixed RK4 sub-step inside a communication step",
-        "derived: 0.01 deg accuracy over 10 s against solve_ivp (tests/test_plant.py)",
+        "derived: 6e-7 deg max error over a 10 s oscillation against solve_ivp, "
+        "0.01 deg required (tests/test_plant.py); 0.25 ms cost 1.6x the time for 1e-7 deg",
         low=0.0,
         low_open=True,
         high=0.01,

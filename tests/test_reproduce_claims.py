@@ -220,7 +220,7 @@ def test_paper_fusion_cam1_settles_in_about_6s_5s(
 
 
 @pytest.mark.parametrize(
-    "maneuver", deviation("on-off settles in 17-18 s with c_theta calibrated to the 20 s window")
+    "maneuver", deviation("on-off settles in 18.2 s with c_theta calibrated to the 20 s window")
 )
 def test_paper_onoff_needs_more_than_20s(
     full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
