@@ -306,9 +306,21 @@ def resolve_archive(scenario: str) -> Path:
         if not p.is_file():
             raise UserError(f"file {scenario}: no such scenario archive")
         return p.resolve()
-    archive = SCENARIO_DIR / f"{scenario}.ssp"
-    if not archive.is_file():
-        raise UserError(f"file {archive}: missing; run `capsule-cosim build` first")
+    from harness.reproduce import prepare_inputs
+    from harness.scenarios import REPO, SCENARIO_NAMES
+
+    if scenario not in SCENARIO_NAMES:
+        raise UserError(
+            f"scenario {scenario}: unknown; expected one of {', '.join(SCENARIO_NAMES)}"
+        )
+    # Build the FMUs and pack the archives that are missing or stale, as reproduce does.
+    inputs = prepare_inputs("fmu", SCENARIO_DIR, REPO / "fmus", log=lambda line: print(line))
+    archive = inputs.sources[scenario]
+    if archive.parent != SCENARIO_DIR:  # generated from the code into a private folder
+        kept = Path(tempfile.mkdtemp(prefix="capsule-bench-")) / archive.name
+        shutil.copy2(archive, kept)
+        inputs.cleanup()
+        return kept
     return archive
 
 

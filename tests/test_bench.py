@@ -22,7 +22,7 @@ from harness.bench import (
     max_pitch_diff_deg,
     summarize_engine,
 )
-from harness.scenarios import REPO, SCENARIO_DIR
+from harness.scenarios import REPO
 
 TOP_KEYS = (
     "mpc_step_ms",
@@ -45,8 +45,6 @@ def _number_or_none(x: object) -> bool:
 
 @pytest.mark.slow
 def test_bench_quick_shape(tmp_path: Path) -> None:
-    if not (SCENARIO_DIR / "mpc_ekf_cam1_0to30.ssp").is_file():
-        pytest.skip("scenario archives not built (capsule-cosim build)")
     out = tmp_path / "bench"
     t0 = time.perf_counter()
     proc = subprocess.run(
