@@ -23,7 +23,6 @@ from components.dynamics import PitchModel, discretize_affine
 from components.parameters import (
     DIAGONAL,
     VERTICAL,
-    G,
     MpcParams,
     OnOffParams,
     PlantParams,
@@ -321,9 +320,3 @@ class MpcController(_ScheduledController):
             cmd = min(max(self.u_prev, -p.u_max), p.u_max)
         self.u_prev = cmd
         return cmd
-
-
-def gravity_moment(theta: float, plant: PlantParams | None = None) -> float:
-    """m g L cos(theta), N m (helper for tests and reports)."""
-    plant = plant or PlantParams()
-    return plant.m * G * plant.L * math.cos(theta)
