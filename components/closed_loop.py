@@ -105,18 +105,42 @@ def build_blocks(cfg: LoopConfig) -> dict[str, Block]:
     }
 
 
+def step_loop(blocks: dict[str, Block], t: float, h: float) -> None:
+    """One communication step of the loop from ``t`` to ``t + h`` (s), Gauss-Seidel order.
+
+    Sensors sample the plant's outputs at ``t``, then the estimator, the controller, the
+    drivers and the plant step, each reading what its source produced at this point.
+    """
+    plant, drv, imu, cam = blocks["plant"], blocks["driver"], blocks["imu"], blocks["camera"]
+    est, ctl = blocks["estimator"], blocks["controller"]
+    py = plant.y
+    imu.u["omega"], imu.u["f_x"], imu.u["f_z"] = py["omega"], py["f_x"], py["f_z"]
+    imu.do_step(t, h)
+    cam.u["theta"] = py["theta"]
+    cam.do_step(t, h)
+    for name in ("gyro", "acc_x", "acc_z"):
+        est.u[name] = imu.y[name]
+    est.u["theta_cam"], est.u["frame"] = cam.y["theta_cam"], cam.y["frame"]
+    est.do_step(t, h)
+    ctl.u["theta_hat"], ctl.u["omega_hat"] = est.y["theta_hat"], est.y["omega_hat"]
+    for j in range(1, 5):
+        ctl.u[f"i{j}"] = drv.y[f"i{j}"]
+    ctl.do_step(t, h)
+    for j in range(1, 5):
+        drv.u[f"u{j}"] = ctl.y[f"u{j}"]
+    drv.do_step(t, h)
+    for j in range(1, 5):
+        plant.u[f"i{j}"] = drv.y[f"i{j}"]
+    plant.do_step(t, h)
+
+
 def run_closed_loop(
     cfg: LoopConfig, stop_time: float = 20.0, step: float = 1e-3
 ) -> dict[str, np.ndarray]:
     """Simulate one loop; returns time series (s, rad, rad/s, A) sampled every ``step``."""
     b = build_blocks(cfg)
-    plant, drv, imu, cam, est, ctl = (
-        b["plant"],
-        b["driver"],
-        b["imu"],
-        b["camera"],
-        b["estimator"],
-        b["controller"],
+    plant, drv, cam, est, ctl = (
+        b[k] for k in ("plant", "driver", "camera", "estimator", "controller")
     )
     n = round(stop_time / step)
     names = ("theta", "omega", "theta_hat", "omega_hat", "theta_cam", "i1", "u1")
@@ -135,26 +159,7 @@ def run_closed_loop(
 
     record(0)
     for k in range(n):
-        t = k * step
-        py = plant.y
-        imu.u["omega"], imu.u["f_x"], imu.u["f_z"] = py["omega"], py["f_x"], py["f_z"]
-        imu.do_step(t, step)
-        cam.u["theta"] = py["theta"]
-        cam.do_step(t, step)
-        for name in ("gyro", "acc_x", "acc_z"):
-            est.u[name] = imu.y[name]
-        est.u["theta_cam"], est.u["frame"] = cam.y["theta_cam"], cam.y["frame"]
-        est.do_step(t, step)
-        ctl.u["theta_hat"], ctl.u["omega_hat"] = est.y["theta_hat"], est.y["omega_hat"]
-        for j in range(1, 5):
-            ctl.u[f"i{j}"] = drv.y[f"i{j}"]
-        ctl.do_step(t, step)
-        for j in range(1, 5):
-            drv.u[f"u{j}"] = ctl.y[f"u{j}"]
-        drv.do_step(t, step)
-        for j in range(1, 5):
-            plant.u[f"i{j}"] = drv.y[f"i{j}"]
-        plant.do_step(t, step)
+        step_loop(b, k * step, step)
         record(k + 1)
     return out
 

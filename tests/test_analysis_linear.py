@@ -10,7 +10,7 @@ import control
 import numpy as np
 import pytest
 
-from components.closed_loop import build_blocks, paper_config
+from components.closed_loop import build_blocks, paper_config, step_loop
 from components.controllers import MpcController
 from components.dynamics import actuated_jacobian, actuated_rhs
 from components.parameters import MpcParams
@@ -133,9 +133,7 @@ def _nonlinear_from_operating_point(
         controller=dataclasses.replace(cfg.controller, control_start_s=0.0),
     )
     b = build_blocks(cfg)
-    plant, drv, imu, cam, est_b, ctl = (
-        b[k] for k in ("plant", "driver", "imu", "camera", "estimator", "controller")
-    )
+    plant, drv, ctl = (b[k] for k in ("plant", "driver", "controller"))
     _, u_op = an.equilibrium(an.plant_model(), th_op)
     drv.i = [p * u_op for p in ctl.pattern]  # type: ignore[attr-defined]
     for k in range(4):
@@ -148,26 +146,7 @@ def _nonlinear_from_operating_point(
     theta = np.empty(n + 1)
     theta[0] = plant.y["theta"]
     for k in range(n):
-        t = k * h
-        py = plant.y
-        imu.u["omega"], imu.u["f_x"], imu.u["f_z"] = py["omega"], py["f_x"], py["f_z"]
-        imu.do_step(t, h)
-        cam.u["theta"] = py["theta"]
-        cam.do_step(t, h)
-        for name in ("gyro", "acc_x", "acc_z"):
-            est_b.u[name] = imu.y[name]
-        est_b.u["theta_cam"], est_b.u["frame"] = cam.y["theta_cam"], cam.y["frame"]
-        est_b.do_step(t, h)
-        ctl.u["theta_hat"], ctl.u["omega_hat"] = est_b.y["theta_hat"], est_b.y["omega_hat"]
-        for j in range(1, 5):
-            ctl.u[f"i{j}"] = drv.y[f"i{j}"]
-        ctl.do_step(t, h)
-        for j in range(1, 5):
-            drv.u[f"u{j}"] = ctl.y[f"u{j}"]
-        drv.do_step(t, h)
-        for j in range(1, 5):
-            plant.u[f"i{j}"] = drv.y[f"i{j}"]
-        plant.do_step(t, h)
+        step_loop(b, k * h, h)
         theta[k + 1] = plant.y["theta"]
     return theta - th_op, th_op
 
