@@ -228,8 +228,12 @@ class MpcController(_ScheduledController):
         )
         csc = coo.tocsc()
         self._perm = csc.data.astype(int) - 1  # CSC position -> entry index
-        self._A_csc = csc
-        self._n_rows = n_rows
+        kinds = [k for k, _, _ in self._slot]
+        self._fixed = np.array([{"one": 1.0, "minus_one": -1.0}.get(k, 0.0) for k in kinds])
+        self._a_pos = np.array([n for n, k in enumerate(kinds) if k == "A"], dtype=int)
+        self._a_rc = tuple(np.array([self._slot[n][i] for n in self._a_pos]) for i in (1, 2))
+        self._b_pos = np.array([n for n, k in enumerate(kinds) if k == "B"], dtype=int)
+        self._b_row = np.array([self._slot[n][1] for n in self._b_pos], dtype=int)
         values = self._constraint_values(np.eye(3), np.zeros((3, 1)))
         csc.data = values
         self._l = np.zeros(n_rows)
@@ -255,16 +259,10 @@ class MpcController(_ScheduledController):
         )
 
     def _constraint_values(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        vals = np.empty(len(self._slot))
-        for n, (kind, a, b) in enumerate(self._slot):
-            if kind == "one":
-                vals[n] = 1.0
-            elif kind == "minus_one":
-                vals[n] = -1.0
-            elif kind == "A":
-                vals[n] = -A[a, b]
-            else:
-                vals[n] = -B[a, 0]
+        """Constraint-matrix values in CSC order for the model (A_k, B_k)."""
+        vals = self._fixed.copy()
+        vals[self._a_pos] = -A[self._a_rc]
+        vals[self._b_pos] = -B[self._b_row, 0]
         return vals[self._perm]
 
     # --- one control step ---------------------------------------------------------

@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 
 from components.base import Block, Port
-from components.dynamics import PitchModel, pitch_acceleration
+from components.dynamics import PitchModel, contact_acceleration, pitch_acceleration
 from components.parameters import G, PlantParams
 
 _REST_SPEED = 1e-3
@@ -76,13 +76,10 @@ class Plant(Block):
     def _resting(self, cur: tuple[float, float, float, float]) -> bool:
         """True when at a stop, at rest, with the net moment pushing into the stop."""
         p = self.params
-        if self.omega != 0.0:
+        if self.omega != 0.0 or p.theta_min < self.theta < p.theta_max:
             return False
-        if self.theta <= p.theta_min:
-            return self._acc(p.theta_min, 0.0, cur) <= 0.0
-        if self.theta >= p.theta_max:
-            return self._acc(p.theta_max, 0.0, cur) >= 0.0
-        return False
+        acc = self._acc(self.theta, 0.0, cur)
+        return contact_acceleration(self.theta, 0.0, acc, p.theta_min, p.theta_max) == 0.0
 
     def _step(self, t: float, h: float) -> None:
         u = self.u
