@@ -10,7 +10,8 @@ Sampled blocks keep their own clock (:class:`SampleClock`): a block of rate r ac
 at exactly ``k / r`` s (computed from the integer k, never accumulated), at the
 instants that fall in ``[t, t + h)``, on the inputs held over that step. Hence the
 same block gives the same sample sequence whether it is stepped every 1 ms or once
-per period.
+per period. A sensor whose samples reach their consumer after a latency keeps them in
+flight and hands them over with :func:`deliver`.
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
 TIME_EPS = 1e-9
 """Tolerance (s) when comparing a sample instant with a communication point."""
+V = TypeVar("V")
 
 
 @dataclass(frozen=True)
@@ -166,6 +169,20 @@ class SampleClock:
     def reset(self) -> None:
         """Back to sample 0."""
         self.k = 0
+
+
+def deliver(pipeline: deque[tuple[float, V]], t: float) -> Iterator[V]:
+    """Pop, oldest first, the values in flight whose delivery time is at or before ``t``.
+
+    ``pipeline`` holds ``(delivery time, value)`` in time order. A sensor calls this in
+    its step ``[t, t + h)`` and publishes what it yields: a value due at ``t_d`` thus
+    appears at the first communication point at or after ``t_d``, where the consumers
+    that step after the sensor (Gauss-Seidel) and sample at that point read it. The
+    delivery instant does not depend on the sensor's step size; a value due inside a
+    step waits for the next point, never reaching a consumer before it is due.
+    """
+    while pipeline and pipeline[0][0] <= t + TIME_EPS:
+        yield pipeline.popleft()[1]
 
 
 class Block(ABC):

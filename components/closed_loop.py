@@ -120,6 +120,7 @@ def step_loop(blocks: dict[str, Block], t: float, h: float) -> None:
     cam.do_step(t, h)
     for name in ("gyro", "acc_x", "acc_z"):
         est.u[name] = imu.y[name]
+    est.u["imu_sample"] = imu.y["sample"]
     est.u["theta_cam"], est.u["frame"] = cam.y["theta_cam"], cam.y["frame"]
     est.do_step(t, h)
     ctl.u["theta_hat"], ctl.u["omega_hat"] = est.y["theta_hat"], est.y["omega_hat"]
@@ -162,14 +163,3 @@ def run_closed_loop(
         step_loop(b, k * step, step)
         record(k + 1)
     return out
-
-
-def settling_time(time: np.ndarray, theta: np.ndarray, ref: float, band: float) -> float | None:
-    """First time after which |theta - ref| <= band for good (paper IV-B); None if never."""
-    outside = np.nonzero(np.abs(theta - ref) > band)[0]
-    if outside.size == 0:
-        return float(time[0])
-    last = outside[-1]
-    if last == len(time) - 1:
-        return None
-    return float(time[last + 1])

@@ -19,6 +19,7 @@ ESTIMATOR_INPUTS = (
     Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),
     Port("acc_x", "m/s2", "accelerometer, body axis"),
     Port("acc_z", "m/s2", "accelerometer, normal to the body axis", G),
+    Port("imu_sample", "1", "IMU delivered-sample counter", kind="Integer"),
     Port("theta_cam", "rad", "held camera pitch measurement", display_unit="deg"),
     Port("frame", "1", "camera held-sample counter", kind="Integer"),
 )
@@ -98,6 +99,8 @@ class Ekf(Block):
         u = self.u
         f = self.filter
         for _ in self.clock.due(t, h):
+            if u["imu_sample"] == 0:
+                continue  # nothing delivered over the BLE link yet: keep the initial prior
             # x is the prior for this sample instant: correct it with the measurements
             # taken now, publish the estimate at t_k, then propagate to t_k+1 with y_g,k.
             z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])

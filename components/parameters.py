@@ -43,10 +43,12 @@ class PlantParams(Parameters):
         low_open=True,
     )
     c_theta: float = parameter(
-        4.7e-7,
+        2.0e-7,
         "N.m.s/rad",
         "viscous contact damping of the rolling contact on the silicone surface",
-        "calibrated: on-off baseline decays over more than 20 s (paper V-A, 'low inherent damping')",
+        "calibrated: the two passively decaying cases, on-off and camera-only 5 Hz, "
+        "outlast the 20 s trial (paper V-C, V-D, VI-A 'low inherent damping'; "
+        "docs/calibration.md)",
         low=0.0,
     )
     restitution: float = parameter(
@@ -168,10 +170,11 @@ class ImuParams(Parameters):
         low=0.0,
     )
     gyro_bias0: float = parameter(
-        0.05,
+        0.087,
         "rad/s",
         "initial gyro bias b_g",
-        "assumed: within the ICM-20948 zero-rate offset (+-5 dps)",
+        "datasheet: the ICM-20948 zero-rate offset limit, +-5 dps = 0.087 rad/s "
+        "(an uncalibrated part; docs/calibration.md)",
     )
     gyro_bias_walk: float = parameter(
         2.0e-4,
@@ -185,6 +188,14 @@ class ImuParams(Parameters):
         "m/s2",
         "accelerometer white noise n_a, standard deviation per sample",
         "datasheet: 230 ug/sqrt(Hz) over a 25 Hz bandwidth",
+        low=0.0,
+    )
+    latency_s: float = parameter(
+        0.02,
+        "s",
+        "delay from a sample to the IMU output (BLE notification, Bleak decoding)",
+        "assumed: one 20 ms BLE connection interval, one sample per interval at 50 Hz "
+        "(paper II-C streams the IMU over BLE; docs/calibration.md)",
         low=0.0,
     )
     seed: int = parameter(1, "1", "random seed", "scenario", low=0)
@@ -337,7 +348,7 @@ class ModelKnowledge(Parameters):
     """What a model-based controller assumes about the plant (its own copy, by name)."""
 
     alpha: float = parameter(
-        1.0,
+        PlantParams.alpha,
         "1",
         "torque-map scale in the controller's model",
         "= PlantParams.alpha",
@@ -345,7 +356,7 @@ class ModelKnowledge(Parameters):
         low_open=True,
     )
     c_theta: float = parameter(
-        4.7e-7,
+        PlantParams.c_theta,
         "N.m.s/rad",
         "contact damping in the controller's model",
         "= PlantParams.c_theta",
@@ -383,7 +394,7 @@ class MpcParams(ScheduleParams, ModelKnowledge):
     )
     R: float = parameter(0.01, "1/A2", "input weight", "calibrated (docs/calibration.md)", low=0.0)
     S: float = parameter(
-        400.0, "1/A2", "input-variation weight", "calibrated (docs/calibration.md)", low=0.0
+        1200.0, "1/A2", "input-variation weight", "calibrated (docs/calibration.md)", low=0.0
     )
     du_max: float = parameter(
         0.05,

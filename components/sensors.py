@@ -7,7 +7,7 @@ from collections import deque
 
 import numpy as np
 
-from components.base import Block, Port, SampleClock
+from components.base import Block, Port, SampleClock, deliver
 from components.parameters import CameraParams, G, ImuParams
 
 
@@ -20,8 +20,10 @@ class Imu(Block):
         [a_x, a_z] = [f_x, f_z] + n_a     (gravity projection + a_lin from the plant)
 
     n_g, n_a and w_k are independent standard normals scaled by their standard
-    deviations, drawn from a PCG64 generator seeded by ``seed``; the outputs hold
-    between samples.
+    deviations, drawn from a PCG64 generator seeded by ``seed``. Sample ``k`` appears
+    on the outputs at ``t_k + latency_s`` (the BLE link of paper II-C), at the first
+    communication point at or after that instant, and holds until the next; ``sample``
+    counts the samples delivered (0 before the first, whose outputs are placeholders).
     """
 
     SAMPLE_RATE_ATTR = "rate_hz"
@@ -34,6 +36,7 @@ class Imu(Block):
         Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),
         Port("acc_x", "m/s2", "accelerometer, body axis"),
         Port("acc_z", "m/s2", "accelerometer, normal to the body axis", G),
+        Port("sample", "1", "count of IMU samples delivered", kind="Integer"),
     )
 
     def __init__(self, params: ImuParams | None = None) -> None:
@@ -47,17 +50,25 @@ class Imu(Block):
         self.rng = np.random.Generator(np.random.PCG64(p.seed))
         self.clock = SampleClock(p.rate_hz)
         self.bias = p.gyro_bias0
-        self.y.update(gyro=0.0, acc_x=0.0, acc_z=G)
+        self.pipeline: deque[tuple[float, tuple[float, float, float]]] = deque()
+        self.delivered = 0
+        self.y.update(gyro=0.0, acc_x=0.0, acc_z=G, sample=0.0)
 
     def _step(self, t: float, h: float) -> None:
         p = self.params
         dt = 1.0 / p.rate_hz
-        for _ in self.clock.due(t, h):
+        for instant in self.clock.due(t, h):
             n = self.rng.standard_normal(4)
-            self.y["gyro"] = self.u["omega"] + self.bias + p.gyro_noise * float(n[0])
-            self.y["acc_x"] = self.u["f_x"] + p.acc_noise * float(n[1])
-            self.y["acc_z"] = self.u["f_z"] + p.acc_noise * float(n[2])
+            sample = (
+                self.u["omega"] + self.bias + p.gyro_noise * float(n[0]),
+                self.u["f_x"] + p.acc_noise * float(n[1]),
+                self.u["f_z"] + p.acc_noise * float(n[2]),
+            )
+            self.pipeline.append((instant + p.latency_s, sample))
             self.bias += p.gyro_bias_walk * math.sqrt(dt) * float(n[3])
+        for gyro, acc_x, acc_z in deliver(self.pipeline, t):
+            self.delivered += 1
+            self.y.update(gyro=gyro, acc_x=acc_x, acc_z=acc_z, sample=float(self.delivered))
 
 
 class Camera(Block):
@@ -109,9 +120,7 @@ class Camera(Block):
         while fi < len(frames):
             self._acquire()
             fi += 1
-        end = t + h + 1e-9
-        while self.pipeline and self.pipeline[0][0] <= end:
-            _, value = self.pipeline.popleft()
+        for value in deliver(self.pipeline, t):
             self.published += 1
             self.y["theta_cam"] = value
             self.y["frame"] = float(self.published)

@@ -45,7 +45,7 @@ import control
 import numpy as np
 from scipy.linalg import expm
 
-from components.base import SampleClock
+from components.base import SampleClock, deliver
 from components.controllers import controller_model
 from components.dynamics import PitchModel, actuated_jacobian, actuated_rhs, discretize_affine
 from components.parameters import (
@@ -796,8 +796,10 @@ class _LinearLoopSim:
         self.pipeline: deque[tuple[float, _Value]] = deque()
         self.published = 0
         self.theta_cam = z
-        # imu
+        # imu: samples in flight over the BLE link, (publish time, (gyro, acc_x, acc_z))
         self.gyro, self.acc_x, self.acc_z = z, z, z
+        self.imu_pipeline: deque[tuple[float, tuple[_Value, _Value, _Value]]] = deque()
+        self.imu_delivered = 0
         # estimator
         self.last_frame = 0
         self.theta_hat, self.omega_hat, self.bias_hat = z, z, z
@@ -840,6 +842,19 @@ class _LinearLoopSim:
                     q[k] = (q[k][0], v)
 
                 s.append((f"{label}[{k}]", get, put))
+        for k in range(len(self.imu_pipeline) if self.is_ekf else 0):
+            for j, channel in enumerate(("gyro", "acc_x", "acc_z")):
+
+                def get_imu(k: int = k, j: int = j) -> _Value:
+                    return self.imu_pipeline[k][1][j]
+
+                def put_imu(v: _Value, k: int = k, j: int = j) -> None:
+                    t_pub, sample = self.imu_pipeline[k]
+                    values = list(sample)
+                    values[j] = v
+                    self.imu_pipeline[k] = (t_pub, (values[0], values[1], values[2]))
+
+                s.append((f"imu_pipeline[{k}].{channel}", get_imu, put_imu))
         for k in range(len(self.held)):
 
             def get_held(k: int = k) -> _Value:
@@ -891,11 +906,11 @@ class _LinearLoopSim:
 
     def _imu(self, t: float, h: float) -> None:
         th0 = self.theta0
-        for _ in self.imu_clock.due(t, h):
+        for instant in self.imu_clock.due(t, h):
             a = self.a_row
-            self.gyro = _Value(self.lin((1.0, self.omega)), t_src=t)
-            self.acc_x = _Value(self.lin((G * math.cos(th0), self.theta)), t_src=t)
-            self.acc_z = _Value(
+            gyro = _Value(self.lin((1.0, self.omega)), t_src=t)
+            acc_x = _Value(self.lin((G * math.cos(th0), self.theta)), t_src=t)
+            acc_z = _Value(
                 self.lin(
                     (-G * math.sin(th0) + self.L * a[0], self.theta),
                     (self.L * a[1], self.omega),
@@ -903,6 +918,10 @@ class _LinearLoopSim:
                 ),
                 t_src=t,
             )
+            self.imu_pipeline.append((instant + self.case.imu.latency_s, (gyro, acc_x, acc_z)))
+        for gyro, acc_x, acc_z in deliver(self.imu_pipeline, t):
+            self.gyro, self.acc_x, self.acc_z = gyro, acc_x, acc_z
+            self.imu_delivered += 1
 
     def _camera(self, t: float, h: float) -> None:
         lat = self.case.camera.latency_s
@@ -919,9 +938,7 @@ class _LinearLoopSim:
         while fi < len(frames):
             self.cam_last = _Value(self.lin((1.0, self.theta)), t_acq=t)
             fi += 1
-        end = t + h + 1e-9
-        while self.pipeline and self.pipeline[0][0] <= end:
-            _, v = self.pipeline.popleft()
+        for v in deliver(self.pipeline, t):
             self.published += 1
             self.theta_cam = v
 
@@ -984,6 +1001,8 @@ class _LinearLoopSim:
         accelerometer (and the camera when a new frame arrived), publish, then propagate
         to the next sample with the gyro sample (the order of the component)."""
         assert isinstance(self.case.estimator, EkfParams)
+        if self.imu_delivered == 0:
+            return  # the component keeps its initial prior until an IMU sample arrives
         dt = 1.0 / self.case.estimator.rate_hz
         th0 = self.theta0
         # accelerometer update, H = [[g cos th0, 0], [-g sin th0, 0]]

@@ -6,8 +6,11 @@ computed from the metrics list only (one object per scenario with ``strategy``,
 ``maneuver`` and the metrics of ``capsule-cosim run``), never written by hand.
 
 A settling time is known as an interval: ``[T, T]`` when the run settles, and
-``(stop - t0, inf)`` when it has not settled by the end of the run (it might settle
-later). A claim whose verdict depends on where in the interval the true value lies is
+``(stop - t0 - dwell, inf)`` when it has not settled by the end of the run (it might
+settle later; ``dwell`` is the metrics' ``settling_dwell_s``, the final stretch inside
+the band that counts as staying, so a run entering the band in its last ``dwell``
+seconds might still settle there). "Settled within the trial" likewise means settled
+at or before ``TRIAL_S - t0 - dwell``, with the evidence of staying inside the trial. A claim whose verdict depends on where in the interval the true value lies is
 *inconclusive* (run longer with ``--stop-time``); otherwise it passes or fails. A
 ratio against a baseline that never settles is therefore a lower bound.
 
@@ -111,7 +114,15 @@ class MetricsIndex:
         if ts is not None and m.get("completed", True):
             return (float(ts), float(ts))
         horizon = float(m.get("stop_time_s") or 0.0) - float(m.get("control_start_s") or 0.0)
-        return (max(horizon, 0.0), math.inf)
+        return (max(horizon - self.dwell(strategy, maneuver), 0.0), math.inf)
+
+    def dwell(self, strategy: str, maneuver: str) -> float:
+        """Final stretch inside the band that counts as settled, s (0 if not recorded)."""
+        return float(self.get(strategy, maneuver).get("settling_dwell_s") or 0.0)
+
+    def trial_limit(self, strategy: str, maneuver: str) -> float:
+        """Latest settle instant after control start that the trial can show, s."""
+        return TRIAL_S - self.control_start(strategy, maneuver) - self.dwell(strategy, maneuver)
 
     def horizon(self, strategy: str, maneuver: str) -> float:
         """Simulated time after control start, s."""
@@ -329,7 +340,7 @@ def _never_settles(strategy: str) -> Callable[[MetricsIndex], Outcome]:
         statuses, parts, notes = [], [], []
         for m in MANEUVERS:
             iv = ix.settling(strategy, m)
-            limit = TRIAL_S - ix.control_start(strategy, m)
+            limit = ix.trial_limit(strategy, m)
             st = _more_than(iv, limit)
             statuses.append(st)
             sim[m] = {"settling_time_s": _json_interval(iv), "limit_s": limit}
@@ -352,7 +363,7 @@ def _stable(strategy: str) -> Callable[[MetricsIndex], Outcome]:
         statuses, parts, notes = [], [], []
         for m in MANEUVERS:
             iv = ix.settling(strategy, m)
-            limit = TRIAL_S - ix.control_start(strategy, m)
+            limit = ix.trial_limit(strategy, m)
             st = _at_most(iv, limit)
             final = ix.value(strategy, m, "final_theta_deg")
             statuses.append(st)

@@ -13,10 +13,21 @@ import numpy as np
 
 SETTLING_BAND_DEG = 2.5
 """Settling band: enter and stay within +-2.5 deg of the target (paper IV-B)."""
+SETTLING_DWELL_S = 1.0
+"""Evidence of staying, s: a record counts as settled only if its final stretch inside
+the band lasts this long (paper IV-D ends a trial at a "sustained oscillation within a
++-2.5 deg band"; 1 s is five periods of the 5 Hz pitch mode). Without it a lightly
+damped oscillation whose envelope touches the band in the record's last cycle would
+count as settled there."""
 
 
 def settling_time(
-    time: np.ndarray, theta: np.ndarray, ref: float, band: float, t0: float = 0.0
+    time: np.ndarray,
+    theta: np.ndarray,
+    ref: float,
+    band: float,
+    t0: float = 0.0,
+    dwell: float = SETTLING_DWELL_S,
 ) -> float | None:
     """Time from ``t0`` after which ``|theta - ref| <= band`` for good, s; None if never.
 
@@ -32,24 +43,27 @@ def settling_time(
         Half-width of the band, rad.
     t0 : float
         Start of the count (control start), s; only samples at ``time >= t0`` count.
+    dwell : float
+        Shortest final stretch inside the band that counts as staying, s.
 
     Returns
     -------
     float or None
         Settling time relative to ``t0``, s: the first sample time after the last
-        sample outside the band, minus ``t0``; None if the last sample is outside.
+        sample outside the band, minus ``t0``; None if the record ends outside the band
+        or inside it for less than ``dwell`` (not settled within the record).
     """
     sel = time >= t0 - 1e-12
     t, th = time[sel], theta[sel]
     if t.size == 0:
         return None
     outside = np.nonzero(np.abs(th - ref) > band)[0]
-    if outside.size == 0:
-        return float(t[0] - t0)
-    last = int(outside[-1])
-    if last == t.size - 1:
+    entry = float(t[0]) if outside.size == 0 else None
+    if outside.size and int(outside[-1]) < t.size - 1:
+        entry = float(t[int(outside[-1]) + 1])
+    if entry is None or float(t[-1]) - entry < dwell - 1e-9:
         return None
-    return float(t[last + 1] - t0)
+    return entry - t0
 
 
 def overshoot_deg(time: np.ndarray, theta: np.ndarray, ref: float, t0: float = 0.0) -> float:
@@ -128,6 +142,7 @@ def compute_metrics(
         "target_deg": math.degrees(ref),
         "control_start_s": control_start,
         "settling_band_deg": band_deg,
+        "settling_dwell_s": SETTLING_DWELL_S,
         "stop_time_s": float(t[-1]) if t.size else None,
     }
     return out

@@ -67,6 +67,7 @@ CONNECTIONS = (
     ("imu", "gyro", "estimator", "gyro"),
     ("imu", "acc_x", "estimator", "acc_x"),
     ("imu", "acc_z", "estimator", "acc_z"),
+    ("imu", "sample", "estimator", "imu_sample"),
     ("camera", "theta_cam", "estimator", "theta_cam"),
     ("camera", "frame", "estimator", "frame"),
     ("estimator", "theta_hat", "controller", "theta_hat"),

@@ -31,7 +31,8 @@ def rate(t: float) -> float:
 
 
 def ekf_run(seed: int, t_end: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    imu_p = ImuParams(seed=seed, gyro_bias0=0.02)
+    # no BLE latency: the estimate at t is compared with the truth at t
+    imu_p = ImuParams(seed=seed, gyro_bias0=0.02, latency_s=0.0)
     cam_p = CameraParams(hold_rate_hz=1.0, latency_s=0.0, seed=seed + 1000)
     L = PlantParams().L
     imu, cam = Imu(imu_p), Camera(cam_p)
@@ -57,6 +58,7 @@ def ekf_run(seed: int, t_end: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.
         cam.do_step(t, h)
         for name in ("gyro", "acc_x", "acc_z"):
             ekf.u[name] = imu.y[name]
+        ekf.u["imu_sample"] = imu.y["sample"]
         ekf.u["theta_cam"], ekf.u["frame"] = cam.y["theta_cam"], cam.y["frame"]
         ekf.do_step(t, h)
         x, P = ekf.posterior  # the estimate published for t
@@ -86,10 +88,24 @@ def test_ekf_nees_within_chi_square_band_and_bias_converges() -> None:
 
 def test_ekf_outputs_gyro_minus_bias() -> None:
     ekf = Ekf()
-    ekf.u.update(gyro=0.3, acc_x=0.0, acc_z=G, theta_cam=0.0, frame=0.0)
+    ekf.u.update(gyro=0.3, acc_x=0.0, acc_z=G, imu_sample=1.0, theta_cam=0.0, frame=0.0)
     ekf.do_step(0.0, 0.02)
     assert ekf.y["omega_hat"] == pytest.approx(0.3 - ekf.y["bias_hat"], abs=1e-15)
     assert ekf.y["var_theta"] == ekf.posterior[1][0, 0]
+
+
+def test_ekf_waits_for_the_first_imu_sample() -> None:
+    """Before the BLE link delivers a sample the IMU's outputs are placeholders: the
+    filter keeps its initial prior, then corrects with the first sample delivered."""
+    p = EkfParams(theta0=math.radians(90.0))
+    ekf = Ekf(p)
+    ekf.u.update(gyro=0.0, acc_x=0.0, acc_z=G, imu_sample=0.0, theta_cam=0.0, frame=0.0)
+    ekf.do_step(0.0, 0.02)
+    assert ekf.y["theta_hat"] == p.theta0
+    assert ekf.y["var_theta"] == p.var_theta0
+    ekf.u.update(acc_x=G, acc_z=0.0, imu_sample=1.0)  # the capsule upright, at rest
+    ekf.do_step(0.02, 0.02)
+    assert ekf.y["var_theta"] < p.var_theta0
 
 
 def test_camera_only_velocity_is_the_slope_of_held_samples() -> None:

@@ -103,6 +103,8 @@ def input_signal(name: str, t: float) -> float:
     """A deterministic, bounded test input for port ``name`` at time ``t`` (s)."""
     if name == "frame":
         return float(math.floor(t / 0.1))
+    if name == "imu_sample":  # one IMU sample delivered from the start, then one per 20 ms
+        return float(math.floor(t / 0.02 + 1e-9) + 1)
     if name == "theta_ref":
         return math.radians(30.0)
     if name in ("f_z", "acc_z"):

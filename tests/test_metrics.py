@@ -28,9 +28,18 @@ def deg(*v: float) -> np.ndarray:
 def test_settling_time_enter_and_stay() -> None:
     # outside at t = 0, 1 (36 deg), 2 inside, 3 outside (33), 4 inside
     th = deg(0, 36, 29, 33, 31)
-    assert settling_time(T, th, REF, BAND) == 4.0
+    assert settling_time(T, th, REF, BAND, dwell=0.0) == 4.0
     assert settling_time(T, deg(0, 29, 31, 30, 30), REF, BAND, t0=1.0) == 0.0
     assert settling_time(T, deg(0, 29, 31, 30, 40), REF, BAND) is None
+
+
+def test_settling_needs_a_final_stretch_of_dwell_inside_the_band() -> None:
+    # entered at t = 3 s: 1 s inside before the record ends at 4 s
+    th = deg(0, 36, 33, 31, 29)
+    assert settling_time(T, th, REF, BAND) == 3.0  # default dwell 1 s, just met
+    assert settling_time(T, th, REF, BAND, dwell=1.5) is None
+    # entered in the last sample: an oscillation touching the band is not settled
+    assert settling_time(T, deg(0, 36, 29, 33, 31), REF, BAND) is None
 
 
 def test_overshoot_from_below_and_from_above() -> None:
@@ -54,12 +63,12 @@ def test_peak_current_and_estimate_rms() -> None:
 def test_compute_metrics_keys() -> None:
     data = {
         "time": T,
-        "plant.theta": deg(0, 36, 29, 33, 31),
-        "estimator.theta_hat": deg(0, 36, 29, 33, 31),
+        "plant.theta": deg(0, 36, 33, 29, 31),
+        "estimator.theta_hat": deg(0, 36, 33, 29, 31),
         **{f"driver.i{k}": np.array([0.0, 0.2, -0.4, 0.1, 0.0]) for k in range(1, 5)},
     }
     m = compute_metrics(data, REF, control_start=1.0)
-    assert m["settling_time_s"] == 3.0 and m["settled"] is True
+    assert m["settling_time_s"] == 2.0 and m["settled"] is True  # inside from 3 s
     assert m["overshoot_deg"] == pytest.approx(1.0)  # from above at t0: 30 - 29
     assert m["peak_current_a"] == pytest.approx(0.4)
     assert m["estimate_rms_deg"] == 0.0

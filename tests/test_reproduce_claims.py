@@ -52,6 +52,7 @@ def metric(
         "target_deg": 30.0,
         "control_start_s": t0,
         "settling_band_deg": 2.5,
+        "settling_dwell_s": 1.0,
         "stop_time_s": stop,
         "completed": True,
         "error": None,
@@ -87,13 +88,14 @@ def test_every_claim_passes_on_paper_figures() -> None:
 
 
 def test_speedup_is_a_lower_bound_when_onoff_never_settles() -> None:
-    """An unsettled baseline gives a lower bound on the ratio."""
+    """An unsettled baseline gives a lower bound on the ratio: the run's 19 s after
+    control start less the 1 s dwell (it might enter the band for good at 18 s)."""
     c = by_id(evaluate_claims(paper_like()))["mpc_faster_than_onoff"]
     sim = c["simulated"]["0to30"]
-    assert sim["ratio"] == {"value": pytest.approx(19.0 / 4.0), "bound": "lower"}
-    assert sim["onoff_settling_time_s"] == {"value": 19.0, "bound": "lower"}
+    assert sim["ratio"] == {"value": pytest.approx(18.0 / 4.0), "bound": "lower"}
+    assert sim["onoff_settling_time_s"] == {"value": 18.0, "bound": "lower"}
     assert any("lower bound" in n for n in c["notes"])
-    # MPC at 7 s: the bound 19/7 = 2.7 < 3 cannot decide -> inconclusive, not fail
+    # MPC at 7 s: the bound 18/7 = 2.6 < 3 cannot decide -> inconclusive, not fail
     c = by_id(evaluate_claims(paper_like(mpc_cam30=(7.0, 7.0, 5.0, 40.0, 0.7))))
     assert c["mpc_faster_than_onoff"]["status"] == "inconclusive"
     assert any("--stop-time" in n for n in c["mpc_faster_than_onoff"]["notes"])
@@ -130,9 +132,9 @@ def test_claims_fail_on_contrary_metrics() -> None:
 
 
 def test_short_runs_are_inconclusive_not_passing() -> None:
-    """A 3 s run cannot show that something does not settle within 20 s."""
+    """A 4 s run cannot show that something does not settle within 20 s."""
     short = [
-        metric(s, m, None if s != "mpc_cam30" else 1.5, stop=3.0)
+        metric(s, m, None if s != "mpc_cam30" else 1.5, stop=4.0)
         for s in STRATEGIES
         for m in MANEUVERS
     ]
@@ -140,7 +142,8 @@ def test_short_runs_are_inconclusive_not_passing() -> None:
     for cid in ("onoff_over_20s", "mpc_cam5_does_not_settle", "fusion_cam1_stable"):
         assert c[cid]["status"] == "inconclusive", cid
     assert c["mpc_cam30_about_4s"]["status"] == "pass"
-    # 30 Hz settles at 1.5 s, the others not within 2 s: the fastest for sure
+    # 30 Hz settles at 1.5 s; the others have not by 2 s (3 s after control start less
+    # the 1 s dwell): the fastest for sure
     assert c["mpc_cam30_fastest"]["status"] == "pass"
 
 
@@ -219,9 +222,7 @@ def test_paper_fusion_cam1_settles_in_about_6s_5s(
     assert ts is not None and ts <= limit, f"mpc_ekf_cam1_{maneuver}: settling time {ts} s"
 
 
-@pytest.mark.parametrize(
-    "maneuver", deviation("on-off settles in 18.2 s with c_theta calibrated to the 20 s window")
-)
+@pytest.mark.parametrize("maneuver", MANEUVERS)
 def test_paper_onoff_needs_more_than_20s(
     full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
 ) -> None:
@@ -230,9 +231,7 @@ def test_paper_onoff_needs_more_than_20s(
     assert ts is None, f"onoff_{maneuver} settles in {ts} s"
 
 
-@pytest.mark.parametrize(
-    "maneuver", deviation("camera-only 5 Hz is erratic and slow (11-14 s) but settles")
-)
+@pytest.mark.parametrize("maneuver", MANEUVERS)
 def test_paper_camera_only_5hz_does_not_settle(
     full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
 ) -> None:
@@ -255,9 +254,7 @@ def test_paper_mpc_three_to_five_times_faster(
     assert onoff_bound / mpc >= 3.0, f"on-off {onoff_bound} s (bound) / MPC {mpc} s"
 
 
-@pytest.mark.parametrize(
-    "maneuver", deviation("from 0 deg the EKF loop settles 0.2 s before camera 30 Hz", "0to30")
-)
+@pytest.mark.parametrize("maneuver", MANEUVERS)
 def test_paper_fusion_costs_one_to_two_seconds(
     full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
 ) -> None:

@@ -59,12 +59,36 @@ def test_imu_at_rest_reads_gravity_projection() -> None:
     ax, az = [], []
     for k in range(5000):
         imu.do_step(k * 0.02, 0.02)
-        ax.append(imu.y["acc_x"])
-        az.append(imu.y["acc_z"])
+        if imu.y["sample"] > 0:  # placeholders until the first sample is delivered
+            ax.append(imu.y["acc_x"])
+            az.append(imu.y["acc_z"])
     sem = ImuParams().acc_noise / math.sqrt(5000)
     assert np.mean(ax) == pytest.approx(G * math.sin(theta), abs=4 * sem)
     assert np.mean(az) == pytest.approx(G * math.cos(theta), abs=4 * sem)
     assert np.std(ax) == pytest.approx(ImuParams().acc_noise, rel=0.05)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.02, 0.013, 0.045])
+def test_imu_delivers_each_sample_after_its_latency(latency: float) -> None:
+    """Sample k (taken at k/50 s, gyro = omega(k/50)) is delivered by the step that
+    starts at the first 1 ms point at or after k/50 + latency, and ``sample`` counts the
+    deliveries."""
+    imu = Imu(ImuParams(latency_s=latency, gyro_noise=0.0, gyro_bias0=0.0, gyro_bias_walk=0.0))
+    h = 1e-3
+    seen: list[tuple[float, float, float]] = []
+    for k in range(1000):
+        t = k * h
+        imu.u.update(omega=t, f_x=0.0, f_z=G)  # gyro reads the acquisition time
+        imu.do_step(t, h)
+        if imu.y["sample"] != (seen[-1][1] if seen else 0.0):
+            seen.append((t, imu.y["sample"], imu.y["gyro"]))
+    assert [s[1] for s in seen] == [float(n + 1) for n in range(len(seen))]
+    for n, (t_pub, _, gyro) in enumerate(seen):
+        t_k = n / 50.0
+        assert gyro == pytest.approx(t_k, abs=1e-12)
+        assert t_pub == pytest.approx(math.ceil((t_k + latency) / h - 1e-9) * h, abs=1e-12)
+    # due by the start of the last step, t = 0.999 s
+    assert len(seen) == math.floor((0.999 - latency) * 50.0 + 1e-9) + 1
 
 
 def test_gyro_bias_drift_matches_random_walk_variance() -> None:
@@ -105,21 +129,19 @@ def test_camera_samples_at_the_hold_rate_with_latency(hold: float, latency: floa
         cam.u["theta"] = t  # a ramp: the value tells the acquisition instant
         cam.do_step(t, h)
         if cam.y["frame"] != (changes[-1][1] if changes else 0.0):
-            changes.append((t + h, cam.y["frame"], cam.y["theta_cam"]))
+            changes.append((t, cam.y["frame"], cam.y["theta_cam"]))
     for t_pub, frame, value in changes:
         m = int(frame) - 1
         hold_instant = m / hold
         # the held frame is the latest 30 fps acquisition at or before the hold instant
         acquired = math.floor(hold_instant * 30.0 + 1e-9) / 30.0
         assert value == pytest.approx(math.floor(acquired / h + 1e-9) * h, abs=1e-12)
-        # published at the first communication point at or after hold instant + latency,
-        # and no earlier than the end of the step that took the sample
-        expected = max(
-            math.ceil((hold_instant + latency) / h - 1e-9) * h,
-            (math.floor(hold_instant / h + 1e-9) + 1) * h,
-        )
+        # delivered by the step that starts at the first communication point at or
+        # after hold instant + latency
+        expected = math.ceil((hold_instant + latency) / h - 1e-9) * h
         assert t_pub == pytest.approx(expected, abs=1e-9)
-    assert len(changes) == math.floor((3.0 - latency - 1e-9) * hold) + 1
+    # due by the start of the last step, t = 2.999 s
+    assert len(changes) == math.floor((2.999 - latency) * hold + 1e-9) + 1
 
 
 def test_camera_frame_counter_changes_only_on_new_samples() -> None:
