@@ -717,7 +717,7 @@ def _settling_text(m: Mapping[str, Any]) -> str:
     if ts is not None:
         return f"{ts:.2f} s"
     horizon = float(m.get("stop_time_s") or 0.0) - float(m.get("control_start_s") or 0.0)
-    return f"not settled (> {horizon:.1f} s)"
+    return f"not settled within {horizon:.1f} s"
 
 
 def results_rows(metrics: Sequence[Mapping[str, Any]]) -> list[tuple[str, ...]]:

@@ -276,7 +276,7 @@ def test_paper_mpc_reduces_overshoot_and_iae(
 
 
 @pytest.mark.parametrize(
-    "maneuver", deviation("the MPC peaks 13-31 mA above the on-off current while damping")
+    "maneuver", deviation("the MPC peaks 10-46 mA above the on-off current while damping")
 )
 def test_paper_no_larger_current_than_onoff(
     full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
