@@ -18,7 +18,8 @@ Three layers, all built from the one dynamics model :mod:`components.dynamics`:
    of the simulated loop of :func:`components.closed_loop.run_closed_loop`, on the
    same 1 ms communication grid, in the same Gauss-Seidel order and with the same
    sample clocks: zero-order hold on the command, the computation delay, the camera's
-   frame acquisition, sample-and-hold and latency, the 50 Hz polling and
+   frame acquisition, sample-and-hold and latency, the IMU's BLE latency (its samples
+   in flight are slots of the lifted state), the 50 Hz polling and
    velocity of the camera-only estimator (held-value difference over
    ``velocity_window_s``, or the least-squares slope over frames when it is 0, with
    the held history in the lifted state), and the EKF with its
