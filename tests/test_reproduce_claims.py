@@ -276,6 +276,19 @@ def test_paper_mpc_reduces_overshoot_and_iae(
 
 
 @pytest.mark.parametrize(
+    "maneuver",
+    deviation("from 0 deg fusion overshoots 2.6 deg, 30 Hz vision 6.1 deg", "0to30"),
+)
+def test_paper_fusion_overshoots_slightly_more(
+    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
+) -> None:
+    """VI-C: the fused estimate gives slightly more overshoot than 30 Hz vision."""
+    fused = _m(full_run[1], "mpc_ekf_cam1", maneuver)["overshoot_deg"]
+    full = _m(full_run[1], "mpc_cam30", maneuver)["overshoot_deg"]
+    assert fused >= full, f"fusion {fused:.2f} deg, 30 Hz {full:.2f} deg"
+
+
+@pytest.mark.parametrize(
     "maneuver", deviation("the MPC peaks 10-46 mA above the on-off current while damping")
 )
 def test_paper_no_larger_current_than_onoff(
