@@ -10,7 +10,8 @@ A settling time is known as an interval: ``[T, T]`` when the run settles, and
 settle later; ``dwell`` is the metrics' ``settling_dwell_s``, the final stretch inside
 the band that counts as staying, so a run entering the band in its last ``dwell``
 seconds might still settle there). "Settled within the trial" likewise means settled
-at or before ``TRIAL_S - t0 - dwell``, with the evidence of staying inside the trial. A claim whose verdict depends on where in the interval the true value lies is
+at or before ``TRIAL_S - t0 - dwell``, with the evidence of staying inside the trial.
+A claim whose verdict depends on where in the interval the true value lies is
 *inconclusive* (run longer with ``--stop-time``); otherwise it passes or fails. A
 ratio against a baseline that never settles is therefore a lower bound.
 
