@@ -114,7 +114,7 @@ class MetricsIndex:
         ts = m.get("settling_time_s")
         if ts is not None and m.get("completed", True):
             return (float(ts), float(ts))
-        horizon = float(m.get("stop_time_s") or 0.0) - float(m.get("control_start_s") or 0.0)
+        horizon = self.horizon(strategy, maneuver)
         return (max(horizon - self.dwell(strategy, maneuver), 0.0), math.inf)
 
     def dwell(self, strategy: str, maneuver: str) -> float:
@@ -333,8 +333,9 @@ def _settles_within(
     return evaluate
 
 
-def _never_settles(strategy: str) -> Callable[[MetricsIndex], Outcome]:
-    """Settle instant after the trial horizon (not settled in a 20 s run)."""
+def _within_trial(strategy: str, settles: bool) -> Callable[[MetricsIndex], Outcome]:
+    """Claim: ``strategy`` settles within the trial in both maneuvers (``settles``), or
+    its settle instant lies after the trial horizon (not settled in a 20 s run)."""
 
     def evaluate(ix: MetricsIndex) -> Outcome:
         sim: dict[str, Any] = {}
@@ -342,36 +343,23 @@ def _never_settles(strategy: str) -> Callable[[MetricsIndex], Outcome]:
         for m in MANEUVERS:
             iv = ix.settling(strategy, m)
             limit = ix.trial_limit(strategy, m)
-            st = _more_than(iv, limit)
+            st = _at_most(iv, limit) if settles else _more_than(iv, limit)
             statuses.append(st)
-            sim[m] = {"settling_time_s": _json_interval(iv), "limit_s": limit}
-            parts.append(f"{m}: {fmt_settling(iv)}")
+            sim[m] = {"settling_time_s": _json_interval(iv)}
+            if settles:
+                final = ix.value(strategy, m, "final_theta_deg")
+                sim[m]["final_theta_deg"] = _num(final)
+                parts.append(f"{m}: {fmt_settling(iv)}, final pitch {final:.1f} deg")
+            else:
+                sim[m]["limit_s"] = limit
+                parts.append(f"{m}: {fmt_settling(iv)}")
             if st == "inconclusive":
                 notes.append(
-                    f"{m}: the run ends before t = {TRIAL_S:g} s; run with "
+                    _longer_hint(ix, strategy, m)
+                    if settles
+                    else f"{m}: the run ends before t = {TRIAL_S:g} s; run with "
                     f"--stop-time {TRIAL_S:g} or more"
                 )
-        return Outcome(_combine(statuses), sim, "; ".join(parts), notes)
-
-    return evaluate
-
-
-def _stable(strategy: str) -> Callable[[MetricsIndex], Outcome]:
-    """Claim: ``strategy`` settles within the trial in both maneuvers."""
-
-    def evaluate(ix: MetricsIndex) -> Outcome:
-        sim: dict[str, Any] = {}
-        statuses, parts, notes = [], [], []
-        for m in MANEUVERS:
-            iv = ix.settling(strategy, m)
-            limit = ix.trial_limit(strategy, m)
-            st = _at_most(iv, limit)
-            final = ix.value(strategy, m, "final_theta_deg")
-            statuses.append(st)
-            sim[m] = {"settling_time_s": _json_interval(iv), "final_theta_deg": _num(final)}
-            parts.append(f"{m}: {fmt_settling(iv)}, final pitch {final:.1f} deg")
-            if st == "inconclusive":
-                notes.append(_longer_hint(ix, strategy, m))
         return Outcome(_combine(statuses), sim, "; ".join(parts), notes)
 
     return evaluate
@@ -567,7 +555,7 @@ CLAIMS: tuple[ClaimSpec, ...] = (
         "V-C; V-D; VI-A; VII",
         f"on-off not settled by t = {TRIAL_S:g} s (settle instant t0 + T > {TRIAL_S:g} s) "
         "in both maneuvers",
-        _never_settles("onoff"),
+        _within_trial("onoff", settles=False),
     ),
     ClaimSpec(
         "mpc_cam30_about_4s",
@@ -606,14 +594,14 @@ CLAIMS: tuple[ClaimSpec, ...] = (
         "camera-only feedback at 5 Hz does not settle (fails to stabilize the system)",
         "V-C; V-D; VI-B",
         f"MPC (camera 5 Hz) not settled by t = {TRIAL_S:g} s in both maneuvers",
-        _never_settles("mpc_cam5"),
+        _within_trial("mpc_cam5", settles=False),
     ),
     ClaimSpec(
         "fusion_cam1_stable",
         "fusing the IMU with a camera reduced to 1 Hz enables stable closed-loop pitch control",
         "abstract; V-C; V-D; VI-C; VII",
         f"MPC + EKF (camera 1 Hz) settles within the {TRIAL_S:g} s trial in both maneuvers",
-        _stable("mpc_ekf_cam1"),
+        _within_trial("mpc_ekf_cam1", settles=True),
     ),
     ClaimSpec(
         "fusion_costs_1to2s",

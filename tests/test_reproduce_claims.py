@@ -223,21 +223,14 @@ def test_paper_fusion_cam1_settles_in_about_6s_5s(
 
 
 @pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_onoff_needs_more_than_20s(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
+@pytest.mark.parametrize("strategy", ["onoff", "mpc_cam5"])
+def test_paper_not_settled_within_the_20s_trial(
+    full_run: tuple[Path, list[dict[str, Any]]], strategy: str, maneuver: str
 ) -> None:
-    """V-C, V-D: on-off has not settled by the end of the 20 s trial."""
-    ts = _ts(full_run[1], "onoff", maneuver)
-    assert ts is None, f"onoff_{maneuver} settles in {ts} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_camera_only_5hz_does_not_settle(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """V-C, V-D, VI-B: camera-only MPC at 5 Hz fails to settle."""
-    ts = _ts(full_run[1], "mpc_cam5", maneuver)
-    assert ts is None, f"mpc_cam5_{maneuver} settles in {ts} s"
+    """V-C, V-D, VI-B: on-off needs more than 20 s; camera-only MPC at 5 Hz fails to
+    settle. Neither has settled by the end of the 20 s trial."""
+    ts = _ts(full_run[1], strategy, maneuver)
+    assert ts is None, f"{strategy}_{maneuver} settles in {ts} s"
 
 
 @pytest.mark.parametrize("maneuver", MANEUVERS)
