@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from components.base import Block
-from components.controllers import MpcController, OnOffController
-from components.driver import CurrentDriver
-from components.estimators import CameraOnlyEstimator, Ekf
-from components.parameters import (
+from .base import Block
+from .controllers import MpcController, OnOffController
+from .driver import CurrentDriver
+from .estimators import CameraOnlyEstimator, Ekf
+from .parameters import (
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -29,8 +29,8 @@ from components.parameters import (
     OnOffParams,
     PlantParams,
 )
-from components.plant import Plant
-from components.sensors import Camera, Imu
+from .plant import Plant
+from .sensors import Camera, Imu
 
 STRATEGIES = ("onoff", "mpc_cam30", "mpc_cam5", "mpc_ekf_cam1")
 MANEUVERS = {"0to30": (0.0, 0.0), "90to30": (90.0, 0.3)}

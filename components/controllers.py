@@ -17,10 +17,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from components.actuation import TorqueMap, load_table
-from components.base import Block, Port, SampleClock
-from components.dynamics import PitchModel, discretize_affine
-from components.parameters import (
+from .actuation import TorqueMap, load_table
+from .base import Block, Port, SampleClock
+from .dynamics import PitchModel, discretize_affine
+from .parameters import (
     DIAGONAL,
     VERTICAL,
     MpcParams,

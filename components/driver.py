@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from components.base import Block, Port
-from components.parameters import DriverParams
+from .base import Block, Port
+from .parameters import DriverParams
 
 
 class CurrentDriver(Block):

@@ -1,7 +1,7 @@
 """The one pitch-dynamics model, in python-control's ``f(t, x, u, params)`` form.
 
 The plant (:mod:`components.plant`), the MPC's prediction model
-(:mod:`components.mpc`) and the linear analysis (``harness.analysis``) all call
+(:mod:`components.mpc`) and the linear analysis (``capsule_cosim.harness.analysis.model``) all call
 these functions, so they cannot disagree.
 
 Pitch dynamics (paper, section III-A, with the contact damping of the issue)::
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from components.actuation import TorqueMap, load_table
-from components.parameters import DIAGONAL, G, PlantParams
+from .actuation import TorqueMap, load_table
+from .parameters import DIAGONAL, G, PlantParams
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from collections import deque
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from components.base import Block, Port, SampleClock
-from components.parameters import CameraOnlyParams, EkfParams, G
+from .base import Block, Port, SampleClock
+from .parameters import CameraOnlyParams, EkfParams, G
 
 ESTIMATOR_INPUTS = (
     Port("gyro", "rad/s", "gyro pitch-rate measurement y_g"),

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from components.base import Parameters, parameter
-from components.geometry import CapsuleGeometry, CoilGeometry
+from .base import Parameters, parameter
+from .geometry import CapsuleGeometry, CoilGeometry
 
 G = 9.81
 """Gravitational acceleration, m/s^2."""

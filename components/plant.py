@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from components.base import Block, Port
-from components.dynamics import PitchModel, contact_acceleration, pitch_acceleration
-from components.parameters import G, PlantParams
+from .base import Block, Port
+from .dynamics import PitchModel, contact_acceleration, pitch_acceleration
+from .parameters import G, PlantParams
 
 _REST_SPEED = 1e-3
 """rad/s: a rebound slower than this ends in rest at the stop."""

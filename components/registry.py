@@ -10,11 +10,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from components.base import Block, Parameters
-from components.controllers import MpcController, OnOffController
-from components.driver import CurrentDriver
-from components.estimators import CameraOnlyEstimator, Ekf
-from components.parameters import (
+from .base import Block, Parameters
+from .controllers import MpcController, OnOffController
+from .driver import CurrentDriver
+from .estimators import CameraOnlyEstimator, Ekf
+from .parameters import (
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -24,8 +24,8 @@ from components.parameters import (
     OnOffParams,
     PlantParams,
 )
-from components.plant import Plant
-from components.sensors import Camera, Imu
+from .plant import Plant
+from .sensors import Camera, Imu
 
 
 @dataclass(frozen=True)

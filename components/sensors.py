@@ -7,8 +7,8 @@ from collections import deque
 
 import numpy as np
 
-from components.base import Block, Port, SampleClock, deliver
-from components.parameters import CameraParams, G, ImuParams
+from .base import Block, Port, SampleClock, deliver
+from .parameters import CameraParams, G, ImuParams
 
 
 class Imu(Block):

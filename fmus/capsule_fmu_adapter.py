@@ -8,14 +8,15 @@ no physics, estimation or control here.
 
 Where the code comes from at run time
 -------------------------------------
-Inside an FMU built by :func:`harness.fmu_build.build_fmus` this module is stored as
+Inside an FMU built by :func:`capsule_cosim.harness.fmu.build.build_fmus` this module is stored as
 ``resources/capsule_fmu_adapter_<hash>.py`` (hash of the adapter and ``components``
 sources) and the ``components`` package is stored under
 ``resources/capsule-cosim-bundle/`` (not importable by name from ``resources``). Each
 instance imports that private copy under the alias ``_capsule_components_<n>``
 (:func:`private_registry`), restoring whatever ``components`` the host had imported,
 so two FMUs (or the host) never share a copy by accident. From the source tree
-(``fmus.capsule_fmu_adapter``) the installed ``components`` package is used.
+(``capsule_cosim.fmus.capsule_fmu_adapter``) the installed ``capsule_cosim.components``
+package is used.
 
 Errors
 ------
@@ -197,9 +198,9 @@ def registry_module(resources: str | None) -> ModuleType:
     ModuleType
         A ``components.registry`` module.
     """
-    if __package__ != "fmus" and resources and (Path(resources) / BUNDLE_DIR).is_dir():
+    if not __package__ and resources and (Path(resources) / BUNDLE_DIR).is_dir():
         return private_registry(Path(resources) / BUNDLE_DIR)
-    return importlib.import_module("components.registry")
+    return importlib.import_module("capsule_cosim.components.registry")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,13 +16,13 @@ from typing import TYPE_CHECKING
 def _adapter() -> ModuleType:
     """The adapter module: from the source tree, or the copy inside this FMU."""
     if __package__:
-        return importlib.import_module("fmus.capsule_fmu_adapter")
+        return importlib.import_module(".capsule_fmu_adapter", __package__)
     here = Path(__file__).resolve().parent
     return importlib.import_module(next(here.glob("capsule_fmu_adapter_*.py")).stem)
 
 
 if TYPE_CHECKING:
-    from fmus.capsule_fmu_adapter import BlockSlave
+    from capsule_cosim.fmus.capsule_fmu_adapter import BlockSlave
 else:
     BlockSlave = _adapter().BlockSlave
 

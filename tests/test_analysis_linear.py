@@ -1,4 +1,4 @@
-"""Linear analysis (harness.analysis): Jacobians, equilibria, python-control objects, MPC gain,
+"""Linear analysis (capsule_cosim.harness.analysis.model): Jacobians, equilibria, python-control objects, MPC gain,
 and the lifted loop model against the nonlinear blocks in the linear regime."""
 
 from __future__ import annotations
@@ -9,12 +9,11 @@ import math
 import control
 import numpy as np
 import pytest
-
-from components.closed_loop import build_blocks, paper_config, step_loop
-from components.controllers import MpcController
-from components.dynamics import actuated_jacobian, actuated_rhs
-from components.parameters import MpcParams
-from harness import analysis as an
+from capsule_cosim.components.closed_loop import build_blocks, paper_config, step_loop
+from capsule_cosim.components.controllers import MpcController
+from capsule_cosim.components.dynamics import actuated_jacobian, actuated_rhs
+from capsule_cosim.components.parameters import MpcParams
+from capsule_cosim.harness.analysis import model as an
 
 THETAS_DEG = (2.5, 10.0, 20.0, 30.0, 37.5, 55.0, 70.0, 85.0)
 

@@ -1,7 +1,7 @@
 """The lifted stability verdict against the nonlinear simulation (``capsule-cosim run``).
 
 For each of the paper's MPC cases (0 -> 30 deg) the exact linear periodic model of the
-sampled loop (harness.analysis.lifted_loop) says stable or unstable; the nonlinear
+sampled loop (capsule_cosim.harness.analysis.model.lifted_loop) says stable or unstable; the nonlinear
 co-simulation, run through ``capsule-cosim run --backend inprocess``, says settled or
 not. They must agree; a lifted spectral radius within MARGIN of 1 counts as marginal
 and is accepted either way (stated margin of the issue).
@@ -14,9 +14,8 @@ import math
 from pathlib import Path
 
 import pytest
-
-from harness import analysis as an
-from harness.cli import main as cli_main
+from capsule_cosim.harness.analysis import model as an
+from capsule_cosim.harness.cli.main import main as cli_main
 
 STOP_TIME_S = 20.0
 MARGIN = 0.02

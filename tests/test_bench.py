@@ -14,15 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from harness.bench import (
+from capsule_cosim.harness.bench.suite import (
     HORIZONS,
     evaluate_goals,
     markdown,
     max_pitch_diff_deg,
     summarize_engine,
 )
-from harness.scenarios import REPO
+from capsule_cosim.harness.workspace import SOURCE_ROOT as REPO
 
 TOP_KEYS = (
     "mpc_step_ms",
@@ -48,7 +47,15 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
     out = tmp_path / "bench"
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "bench", "--quick", "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "capsule_cosim.harness.cli.main",
+            "bench",
+            "--quick",
+            "--out",
+            str(out),
+        ],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -2,7 +2,7 @@
 
 Settling time is counted from the start of control (t = 1 s): the time after which the
 pitch stays within +-2.5 deg of the 30 deg target, for at least the final 1 s of the
-record (``harness.metrics.settling_time``).
+record (``capsule_cosim.harness.run.metrics.settling_time``).
 """
 
 from __future__ import annotations
@@ -10,9 +10,8 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from components.closed_loop import MANEUVERS, paper_config, run_closed_loop
-from harness.metrics import settling_time
+from capsule_cosim.components.closed_loop import MANEUVERS, paper_config, run_closed_loop
+from capsule_cosim.harness.run.metrics import settling_time
 
 TARGET = math.radians(30.0)
 BAND = math.radians(2.5)

@@ -7,12 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
-
-from components.closed_loop import build_blocks, paper_config, run_closed_loop
-from components.controllers import MpcController, OnOffController
-from components.estimators import CameraOnlyEstimator, Ekf
-from components.parameters import (
+from capsule_cosim.components.closed_loop import build_blocks, paper_config, run_closed_loop
+from capsule_cosim.components.controllers import MpcController, OnOffController
+from capsule_cosim.components.estimators import CameraOnlyEstimator, Ekf
+from capsule_cosim.components.parameters import (
     CameraOnlyParams,
     CameraParams,
     EkfParams,
@@ -22,7 +20,8 @@ from components.parameters import (
     OnOffParams,
     PlantParams,
 )
-from components.sensors import Camera, Imu
+from capsule_cosim.components.sensors import Camera, Imu
+from scipy.stats import chi2
 
 
 def rate(t: float) -> float:
@@ -174,7 +173,7 @@ def test_mpc_respects_amplitude_and_slew_limits_in_closed_loop() -> None:
         return commands[-1]
 
     ctl.compute = recording  # type: ignore[method-assign]
-    import components.closed_loop as cl
+    from capsule_cosim.components import closed_loop as cl
 
     saved = cl.build_blocks
     cl.build_blocks = lambda _cfg: blocks  # type: ignore[assignment]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
+import importlib
 import sys
 import textwrap
 import time
@@ -12,10 +13,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from capsule_cosim.fmus.capsule_fmu_adapter import escape_log
+from capsule_cosim.harness.fmu.build import build_fmus
 from test_fmu_support import FmuRun, built_fmus, temp_copy_of_sources
-
-from fmus.capsule_fmu_adapter import escape_log
-from harness.fmu_build import build_fmus
 
 H = 1e-3
 NASTY = "load 100% %n %s %d"
@@ -98,14 +98,25 @@ def test_invalid_parameter_is_an_error_not_fatal(fmus: dict[str, Path]) -> None:
     run.close()
 
 
-def test_fmus_never_share_a_components_copy(fmus: dict[str, Path], boom_driver: Path) -> None:
+def test_fmus_never_share_a_components_copy(
+    fmus: dict[str, Path], boom_driver: Path, tmp_path: Path
+) -> None:
     """Two builds of the same FMU from different sources, loaded together, plus the host.
 
-    Same model identifier and script name: each must run its own code, and the host's
-    ``components`` modules must be left untouched.
+    Same model identifier and script name: each must run its own code. A host package
+    that happens to be called ``components`` is left untouched, and so is the host's
+    ``capsule_cosim.components``.
     """
-    import components.driver
+    import capsule_cosim.components.driver as own_driver
 
+    (tmp_path / "components").mkdir()
+    (tmp_path / "components" / "__init__.py").write_text("")
+    (tmp_path / "components" / "driver.py").write_text("HOST = True\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        host_driver = importlib.import_module("components.driver")
+    finally:
+        sys.path.remove(str(tmp_path))
     host = {n: m for n, m in sys.modules.items() if n.split(".")[0] == "components"}
     good = FmuRun(fmus["CurrentDriver"])
     bad = FmuRun(boom_driver)
@@ -119,8 +130,10 @@ def test_fmus_never_share_a_components_copy(fmus: dict[str, Path], boom_driver: 
         good.close()
         bad.close()
     assert {n: m for n, m in sys.modules.items() if n.split(".")[0] == "components"} == host
-    assert sys.modules["components.driver"] is components.driver
-    assert not hasattr(components.driver, "_boom")
+    assert sys.modules["components.driver"] is host_driver and host_driver.HOST
+    assert not hasattr(own_driver, "_boom")
+    for name in host:
+        del sys.modules[name]
 
 
 def test_reloading_a_reextracted_fmu_works(fmus: dict[str, Path]) -> None:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.fmu_build import interface_markdown
+from capsule_cosim.harness.fmu.build import interface_markdown
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "interface.md"
 
 
 def test_interface_doc_is_up_to_date() -> None:
     assert DOC.read_text(encoding="utf-8") == interface_markdown(), (
-        "docs/interface.md is stale: run `python -m harness.fmu_build --doc --dest /tmp/x`"
+        "docs/interface.md is stale: run `python -m capsule_cosim.harness.fmu.build --doc --dest /tmp/x`"
     )
 
 

@@ -6,15 +6,14 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-from components.actuation import load_table
-from components.geometry import CoilGeometry
+from capsule_cosim.components.actuation import load_table
+from capsule_cosim.components.geometry import CoilGeometry
 
 pytest.importorskip("magpylib")
 pytest.importorskip("magpylib_material_response")
 pytest.importorskip("ngsolve")
 
-from components.magnetics import crosscheck, fe_model
+from capsule_cosim.components.magnetics import crosscheck, fe_model
 
 #: Air cores, end to end (field, loads, conventions): magpylib's Biot-Savart is exact
 #: for the loops, so the gap is the FE discretisation (coarse mesh) plus the loop

@@ -7,14 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from components.actuation import ActuationTable, load_table
-from components.geometry import CapsuleGeometry
+from capsule_cosim.components.actuation import ActuationTable, load_table
+from capsule_cosim.components.geometry import CapsuleGeometry
 
 pytest.importorskip("ngsolve")
 
-from components.magnetics import fe_model
-from components.magnetics.loads import magnet_loads
+from capsule_cosim.components.magnetics import fe_model
+from capsule_cosim.components.magnetics.loads import magnet_loads
 
 #: Coarse vs committed (full-mesh) table: per coil, max deviation relative to the
 #: largest magnitude of the quantity over the grid. Measured 0.2 % on tau; 2 % allows

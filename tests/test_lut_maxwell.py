@@ -8,11 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from components.actuation import ActuationTable, TableError
-from components.geometry import CapsuleGeometry
-from components.magnetics.maxwell import MaxwellFormatError, parse_unit, read_maxwell_csv
-from harness import cli
+from capsule_cosim.components.actuation import ActuationTable, TableError
+from capsule_cosim.components.geometry import CapsuleGeometry
+from capsule_cosim.components.magnetics.maxwell import (
+    MaxwellFormatError,
+    parse_unit,
+    read_maxwell_csv,
+)
+from capsule_cosim.harness.cli import main as cli
 
 SUFFIX = " - Setup1 : LastAdaptive"
 DEG = np.arange(0.0, 91.0, 5.0)

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from components.actuation import TorqueMap, load_table
-from components.geometry import CapsuleGeometry
-from harness import cli
+from capsule_cosim.components.actuation import TorqueMap, load_table
+from capsule_cosim.components.geometry import CapsuleGeometry
+from capsule_cosim.harness.cli import main as cli
 
 G = 9.81
 DIAG = (1.0, 0.0, 1.0, 0.0)

@@ -6,10 +6,20 @@ from collections.abc import Mapping, Sequence
 from fractions import Fraction
 
 import pytest
-
-from harness.execution import Execution, Link, MultiRateAlgorithm, TimeSeriesObserver
-from harness.slaves import ParamValue, Slave, Variable
-from harness.timebase import TimeBase, communication_points, format_seconds, gcd, to_fraction
+from capsule_cosim.harness.master.execution import (
+    Execution,
+    Link,
+    MultiRateAlgorithm,
+    TimeSeriesObserver,
+)
+from capsule_cosim.harness.master.slaves import ParamValue, Slave, Variable
+from capsule_cosim.harness.master.timebase import (
+    TimeBase,
+    communication_points,
+    format_seconds,
+    gcd,
+    to_fraction,
+)
 
 RATES = (1000, 50, 30, 10, 1)
 

@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-from harness.metrics import (
+from capsule_cosim.harness.run.metrics import (
     compute_metrics,
     estimate_rms_deg,
     iae_deg_s,

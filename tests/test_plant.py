@@ -7,11 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from capsule_cosim.components.dynamics import PitchModel, actuated_jacobian, pitch_rhs
+from capsule_cosim.components.parameters import DIAGONAL, G, PlantParams
+from capsule_cosim.components.plant import Plant
 from scipy.integrate import solve_ivp
-
-from components.dynamics import PitchModel, actuated_jacobian, pitch_rhs
-from components.parameters import DIAGONAL, G, PlantParams
-from components.plant import Plant
 
 THETA_30 = math.radians(30.0)
 
@@ -146,7 +145,7 @@ def test_non_physical_parameters_are_refused(kwargs: dict[str, float], needle: s
 
 
 def test_negative_mass_is_refused() -> None:
-    from components.geometry import CapsuleGeometry
+    from capsule_cosim.components.geometry import CapsuleGeometry
 
     with pytest.raises(ValueError, match="mass"):
         CapsuleGeometry(mass=-1.0)

@@ -1,6 +1,6 @@
 """Claims of the paper: computed from metrics (hand-written lists), and asserted on a full run.
 
-The unit tests feed :func:`harness.claims.evaluate_claims` hand-written metrics lists
+The unit tests feed :func:`capsule_cosim.harness.paper.claims.evaluate_claims` hand-written metrics lists
 that hit pass, fail and inconclusive. The tests at the end run the full 20 s
 reproduction once (session fixture, in-process backend, two workers) and assert the
 paper's claims directly on its ``metrics.json``; they pass or fail with the
@@ -14,8 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from harness.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
+from capsule_cosim.harness.paper.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
 
 PAPER_LIKE = {
     # strategy: (settling 0to30, settling 90to30, overshoot, iae, peak current)
@@ -173,7 +172,7 @@ def deviation(reason: str, only: str | None = None) -> list[Any]:
 @pytest.fixture(scope="session")
 def full_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
     """The default reproduction (20 s, every scenario), in-process backend, two workers."""
-    from harness.reproduce import reproduce
+    from capsule_cosim.harness.paper.reproduce import reproduce
 
     out = tmp_path_factory.mktemp("reproduce_full")
     reproduce(out, backend="inprocess", jobs=2, show_progress=False, log=lambda _: None)

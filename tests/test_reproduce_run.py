@@ -17,13 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from harness.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
-from harness.reproduce import FIGURES, OUTPUT_FILES, reproduce
-from harness.scenarios import REPO
+from capsule_cosim.harness.paper.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
+from capsule_cosim.harness.paper.reproduce import FIGURES, OUTPUT_FILES, reproduce
+from capsule_cosim.harness.workspace import SOURCE_ROOT as REPO
 
 STOP = "3"
-ARTIFACTS = REPO / "test-artifacts"
 CHROMIUM_FLAGS = (
     "--headless",
     "--no-sandbox",
@@ -45,7 +43,7 @@ def short_run(
     cmd = [
         sys.executable,
         "-m",
-        "harness.cli",
+        "capsule_cosim.harness.cli.main",
         "reproduce",
         "--backend",
         "inprocess",
@@ -184,7 +182,7 @@ window.addEventListener("load", function () {
 def test_index_html_in_headless_chromium(
     short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
 ) -> None:
-    """Every image of index.html loads in Chromium and the table is there; screenshot saved."""
+    """Every image of index.html loads in Chromium and the table is there; a screenshot renders."""
     exe = _chromium()
     out = short_run[0]
     html = (out / "index.html").read_text(encoding="utf-8")
@@ -213,9 +211,7 @@ def test_index_html_in_headless_chromium(
     assert images == dict.fromkeys(FIGURES.values(), "ok")
     assert int(text.split(" ROWS ")[1]) == 8
 
-    ARTIFACTS.mkdir(exist_ok=True)
-    shot = ARTIFACTS / "reproduce_index.png"
-    shot.unlink(missing_ok=True)
+    shot = tmp_path / "reproduce_index.png"
     res = run(
         "--hide-scrollbars",
         "--window-size=1280,2400",
@@ -229,7 +225,7 @@ def test_index_html_in_headless_chromium(
 
 def _cli(*argv: str) -> tuple[int, str]:
     """Run ``capsule-cosim reproduce ARGV`` in-process: (exit status, stderr)."""
-    from harness.cli import main
+    from capsule_cosim.harness.cli.main import main
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
@@ -268,7 +264,7 @@ def test_out_is_a_file(tmp_path: Path) -> None:
 
 def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Path]:
     """A scenario source folder and fake FMUs under ``tmp_path``."""
-    from harness.scenarios import SCENARIO_DIR
+    from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
     scen = tmp_path / "ssp_scenarios"
     shutil.copytree(SCENARIO_DIR / name, scen / name)
@@ -283,8 +279,8 @@ def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Pat
 
 def test_archive_staleness(tmp_path: Path) -> None:
     """An archive is stale when missing, or an FMU or a source changed."""
-    from harness.reproduce import archive_is_current
-    from harness.ssp import pack
+    from capsule_cosim.harness.scenarios.resolve import archive_is_current
+    from capsule_cosim.harness.ssp.files import pack
 
     scen, fmus = _copy_scenario(tmp_path)
     src, archive = scen / "onoff_0to30", scen / "onoff_0to30.ssp"
@@ -301,9 +297,9 @@ def test_archive_staleness(tmp_path: Path) -> None:
 
 def test_stale_sources_are_detected(tmp_path: Path) -> None:
     """Sources differing from what the code generates are reported."""
-    from harness.reproduce import stale_sources
-    from harness.scenarios import paper_scenario
-    from harness.ssp import write_sources
+    from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+    from capsule_cosim.harness.scenarios.resolve import stale_sources
+    from capsule_cosim.harness.ssp.files import write_sources
 
     scen = tmp_path / "ssp_scenarios"
     write_sources(paper_scenario("onoff_0to30"), scen / "onoff_0to30")
@@ -316,7 +312,14 @@ def test_stale_sources_are_detected(tmp_path: Path) -> None:
 
 def test_markdown_and_html_escape_data() -> None:
     """Data with markup characters is escaped in both formats."""
-    from harness.report import Cell, Code, Paragraph, Table, render_html, render_markdown
+    from capsule_cosim.harness.paper.report import (
+        Cell,
+        Code,
+        Paragraph,
+        Table,
+        render_html,
+        render_markdown,
+    )
 
     blocks: list[Any] = [
         Paragraph(("<script>alert(1)</script> & a|b *x* mpc_cam30 ", Code("a|b"))),
@@ -346,5 +349,5 @@ def test_progress_bar_across_worker_processes(
     )
     err = capsys.readouterr().err
     assert err.count("\n") == 1  # one bar, redrawn in place
-    assert "[##############################] 100.0%  8/8 scenarios" in err
-    assert "0/8 scenarios" in err or "1/8 scenarios" in err
+    assert "100%" in err and "4.0/4.0 s simulated" in err
+    assert " 0%" in err

@@ -7,24 +7,23 @@ import subprocess
 import sys
 from pathlib import Path
 
+from capsule_cosim.harness import workspace
 from fmpy.util import read_csv
-
-from harness.scenarios import REPO
 
 
 def test_run_end_to_end(tmp_path: Path) -> None:
-    from harness.fmu_build import build_fmus
-    from harness.scenarios import SCENARIO_DIR
-    from harness.ssp import pack
+    from capsule_cosim.harness.fmu.build import build_fmus
+    from capsule_cosim.harness.ssp.files import pack
+    from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
-    build_fmus(REPO / "fmus")
+    build_fmus(workspace.fmu_dir())
     name = "mpc_cam30_90to30"
-    archive = pack(SCENARIO_DIR / name, tmp_path / f"{name}.ssp", REPO / "fmus")
+    archive = pack(SCENARIO_DIR / name, tmp_path / f"{name}.ssp", workspace.fmu_dir())
     out = tmp_path / "out"
     cmd = [
         sys.executable,
         "-m",
-        "harness.cli",
+        "capsule_cosim.harness.cli.main",
         "run",
         str(archive),
         "--stop-time",

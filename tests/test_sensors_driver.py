@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pytest
-
-from components.driver import CurrentDriver
-from components.parameters import CameraParams, DriverParams, G, ImuParams
-from components.sensors import Camera, Imu
+from capsule_cosim.components.driver import CurrentDriver
+from capsule_cosim.components.parameters import CameraParams, DriverParams, G, ImuParams
+from capsule_cosim.components.sensors import Camera, Imu
 
 
 def step_driver(drv: CurrentDriver, cmd: float, t_end: float, h: float = 1e-3) -> np.ndarray:

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from harness.fmpy_compat import simulate_with_fmpy
-from harness.runner import run_loaded
-from harness.scenarios import REPO, paper_scenario
-from harness.ssp import load_scenario, pack, write_sources
+from capsule_cosim.harness import workspace
+from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
+from capsule_cosim.harness.run.assemble import run_loaded
+from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+from capsule_cosim.harness.ssp.files import load_scenario, pack, write_sources
 
 FMPY_TOL_DEG = 25.0
 """Max |theta_master - theta_fmpy| over 3 s of on-off 90 -> 30 (measured 13 deg): fmpy
@@ -26,14 +26,14 @@ FMPY_MEAN_TOL_DEG = 3.0
 
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from harness.fmu_build import build_fmus
+    from capsule_cosim.harness.fmu.build import build_fmus
 
-    build_fmus(REPO / "fmus")
+    build_fmus(workspace.fmu_dir())
     d = tmp_path_factory.mktemp("ssp")
     out = {}
     for name in ("mpc_ekf_cam1_90to30", "onoff_90to30"):
         write_sources(paper_scenario(name), d / name)
-        out[name] = pack(d / name, d / f"{name}.ssp", REPO / "fmus")
+        out[name] = pack(d / name, d / f"{name}.ssp", workspace.fmu_dir())
     return d
 
 
@@ -71,7 +71,7 @@ def test_fmpy_simulate_ssp_agrees(archive: Path) -> None:
 def test_failing_fmu_step_reports_component_time_and_log(archive: Path) -> None:
     import dataclasses
 
-    from harness.execution import TimedEvent
+    from capsule_cosim.harness.master.execution import TimedEvent
 
     loaded = load_scenario(archive / "onoff_90to30.ssp", backend="fmu")
     ev = (TimedEvent(Fraction(1, 2), "estimator.theta_hat", "override", float("nan")),)

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from harness.scenarios import REPO, SCENARIO_DIR, SCENARIO_NAMES, paper_scenario
-from harness.ssp import load_scenario, pack, source_files
+from capsule_cosim.harness import workspace
+from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
+from capsule_cosim.harness.ssp.files import load_scenario, pack, source_files
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
 
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
@@ -22,13 +23,12 @@ def test_committed_sources_equal_generated(name: str) -> None:
 
 
 def test_every_archive_validates_with_fmpy(tmp_path: Path) -> None:
+    from capsule_cosim.harness.fmu.build import build_fmus
     from fmpy.ssp.ssd import read_ssd
 
-    from harness.fmu_build import build_fmus
-
-    build_fmus(REPO / "fmus")
+    build_fmus(workspace.fmu_dir())
     for name in SCENARIO_NAMES:
-        archive = pack(SCENARIO_DIR / name, tmp_path / f"{name}.ssp", REPO / "fmus")
+        archive = pack(SCENARIO_DIR / name, tmp_path / f"{name}.ssp", workspace.fmu_dir())
         ssd = read_ssd(str(archive))
         assert [c.name for c in ssd.system.elements] == [
             "imu",

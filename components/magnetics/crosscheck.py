@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from components.actuation import N_COILS
-from components.geometry import (
+from ..actuation import N_COILS
+from ..geometry import (
     CapsuleGeometry,
     CoilGeometry,
     body_axis,

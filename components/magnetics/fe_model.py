@@ -54,8 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from components.actuation import N_COILS, ActuationTable
-from components.geometry import (
+from ..actuation import N_COILS, ActuationTable
+from ..geometry import (
     MU0,
     CapsuleGeometry,
     CoilGeometry,
@@ -63,7 +63,7 @@ from components.geometry import (
     coil_tip_positions,
     workspace_center,
 )
-from components.magnetics.loads import MagnetLoads, magnet_loads
+from ..magnetics.loads import MagnetLoads, magnet_loads
 
 
 class SolverMissingError(RuntimeError):

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from components.geometry import MU0, CapsuleGeometry, body_axis
+from ..geometry import MU0, CapsuleGeometry, body_axis
 
 #: A field evaluator: points, shape (n, 3) in m -> flux density per ampere of each of the
 #: ``n_src`` excitations, shape (n_src, n, 3) in T/A.

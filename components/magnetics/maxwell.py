@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from components.actuation import N_COILS, N_MAGNETS, ActuationTable, TableError
-from components.geometry import CapsuleGeometry
+from ..actuation import N_COILS, N_MAGNETS, ActuationTable, TableError
+from ..geometry import CapsuleGeometry
 
 
 class MaxwellFormatError(TableError):

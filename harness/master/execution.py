@@ -1,7 +1,7 @@
 """The master algorithm, in libcosim's parts: execution, algorithm, manipulators, observers.
 
 * :class:`Execution` owns exact time (integer ticks of a rational base step, see
-  :mod:`harness.timebase`) and, at each communication point, calls the
+  :mod:`capsule_cosim.harness.master.timebase`) and, at each communication point, calls the
   **manipulators** (timed events), then the **observers** (recording), then the
   **algorithm** (stepping the slaves due at that point).
 * :class:`MultiRateAlgorithm` steps each slave at its own communication step and
@@ -62,9 +62,8 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-
-from harness.slaves import Slave, SlaveError
-from harness.timebase import TimeBase, communication_points, gcd
+from capsule_cosim.harness.master.slaves import Slave, SlaveError
+from capsule_cosim.harness.master.timebase import TimeBase, communication_points, gcd
 
 
 @dataclass(frozen=True)

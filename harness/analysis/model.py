@@ -44,12 +44,15 @@ from typing import Any
 
 import control
 import numpy as np
-from scipy.linalg import expm
-
-from components.base import SampleClock, deliver
-from components.controllers import controller_model
-from components.dynamics import PitchModel, actuated_jacobian, actuated_rhs, discretize_affine
-from components.parameters import (
+from capsule_cosim.components.base import SampleClock, deliver
+from capsule_cosim.components.controllers import controller_model
+from capsule_cosim.components.dynamics import (
+    PitchModel,
+    actuated_jacobian,
+    actuated_rhs,
+    discretize_affine,
+)
+from capsule_cosim.components.parameters import (
     PATTERNS,
     CameraOnlyParams,
     CameraParams,
@@ -60,6 +63,7 @@ from components.parameters import (
     MpcParams,
     PlantParams,
 )
+from scipy.linalg import expm
 
 MODES = ("diagonal", "vertical")
 """Excitation modes (paper II-D): diagonal pair (coils 1, 3) and vertical (all four)."""
@@ -633,7 +637,7 @@ class LoopCase:
 
 def paper_case(strategy: str, **overrides: Any) -> LoopCase:
     """The paper's case (``mpc_cam30``, ``mpc_cam5``, ``mpc_ekf_cam1``) with defaults."""
-    from components.closed_loop import paper_config
+    from capsule_cosim.components.closed_loop import paper_config
 
     return replace(LoopCase.from_loop_config(paper_config(strategy, "0to30")), **overrides)
 

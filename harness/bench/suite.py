@@ -21,7 +21,7 @@ Measured in one run on one machine, written to ``bench.json`` and ``bench.md``:
   ratios (this master's FMU backend / the peer: below 1 means this master is faster)
   and the largest pitch difference from this master.
 
-Every co-simulation run is a fresh interpreter (:mod:`harness.bench_engines`); the
+Every co-simulation run is a fresh interpreter (:mod:`capsule_cosim.harness.bench.engines`); the
 engines are interleaved repetition by repetition so a change of machine load hits
 them alike. Wall times are medians of the repetitions (5 by default, 1 with
 ``--quick``, which also shortens the stop time to 10 s so that it fits in well
@@ -50,8 +50,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from harness.errors import UserError
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.scenarios.resolve import resolve
+from capsule_cosim.harness.workspace import SOURCE_ROOT
 
 HORIZONS = (10, 20, 30)
 DEFAULT_SCENARIO = "mpc_ekf_cam1_0to30"
@@ -175,7 +176,7 @@ def instrument_mpc() -> Iterator[MpcSamples]:
     Patches :class:`components.controllers.MpcController` and the module's
     ``discretize_affine`` for the duration of the ``with`` block, then restores them.
     """
-    import components.controllers as ctl
+    from capsule_cosim.components import controllers as ctl
 
     samples = MpcSamples()
     pc = time.perf_counter_ns
@@ -261,8 +262,8 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
     dict
         ``{str(N_p): {median, p99, max, n, ...}}`` (ms).
     """
-    from components.closed_loop import paper_config, run_closed_loop
-    from components.parameters import MpcParams
+    from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
+    from capsule_cosim.components.parameters import MpcParams
 
     out: dict[str, Any] = {}
     for n_p in HORIZONS:
@@ -298,43 +299,29 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
 
 # --- co-simulation runs ----------------------------------------------------------------
 def resolve_archive(scenario: str) -> Path:
-    """The ``.ssp`` archive of a scenario name or path."""
-    from harness.scenarios import SCENARIO_DIR
-
-    p = Path(scenario)
-    if p.suffix == ".ssp" or "/" in scenario:
-        if not p.is_file():
-            raise UserError(f"file {scenario}: no such scenario archive")
-        return p.resolve()
-    from harness.reproduce import prepare_inputs
-    from harness.scenarios import REPO, SCENARIO_NAMES
-
-    if scenario not in SCENARIO_NAMES:
-        raise UserError(
-            f"scenario {scenario}: unknown; expected one of {', '.join(SCENARIO_NAMES)}"
-        )
-    # Build the FMUs and pack the archives that are missing or stale, as reproduce does.
-    inputs = prepare_inputs("fmu", SCENARIO_DIR, REPO / "fmus", log=lambda line: print(line))
-    archive = inputs.sources[scenario]
-    if archive.parent != SCENARIO_DIR:  # generated from the code into a private folder
-        kept = Path(tempfile.mkdtemp(prefix="capsule-bench-")) / archive.name
-        shutil.copy2(archive, kept)
-        inputs.cleanup()
-        return kept
-    return archive
+    """The ``.ssp`` archive of a scenario name or path (built or packed if missing or stale)."""
+    archive = resolve(scenario, "fmu", log=print)
+    if archive.is_dir():
+        raise UserError(f"file {scenario}: bench needs a .ssp archive, not a folder")
+    return archive.resolve()
 
 
 def run_worker(engine: str, archive: Path, stop: float, prefix: Path) -> dict[str, Any]:
     """One engine run in a fresh interpreter; its results, or ``{'error': ...}``."""
-    from harness.scenarios import REPO
-
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "harness.bench_engines", engine, str(archive), repr(stop)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "capsule_cosim.harness.bench.engines",
+        engine,
+        str(archive),
+        repr(stop),
+    ]
     cmd.append(str(prefix))
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(
-            cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=WORKER_TIMEOUT_S
+            cmd, cwd=SOURCE_ROOT, env=env, capture_output=True, text=True, timeout=WORKER_TIMEOUT_S
         )
     except subprocess.TimeoutExpired:
         return {"engine": engine, "error": f"timed out after {WORKER_TIMEOUT_S:g} s"}
@@ -702,8 +689,8 @@ def _sha256(path: Path) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """Run the benchmark, write ``bench.json`` and ``bench.md`` into ``--out``."""
-    from harness.scenarios import SCENARIO_NAMES, parse_name
-    from harness.ssp import load_scenario
+    from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
+    from capsule_cosim.harness.ssp.files import load_scenario
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     reps = args.reps if args.reps is not None else (1 if args.quick else FULL_REPS)
@@ -755,7 +742,7 @@ def main(args: argparse.Namespace) -> int:
     result["mpc_case"] = f"{case[0]}_{case[1]}"
     result["mpc_stop_time_s"] = stop
     result["mpc_step_ms"] = bench_mpc(case, stop, reps)
-    from components.closed_loop import paper_config
+    from capsule_cosim.components.closed_loop import paper_config
 
     result["mpc_params"] = {
         k: v

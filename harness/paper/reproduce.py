@@ -10,7 +10,7 @@ worker processes and writes into the output folder (default ``report/``):
   beside the paper's values, the claims and the parameter set with its sources;
 * ``metrics.json`` (one object per scenario: ``scenario``, ``strategy``, ``maneuver``
   and the metrics of ``capsule-cosim run``, without the wall-clock figures, so the
-  same seeds give the same file), ``claims.json`` (:mod:`harness.claims`),
+  same seeds give the same file), ``claims.json`` (:mod:`capsule_cosim.harness.paper.claims`),
   ``timing.json`` (wall-clock times) and the PNG figures.
 
 A failing claim is a finding, not an error: the exit status is 0 once everything is
@@ -27,10 +27,8 @@ import multiprocessing
 import os
 import queue
 import sys
-import tempfile
 import threading
 import time
-import zipfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -39,10 +37,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from harness import claims as claims_mod
-from harness.errors import UserError
-from harness.report import (
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master.timebase import TimeError, to_fraction
+from capsule_cosim.harness.paper import claims as claims_mod
+from capsule_cosim.harness.paper.report import (
     Block,
     BulletList,
     Cell,
@@ -58,7 +56,8 @@ from harness.report import (
     render_html,
     render_markdown,
 )
-from harness.timebase import TimeError, to_fraction
+from capsule_cosim.harness.run.progress import SimTimeBar
+from capsule_cosim.harness.scenarios.resolve import log_stderr, prepare_inputs
 
 TITLE = "capsule-cosim: reproduction of the paper's pitch-control experiments"
 FIGURES = {
@@ -85,7 +84,7 @@ WALL_CLOCK_KEYS = ("wall_time_s", "real_time_factor")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim reproduce``."""
-    from harness.runner import BACKENDS
+    from capsule_cosim.harness.run.assemble import BACKENDS
 
     parser.add_argument(
         "--out", type=Path, default=Path("report"), help="output folder (default report/)"
@@ -109,182 +108,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------ inputs
-def _folder_files(folder: Path) -> dict[str, bytes]:
-    """Every file under ``folder``: relative POSIX path -> content."""
-    return {
-        p.relative_to(folder).as_posix(): p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
-
-
-def stale_sources(scenario_dir: Path, names: Sequence[str] | None = None) -> list[str]:
-    """Paper scenarios whose source folder differs from what the code generates.
-
-    Parameters
-    ----------
-    scenario_dir : Path
-        Folder holding ``<name>/``.
-    names : sequence of str, optional
-        Scenario names (default: the eight).
-
-    Returns
-    -------
-    list of str
-        The names whose ``SystemStructure.ssd`` or ``.ssv`` files are missing or differ.
-    """
-    from harness.scenarios import SCENARIO_NAMES, paper_scenario
-    from harness.ssp import source_files
-
-    out = []
-    for name in names or SCENARIO_NAMES:
-        folder = scenario_dir / name
-        have = _folder_files(folder) if folder.is_dir() else {}
-        if have != source_files(paper_scenario(name)):
-            out.append(name)
-    return out
-
-
-def archive_is_current(source_dir: Path, archive: Path, fmu_dir: Path) -> bool:
-    """Does ``archive`` hold exactly the sources of ``source_dir`` and the FMUs of ``fmu_dir``?
-
-    Parameters
-    ----------
-    source_dir : Path
-        ``ssp_scenarios/<name>/``.
-    archive : Path
-        ``ssp_scenarios/<name>.ssp``.
-    fmu_dir : Path
-        Folder of the built ``<Model>.fmu``.
-    """
-    if not archive.is_file():
-        return False
-    expected = _folder_files(source_dir)
-    try:
-        with zipfile.ZipFile(archive) as zf:
-            members = set(zf.namelist())
-            for member in members - set(expected):
-                if not member.endswith(".fmu"):
-                    return False
-                fmu = fmu_dir / Path(member).name
-                if not fmu.is_file() or zf.read(member) != fmu.read_bytes():
-                    return False
-            return all(m in members and zf.read(m) == data for m, data in expected.items())
-    except (OSError, zipfile.BadZipFile):
-        return False
-
-
-@dataclass
-class Inputs:
-    """The scenarios to run and what was done to get them.
-
-    Attributes
-    ----------
-    sources : dict
-        Scenario name -> the archive (fmu) or folder (inprocess) to run.
-    notes : list of str
-        What the report should say about them (e.g. sources generated for this run).
-    tmp : TemporaryDirectory or None
-        Private folder of generated scenarios, removed by :meth:`cleanup`.
-    """
-
-    sources: dict[str, Path]
-    notes: list[str] = field(default_factory=list)
-    tmp: tempfile.TemporaryDirectory[str] | None = None
-
-    def cleanup(self) -> None:
-        """Remove the private scenario folder, if any."""
-        if self.tmp is not None:
-            self.tmp.cleanup()
-            self.tmp = None
-
-
-def _stderr(line: str) -> None:
-    """Print one line to stderr (the default log)."""
-    print(line, file=sys.stderr)
-
-
-def prepare_inputs(
-    backend: str,
-    scenario_dir: Path,
-    fmu_dir: Path,
-    regenerate: bool = False,
-    log: Callable[[str], None] = _stderr,
-) -> Inputs:
-    """Check the sources, build the FMUs and pack the archives that are missing or stale.
-
-    When the committed sources in ``scenario_dir`` differ from what
-    ``components/parameters.py`` generates (a recalibration not yet written out), the
-    run uses scenarios generated from the code into a private folder, so the report's
-    parameter table is what ran; ``regenerate`` rewrites the committed ones instead.
-
-    Parameters
-    ----------
-    backend : {'fmu', 'inprocess'}
-        'inprocess' runs the source folders and needs no FMU.
-    scenario_dir : Path
-        ``ssp_scenarios/``.
-    fmu_dir : Path
-        ``fmus/``.
-    regenerate : bool
-        Rewrite stale source folders in ``scenario_dir``.
-    log : callable
-        Receives one line per action.
-    """
-    from harness.build import pack_all
-    from harness.scenarios import SCENARIO_NAMES, generate_sources
-
-    stale = stale_sources(scenario_dir)
-    inputs = Inputs({})
-    run_dir = scenario_dir
-    if stale and regenerate:
-        generate_sources(scenario_dir)
-        log(f"regenerated {len(stale)} scenario source folder(s) in {scenario_dir}")
-    elif stale:
-        inputs.tmp = tempfile.TemporaryDirectory(prefix="capsule-reproduce-")
-        run_dir = Path(inputs.tmp.name)
-        generate_sources(run_dir)
-        note = (
-            f"The committed sources of {len(stale)} scenario(s) in {scenario_dir.name}/ "
-            f"({', '.join(stale)}) differ from components/parameters.py; this run used "
-            "the scenarios generated from the code (write them out with "
-            "capsule-cosim build --regenerate-sources)."
-        )
-        inputs.notes.append(note)
-        log(f"note: {note}")
-    if backend == "inprocess":
-        inputs.sources = {n: run_dir / n for n in SCENARIO_NAMES}
-        return inputs
-    from harness.fmu_build import SCRIPTS, build_fmus
-
-    try:
-        before = {n: _mtime(fmu_dir / f"{n}.fmu") for n in SCRIPTS}
-        build_fmus(fmu_dir)
-        rebuilt = [n for n in SCRIPTS if _mtime(fmu_dir / f"{n}.fmu") != before[n]]
-        if rebuilt:
-            log(f"built FMUs: {', '.join(rebuilt)}")
-        outdated = [
-            n
-            for n in SCENARIO_NAMES
-            if not archive_is_current(run_dir / n, run_dir / f"{n}.ssp", fmu_dir)
-        ]
-        if outdated:
-            pack_all(run_dir, fmu_dir)
-            if run_dir == scenario_dir:
-                log(f"packed scenario archives ({len(outdated)} were missing or stale)")
-    except BaseException:
-        inputs.cleanup()
-        raise
-    inputs.sources = {n: run_dir / f"{n}.ssp" for n in SCENARIO_NAMES}
-    return inputs
-
-
-def _mtime(p: Path) -> float | None:
-    """Modification time of ``p``, s, or None if it does not exist."""
-    try:
-        return p.stat().st_mtime_ns / 1e9
-    except OSError:
-        return None
 
 
 # ------------------------------------------------------------------ running
@@ -359,11 +182,11 @@ def run_scenario(
     progress : callable or None
         Called with (name, simulated time); default: the pool's queue, if any.
     """
-    from harness.metrics import compute_metrics
-    from harness.run_commands import controller_settings
-    from harness.runner import run_loaded
-    from harness.scenarios import parse_name
-    from harness.ssp import load_scenario
+    from capsule_cosim.harness.run.assemble import run_loaded
+    from capsule_cosim.harness.run.metrics import compute_metrics
+    from capsule_cosim.harness.run.session import controller_settings
+    from capsule_cosim.harness.scenarios.catalogue import parse_name
+    from capsule_cosim.harness.ssp.files import load_scenario
 
     strategy, maneuver = parse_name(name)
     report: Callable[[float], None] | None = None
@@ -415,58 +238,6 @@ def run_scenario(
     )
 
 
-class ProgressBar:
-    """One progress bar over every scenario's simulated time (stderr, TTY only).
-
-    Parameters
-    ----------
-    names : sequence of str
-        The scenarios.
-    stop : float
-        Stop time of each, s.
-    stream : file-like or None
-        Where to draw (default: ``sys.stderr`` at construction).
-    """
-
-    def __init__(self, names: Sequence[str], stop: float, stream: Any = None) -> None:
-        self.t = dict.fromkeys(names, 0.0)
-        self.done: set[str] = set()
-        self.stop = max(stop, 1e-9)
-        self.stream = sys.stderr if stream is None else stream
-        self.lock = threading.Lock()
-
-    def update(self, name: str, t: float) -> None:
-        """Record the simulated time of ``name`` and redraw."""
-        with self.lock:
-            self.t[name] = max(self.t.get(name, 0.0), min(t, self.stop))
-            self._draw()
-
-    def finish(self, name: str) -> None:
-        """Mark ``name`` done."""
-        with self.lock:
-            self.done.add(name)
-            self.t[name] = self.stop
-            self._draw()
-
-    def close(self) -> None:
-        """End the bar's line."""
-        with self.lock:
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def _draw(self) -> None:
-        """Redraw the bar in place."""
-        frac = sum(self.t.values()) / (self.stop * len(self.t)) if self.t else 1.0
-        if len(self.done) < len(self.t):
-            frac = min(frac, 0.999)  # 100 % only once every scenario is done
-        n = int(frac * 30)
-        self.stream.write(
-            f"\r[{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%  "
-            f"{len(self.done)}/{len(self.t)} scenarios"
-        )
-        self.stream.flush()
-
-
 def default_jobs() -> int:
     """Cores available to this process."""
     try:
@@ -480,7 +251,7 @@ def run_all(
     backend: str,
     stop_time: Fraction | None,
     jobs: int,
-    bar: ProgressBar | None = None,
+    bar: SimTimeBar | None = None,
 ) -> dict[str, ScenarioRun]:
     """Run the scenarios, ``jobs`` at a time in worker processes (in-process if 1).
 
@@ -494,7 +265,7 @@ def run_all(
         Stop time, s.
     jobs : int
         Worker processes.
-    bar : ProgressBar or None
+    bar : SimTimeBar or None
         Progress display.
 
     Returns
@@ -600,7 +371,7 @@ def _doc_entries(cls: type) -> dict[str, str]:
 
 def _describe(obj: Any, prefix: str = "") -> Iterator[tuple[str, Any, str, str, str]]:
     """(name, value, unit, description, source) of a parameter set, geometry expanded."""
-    from components.base import Parameters
+    from capsule_cosim.components.base import Parameters
 
     if isinstance(obj, Parameters):
         items: Iterator[tuple[str, Any, str, str, str]] = obj.describe()
@@ -628,7 +399,7 @@ def parameter_tables() -> list[tuple[str, list[tuple[str, str, str, str, str]]]]
     list
         (title, rows) with rows (name, value, unit, description, source).
     """
-    from components.closed_loop import MANEUVERS, STRATEGIES, paper_config
+    from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, paper_config
 
     groups: dict[tuple[str, str], dict[str, Any]] = {}
     for s in STRATEGIES:
@@ -681,7 +452,7 @@ def parameter_tables() -> list[tuple[str, list[tuple[str, str, str, str, str]]]]
 
 def _scenario_set(scens: Sequence[str], universe: Sequence[str] | None) -> str:
     """Compact description of a set of scenario names."""
-    from components.closed_loop import MANEUVERS, STRATEGIES
+    from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES
 
     everything = [f"{s}_{m}" for s in STRATEGIES for m in MANEUVERS]
     pool = list(universe) if universe is not None else everything
@@ -896,7 +667,7 @@ def write_report(
     settings: Settings,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Write every output file into ``out``; returns (metrics, claims)."""
-    from harness import report_plots
+    from capsule_cosim.harness.paper import figures as report_plots
 
     metrics = [dict(r.metrics) for r in runs.values()]
     claims = claims_mod.evaluate_claims(metrics)
@@ -1014,7 +785,7 @@ def reproduce(
     stop_time: Fraction | None = None,
     regenerate: bool = False,
     show_progress: bool | None = None,
-    log: Callable[[str], None] = _stderr,
+    log: Callable[[str], None] = log_stderr,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, ScenarioRun]]:
     """Prepare, run the eight scenarios and write the report.
 
@@ -1046,8 +817,8 @@ def reproduce(
         Bad options, an output folder that cannot be written, or a
         simulation that failed (after the report is written).
     """
-    from harness.runner import BACKENDS
-    from harness.scenarios import REPO, SCENARIO_DIR, STOP_TIME
+    from capsule_cosim.harness.run.assemble import BACKENDS
+    from capsule_cosim.harness.scenarios.catalogue import STOP_TIME
 
     if backend not in BACKENDS:
         raise UserError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
@@ -1060,11 +831,11 @@ def reproduce(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
-    inputs = prepare_inputs(backend, SCENARIO_DIR, REPO / "fmus", regenerate, log)
+    inputs = prepare_inputs(backend, regenerate=regenerate, log=log)
     sources = inputs.sources
     stop_f = float(stop_time if stop_time is not None else STOP_TIME)
     progress = sys.stderr.isatty() if show_progress is None else show_progress
-    bar = ProgressBar(list(sources), stop_f) if progress else None
+    bar = SimTimeBar(list(sources), stop_f) if progress else None
     t0 = time.perf_counter()
     try:
         runs = run_all(sources, backend, stop_time, n_jobs, bar)

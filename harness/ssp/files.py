@@ -27,13 +27,12 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 import fmpy
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master.execution import TimedEvent
+from capsule_cosim.harness.master.slaves import Variable, block_variables
+from capsule_cosim.harness.master.timebase import TimeError, format_seconds, to_fraction
+from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from lxml import etree
-
-from harness.errors import UserError
-from harness.execution import TimedEvent
-from harness.scenario import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
-from harness.slaves import Variable, block_variables
-from harness.timebase import TimeError, format_seconds, to_fraction
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -278,7 +277,7 @@ def safe_extract(archive: Path, dest: Path) -> None:
 
 
 def _registry_variables(model: str) -> dict[str, Variable] | None:
-    from components.registry import COMPONENTS
+    from capsule_cosim.components.registry import COMPONENTS
 
     return block_variables(COMPONENTS[model]) if model in COMPONENTS else None
 

@@ -12,8 +12,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
-from harness.analysis import OperatingPoint
+from capsule_cosim.harness.analysis.model import OperatingPoint
 
 
 def plot_pole_map(points: Sequence[OperatingPoint], path: Path) -> Path:

@@ -29,14 +29,13 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
-from components.parameters import EkfParams, MpcParams
-from components.registry import COMPONENTS
-from harness.scenario import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
-from harness.timebase import gcd, rate_to_period, to_fraction
+from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.components.parameters import EkfParams, MpcParams
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.master.timebase import gcd, rate_to_period, to_fraction
+from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
-REPO = Path(__file__).resolve().parents[1]
-SCENARIO_DIR = REPO / "ssp_scenarios"
 BASE_STEP = Fraction(1, 1000)
 """Base step and the step of the continuous components, s."""
 STOP_TIME = Fraction(20)
@@ -120,7 +119,7 @@ def controller_step(params: Any) -> Fraction:
 
 def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenario:
     """A scenario of the six-component loop with the parameters of ``cfg``."""
-    roles: dict[str, Any] = {  # execution order, see harness.execution
+    roles: dict[str, Any] = {  # execution order, see capsule_cosim.harness.master.execution
         "imu": cfg.imu,
         "camera": cfg.camera,
         "estimator": cfg.estimator,
@@ -201,9 +200,9 @@ def all_paper_scenarios() -> Iterator[Scenario]:
         yield paper_scenario(name)
 
 
-def generate_sources(dest: Path = SCENARIO_DIR) -> list[Path]:
+def generate_sources(dest: Path = SCENARIO_SOURCES) -> list[Path]:
     """(Re)write ``dest/<name>/`` for the eight scenarios; returns the folders."""
-    from harness.ssp import write_sources
+    from capsule_cosim.harness.ssp.files import write_sources
 
     out = []
     for s in all_paper_scenarios():

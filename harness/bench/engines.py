@@ -1,6 +1,6 @@
 """One timed co-simulation run per engine, for ``capsule-cosim bench``.
 
-Each run happens in a fresh interpreter (``python -m harness.bench_engines ENGINE
+Each run happens in a fresh interpreter (``python -m capsule_cosim.harness.bench.engines ENGINE
 ARCHIVE STOP PREFIX``), so every engine starts from the same state, a crash at
 teardown (pythonfmu, FIELD_NOTES) cannot take the benchmark down, and the runs of
 different engines can be interleaved. A run writes ``PREFIX.json`` (timings, counts)
@@ -23,7 +23,7 @@ Engines
 ``fmpy_ssp``
     ``fmpy.ssp.simulate_ssp`` on the archive (1 ms global step, its own loop).
 ``libcosim``
-    libcosim through libcosimpy on the archive (:mod:`harness.bench_libcosim`).
+    libcosim through libcosimpy on the archive (:mod:`capsule_cosim.harness.bench.libcosim`).
 
 Wall times are of the simulation loop: set-up (extraction, instantiation,
 initialisation) is reported separately as ``setup_s``.
@@ -42,8 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from harness.slaves import ParamValue, Slave, Variable
+from capsule_cosim.harness.master.slaves import ParamValue, Slave, Variable
 
 ENGINES = (
     "master_fmu",
@@ -57,7 +56,7 @@ ENGINES = (
 PITCH = "plant.theta"
 """The compared trajectory."""
 FMU_CALLS = ("_fSetReal", "_fSetInteger", "_fGetReal", "_fGetInteger", "_fDoStep")
-"""The raw ctypes functions of :class:`harness.slaves.FmuSlave` that are timed."""
+"""The raw ctypes functions of :class:`capsule_cosim.harness.master.slaves.FmuSlave` that are timed."""
 
 
 class NoopSlave(Slave):
@@ -182,10 +181,10 @@ class CallTimer:
 
 def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any], np.ndarray]:
     """Run this master (``master_*`` and ``profile_fmu``); returns (results, [time, theta])."""
-    from harness.runner import build_execution
-    from harness.slaves import FmuSlave
-    from harness.ssp import load_scenario
-    from harness.timebase import to_fraction
+    from capsule_cosim.harness.master.slaves import FmuSlave
+    from capsule_cosim.harness.master.timebase import to_fraction
+    from capsule_cosim.harness.run.assemble import build_execution
+    from capsule_cosim.harness.ssp.files import load_scenario
 
     backend = "inprocess" if engine in ("master_inprocess", "master_noop") else "fmu"
     t0 = time.perf_counter()
@@ -261,7 +260,7 @@ def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any],
 def run_fmpy(archive: Path, stop: float) -> tuple[dict[str, Any], np.ndarray]:
     """``fmpy.ssp.simulate_ssp``: total call time, and the loop time estimated as the total
     minus the time of a one-step call (read_ssd, extraction, instantiation, teardown)."""
-    from harness.fmpy_compat import simulate_with_fmpy
+    from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
 
     step = 1e-3
     t0 = time.perf_counter()
@@ -295,14 +294,14 @@ def run_engine(engine: str, archive: Path, stop: float) -> tuple[dict[str, Any],
     if engine == "fmpy_ssp":
         return run_fmpy(archive, stop)
     if engine == "libcosim":
-        from harness.bench_libcosim import run_libcosim
+        from capsule_cosim.harness.bench.libcosim import run_libcosim
 
         return run_libcosim(archive, stop)
     raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES}")
 
 
 def worker(argv: Sequence[str]) -> int:
-    """``python -m harness.bench_engines ENGINE ARCHIVE STOP PREFIX``."""
+    """``python -m capsule_cosim.harness.bench.engines ENGINE ARCHIVE STOP PREFIX``."""
     engine, archive, stop, prefix = argv[0], Path(argv[1]), float(argv[2]), Path(argv[3])
     try:
         res, traj = run_engine(engine, archive, stop)

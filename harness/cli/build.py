@@ -1,8 +1,10 @@
-"""``capsule-cosim build``: build every FMU into ``fmus/``, then pack the SSP scenarios.
+"""``capsule-cosim build``: build every FMU, then pack the SSP scenarios.
 
 Each ``ssp_scenarios/<name>/`` source folder is zipped with the FMUs its components
-reference into ``ssp_scenarios/<name>.ssp``, and the archive is checked (FMPy's
-``read_ssd`` and the master's loader). ``--regenerate-sources`` first rewrites the
+reference into ``<name>.ssp``, and the archive is checked (FMPy's ``read_ssd`` and the
+master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.workspace`):
+``fmus/`` and ``ssp_scenarios/`` of a checkout, the user cache when installed, or
+``--dest`` (FMUs and archives together). ``--regenerate-sources`` first rewrites the
 eight paper scenarios' sources from code (after a recalibration of
 ``components/parameters.py``).
 """
@@ -12,14 +14,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.errors import UserError
-from harness.fmu_build import build_fmus
+from capsule_cosim.harness import workspace
+from capsule_cosim.harness.fmu.build import build_fmus
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.scenarios.catalogue import generate_sources
+from capsule_cosim.harness.scenarios.resolve import pack_all
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim build``."""
     parser.add_argument("names", nargs="*", help="components to build (default: all)")
-    parser.add_argument("--dest", type=Path, default=None, help="FMU folder (default: fmus/)")
+    parser.add_argument(
+        "--dest",
+        type=Path,
+        default=None,
+        help="output folder of the FMUs and archives (default: the workspace's)",
+    )
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     parser.add_argument(
         "--scenarios", type=Path, default=None, help="scenario folder (default: ssp_scenarios/)"
@@ -32,24 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ssp", action="store_true", help="build the FMUs only")
 
 
-def pack_all(scenario_dir: Path, fmu_dir: Path) -> list[Path]:
-    """Pack every ``scenario_dir/<name>/`` into ``scenario_dir/<name>.ssp`` and check it."""
-    from harness.ssp import SSD_NAME, load_scenario, pack
-
-    out = []
-    for src in sorted(p.parent for p in scenario_dir.glob(f"*/{SSD_NAME}")):
-        archive = pack(src, scenario_dir / f"{src.name}.ssp", fmu_dir)
-        load_scenario(archive, backend="fmu").cleanup()
-        out.append(archive)
-    return out
-
-
 def main(args: argparse.Namespace) -> int:
     """Build the FMUs and pack the scenarios; print one line per file."""
-    from harness.scenarios import REPO, SCENARIO_DIR, generate_sources
-
-    fmu_dir = args.dest or REPO / "fmus"
-    scenario_dir = args.scenarios or SCENARIO_DIR
+    fmu_dir = args.dest or workspace.fmu_dir()
+    scenario_dir = args.scenarios or SCENARIO_SOURCES
+    archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
     for name, path in build_fmus(fmu_dir, args.names or None, args.force).items():
         print(f"{name}: {path}")
     if args.no_ssp:
@@ -57,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
     if args.regenerate_sources:
         for d in generate_sources(scenario_dir):
             print(f"sources: {d}")
-    archives = pack_all(scenario_dir, fmu_dir)
+    archives = pack_all(scenario_dir, fmu_dir, archive_dir)
     if not archives:
         raise UserError(f"no scenario sources under {scenario_dir}")
     for a in archives:

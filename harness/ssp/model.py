@@ -1,7 +1,7 @@
 """A scenario as data: components, connections, steps, parameters, events, recording.
 
 This is what an SSP archive (``SystemStructure.ssd`` plus ``.ssv`` parameter sets,
-see :mod:`harness.ssp` and ``docs/scenarios.md``) is read into and written from.
+see :mod:`capsule_cosim.harness.ssp.files` and ``docs/scenarios.md``) is read into and written from.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from fractions import Fraction
 from pathlib import PurePosixPath
 from typing import Literal
 
-from harness.execution import TimedEvent
+from capsule_cosim.harness.master.execution import TimedEvent
 
 ParamValue = float | int | str | bool
 

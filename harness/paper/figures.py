@@ -7,7 +7,7 @@
 * :func:`plot_estimate` – EKF estimate against the true pitch with the held camera
   samples marked, and the estimation error with its 2-sigma band.
 
-Inputs are the recorded series of :mod:`harness.runner` (s, rad, A) keyed by
+Inputs are the recorded series of :mod:`capsule_cosim.harness.run.assemble` (s, rad, A) keyed by
 strategy (and maneuver); all angles are drawn in degrees.
 """
 

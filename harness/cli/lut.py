@@ -12,8 +12,8 @@ import argparse
 import math
 from pathlib import Path
 
-from components.actuation import TableError
-from harness.errors import UserError
+from capsule_cosim.components.actuation import TableError
+from capsule_cosim.harness.master.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,9 +53,8 @@ def _generate(args: argparse.Namespace) -> int:
     import dataclasses
 
     import numpy as np
-
-    from components.geometry import CapsuleGeometry, CoilGeometry, MagnetGeometry
-    from components.magnetics import fe_model
+    from capsule_cosim.components.geometry import CapsuleGeometry, CoilGeometry, MagnetGeometry
+    from capsule_cosim.components.magnetics import fe_model
 
     step = float(args.step_deg)
     if not (math.isfinite(step) and 0 < step <= 30):
@@ -108,7 +107,7 @@ def _write(table: object, out: Path) -> None:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from components.magnetics.maxwell import read_maxwell_csv
+    from capsule_cosim.components.magnetics.maxwell import read_maxwell_csv
 
     try:
         table = read_maxwell_csv(

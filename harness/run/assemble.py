@@ -1,7 +1,7 @@
-"""Assemble an :class:`harness.execution.Execution` from a loaded scenario and run it.
+"""Assemble an :class:`capsule_cosim.harness.master.execution.Execution` from a loaded scenario and run it.
 
-This is the glue between the scenario data (:mod:`harness.ssp`), the slaves of either
-backend (:mod:`harness.slaves`) and the master parts (:mod:`harness.execution`).
+This is the glue between the scenario data (:mod:`capsule_cosim.harness.ssp.files`), the slaves of either
+backend (:mod:`capsule_cosim.harness.master.slaves`) and the master parts (:mod:`capsule_cosim.harness.master.execution`).
 """
 
 from __future__ import annotations
@@ -13,17 +13,16 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-
-from harness.errors import UserError
-from harness.execution import (
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master.execution import (
     Execution,
     Link,
     MultiRateAlgorithm,
     ScheduledEvents,
     TimeSeriesObserver,
 )
-from harness.slaves import BlockSlave, FmuSlave, Slave, SlaveError
-from harness.ssp import LoadedScenario
+from capsule_cosim.harness.master.slaves import BlockSlave, FmuSlave, Slave, SlaveError
+from capsule_cosim.harness.ssp.files import LoadedScenario
 
 BACKENDS = ("fmu", "inprocess")
 

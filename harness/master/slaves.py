@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from components.base import Block
-from components.registry import COMPONENTS, ComponentType
+from capsule_cosim.components.base import Block
+from capsule_cosim.components.registry import COMPONENTS, ComponentType
 
 ParamValue = float | int | str | bool
 
@@ -33,7 +33,7 @@ ParamValue = float | int | str | bool
 PYTHONFMU_LOADED = False
 """True once this process instantiated an FMU: pythonfmu's C++ runtime can abort the
 interpreter at exit ("corrupted double-linked list", FIELD_NOTES), so the CLI then
-ends the process with ``os._exit`` after flushing (see :func:`harness.cli.main`)."""
+ends the process with ``os._exit`` after flushing (see :func:`capsule_cosim.harness.cli.main.main`)."""
 
 
 class SlaveError(RuntimeError):

@@ -1,7 +1,7 @@
 """``capsule-cosim`` command line: one subcommand per module, imported only when used.
 
 Each subcommand module exposes ``add_arguments(parser)`` and ``main(args) -> int``.
-Errors that a user can fix (:class:`harness.errors.UserError`) print one line and
+Errors that a user can fix (:class:`capsule_cosim.harness.master.errors.UserError`) print one line and
 exit with status 2; nothing prints a traceback for bad input.
 """
 
@@ -17,15 +17,24 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from harness.errors import UserError
+from capsule_cosim.harness.master.errors import UserError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "lut": ("harness.lut_commands", "generate or import magnetic actuation lookup tables"),
-    "build": ("harness.build", "build every FMU into fmus/ and pack the SSP scenarios"),
-    "run": ("harness.run_commands", "run one scenario (.ssp path or scenario name)"),
-    "reproduce": ("harness.reproduce", "run the paper's eight scenarios and write the report"),
-    "analyze": ("harness.analysis_commands", "linear analysis of every operating point"),
-    "bench": ("harness.bench", "benchmarks: MPC step, co-simulation speed, peers"),
+    "lut": ("capsule_cosim.harness.cli.lut", "generate or import magnetic actuation lookup tables"),
+    "build": (
+        "capsule_cosim.harness.cli.build",
+        "build every FMU into fmus/ and pack the SSP scenarios",
+    ),
+    "run": ("capsule_cosim.harness.cli.run", "run one scenario (.ssp path or scenario name)"),
+    "reproduce": (
+        "capsule_cosim.harness.paper.reproduce",
+        "run the paper's eight scenarios and write the report",
+    ),
+    "analyze": ("capsule_cosim.harness.cli.analyze", "linear analysis of every operating point"),
+    "bench": (
+        "capsule_cosim.harness.bench.suite",
+        "benchmarks: MPC step, co-simulation speed, peers",
+    ),
 }
 
 
@@ -56,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
         code = 130
-    slaves = sys.modules.get("harness.slaves")
+    slaves = sys.modules.get("capsule_cosim.harness.master.slaves")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):
         # Every FMU is freed by now and every file closed; skip the interpreter's
         # teardown, where pythonfmu's runtime sometimes aborts (FIELD_NOTES).

@@ -16,8 +16,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-
-from harness.ssp import NS
+from capsule_cosim.harness.ssp.files import NS
 
 
 def parameter_set_from_archive(archive: Path) -> object:

@@ -1,0 +1,261 @@
+"""The one scenario resolver: a name or a path to a runnable, current scenario.
+
+A paper scenario name resolves to its archive in the workspace's archive folder
+(:mod:`capsule_cosim.harness.workspace`). What is missing or stale is made first: the
+FMUs are built (only those whose sources changed), and an archive is packed again when
+its members differ from its source folder or from the built FMUs. When the source
+folders differ from what the code generates (``components/parameters.py`` changed and
+the sources were not written out), the run uses sources generated into a private
+folder, so what runs is always what the code says. A path is used as given.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from capsule_cosim.harness import workspace
+from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.scenarios.catalogue import (
+    SCENARIO_NAMES,
+    generate_sources,
+    paper_scenario,
+)
+from capsule_cosim.harness.ssp.files import SSD_NAME, load_scenario, pack, source_files
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES
+
+
+def _folder_files(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder``: relative POSIX path -> content."""
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def stale_sources(scenario_dir: Path, names: Sequence[str] | None = None) -> list[str]:
+    """Paper scenarios whose source folder differs from what the code generates.
+
+    Parameters
+    ----------
+    scenario_dir : Path
+        Folder holding ``<name>/``.
+    names : sequence of str, optional
+        Scenario names (default: the eight).
+
+    Returns
+    -------
+    list of str
+        The names whose ``SystemStructure.ssd`` or ``.ssv`` files are missing or differ.
+    """
+    out = []
+    for name in names or SCENARIO_NAMES:
+        folder = scenario_dir / name
+        have = _folder_files(folder) if folder.is_dir() else {}
+        if have != source_files(paper_scenario(name)):
+            out.append(name)
+    return out
+
+
+def archive_is_current(source_dir: Path, archive: Path, fmu_dir: Path) -> bool:
+    """Does ``archive`` hold exactly the sources of ``source_dir`` and the FMUs of ``fmu_dir``?
+
+    Parameters
+    ----------
+    source_dir : Path
+        ``ssp_scenarios/<name>/``.
+    archive : Path
+        ``ssp_scenarios/<name>.ssp``.
+    fmu_dir : Path
+        Folder of the built ``<Model>.fmu``.
+    """
+    if not archive.is_file():
+        return False
+    expected = _folder_files(source_dir)
+    try:
+        with zipfile.ZipFile(archive) as zf:
+            members = set(zf.namelist())
+            for member in members - set(expected):
+                if not member.endswith(".fmu"):
+                    return False
+                fmu = fmu_dir / Path(member).name
+                if not fmu.is_file() or zf.read(member) != fmu.read_bytes():
+                    return False
+            return all(m in members and zf.read(m) == data for m, data in expected.items())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+@dataclass
+class Inputs:
+    """The scenarios to run and what was done to get them.
+
+    Attributes
+    ----------
+    sources : dict
+        Scenario name -> the archive (fmu) or folder (inprocess) to run.
+    notes : list of str
+        What the report should say about them (e.g. sources generated for this run).
+    tmp : TemporaryDirectory or None
+        Private folder of generated scenarios, removed by :meth:`cleanup`.
+    """
+
+    sources: dict[str, Path]
+    notes: list[str] = field(default_factory=list)
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+
+    def cleanup(self) -> None:
+        """Remove the private scenario folder, if any."""
+        if self.tmp is not None:
+            self.tmp.cleanup()
+            self.tmp = None
+
+
+def log_stderr(line: str) -> None:
+    """Print one line to stderr (the default log)."""
+    print(line, file=sys.stderr)
+
+
+def prepare_inputs(
+    backend: str,
+    names: Sequence[str] | None = None,
+    regenerate: bool = False,
+    log: Callable[[str], None] = log_stderr,
+    scenario_dir: Path | None = None,
+    fmu_dir: Path | None = None,
+    archive_dir: Path | None = None,
+) -> Inputs:
+    """Check the sources, build the FMUs and pack the archives that are missing or stale.
+
+    When the committed sources in ``scenario_dir`` differ from what
+    ``components/parameters.py`` generates (a recalibration not yet written out), the
+    run uses scenarios generated from the code into a private folder, so the report's
+    parameter table is what ran; ``regenerate`` rewrites the committed ones instead.
+
+    Parameters
+    ----------
+    backend : {'fmu', 'inprocess'}
+        'inprocess' runs the source folders and needs no FMU.
+    names : sequence of str, optional
+        Paper scenario names (default: the eight).
+    regenerate : bool
+        Rewrite stale source folders in ``scenario_dir``.
+    log : callable
+        Receives one line per action.
+    scenario_dir, fmu_dir, archive_dir : Path, optional
+        Scenario sources, FMU folder and archive folder (default: the workspace's).
+    """
+    names = list(names or SCENARIO_NAMES)
+    scenario_dir = scenario_dir or SCENARIO_SOURCES
+    fmu_dir = fmu_dir or workspace.fmu_dir()
+    archive_dir = archive_dir or workspace.archive_dir()
+    stale = stale_sources(scenario_dir, names)
+    inputs = Inputs({})
+    run_dir = scenario_dir
+    if stale and regenerate:
+        generate_sources(scenario_dir)
+        log(f"regenerated {len(stale)} scenario source folder(s) in {scenario_dir}")
+    elif stale:
+        inputs.tmp = tempfile.TemporaryDirectory(prefix="capsule-cosim-sources-")
+        run_dir = archive_dir = Path(inputs.tmp.name)
+        generate_sources(run_dir)
+        note = (
+            f"The committed sources of {len(stale)} scenario(s) in {scenario_dir.name}/ "
+            f"({', '.join(stale)}) differ from components/parameters.py; this run used "
+            "the scenarios generated from the code (write them out with "
+            "capsule-cosim build --regenerate-sources)."
+        )
+        inputs.notes.append(note)
+        log(f"note: {note}")
+    if backend == "inprocess":
+        inputs.sources = {n: run_dir / n for n in names}
+        return inputs
+    try:
+        before = {n: _mtime(fmu_dir / f"{n}.fmu") for n in SCRIPTS}
+        build_fmus(fmu_dir)
+        rebuilt = [n for n in SCRIPTS if _mtime(fmu_dir / f"{n}.fmu") != before[n]]
+        if rebuilt:
+            log(f"built FMUs: {', '.join(rebuilt)}")
+        outdated = [
+            n
+            for n in names
+            if not archive_is_current(run_dir / n, archive_dir / f"{n}.ssp", fmu_dir)
+        ]
+        for n in outdated:
+            pack_checked(run_dir / n, archive_dir / f"{n}.ssp", fmu_dir)
+        if outdated and inputs.tmp is None:
+            log(f"packed {len(outdated)} scenario archive(s) into {archive_dir}")
+    except BaseException:
+        inputs.cleanup()
+        raise
+    inputs.sources = {n: archive_dir / f"{n}.ssp" for n in names}
+    return inputs
+
+
+def _mtime(p: Path) -> float | None:
+    """Modification time of ``p``, s, or None if it does not exist."""
+    try:
+        return p.stat().st_mtime_ns / 1e9
+    except OSError:
+        return None
+
+
+def pack_checked(source: Path, archive: Path, fmu_dir: Path) -> Path:
+    """Pack ``source`` into ``archive`` with the FMUs of ``fmu_dir``, then load it once."""
+    archive.parent.mkdir(parents=True, exist_ok=True)
+    pack(source, archive, fmu_dir)
+    load_scenario(archive, backend="fmu").cleanup()
+    return archive
+
+
+def pack_all(scenario_dir: Path, fmu_dir: Path, archive_dir: Path) -> list[Path]:
+    """Pack every ``scenario_dir/<name>/`` into ``archive_dir/<name>.ssp`` and check it."""
+    return [
+        pack_checked(src, archive_dir / f"{src.name}.ssp", fmu_dir)
+        for src in sorted(p.parent for p in scenario_dir.glob(f"*/{SSD_NAME}"))
+    ]
+
+
+def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr) -> Path:
+    """The archive (FMU backend) or source folder (in-process) that SCENARIO names.
+
+    Parameters
+    ----------
+    scenario : str
+        A ``.ssp`` path, a scenario folder, or a paper scenario name.
+    backend : {'fmu', 'inprocess'}
+        The slave backend the scenario will run on.
+    log : callable
+        Receives one line per build action.
+
+    Returns
+    -------
+    Path
+        For a name whose sources were generated into a private folder, a copy of the
+        archive in a fresh temporary folder that the caller may remove.
+    """
+    p = Path(scenario)
+    if p.exists():
+        return p
+    if "/" in scenario or scenario.endswith(".ssp"):
+        raise UserError(f"file {scenario}: no such scenario archive or folder")
+    if scenario not in SCENARIO_NAMES:
+        raise UserError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
+    inputs = prepare_inputs(backend, [scenario], log=log)
+    source = inputs.sources[scenario]
+    if inputs.tmp is None:
+        return source
+    kept = Path(tempfile.mkdtemp(prefix="capsule-cosim-scenario-")) / source.name
+    if source.is_dir():
+        shutil.copytree(source, kept)
+    else:
+        kept.write_bytes(source.read_bytes())
+    inputs.cleanup()
+    return kept

@@ -1,0 +1,50 @@
+"""Where the sources are read and the build outputs written.
+
+The sources (``components/``, ``fmus/``, ``ssp_scenarios/``) sit side by side under one
+root: the checkout in a development install, ``site-packages/capsule_cosim`` in an
+installed wheel. Build outputs (the ``.fmu`` files and the packed ``.ssp`` archives) go
+beside the sources in a checkout, and to the user's cache folder (``platformdirs``)
+when installed, never into ``site-packages``. ``CAPSULE_COSIM_CACHE`` overrides the
+cache folder.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import capsule_cosim.components as _components
+import platformdirs
+
+APP_NAME = "capsule-cosim"
+CACHE_ENV = "CAPSULE_COSIM_CACHE"
+
+SOURCE_ROOT = Path(_components.__file__).resolve().parent.parent
+"""Folder holding ``components/``, ``fmus/`` and ``ssp_scenarios/``."""
+
+SCENARIO_SOURCES = SOURCE_ROOT / "ssp_scenarios"
+"""Folder of the scenario sources, one sub-folder per scenario."""
+
+
+def is_checkout(root: Path = SOURCE_ROOT) -> bool:
+    """True when ``root`` is a source checkout (it holds the project's ``pyproject.toml``)."""
+    return (root / "pyproject.toml").is_file()
+
+
+def output_root() -> Path:
+    """Root of the build outputs: the checkout, or the user cache when installed."""
+    if CACHE_ENV in os.environ:
+        return Path(os.environ[CACHE_ENV])
+    if is_checkout():
+        return SOURCE_ROOT
+    return Path(platformdirs.user_cache_dir(APP_NAME))
+
+
+def fmu_dir() -> Path:
+    """Folder the built ``.fmu`` files are written to and read from."""
+    return output_root() / "fmus"
+
+
+def archive_dir() -> Path:
+    """Folder the packed ``.ssp`` archives are written to and read from."""
+    return output_root() / "ssp_scenarios"
