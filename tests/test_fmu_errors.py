@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 import shutil
 import subprocess
-import importlib
 import sys
 import textwrap
 import time

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
-from capsule_cosim.harness.master.execution import TimedEvent
+from capsule_cosim.harness.master import TimedEvent
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
-from capsule_cosim.harness.ssp.files import LoadedScenario, load_scenario, write_sources
+from capsule_cosim.harness.ssp import LoadedScenario, load_scenario, write_sources
 
 
 def _load(name: str, tmp: Path | None = None) -> LoadedScenario:

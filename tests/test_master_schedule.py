@@ -6,15 +6,15 @@ from collections.abc import Mapping, Sequence
 from fractions import Fraction
 
 import pytest
-from capsule_cosim.harness.master.execution import (
+from capsule_cosim.harness.master import (
     Execution,
     Link,
     MultiRateAlgorithm,
-    TimeSeriesObserver,
-)
-from capsule_cosim.harness.master.slaves import ParamValue, Slave, Variable
-from capsule_cosim.harness.master.timebase import (
+    ParamValue,
+    Slave,
     TimeBase,
+    TimeSeriesObserver,
+    Variable,
     communication_points,
     format_seconds,
     gcd,

@@ -280,7 +280,7 @@ def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Pat
 def test_archive_staleness(tmp_path: Path) -> None:
     """An archive is stale when missing, or an FMU or a source changed."""
     from capsule_cosim.harness.scenarios.resolve import archive_is_current
-    from capsule_cosim.harness.ssp.files import pack
+    from capsule_cosim.harness.ssp import pack
 
     scen, fmus = _copy_scenario(tmp_path)
     src, archive = scen / "onoff_0to30", scen / "onoff_0to30.ssp"
@@ -299,7 +299,7 @@ def test_stale_sources_are_detected(tmp_path: Path) -> None:
     """Sources differing from what the code generates are reported."""
     from capsule_cosim.harness.scenarios.catalogue import paper_scenario
     from capsule_cosim.harness.scenarios.resolve import stale_sources
-    from capsule_cosim.harness.ssp.files import write_sources
+    from capsule_cosim.harness.ssp import write_sources
 
     scen = tmp_path / "ssp_scenarios"
     write_sources(paper_scenario("onoff_0to30"), scen / "onoff_0to30")

@@ -13,7 +13,7 @@ from fmpy.util import read_csv
 
 def test_run_end_to_end(tmp_path: Path) -> None:
     from capsule_cosim.harness.fmu.build import build_fmus
-    from capsule_cosim.harness.ssp.files import pack
+    from capsule_cosim.harness.ssp import pack
     from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
     build_fmus(workspace.fmu_dir())

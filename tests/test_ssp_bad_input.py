@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from capsule_cosim.harness.cli.main import main
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
-from capsule_cosim.harness.ssp.files import SSD_NAME, write_sources
+from capsule_cosim.harness.ssp import SSD_NAME, write_sources
 
 NAME = "mpc_cam30_0to30"
 

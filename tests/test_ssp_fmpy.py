@@ -12,7 +12,7 @@ from capsule_cosim.harness import workspace
 from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
-from capsule_cosim.harness.ssp.files import load_scenario, pack, write_sources
+from capsule_cosim.harness.ssp import load_scenario, pack, write_sources
 
 FMPY_TOL_DEG = 25.0
 """Max |theta_master - theta_fmpy| over 3 s of on-off 90 -> 30 (measured 13 deg): fmpy
@@ -71,7 +71,7 @@ def test_fmpy_simulate_ssp_agrees(archive: Path) -> None:
 def test_failing_fmu_step_reports_component_time_and_log(archive: Path) -> None:
     import dataclasses
 
-    from capsule_cosim.harness.master.execution import TimedEvent
+    from capsule_cosim.harness.master import TimedEvent
 
     loaded = load_scenario(archive / "onoff_90to30.ssp", backend="fmu")
     ev = (TimedEvent(Fraction(1, 2), "estimator.theta_hat", "override", float("nan")),)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
-from capsule_cosim.harness.ssp.files import load_scenario, pack, source_files
+from capsule_cosim.harness.ssp import load_scenario, pack, source_files
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
 

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.master.slaves import ParamValue, Slave, Variable
+from capsule_cosim.harness.master import ParamValue, Slave, Variable
 
 ENGINES = (
     "master_fmu",
@@ -181,10 +181,9 @@ class CallTimer:
 
 def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any], np.ndarray]:
     """Run this master (``master_*`` and ``profile_fmu``); returns (results, [time, theta])."""
-    from capsule_cosim.harness.master.slaves import FmuSlave
-    from capsule_cosim.harness.master.timebase import to_fraction
+    from capsule_cosim.harness.master import FmuSlave, to_fraction
     from capsule_cosim.harness.run.assemble import build_execution
-    from capsule_cosim.harness.ssp.files import load_scenario
+    from capsule_cosim.harness.ssp import load_scenario
 
     backend = "inprocess" if engine in ("master_inprocess", "master_noop") else "fmu"
     t0 = time.perf_counter()

@@ -16,7 +16,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-from capsule_cosim.harness.ssp.files import NS
+from capsule_cosim.harness.ssp import NS
 
 
 def parameter_set_from_archive(archive: Path) -> object:

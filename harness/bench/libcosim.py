@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.ssp.files import NS, OSP_TYPE
+from capsule_cosim.harness.ssp import NS, OSP_TYPE
 
 PLANT, PITCH_VAR = "plant", "theta"
 CONTROLLER, COMMAND_VAR = "controller", "u1"

@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.resolve import resolve
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
@@ -690,7 +690,7 @@ def _sha256(path: Path) -> str:
 def main(args: argparse.Namespace) -> int:
     """Run the benchmark, write ``bench.json`` and ``bench.md`` into ``--out``."""
     from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
-    from capsule_cosim.harness.ssp.files import load_scenario
+    from capsule_cosim.harness.ssp import load_scenario
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     reps = args.reps if args.reps is not None else (1 if args.quick else FULL_REPS)

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import build_fmus
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import generate_sources
 from capsule_cosim.harness.scenarios.resolve import pack_all
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES

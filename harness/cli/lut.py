@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from capsule_cosim.components.actuation import TableError
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -17,7 +17,7 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "lut": ("capsule_cosim.harness.cli.lut", "generate or import magnetic actuation lookup tables"),

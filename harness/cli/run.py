@@ -12,8 +12,7 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
-from capsule_cosim.harness.master.errors import UserError
-from capsule_cosim.harness.master.timebase import TimeError, to_fraction
+from capsule_cosim.harness.master import TimeError, UserError, to_fraction
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.progress import time_progress
 from capsule_cosim.harness.run.session import record_run

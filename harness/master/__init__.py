@@ -1,0 +1,60 @@
+"""The co-simulation master, in libcosim's parts.
+
+``timebase`` (exact rational time), ``slaves`` (the component instances: FMU and
+in-process backends), the execution (owns time; calls the manipulators, then the
+algorithm, then the observers), the multi-rate algorithm (links and exchange order),
+manipulators (timed events) and observers (recording). It knows nothing of SSP files,
+of the paper or of the command line.
+"""
+
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master.execution import (
+    Execution,
+    Link,
+    MultiRateAlgorithm,
+    ScheduledEvents,
+    TimedEvent,
+    TimeSeriesObserver,
+)
+from capsule_cosim.harness.master.slaves import (
+    BlockSlave,
+    FmuSlave,
+    ParamValue,
+    Slave,
+    SlaveError,
+    Variable,
+    block_variables,
+)
+from capsule_cosim.harness.master.timebase import (
+    TimeBase,
+    TimeError,
+    communication_points,
+    format_seconds,
+    gcd,
+    rate_to_period,
+    to_fraction,
+)
+
+__all__ = [
+    "BlockSlave",
+    "Execution",
+    "FmuSlave",
+    "Link",
+    "MultiRateAlgorithm",
+    "ParamValue",
+    "ScheduledEvents",
+    "Slave",
+    "SlaveError",
+    "TimeBase",
+    "TimeError",
+    "TimeSeriesObserver",
+    "TimedEvent",
+    "UserError",
+    "Variable",
+    "block_variables",
+    "communication_points",
+    "format_seconds",
+    "gcd",
+    "rate_to_period",
+    "to_fraction",
+]

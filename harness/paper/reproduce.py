@@ -37,8 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.master.errors import UserError
-from capsule_cosim.harness.master.timebase import TimeError, to_fraction
+from capsule_cosim.harness.master import TimeError, UserError, to_fraction
 from capsule_cosim.harness.paper import claims as claims_mod
 from capsule_cosim.harness.paper.report import (
     Block,
@@ -186,7 +185,7 @@ def run_scenario(
     from capsule_cosim.harness.run.metrics import compute_metrics
     from capsule_cosim.harness.run.session import controller_settings
     from capsule_cosim.harness.scenarios.catalogue import parse_name
-    from capsule_cosim.harness.ssp.files import load_scenario
+    from capsule_cosim.harness.ssp import load_scenario
 
     strategy, maneuver = parse_name(name)
     report: Callable[[float], None] | None = None

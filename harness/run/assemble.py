@@ -13,16 +13,19 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-from capsule_cosim.harness.master.errors import UserError
-from capsule_cosim.harness.master.execution import (
+from capsule_cosim.harness.master import (
+    BlockSlave,
     Execution,
+    FmuSlave,
     Link,
     MultiRateAlgorithm,
     ScheduledEvents,
+    Slave,
+    SlaveError,
     TimeSeriesObserver,
+    UserError,
 )
-from capsule_cosim.harness.master.slaves import BlockSlave, FmuSlave, Slave, SlaveError
-from capsule_cosim.harness.ssp.files import LoadedScenario
+from capsule_cosim.harness.ssp import LoadedScenario
 
 BACKENDS = ("fmu", "inprocess")
 

@@ -18,7 +18,7 @@ from typing import Any
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
 from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.metrics import compute_metrics
-from capsule_cosim.harness.ssp.files import LoadedScenario, load_scenario
+from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 
 DEFAULT_TARGET_RAD = math.radians(30.0)
 """Target when a scenario has no controller (the paper's 30 deg)."""

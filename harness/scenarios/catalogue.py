@@ -32,8 +32,8 @@ from typing import Any
 from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.master.timebase import gcd, rate_to_period, to_fraction
-from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
+from capsule_cosim.harness.master import gcd, rate_to_period, to_fraction
+from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 BASE_STEP = Fraction(1, 1000)
@@ -202,7 +202,7 @@ def all_paper_scenarios() -> Iterator[Scenario]:
 
 def generate_sources(dest: Path = SCENARIO_SOURCES) -> list[Path]:
     """(Re)write ``dest/<name>/`` for the eight scenarios; returns the folders."""
-    from capsule_cosim.harness.ssp.files import write_sources
+    from capsule_cosim.harness.ssp import write_sources
 
     out = []
     for s in all_paper_scenarios():

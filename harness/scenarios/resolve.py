@@ -21,13 +21,13 @@ from pathlib import Path
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
-from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import (
     SCENARIO_NAMES,
     generate_sources,
     paper_scenario,
 )
-from capsule_cosim.harness.ssp.files import SSD_NAME, load_scenario, pack, source_files
+from capsule_cosim.harness.ssp import SSD_NAME, load_scenario, pack, source_files
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
