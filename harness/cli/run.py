@@ -12,7 +12,7 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
-from capsule_cosim.harness.master import TimeError, UserError, to_fraction
+from capsule_cosim.harness.master import EXCHANGES, TimeError, UserError, to_fraction
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.progress import time_progress
 from capsule_cosim.harness.run.session import record_run
@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="a .ssp path, a scenario folder or a scenario name")
     parser.add_argument("--backend", choices=BACKENDS, default="fmu", help="slave backend")
     parser.add_argument("--stop-time", type=str, default=None, help="stop time, s")
+    parser.add_argument(
+        "--exchange",
+        choices=EXCHANGES,
+        default="gauss-seidel",
+        help="data-exchange order (jacobi: as libcosim and FMPy's SSP simulator)",
+    )
     parser.add_argument(
         "--out", type=Path, default=None, help="output folder (default results/<name>)"
     )
@@ -42,7 +48,15 @@ def main(args: argparse.Namespace) -> int:
     progress = None
     if sys.stderr.isatty():
         progress = time_progress(float(stop) if stop is not None else None)
-    run = record_run(path, args.backend, args.out, stop, plot=not args.no_plot, progress=progress)
+    run = record_run(
+        path,
+        args.backend,
+        args.out,
+        stop,
+        plot=not args.no_plot,
+        progress=progress,
+        exchange=args.exchange,
+    )
     result, metrics = run.result, run.metrics
     if result.error is not None:
         print(

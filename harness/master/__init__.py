@@ -7,15 +7,16 @@ manipulators (timed events) and observers (recording). It knows nothing of SSP f
 of the paper or of the command line.
 """
 
-from capsule_cosim.harness.master.errors import UserError
-from capsule_cosim.harness.master.execution import (
-    Execution,
+from capsule_cosim.harness.master.algorithm import (
+    EXCHANGES,
+    Exchange,
     Link,
     MultiRateAlgorithm,
-    ScheduledEvents,
-    TimedEvent,
-    TimeSeriesObserver,
 )
+from capsule_cosim.harness.master.errors import UserError
+from capsule_cosim.harness.master.execution import Execution
+from capsule_cosim.harness.master.manipulators import Manipulator, ScheduledEvents, TimedEvent
+from capsule_cosim.harness.master.observers import Observer, TimeSeriesObserver
 from capsule_cosim.harness.master.slaves import (
     BlockSlave,
     FmuSlave,
@@ -36,11 +37,15 @@ from capsule_cosim.harness.master.timebase import (
 )
 
 __all__ = [
+    "EXCHANGES",
     "BlockSlave",
+    "Exchange",
     "Execution",
     "FmuSlave",
     "Link",
+    "Manipulator",
     "MultiRateAlgorithm",
+    "Observer",
     "ParamValue",
     "ScheduledEvents",
     "Slave",

@@ -124,10 +124,6 @@ class TimeBase:
             )
         return int(q)
 
-    def ceil_ticks(self, t: Fraction) -> int:
-        """Smallest tick count whose time is >= ``t``."""
-        return math.ceil(t / self.base)
-
     def seconds(self, tick: int) -> float:
         """Time of a tick, s, correctly rounded (``tick * num / den`` in exact integers)."""
         return tick * self._num / self._den

@@ -1,7 +1,7 @@
-"""Assemble an :class:`capsule_cosim.harness.master.execution.Execution` from a loaded scenario and run it.
+"""Assemble the master's execution from a loaded scenario, and run it.
 
-This is the glue between the scenario data (:mod:`capsule_cosim.harness.ssp.files`), the slaves of either
-backend (:mod:`capsule_cosim.harness.master.slaves`) and the master parts (:mod:`capsule_cosim.harness.master.execution`).
+The glue between the scenario data (:mod:`capsule_cosim.harness.ssp`), the slaves of
+either backend and the master's parts (:mod:`capsule_cosim.harness.master`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from capsule_cosim.harness.master import (
     BlockSlave,
+    Exchange,
     Execution,
     FmuSlave,
     Link,
@@ -75,6 +76,7 @@ def build_execution(
     backend: str = "fmu",
     record: tuple[str, ...] | None = None,
     record_step: Fraction | None = None,
+    exchange: Exchange = "gauss-seidel",
 ) -> tuple[Execution, TimeSeriesObserver]:
     """The execution of a scenario with its recorder.
 
@@ -88,6 +90,8 @@ def build_execution(
         Variables to record (default: the scenario's list, or every declared output).
     record_step : Fraction or None
         Recording period, s (default: the scenario's).
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the algorithm.
     """
     s = loaded.scenario
     slaves = make_slaves(loaded, backend)
@@ -103,7 +107,7 @@ def build_execution(
                 b.inputs.index(c.end_connector),
             )
         )
-    alg = MultiRateAlgorithm(slaves, [c.step for c in s.components], links)
+    alg = MultiRateAlgorithm(slaves, [c.step for c in s.components], links, exchange)
     names = record or s.recorded or tuple(f"{sl.name}.{o}" for sl in slaves for o in sl.outputs)
     obs = TimeSeriesObserver(names, record_step or s.record_step)
     obs.bind(alg)
@@ -149,6 +153,7 @@ def run_loaded(
     stop_time: Fraction | None = None,
     progress: Callable[[float], None] | None = None,
     csv_path: Path | None = None,
+    exchange: Exchange = "gauss-seidel",
 ) -> RunResult:
     """Run a loaded scenario; on a slave failure the rows so far are kept (and written).
 
@@ -164,11 +169,13 @@ def run_loaded(
         Called with the simulated time, s, now and then.
     csv_path : Path or None
         Write the recording there (also after a failure).
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the algorithm.
     """
     stop = loaded.scenario.stop_time if stop_time is None else stop_time
     if stop <= loaded.scenario.start_time:
         raise UserError(f"stop time {float(stop)} s is not after the start time")
-    ex, obs = build_execution(loaded, backend)
+    ex, obs = build_execution(loaded, backend, exchange=exchange)
     err: SlaveError | None = None
     t0 = _time.perf_counter()
     try:

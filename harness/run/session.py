@@ -15,6 +15,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from capsule_cosim.harness.master import Exchange
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
 from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.metrics import compute_metrics
@@ -68,6 +69,7 @@ def record_run(
     stop_time: Fraction | None = None,
     plot: bool = True,
     progress: Callable[[float], None] | None = None,
+    exchange: Exchange = "gauss-seidel",
 ) -> RecordedRun:
     """Run the scenario at ``path`` and write its three outputs into ``out``.
 
@@ -84,7 +86,9 @@ def record_run(
     plot : bool
         Write ``trajectory.png``.
     progress : callable, optional
-        Called with the simulated time, s, at every communication point.
+        Called with the simulated time, s, now and then.
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the master.
     """
     loaded = load_scenario(path, backend=backend)
     try:
@@ -97,12 +101,14 @@ def record_run(
             stop_time=stop_time,
             progress=progress,
             csv_path=out / "results.csv",  # type: ignore[arg-type]
+            exchange=exchange,
         )
         ref, t0 = controller_settings(loaded)
         metrics = compute_metrics(result.data, ref, t0) if result.data["time"].size else {}
         metrics.update(
             scenario=name,
             backend=backend,
+            exchange=exchange,
             wall_time_s=result.wall_s,
             real_time_factor=result.real_time_factor,
             completed=result.error is None,

@@ -11,7 +11,7 @@ from fractions import Fraction
 from pathlib import PurePosixPath
 from typing import Literal
 
-from capsule_cosim.harness.master.execution import TimedEvent
+from capsule_cosim.harness.master.manipulators import TimedEvent
 
 ParamValue = float | int | str | bool
 

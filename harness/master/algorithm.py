@@ -1,0 +1,222 @@
+"""The multi-rate algorithm: steps each slave at its own communication step.
+
+Data-exchange rule
+------------------
+A slave's outputs after ``do_step(t, h)`` describe ``t + h`` (FMI 2.0); the master
+remembers, per slave, those outputs and the ones before them.
+
+1. **Zero-order hold of the latest completed output, never from beyond the
+   consumer's step.** A slave about to step over ``[t, t + h)`` gets, on each
+   connected input, its source's most recent output that describes a time
+   ``<= t + h``, held over the whole step. A source with a longer step than its
+   consumer (a controller stepped at 25 ms feeding 1 ms drivers) is therefore read
+   at the end of its own step, not a step early; a sampled source stepped at its own
+   period is read as soon as it has sampled.
+2. **Gauss-Seidel along the signal chain at a shared point.** Slaves due at the same
+   communication point step in the execution order, the order of the components in
+   the SSD: sensors, estimator, controller, drivers, plant. A slave later in the
+   order sees what its sources produced at this very point (by rule 1, when their
+   step is not longer than its own): the estimator at ``t`` uses the IMU sample of
+   ``t``, the plant uses the drivers' currents of the same step. Feedback edges
+   (plant -> sensors, drivers -> controller) read the source's previous step, which
+   for the plant is the state at ``t``. This removes the needless one-step delay per
+   link of a Jacobi scheme.
+
+   **Jacobi** (``exchange="jacobi"``) is the exchange of libcosim and of FMPy's SSP
+   simulator, offered so that a run can be compared with theirs: a value crosses a
+   link only at the instants common to both ends (multiples of the lcm of the two
+   communication steps, from the start), and a slave stepping at ``t`` reads the
+   value that crossed last, produced by its source's step ending at or before ``t``,
+   whatever the order of the slaves. Every link thus reads its source one
+   communication step late.
+3. **Sampled blocks keep their own clocks.** A sampled component acts at its exact
+   instants ``k / rate`` in ``[t, t + h)`` on the held inputs, so stepping it at its
+   own period gives the same samples as stepping it every millisecond.
+4. **A controller's computation delay.** The controller samples its inputs at its
+   instants ``t_k`` and publishes the command ``delay`` later (``MpcParams.delay_s``,
+   configurable; negative means one controller period); the on-off logic publishes at
+   the end of its communication step (one 10 ms period). The controller's
+   communication step divides its period, its delay and the schedule instants
+   (pre-actuation start, control start), so a command reaches the drivers at the
+   publication instant; the paper scenarios use the gcd of them (25 ms for the MPC
+   with pre-actuation).
+
+With Gauss-Seidel exchange and every step at 1 ms this reproduces the in-process reference loop
+(``components.closed_loop.run_closed_loop``) exactly; the paper scenarios with the
+IMU and estimator at 20 ms and the MPC at 25 or 125 ms give the same trajectory
+bit for bit (tests/test_master_execution.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from math import lcm
+from typing import Literal
+
+from capsule_cosim.harness.master.manipulators import TimedEvent
+from capsule_cosim.harness.master.slaves import Slave
+from capsule_cosim.harness.master.timebase import TimeBase
+
+Exchange = Literal["gauss-seidel", "jacobi"]
+EXCHANGES: tuple[str, ...] = ("gauss-seidel", "jacobi")
+"""Data-exchange orders of :class:`MultiRateAlgorithm`."""
+
+
+@dataclass(frozen=True)
+class Link:
+    """A connection compiled to indices: output ``src_out`` of slave ``src`` feeds input
+    ``dst_in`` of slave ``dst`` (indices into :attr:`Slave.outputs` / :attr:`Slave.inputs`)."""
+
+    src: int
+    src_out: int
+    dst: int
+    dst_in: int
+
+
+class MultiRateAlgorithm:
+    """Steps each slave at its own communication step; the data-exchange rule of the module.
+
+    Parameters
+    ----------
+    slaves : sequence of Slave
+        Set-up and bound slaves, in execution order.
+    steps : sequence of Fraction
+        Communication step of each slave, s.
+    links : sequence of Link
+        The connections.
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order (the module's rule 2).
+    """
+
+    def __init__(
+        self,
+        slaves: Sequence[Slave],
+        steps: Sequence[Fraction],
+        links: Sequence[Link],
+        exchange: Exchange = "gauss-seidel",
+    ):
+        if exchange not in EXCHANGES:
+            raise ValueError(f"exchange {exchange!r}: expected one of {', '.join(EXCHANGES)}")
+        self.exchange = exchange
+        self.slaves = list(slaves)
+        self.steps = [Fraction(s) for s in steps]
+        self.links = list(links)
+        self.names = {s.name: i for i, s in enumerate(self.slaves)}
+        n = len(self.slaves)
+        self.sources: list[list[tuple[int, int]]] = [
+            [(-1, -1)] * len(s.inputs) for s in self.slaves
+        ]
+        for ln in self.links:
+            self.sources[ln.dst][ln.dst_in] = (ln.src, ln.src_out)
+        for i, s in enumerate(self.slaves):
+            missing = [s.inputs[j] for j, src in enumerate(self.sources[i]) if src[0] < 0]
+            if missing:
+                raise ValueError(f"{s.name}: bound inputs without a source: {missing}")
+        self.values: list[list[float]] = [s.get_outputs() for s in self.slaves]
+        self.prev_values: list[list[float]] = [list(v) for v in self.values]
+        self.t_end: list[int] = [-(2**62)] * n
+        """Tick that each slave's current outputs describe (its last step's end)."""
+        self.input_overrides: list[dict[int, float]] = [{} for _ in range(n)]
+        self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
+        self.steps_taken = [0] * n
+
+    def output_index(self, variable: str) -> tuple[int, int]:
+        """(slave, output) indices of ``component.output``."""
+        comp, _, var = variable.partition(".")
+        if comp not in self.names:
+            raise KeyError(f"no component {comp!r} (in {variable!r})")
+        i = self.names[comp]
+        if var not in self.slaves[i].outputs:
+            raise KeyError(f"{variable!r} is not a bound output of {comp}")
+        return i, self.slaves[i].outputs.index(var)
+
+    def apply_event(self, e: TimedEvent) -> float | None:
+        """Apply one event now; returns the value applied."""
+        comp, _, var = e.variable.partition(".")
+        i = self.names[comp]
+        s = self.slaves[i]
+        if e.action == "set":
+            if e.value is None:
+                raise ValueError(f"event set {e.variable} needs a value")
+            s.set_value(var, e.value)
+            return e.value
+        if var in s.inputs:
+            j = s.inputs.index(var)
+            table = self.input_overrides[i]
+            current = self._input_value(i, j)
+        else:
+            j = s.outputs.index(var)
+            table = self.output_overrides[i]
+            current = self.values[i][j]
+        if e.action == "release":
+            table.pop(j, None)
+            return None
+        value = current if e.value is None else float(e.value)
+        table[j] = value
+        if table is self.output_overrides[i]:
+            self.values[i][j] = value
+            self.prev_values[i][j] = value
+        return value
+
+    def _input_value(self, i: int, j: int) -> float:
+        a, b = self.sources[i][j]
+        return self.input_overrides[i].get(j, self.values[a][b])
+
+    def set_start(self, tick: int, periods: Sequence[int]) -> None:
+        """Initial outputs describe the start tick; ``periods`` are the steps in ticks.
+
+        For Jacobi exchange, every link's held value starts at its source's initial
+        output, and crosses again at each multiple of the lcm of its two periods.
+        """
+        self.t_end = [tick] * len(self.slaves)
+        self.start_tick = tick
+        self.held = [[self.values[a][b] for a, b in srcs] for srcs in self.sources]
+        self.crossing = [
+            [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
+        ]
+
+    def step(
+        self, tb: TimeBase, tick: int, due: Sequence[int], periods: Sequence[int], stop: int
+    ) -> None:
+        """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
+        shortened to end at ``stop``); inputs by the module's rule and exchange order."""
+        t = tb.seconds(tick)
+        values, prev, t_end = self.values, self.prev_values, self.t_end
+        jacobi = self.exchange == "jacobi"
+        if jacobi:
+            # Every value crossing a link at this instant crosses before anyone steps.
+            since = tick - self.start_tick
+            for i in due:
+                held = self.held[i]
+                for j, ((a, b), every) in enumerate(
+                    zip(self.sources[i], self.crossing[i], strict=True)
+                ):
+                    if since % every == 0:
+                        held[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
+        for i in due:
+            s = self.slaves[i]
+            h = min(periods[i], stop - tick)
+            limit = tick + h
+            if jacobi:
+                vals = list(self.held[i])
+            else:
+                vals = [
+                    values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in self.sources[i]
+                ]
+            ov = self.input_overrides[i]
+            if ov:
+                for j, v in ov.items():
+                    vals[j] = v
+            s.set_inputs(vals)
+            s.do_step(t, tb.seconds(h))
+            out = s.get_outputs()
+            oo = self.output_overrides[i]
+            if oo:
+                for j, v in oo.items():
+                    out[j] = v
+            prev[i] = values[i]
+            values[i] = out
+            t_end[i] = limit
+            self.steps_taken[i] += 1
