@@ -28,7 +28,7 @@ from typing import Any
 
 import fmpy
 from capsule_cosim.harness.master.errors import UserError
-from capsule_cosim.harness.master.execution import TimedEvent
+from capsule_cosim.harness.master.manipulators import TimedEvent
 from capsule_cosim.harness.master.slaves import Variable, block_variables
 from capsule_cosim.harness.master.timebase import TimeError, format_seconds, to_fraction
 from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
