@@ -23,6 +23,7 @@ from .dynamics import PitchModel, discretize_affine
 from .parameters import (
     DIAGONAL,
     VERTICAL,
+    DriverParams,
     MpcParams,
     OnOffParams,
     PlantParams,
@@ -38,10 +39,15 @@ CONTROLLER_INPUTS = (
 CONTROLLER_OUTPUTS = tuple(Port(f"u{k}", "A", f"current command of coil {k}") for k in range(1, 5))
 
 
-def controller_model(params: MpcParams | OnOffParams, pattern: tuple[float, ...]) -> PitchModel:
-    """The controller's copy of the pitch model (its own alpha, c_theta, table)."""
+def controller_model(
+    params: MpcParams | OnOffParams, pattern: tuple[float, ...], tau_c: float
+) -> PitchModel:
+    """The controller's copy of the pitch model (its own alpha, c_theta, table).
+
+    ``tau_c`` (s) is the current loop's time constant the model assumes; the on-off
+    logic uses only the static moment balance, where it does not enter.
+    """
     plant = PlantParams(alpha=params.alpha, c_theta=params.c_theta, table_path=params.table_path)
-    tau_c = getattr(params, "tau_c", 0.03)
     return PitchModel.from_params(
         plant,
         pattern=(pattern[0], pattern[1], pattern[2], pattern[3]),
@@ -112,7 +118,7 @@ class OnOffController(_ScheduledController):
         super().__init__()
         self.params = params or OnOffParams()
         self.pattern = DIAGONAL
-        self.model = controller_model(self.params, DIAGONAL)
+        self.model = controller_model(self.params, DIAGONAL, DriverParams().tau_c)
         self.reset()
 
     def reset(self) -> None:
@@ -154,7 +160,7 @@ class MpcController(_ScheduledController):
         self.params = params or MpcParams()
         p = self.params
         self.pattern = DIAGONAL if p.pattern == 0 else VERTICAL
-        self.model = controller_model(p, self.pattern)
+        self.model = controller_model(p, self.pattern, p.tau_c)
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)

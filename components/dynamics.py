@@ -1,10 +1,10 @@
 """The one pitch-dynamics model, in python-control's ``f(t, x, u, params)`` form.
 
 The plant (:mod:`components.plant`), the MPC's prediction model
-(:mod:`components.mpc`) and the linear analysis (``capsule_cosim.harness.analysis.model``) all call
-these functions, so they cannot disagree.
+(:mod:`components.controllers`) and the linear analysis (``capsule_cosim.harness.analysis``)
+all call these functions, so they cannot disagree.
 
-Pitch dynamics (paper, section III-A, with the contact damping of the issue)::
+Pitch dynamics (paper, section III-A, with a viscous contact damping)::
 
     I_p theta'' = alpha * sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'
 

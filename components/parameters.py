@@ -118,7 +118,7 @@ class DriverParams(Parameters):
         0.03,
         "s",
         "first-order time constant of the current loop, di/dt = (u_cmd - i)/tau_c",
-        "calibrated: within the coil's L/R of tens of ms (FIELD_NOTES); paper III-B form",
+        "within the coil's L/R of tens of ms (iron-cored coils of the paper's size); paper III-B form",
         low=0.0,
         low_open=True,
     )

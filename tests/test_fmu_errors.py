@@ -1,4 +1,4 @@
-"""Regression tests of the pythonfmu pitfalls (FIELD_NOTES): errors, %, modules, exit."""
+"""Regression tests of the pythonfmu pitfalls: errors, %, private modules, clean exit."""
 
 from __future__ import annotations
 

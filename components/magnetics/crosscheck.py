@@ -18,7 +18,7 @@ or :mod:`components.magnetics.loads`:
    the cone by ``n_cone_slices`` such cuboids of equal volume to the frustum slices,
    since Newell averaging (whose induced moment rises monotonically towards the
    converged value with refinement) needs cuboid cells of one orientation. The
-   unpowered cores are left out (they change the field at W by < 0.2 %, FIELD_NOTES).
+   unpowered cores are left out (they change the field at W by < 0.2 %).
    This method converges slowly for a long high-permeability rod, from below.
 
 Geometry and conventions are those of :mod:`components.geometry`; magpylib is imported

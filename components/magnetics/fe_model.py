@@ -35,7 +35,7 @@ current-driven part (linear in the coil currents) and the field the magnets indu
 the iron (independent of the currents). The per-ampere tables need only the former, so
 one system matrix serves the four coils (four right-hand sides, one preconditioner)
 and any pose of the capsule. The current-independent pull of the magnets on the iron
-(about 1 % of ``m g L``, FIELD_NOTES) and the magnets' mutual force (internal to the
+(about 1 % of ``m g L``) and the magnets' mutual force (internal to the
 rigid capsule, paper section II-D) are not in the table. The loads on the magnets are
 integrated from ``B`` by :func:`components.magnetics.loads.magnet_loads`.
 

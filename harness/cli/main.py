@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     slaves = sys.modules.get("capsule_cosim.harness.master.slaves")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):
         # Every FMU is freed by now and every file closed; skip the interpreter's
-        # teardown, where pythonfmu's runtime sometimes aborts (FIELD_NOTES).
+        # teardown, where pythonfmu's runtime sometimes aborts.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -25,6 +25,7 @@ from capsule_cosim.harness.master.slaves import (
     SlaveError,
     Variable,
     block_variables,
+    read_fmu_variables,
 )
 from capsule_cosim.harness.master.timebase import (
     TimeBase,
@@ -61,5 +62,6 @@ __all__ = [
     "format_seconds",
     "gcd",
     "rate_to_period",
+    "read_fmu_variables",
     "to_fraction",
 ]

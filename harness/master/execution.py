@@ -17,7 +17,13 @@ from capsule_cosim.harness.master.algorithm import MultiRateAlgorithm
 from capsule_cosim.harness.master.manipulators import Manipulator
 from capsule_cosim.harness.master.observers import Observer
 from capsule_cosim.harness.master.slaves import SlaveError
-from capsule_cosim.harness.master.timebase import TimeBase, communication_points, gcd
+from capsule_cosim.harness.master.timebase import (
+    TimeBase,
+    TimeError,
+    communication_points,
+    format_seconds,
+    gcd,
+)
 
 
 @dataclass
@@ -47,7 +53,13 @@ class Execution:
         """The base tick: gcd of every step, recording period, event time and the span."""
         parts = [*self.algorithm.steps, *(o.period for o in self.observers)]
         for m in self.manipulators:
-            parts += [t - self.start_time for t in m.instants() if t != self.start_time]
+            for t in m.instants():
+                if t < self.start_time:
+                    raise TimeError(
+                        f"event time {format_seconds(t)} s is before the start time "
+                        f"{format_seconds(self.start_time)} s"
+                    )
+            parts += [t - self.start_time for t in m.instants() if self.start_time < t <= stop_time]
         if stop_time > self.start_time:
             parts.append(stop_time - self.start_time)
         if self.start_time:
@@ -76,7 +88,12 @@ class Execution:
         periods = [tb.ticks(s, f"step of {alg.slaves[i].name}") for i, s in enumerate(alg.steps)]
         obs_periods = [tb.ticks(o.period, "recording period") for o in self.observers]
         event_ticks: list[tuple[int, Manipulator, Fraction]] = sorted(
-            ((tb.ticks(t, "event time"), m, t) for m in self.manipulators for t in m.instants()),
+            (
+                (tb.ticks(t, "event time"), m, t)
+                for m in self.manipulators
+                for t in m.instants()
+                if t <= stop_time  # events after the stop time never happen
+            ),
             key=lambda x: x[0],
         )
         ei = 0

@@ -13,6 +13,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
 from capsule_cosim.harness.master.algorithm import MultiRateAlgorithm
 
 

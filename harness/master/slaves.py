@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fmpy import read_model_description
+
 from capsule_cosim.components.base import Block
 from capsule_cosim.components.registry import COMPONENTS, ComponentType
 
@@ -32,8 +34,20 @@ ParamValue = float | int | str | bool
 
 PYTHONFMU_LOADED = False
 """True once this process instantiated an FMU: pythonfmu's C++ runtime can abort the
-interpreter at exit ("corrupted double-linked list", FIELD_NOTES), so the CLI then
+interpreter at exit ("corrupted double-linked list" when several FMUs were freed), so the CLI then
 ends the process with ``os._exit`` after flushing (see :func:`capsule_cosim.harness.cli.main.main`)."""
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Bound variables of one FMI type: their positions, value references, buffer, call."""
+
+    kind: str
+    index: list[int]
+    refs: Any
+    values: Any
+    call: Any
+    name: str
 
 
 class SlaveError(RuntimeError):
@@ -146,6 +160,39 @@ def block_variables(ctype: ComponentType) -> dict[str, Variable]:
     return out
 
 
+def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[str, int]]:
+    """The variables of an FMU, read from its ``modelDescription.xml``.
+
+    Parameters
+    ----------
+    fmu_path : Path
+        The .fmu file.
+
+    Returns
+    -------
+    model_description : fmpy.model_description.ModelDescription
+        FMPy's reading of the model description (not validated against the schema).
+    variables : dict of str to Variable
+        Every model variable by name; ``start`` is the declared start value of a Real,
+        Integer or Boolean variable (Boolean as 0.0 or 1.0), else None.
+    value_references : dict of str to int
+        The FMI value reference of each variable.
+    """
+    md = read_model_description(str(fmu_path), validate=False)
+    variables: dict[str, Variable] = {}
+    value_references: dict[str, int] = {}
+    for v in md.modelVariables:
+        start = None
+        if v.start is not None and v.type in ("Real", "Integer", "Boolean"):
+            try:
+                start = float(v.start in ("true", True) if v.type == "Boolean" else v.start)
+            except (TypeError, ValueError):
+                start = None
+        variables[v.name] = Variable(v.name, v.causality, v.type, start)
+        value_references[v.name] = v.valueReference
+    return md, variables, value_references
+
+
 class BlockSlave(Slave):
     """In-process backend: a :class:`components.base.Block` from the registry.
 
@@ -236,23 +283,10 @@ class FmuSlave(Slave):
 
     def __init__(self, name: str, fmu_path: Path, unzip_root: Path | None = None) -> None:
         super().__init__(name)
-        from fmpy import read_model_description
-
         self.fmu_path = Path(fmu_path)
-        self.md = read_model_description(str(self.fmu_path), validate=False)
+        self.md, self._variables, self._vr = read_fmu_variables(self.fmu_path)
         if self.md.coSimulation is None:
             raise SlaveError(name, math.nan, f"{self.fmu_path.name} does not support co-simulation")
-        self._variables: dict[str, Variable] = {}
-        self._vr: dict[str, int] = {}
-        for v in self.md.modelVariables:
-            start = None
-            if v.start is not None and v.type in ("Real", "Integer", "Boolean"):
-                try:
-                    start = float(v.start in ("true", True) if v.type == "Boolean" else v.start)
-                except (TypeError, ValueError):
-                    start = None
-            self._variables[v.name] = Variable(v.name, v.causality, v.type, start)
-            self._vr[v.name] = v.valueReference
         self._own_dir = unzip_root is None
         self._unzip_root = (
             Path(tempfile.mkdtemp(prefix=f"cosim-{name}-")) if unzip_root is None else unzip_root
@@ -343,61 +377,75 @@ class FmuSlave(Slave):
 
     def bind(self, inputs: Sequence[str], outputs: Sequence[str]) -> None:
         super().bind(inputs, outputs)
-        from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        def split(names: Sequence[str]) -> tuple[list[int], list[int]]:
-            real = [i for i, n in enumerate(names) if self._variables[n].type == "Real"]
-            other = [i for i, n in enumerate(names) if self._variables[n].type != "Real"]
-            return real, other
+        lib = self.fmu.dll
+        self._c = self.fmu.component
+        # FMI 2.0 type -> (C value type, setter, getter); Enumeration travels as Integer.
+        kinds = {
+            "Real": (fmi2Real, lib.fmi2SetReal, lib.fmi2GetReal),
+            "Integer": (fmi2Integer, lib.fmi2SetInteger, lib.fmi2GetInteger),
+            "Enumeration": (fmi2Integer, lib.fmi2SetInteger, lib.fmi2GetInteger),
+            "Boolean": (fmi2Boolean, lib.fmi2SetBoolean, lib.fmi2GetBoolean),
+        }
 
-        self._in_real, self._in_int = split(self.inputs)
-        self._out_real, self._out_int = split(self.outputs)
+        def groups(names: Sequence[str], setter: bool) -> list[_Group]:
+            out = []
+            for kind in ("Real", "Integer", "Enumeration", "Boolean"):
+                idx = [i for i, n in enumerate(names) if self._variables[n].type == kind]
+                if not idx:
+                    continue
+                ctype, fset, fget = kinds[kind]
+                vrs = (fmi2ValueReference * len(idx))(*[self._vr[names[i]] for i in idx])
+                name = ("fmi2Set" if setter else "fmi2Get") + (
+                    "Integer" if kind == "Enumeration" else kind
+                )
+                out.append(
+                    _Group(kind, idx, vrs, (ctype * len(idx))(), fset if setter else fget, name)
+                )
+            return out
 
-        def vr_array(names: Sequence[str], idx: list[int]) -> Any:
-            return (fmi2ValueReference * len(idx))(*[self._vr[names[i]] for i in idx])
-
-        self._vr_in_r = vr_array(self.inputs, self._in_real)
-        self._vr_in_i = vr_array(self.inputs, self._in_int)
-        self._vr_out_r = vr_array(self.outputs, self._out_real)
-        self._vr_out_i = vr_array(self.outputs, self._out_int)
-        self._val_in_r = (fmi2Real * len(self._in_real))()
-        self._val_in_i = (fmi2Integer * len(self._in_int))()
-        self._val_out_r = (fmi2Real * len(self._out_real))()
-        self._val_out_i = (fmi2Integer * len(self._out_int))()
+        for n in (*self.inputs, *self.outputs):
+            if self._variables[n].type not in kinds:
+                raise SlaveError(
+                    self.name,
+                    float("nan"),
+                    f"variable {n}: type {self._variables[n].type} cannot be connected",
+                )
+        self._in_groups = groups(self.inputs, True)
+        self._out_groups = groups(self.outputs, False)
         self._n_out = len(self.outputs)
         self._out_buf = [0.0] * self._n_out
         # All Real, in bound order (the common case): one slice copy instead of a loop.
-        self._in_all_real = not self._in_int and self._in_real == list(range(len(self.inputs)))
-        self._out_all_real = not self._out_int and self._out_real == list(range(self._n_out))
-        # Raw library functions: one ctypes call each, no per-call array building.
-        lib = self.fmu.dll
-        self._c = self.fmu.component
-        self._fSetReal = lib.fmi2SetReal
-        self._fSetInteger = lib.fmi2SetInteger
-        self._fGetReal = lib.fmi2GetReal
-        self._fGetInteger = lib.fmi2GetInteger
+        self._in_all_real = all(g.kind == "Real" for g in self._in_groups) and (
+            not self._in_groups or self._in_groups[0].index == list(range(len(self.inputs)))
+        )
+        self._out_all_real = all(g.kind == "Real" for g in self._out_groups) and (
+            not self._out_groups or self._out_groups[0].index == list(range(self._n_out))
+        )
         self._fDoStep = lib.fmi2DoStep
 
     def set_inputs(self, values: Sequence[float]) -> None:
+        c = self._c
         if self._in_all_real:
-            if self._in_real:
-                arr = self._val_in_r
-                arr[:] = values
-                if self._fSetReal(self._c, self._vr_in_r, len(self._in_real), arr) > 1:
-                    raise self._fail("fmi2SetReal", RuntimeError("status error"))
+            for g in self._in_groups:
+                g.values[:] = values
+                if g.call(c, g.refs, len(g.index), g.values) > 1:
+                    raise self._fail(g.name, RuntimeError("status error"))
             return
-        if self._in_real:
-            arr = self._val_in_r
-            for j, i in enumerate(self._in_real):
-                arr[j] = values[i]
-            if self._fSetReal(self._c, self._vr_in_r, len(self._in_real), arr) > 1:
-                raise self._fail("fmi2SetReal", RuntimeError("status error"))
-        if self._in_int:
-            iarr = self._val_in_i
-            for j, i in enumerate(self._in_int):
-                iarr[j] = int(values[i])
-            if self._fSetInteger(self._c, self._vr_in_i, len(self._in_int), iarr) > 1:
-                raise self._fail("fmi2SetInteger", RuntimeError("status error"))
+        for g in self._in_groups:
+            arr = g.values
+            if g.kind == "Real":
+                for j, i in enumerate(g.index):
+                    arr[j] = values[i]
+            elif g.kind == "Boolean":
+                for j, i in enumerate(g.index):
+                    arr[j] = 1 if values[i] else 0
+            else:
+                for j, i in enumerate(g.index):
+                    arr[j] = int(values[i])
+            if g.call(c, g.refs, len(g.index), arr) > 1:
+                raise self._fail(g.name, RuntimeError("status error"))
 
     def do_step(self, t: float, h: float) -> None:
         self._t = t
@@ -407,26 +455,21 @@ class FmuSlave(Slave):
             raise self._fail("fmi2DoStep", RuntimeError(f"status {status} ({label})"))
 
     def get_outputs(self) -> list[float]:
+        c = self._c
         if self._out_all_real:
-            if not self._out_real:
+            if not self._out_groups:
                 return []
-            arr = self._val_out_r
-            if self._fGetReal(self._c, self._vr_out_r, len(self._out_real), arr) > 1:
-                raise self._fail("fmi2GetReal", RuntimeError("status error"))
-            return arr[:]  # a new list of floats
+            g = self._out_groups[0]
+            if g.call(c, g.refs, len(g.index), g.values) > 1:
+                raise self._fail(g.name, RuntimeError("status error"))
+            return g.values[:]  # a new list of floats
         out = self._out_buf
-        if self._out_real:
-            arr = self._val_out_r
-            if self._fGetReal(self._c, self._vr_out_r, len(self._out_real), arr) > 1:
-                raise self._fail("fmi2GetReal", RuntimeError("status error"))
-            for j, i in enumerate(self._out_real):
-                out[i] = arr[j]
-        if self._out_int:
-            iarr = self._val_out_i
-            if self._fGetInteger(self._c, self._vr_out_i, len(self._out_int), iarr) > 1:
-                raise self._fail("fmi2GetInteger", RuntimeError("status error"))
-            for j, i in enumerate(self._out_int):
-                out[i] = float(iarr[j])
+        for g in self._out_groups:
+            arr = g.values
+            if g.call(c, g.refs, len(g.index), arr) > 1:
+                raise self._fail(g.name, RuntimeError("status error"))
+            for j, i in enumerate(g.index):
+                out[i] = float(arr[j])
         return list(out)
 
     def set_value(self, name: str, value: float) -> None:

@@ -13,6 +13,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
 from capsule_cosim.harness.master import (
     BlockSlave,
     Exchange,
@@ -23,6 +24,7 @@ from capsule_cosim.harness.master import (
     ScheduledEvents,
     Slave,
     SlaveError,
+    TimeError,
     TimeSeriesObserver,
     UserError,
 )
@@ -182,6 +184,8 @@ def run_loaded(
         ex.run(stop, progress=progress)
     except SlaveError as exc:
         err = exc
+    except TimeError as exc:
+        raise UserError(f"file {loaded.label}: {exc}") from None
     finally:
         wall = _time.perf_counter() - t0
         ex.terminate()

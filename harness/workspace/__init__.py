@@ -13,8 +13,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import capsule_cosim.components as _components
 import platformdirs
+
+import capsule_cosim.components as _components
 
 APP_NAME = "capsule-cosim"
 CACHE_ENV = "CAPSULE_COSIM_CACHE"

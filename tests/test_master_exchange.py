@@ -1,0 +1,113 @@
+"""The master's exchange orders on mock slaves: Gauss-Seidel and Jacobi's transfer rule."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from fractions import Fraction
+
+import pytest
+
+from capsule_cosim.harness.master import (
+    Execution,
+    Link,
+    MultiRateAlgorithm,
+    ScheduledEvents,
+    Slave,
+    TimedEvent,
+    TimeError,
+    TimeSeriesObserver,
+    Variable,
+)
+
+
+class Counter(Slave):
+    """Output ``y`` = number of steps taken; input ``x`` recorded at every step."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.n = 0
+        self.seen: list[tuple[float, float]] = []
+
+    @property
+    def variables(self) -> Mapping[str, Variable]:
+        return {"x": Variable("x", "input", "Real", 0.0), "y": Variable("y", "output", "Real", 0.0)}
+
+    def setup(self, start_values: Mapping[str, object], start_time: float) -> None:
+        self.n = 0
+
+    def set_inputs(self, values: Sequence[float]) -> None:
+        self._x = values[0] if values else 0.0
+
+    def do_step(self, t: float, h: float) -> None:
+        self.seen.append((t, self._x if self.inputs else 0.0))
+        self.n += 1
+
+    def get_outputs(self) -> list[float]:
+        return [float(self.n)]
+
+    def set_value(self, name: str, value: float) -> None:
+        raise KeyError(name)
+
+    def get_value(self, name: str) -> float:
+        return float(self.n)
+
+
+def _chain(
+    steps: Sequence[Fraction], exchange: str, stop: Fraction = Fraction(1, 10)
+) -> list[Counter]:
+    """A -> B, run to ``stop`` s; returns the slaves."""
+    a, b = Counter("a"), Counter("b")
+    a.bind([], ["y"])
+    b.bind(["x"], ["y"])
+    alg = MultiRateAlgorithm([a, b], steps, [Link(0, 0, 1, 0)], exchange)  # type: ignore[arg-type]
+    Execution(alg).run(stop)
+    return [a, b]
+
+
+def test_gauss_seidel_reads_the_source_of_the_same_point() -> None:
+    """Equal steps: B at t sees A's output after A's step at t (A stepped first)."""
+    _, b = _chain([Fraction(1, 100)] * 2, "gauss-seidel")
+    assert [x for _, x in b.seen] == [float(k) for k in range(1, 11)]
+
+
+def test_jacobi_reads_the_source_one_step_late() -> None:
+    """Equal steps: B at t sees A's output describing t (the step before)."""
+    _, b = _chain([Fraction(1, 100)] * 2, "jacobi")
+    assert [x for _, x in b.seen] == [float(k) for k in range(10)]
+
+
+def test_jacobi_crosses_a_link_at_the_lcm_of_its_steps() -> None:
+    """Steps 20 ms -> 25 ms: a value crosses at multiples of 100 ms only (libcosim's rule)."""
+    _, b = _chain([Fraction(1, 50), Fraction(1, 40)], "jacobi", Fraction(3, 10))
+    # A's output at 0.1 s (5 steps) is visible from B's step at 0.1 s until 0.2 s.
+    expected = [0.0] * 4 + [5.0] * 4 + [10.0] * 4
+    assert [x for _, x in b.seen] == expected
+
+
+def test_gauss_seidel_holds_a_slower_source_until_its_step_ends() -> None:
+    """Steps 25 ms -> 10 ms: B reads A's output describing the latest time <= its step end."""
+    _, b = _chain([Fraction(1, 40), Fraction(1, 100)], "gauss-seidel")
+    # A's k-th output describes 25 k ms; B's step [10 j, 10 j + 10) ms reads the latest
+    # k with 25 k <= 10 j + 10.
+    assert [x for _, x in b.seen] == [float((10 * j + 10) // 25) for j in range(10)]
+
+
+def test_unknown_exchange_is_refused() -> None:
+    with pytest.raises(ValueError, match="exchange 'sideways'"):
+        _chain([Fraction(1, 100)] * 2, "sideways")
+
+
+def test_event_before_the_start_is_a_clear_error() -> None:
+    a = Counter("a")
+    a.bind([], ["y"])
+    alg = MultiRateAlgorithm([a], [Fraction(1, 100)], [])
+    obs = TimeSeriesObserver(["a.y"], Fraction(1, 100))
+    obs.bind(alg)
+    ex = Execution(
+        alg,
+        start_time=Fraction(1),
+        observers=[obs],
+        manipulators=[ScheduledEvents([TimedEvent(Fraction(1, 2), "a.y", "override", 3.0)])],
+    )
+    with pytest.raises(TimeError, match=r"event time 0\.5 s is before the start time 1(\.0)? s"):
+        ex.run(Fraction(2))
