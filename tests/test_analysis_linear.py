@@ -1,5 +1,6 @@
-"""Linear analysis (capsule_cosim.harness.analysis.model): Jacobians, equilibria, python-control objects, MPC gain,
-and the lifted loop model against the nonlinear blocks in the linear regime."""
+"""Linear analysis (capsule_cosim.harness.analysis): Jacobians, equilibria, python-control
+objects, MPC gain, the lifted period, and the lifted loop model against the nonlinear
+blocks in the linear regime."""
 
 from __future__ import annotations
 
@@ -9,11 +10,13 @@ import math
 import control
 import numpy as np
 import pytest
+
 from capsule_cosim.components.closed_loop import build_blocks, paper_config, step_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.dynamics import actuated_jacobian, actuated_rhs
 from capsule_cosim.components.parameters import MpcParams
-from capsule_cosim.harness.analysis import model as an
+from capsule_cosim.harness import analysis as an
+from capsule_cosim.harness.master import TimeError
 
 THETAS_DEG = (2.5, 10.0, 20.0, 30.0, 37.5, 55.0, 70.0, 85.0)
 
@@ -78,6 +81,14 @@ def test_python_control_objects_and_linearize_cross_check() -> None:
     gm, pm, _, _ = control.margin(L)
     m = an.loop_margins(lf)
     assert m.gain_margin == pytest.approx(gm) and m.phase_margin_deg == pytest.approx(pm)
+
+
+def test_lifted_period_is_the_least_common_multiple_of_the_clocks_and_the_step() -> None:
+    assert an.lifted_period([10.0, 30.0, 5.0, 100.0, 50.0], 1e-3) == 0.2
+    assert an.lifted_period([12.5, 3.0], 1e-3) == 2.0  # lcm(2/25 s, 1/3 s)
+    assert an.lifted_period([3.0], 0.25) == 1.0  # 1/3 s is not a multiple of the step
+    with pytest.raises(TimeError):
+        an.lifted_period([math.pi], 1e-3)
 
 
 def _set_controller(ctl: MpcController, x: np.ndarray, u_prev: float, ref: float) -> None:

@@ -12,7 +12,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from capsule_cosim.harness.analysis.model import OperatingPoint
+
+from capsule_cosim.harness.analysis.linearise import OperatingPoint
 
 
 def plot_pole_map(points: Sequence[OperatingPoint], path: Path) -> Path:
