@@ -18,3 +18,19 @@ os.environ["CAPSULE_COSIM_CACHE"] = _OUTPUTS
 def pytest_unconfigure(config: object) -> None:
     """Remove the private workspace."""
     shutil.rmtree(_OUTPUTS, ignore_errors=True)
+
+
+# The session's one run of the paper's eight scenarios over the 20 s trial, shared by
+# every test that needs their metrics or trajectories. Imported after the environment
+# above is set, which numpy and the workspace read.
+import pytest  # noqa: E402
+
+from capsule_cosim.harness.paper.reproduce import Reproduction, reproduce  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def paper_reproduction(tmp_path_factory: pytest.TempPathFactory) -> Reproduction:
+    """The default reproduction: the eight scenarios with their own stop time (the 20 s
+    trial), in-process backend, two workers, the report in a temporary folder."""
+    out = tmp_path_factory.mktemp("reproduce_full")
+    return reproduce(out, backend="inprocess", jobs=2, show_progress=False, log=lambda _: None)

@@ -1,65 +1,72 @@
-"""The assembled in-process loop reproduces the paper's qualitative results (IV-C, IV-D).
+"""The reference loop of ``components.closed_loop`` is the loop whose claims are judged.
 
-Settling time is counted from the start of control (t = 1 s): the time after which the
-pitch stays within +-2.5 deg of the 30 deg target, for at least the final 1 s of the
-record (``capsule_cosim.harness.run.metrics.settling_time``).
+The paper's claims are checked once, in ``tests/test_reproduce_claims.py``, on the
+metrics of the session's 20 s reproduction (the co-simulation master, in-process
+backend; the ``paper_reproduction`` fixture of ``conftest.py``). The calibration of
+``components/parameters.py`` runs the plain reference loop
+(:func:`capsule_cosim.components.closed_loop.run_closed_loop`) instead. These tests tie
+the two on the first seconds of each shared run: for the MPC strategies the reference
+loop's trajectory is the co-simulated one bit for bit, so the claims judged on the
+co-simulation are the claims of the calibrated loop. The co-simulated on-off logic
+publishes its command at the end of its 10 ms communication step, which the reference
+loop does not; the two agree up to the control start.
 """
 
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import pytest
-from capsule_cosim.components.closed_loop import MANEUVERS, paper_config, run_closed_loop
-from capsule_cosim.harness.run.metrics import settling_time
 
-TARGET = math.radians(30.0)
-BAND = math.radians(2.5)
-STOP = 20.0
+from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
+from capsule_cosim.harness.paper.claims import MANEUVERS, STRATEGIES
+from capsule_cosim.harness.paper.reproduce import Reproduction
 
-
-def settle(strategy: str, maneuver: str) -> float | None:
-    cfg = paper_config(strategy, maneuver)
-    out = run_closed_loop(cfg, stop_time=STOP)
-    return settling_time(out["time"], out["theta"], TARGET, BAND, cfg.controller.control_start_s)
-
-
-@pytest.fixture(scope="module")
-def results() -> dict[tuple[str, str], float | None]:
-    return {
-        (s, m): settle(s, m)
-        for m in MANEUVERS
-        for s in ("onoff", "mpc_cam30", "mpc_cam5", "mpc_ekf_cam1")
-    }
+PREFIX_S = 2.0
+"""Length of the reference runs compared with the shared 20 s runs, s."""
+STEP_S = 1e-3
+"""Sample step of the reference loop and of the recorded co-simulation, s."""
+SERIES = {"plant.theta": "theta", "driver.i1": "i1"}
+"""Co-simulation series -> reference-loop series compared."""
+MPC_SCENARIOS = [f"{s}_{m}" for s in STRATEGIES if s != "onoff" for m in MANEUVERS]
 
 
-@pytest.mark.parametrize("maneuver", list(MANEUVERS))
-def test_mpc_with_camera_30hz_settles_in_2_to_6_s(results, maneuver: str) -> None:  # type: ignore[no-untyped-def]
-    st = results[("mpc_cam30", maneuver)]
-    assert st is not None and 2.0 <= st <= 6.0, st
+def reference(strategy: str, maneuver: str, stop: float) -> dict[str, np.ndarray]:
+    """The reference loop of one paper scenario over ``[0, stop]`` s."""
+    return run_closed_loop(paper_config(strategy, maneuver), stop_time=stop, step=STEP_S)
 
 
-@pytest.mark.parametrize("maneuver", list(MANEUVERS))
-def test_ekf_with_camera_1hz_settles_0_to_3_s_after_camera_30hz(results, maneuver: str) -> None:  # type: ignore[no-untyped-def]
-    st30 = results[("mpc_cam30", maneuver)]
-    st = results[("mpc_ekf_cam1", maneuver)]
-    assert st is not None and st30 is not None
-    assert 0.0 <= st - st30 <= 3.0, (st, st30)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", MPC_SCENARIOS)
+def test_reference_loop_is_the_cosimulated_trajectory(
+    paper_reproduction: Reproduction, name: str
+) -> None:
+    """MPC strategies: the reference loop's pitch and current are the shared run's."""
+    run = paper_reproduction.runs[name]
+    ref = reference(run.strategy, run.maneuver, PREFIX_S)
+    n = ref["time"].size
+    assert run.series["time"][n - 1] == pytest.approx(PREFIX_S)
+    for cosim, plain in SERIES.items():
+        assert np.array_equal(run.series[cosim][:n], ref[plain]), cosim
 
 
-@pytest.mark.parametrize("maneuver", list(MANEUVERS))
-def test_onoff_takes_more_than_15_s(results, maneuver: str) -> None:  # type: ignore[no-untyped-def]
-    st = results[("onoff", maneuver)]
-    assert st is None or st > 15.0, st
-
-
-@pytest.mark.parametrize("maneuver", list(MANEUVERS))
-def test_camera_5hz_does_not_settle_within_20_s(results, maneuver: str) -> None:  # type: ignore[no-untyped-def]
-    assert results[("mpc_cam5", maneuver)] is None
+@pytest.mark.slow
+@pytest.mark.parametrize("maneuver", MANEUVERS)
+def test_onoff_reference_loop_agrees_until_control_start(
+    paper_reproduction: Reproduction, maneuver: str
+) -> None:
+    """On-off: the same trajectory (pre-actuation included) up to the control start."""
+    run = paper_reproduction.runs[f"onoff_{maneuver}"]
+    ref = reference("onoff", maneuver, PREFIX_S)
+    k0 = round(run.control_start / STEP_S)
+    assert 0 < k0 < ref["time"].size
+    for cosim, plain in SERIES.items():
+        assert np.array_equal(run.series[cosim][: k0 + 1], ref[plain][: k0 + 1]), cosim
 
 
 def test_same_seeds_same_bits() -> None:
-    a = run_closed_loop(paper_config("mpc_ekf_cam1", "0to30"), stop_time=3.0)
-    b = run_closed_loop(paper_config("mpc_ekf_cam1", "0to30"), stop_time=3.0)
+    """The reference loop is deterministic: two runs give the same bits."""
+    a = reference("mpc_ekf_cam1", "0to30", 3.0)
+    b = reference("mpc_ekf_cam1", "0to30", 3.0)
+    assert a.keys() == b.keys()
     for key in a:
-        assert a[key].tobytes() == b[key].tobytes()
+        assert a[key].tobytes() == b[key].tobytes(), key

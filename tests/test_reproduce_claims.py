@@ -1,23 +1,53 @@
-"""Claims of the paper: computed from metrics (hand-written lists), and asserted on a full run.
+"""The paper's claims: the rules on hand-written metrics, and every claim on the real runs.
 
-The unit tests feed :func:`capsule_cosim.harness.paper.claims.evaluate_claims` hand-written metrics lists
-that hit pass, fail and inconclusive. The tests at the end run the full 20 s
-reproduction once (session fixture, in-process backend, two workers) and assert the
-paper's claims directly on its ``metrics.json``; they pass or fail with the
-calibration of ``components/parameters.py``.
+The first tests feed :func:`capsule_cosim.harness.paper.claims.evaluate_claims`
+hand-written metrics lists that hit pass, fail and inconclusive, and put values on
+either side of each threshold of :mod:`capsule_cosim.harness.paper.claims`. The tests
+at the end evaluate every :class:`~capsule_cosim.harness.paper.claims.ClaimSpec`, in
+each maneuver, on the metrics of the default reproduction (the eight scenarios over the
+20 s trial, run once per session by the ``paper_reproduction`` fixture of
+``conftest.py``); they pass or fail with the calibration of ``components/parameters.py``.
+The claims the calibrated model does not reproduce are strict xfails stating the
+deviation.
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import pytest
-from capsule_cosim.harness.paper.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
+
+from capsule_cosim.harness.paper.claims import (
+    APPROX_TOL_S,
+    CLAIMS,
+    CURRENT_TOL_A,
+    FUSION_COST_MAX_S,
+    FUSION_S,
+    MANEUVERS,
+    MPC_CAM30_S,
+    MPC_SETTLING_MAX_S,
+    SPEEDUP_MIN,
+    STRATEGIES,
+    TRIAL_S,
+    ClaimSpec,
+    MetricsIndex,
+    claim,
+    evaluate_claims,
+)
+from capsule_cosim.harness.paper.reproduce import Reproduction
+from capsule_cosim.harness.paper.rules import combine
+
+T0 = 1.0
+"""Control start of the hand-written metrics, s."""
+DWELL = 1.0
+"""Settling dwell of the hand-written metrics, s."""
+UNSETTLED_BOUND = TRIAL_S - T0 - DWELL
+"""What a 20 s run shows of a scenario that has not settled: T > this, s."""
 
 PAPER_LIKE = {
-    # strategy: (settling 0to30, settling 90to30, overshoot, iae, peak current)
+    # strategy: (settling 0to30, settling 90to30, overshoot, iae, peak current);
+    # the paper's figures (V-C, V-D), None for "does not settle"
     "onoff": (None, None, 20.0, 300.0, 0.80),
     "mpc_cam30": (4.0, 3.5, 5.0, 40.0, 0.70),
     "mpc_cam5": (None, None, 30.0, 500.0, 1.00),
@@ -32,8 +62,7 @@ def metric(
     overshoot: float = 5.0,
     iae: float = 50.0,
     peak: float = 0.7,
-    stop: float = 20.0,
-    t0: float = 1.0,
+    stop: float = TRIAL_S,
 ) -> dict[str, Any]:
     """One metrics.json object, as ``capsule-cosim reproduce`` writes it."""
     return {
@@ -49,16 +78,16 @@ def metric(
         "estimate_rms_deg": 1.0,
         "final_theta_deg": 30.0,
         "target_deg": 30.0,
-        "control_start_s": t0,
+        "control_start_s": T0,
         "settling_band_deg": 2.5,
-        "settling_dwell_s": 1.0,
+        "settling_dwell_s": DWELL,
         "stop_time_s": stop,
         "completed": True,
         "error": None,
     }
 
 
-def paper_like(stop: float = 20.0, **changes: tuple[Any, ...]) -> list[dict[str, Any]]:
+def paper_like(stop: float = TRIAL_S, **changes: tuple[Any, ...]) -> list[dict[str, Any]]:
     """Metrics matching the paper's figures; ``changes`` replaces a strategy's tuple."""
     table = {**PAPER_LIKE, **changes}
     out = []
@@ -74,8 +103,14 @@ def by_id(claims: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {c["id"]: c for c in claims}
 
 
+def status(claim_id: str, metrics: list[dict[str, Any]], maneuver: str | None = None) -> str:
+    """The verdict of one claim, overall or in one maneuver."""
+    outcome = claim(claim_id).evaluate(MetricsIndex(metrics))
+    return outcome.status if maneuver is None else outcome.by_maneuver[maneuver]
+
+
 def test_every_claim_passes_on_paper_figures() -> None:
-    """The paper's own figures pass every claim."""
+    """The paper's own figures pass every claim, in each maneuver."""
     claims = evaluate_claims(paper_like())
     assert [c["id"] for c in claims] == [c.id for c in CLAIMS]
     failing = {c["id"]: c["figure"] for c in claims if c["status"] != "pass"}
@@ -83,19 +118,26 @@ def test_every_claim_passes_on_paper_figures() -> None:
     for c in claims:
         assert c["passed"] is True
         assert set(c) >= {"claim", "source", "criterion", "simulated", "figure", "notes"}
+    for spec in CLAIMS:
+        outcome = spec.evaluate(MetricsIndex(paper_like()))
+        expected = dict.fromkeys(MANEUVERS, "pass") if spec.per_maneuver else {}
+        assert outcome.by_maneuver == expected, spec.id
     json.dumps(claims, allow_nan=False)  # JSON without infinities
 
 
 def test_speedup_is_a_lower_bound_when_onoff_never_settles() -> None:
-    """An unsettled baseline gives a lower bound on the ratio: the run's 19 s after
-    control start less the 1 s dwell (it might enter the band for good at 18 s)."""
+    """An unsettled baseline gives a lower bound on the ratio: the run's time after
+    control start less the dwell (it might enter the band for good that late)."""
     c = by_id(evaluate_claims(paper_like()))["mpc_faster_than_onoff"]
     sim = c["simulated"]["0to30"]
-    assert sim["ratio"] == {"value": pytest.approx(18.0 / 4.0), "bound": "lower"}
-    assert sim["onoff_settling_time_s"] == {"value": 18.0, "bound": "lower"}
+    mpc = PAPER_LIKE["mpc_cam30"][0]
+    assert sim["ratio"] == {"value": pytest.approx(UNSETTLED_BOUND / mpc), "bound": "lower"}
+    assert sim["onoff_settling_time_s"] == {"value": UNSETTLED_BOUND, "bound": "lower"}
     assert any("lower bound" in n for n in c["notes"])
-    # MPC at 7 s: the bound 18/7 = 2.6 < 3 cannot decide -> inconclusive, not fail
-    c = by_id(evaluate_claims(paper_like(mpc_cam30=(7.0, 7.0, 5.0, 40.0, 0.7))))
+    # an MPC so slow that the bound falls below the required ratio cannot decide:
+    # inconclusive, not fail
+    slow = UNSETTLED_BOUND / SPEEDUP_MIN + APPROX_TOL_S
+    c = by_id(evaluate_claims(paper_like(mpc_cam30=(slow, slow, 5.0, 40.0, 0.7))))
     assert c["mpc_faster_than_onoff"]["status"] == "inconclusive"
     assert any("--stop-time" in n for n in c["mpc_faster_than_onoff"]["notes"])
     assert c["mpc_cam30_about_4s"]["status"] == "fail"
@@ -121,17 +163,77 @@ def test_claims_fail_on_contrary_metrics() -> None:
         "mpc_cam30_fastest",  # 5 Hz faster in 0to30
         "mpc_cam5_does_not_settle",
         "fusion_cam1_stable",
-        "fusion_costs_1to2s",  # fusion > 19 s vs 8 s
+        "fusion_costs_1to2s",  # fusion > 18 s vs 8 s
         "fusion_more_overshoot",
         "no_larger_current",
         "ordering_consistent",  # 5 Hz < 30 Hz in 0to30, > in 90to30
     ):
         assert c[cid]["status"] == "fail", (cid, c[cid]["figure"])
         assert c[cid]["passed"] is False
+    # the verdict per maneuver: 5 Hz settles in 0to30 only
+    assert status("mpc_cam5_does_not_settle", metrics, "0to30") == "fail"
+    assert status("mpc_cam5_does_not_settle", metrics, "90to30") == "pass"
+
+
+def test_verdict_combines_the_maneuvers() -> None:
+    """A per-maneuver claim's verdict is the combination of its maneuvers' verdicts."""
+    cases = [
+        paper_like(),
+        paper_like(stop=4.0),
+        paper_like(mpc_cam30=(4.0, 9.0, 5.0, 40.0, 0.7)),
+        paper_like(mpc_ekf_cam1=(None, 5.0, 7.0, 60.0, 0.75)),
+    ]
+    for metrics in cases:
+        for spec in CLAIMS:
+            outcome = spec.evaluate(MetricsIndex(metrics))
+            if spec.per_maneuver:
+                assert set(outcome.by_maneuver) == set(MANEUVERS), spec.id
+                assert outcome.status == combine(outcome.by_maneuver.values()), spec.id
+            else:
+                assert outcome.by_maneuver == {}, spec.id
+
+
+@pytest.mark.parametrize(
+    ("claim_id", "strategy", "paper_s"),
+    [
+        ("mpc_cam30_about_4s", "mpc_cam30", MPC_CAM30_S),
+        ("mpc_settles_4to6s", "mpc_ekf_cam1", MPC_SETTLING_MAX_S),
+        ("fusion_about_6s_5s", "mpc_ekf_cam1", FUSION_S["0to30"]),
+    ],
+)
+def test_approximate_settling_has_the_stated_slack(
+    claim_id: str, strategy: str, paper_s: float
+) -> None:
+    """'About X s' passes up to X + APPROX_TOL_S and fails beyond (0to30)."""
+    row = list(PAPER_LIKE[strategy])
+    row[0] = paper_s + APPROX_TOL_S
+    assert status(claim_id, paper_like(**{strategy: tuple(row)}), "0to30") == "pass"
+    row[0] = paper_s + APPROX_TOL_S + 0.01
+    assert status(claim_id, paper_like(**{strategy: tuple(row)}), "0to30") == "fail"
+
+
+def test_fusion_cost_limit() -> None:
+    """Fusion settling 0 to FUSION_COST_MAX_S later than 30 Hz vision passes; more, or
+    earlier, fails."""
+    mpc = PAPER_LIKE["mpc_cam30"][0]
+    ekf = PAPER_LIKE["mpc_ekf_cam1"]
+    for later, expected in ((FUSION_COST_MAX_S, "pass"), (FUSION_COST_MAX_S + 0.01, "fail")):
+        metrics = paper_like(mpc_ekf_cam1=(mpc + later, *ekf[1:]))
+        assert status("fusion_costs_1to2s", metrics, "0to30") == expected, later
+    metrics = paper_like(mpc_ekf_cam1=(mpc - 0.01, *ekf[1:]))
+    assert status("fusion_costs_1to2s", metrics, "0to30") == "fail"
+
+
+def test_current_slack() -> None:
+    """MPC peak current up to CURRENT_TOL_A above on-off passes; more fails."""
+    onoff = PAPER_LIKE["onoff"][4]
+    for extra, expected in ((CURRENT_TOL_A * 0.9, "pass"), (CURRENT_TOL_A * 1.1, "fail")):
+        row = (*PAPER_LIKE["mpc_cam30"][:4], onoff + extra)
+        assert status("no_larger_current", paper_like(mpc_cam30=row)) == expected, extra
 
 
 def test_short_runs_are_inconclusive_not_passing() -> None:
-    """A 4 s run cannot show that something does not settle within 20 s."""
+    """A 4 s run cannot show that something does not settle within the 20 s trial."""
     short = [
         metric(s, m, None if s != "mpc_cam30" else 1.5, stop=4.0)
         for s in STRATEGIES
@@ -158,136 +260,74 @@ def test_missing_scenario_and_failed_run() -> None:
     assert by_id(evaluate_claims(failed))["mpc_cam30_about_4s"]["status"] == "fail"
 
 
-# ------------------------------------------------------------------ full 20 s run
-def deviation(reason: str, only: str | None = None) -> list[Any]:
-    """Maneuvers for a paper claim the calibrated model does not reproduce.
-
-    A strict xfail (docs/calibration.md, "Known deviations"): the test fails loudly as
-    soon as the model starts to reproduce the claim, so the doc can be corrected.
-    """
-    mark = pytest.mark.xfail(strict=True, reason=f"known deviation: {reason}")
-    return [pytest.param(m, marks=mark) if only in (None, m) else m for m in MANEUVERS]
+def test_unknown_claim_id() -> None:
+    """Asking for a claim that does not exist names it."""
+    with pytest.raises(KeyError, match="no_such_claim"):
+        claim("no_such_claim")
 
 
-@pytest.fixture(scope="session")
-def full_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
-    """The default reproduction (20 s, every scenario), in-process backend, two workers."""
-    from capsule_cosim.harness.paper.reproduce import reproduce
-
-    out = tmp_path_factory.mktemp("reproduce_full")
-    reproduce(out, backend="inprocess", jobs=2, show_progress=False, log=lambda _: None)
-    return out, json.loads((out / "metrics.json").read_text())
-
-
-def _ts(metrics: list[dict[str, Any]], strategy: str, maneuver: str) -> float | None:
-    """Settling time of a completed 20 s scenario (None: not settled)."""
-    (m,) = [x for x in metrics if x["strategy"] == strategy and x["maneuver"] == maneuver]
-    assert m["completed"], m["error"]
-    assert m["stop_time_s"] == pytest.approx(20.0)
-    return m["settling_time_s"]
-
-
-def _m(metrics: list[dict[str, Any]], strategy: str, maneuver: str) -> dict[str, Any]:
-    """The metrics object of one scenario."""
-    (m,) = [x for x in metrics if x["strategy"] == strategy and x["maneuver"] == maneuver]
-    return m
-
-
-def test_full_run_claims_json_is_computed_from_metrics(
-    full_run: tuple[Path, list[dict[str, Any]]],
-) -> None:
-    """claims.json equals the claims evaluated from metrics.json."""
-    out, metrics = full_run
-    assert len(metrics) == 8
-    assert json.loads((out / "claims.json").read_text()) == evaluate_claims(metrics)
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_mpc_cam30_settles_in_about_4s(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """V-C, V-D: about 4 s (0->30), less than 4 s (90->30); 1 s slack."""
-    ts = _ts(full_run[1], "mpc_cam30", maneuver)
-    assert ts is not None and ts <= 5.0, f"mpc_cam30_{maneuver}: settling time {ts} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_fusion_cam1_settles_in_about_6s_5s(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """V-C, V-D: about 6 s (0->30) and 5 s (90->30), stable at 1 Hz; 1 s slack."""
-    ts = _ts(full_run[1], "mpc_ekf_cam1", maneuver)
-    limit = {"0to30": 7.0, "90to30": 6.0}[maneuver]
-    assert ts is not None and ts <= limit, f"mpc_ekf_cam1_{maneuver}: settling time {ts} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-@pytest.mark.parametrize("strategy", ["onoff", "mpc_cam5"])
-def test_paper_not_settled_within_the_20s_trial(
-    full_run: tuple[Path, list[dict[str, Any]]], strategy: str, maneuver: str
-) -> None:
-    """V-C, V-D, VI-B: on-off needs more than 20 s; camera-only MPC at 5 Hz fails to
-    settle. Neither has settled by the end of the 20 s trial."""
-    ts = _ts(full_run[1], strategy, maneuver)
-    assert ts is None, f"{strategy}_{maneuver} settles in {ts} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_mpc_three_to_five_times_faster(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """Abstract, VI-A, VII: at least 3x (on-off unsettled: (stop - t0) / T_mpc bounds it)."""
-    metrics = full_run[1]
-    mpc = _ts(metrics, "mpc_cam30", maneuver)
-    onoff = _ts(metrics, "onoff", maneuver)
-    assert mpc is not None and mpc > 0, f"mpc_cam30_{maneuver} does not settle"
-    m = _m(metrics, "onoff", maneuver)
-    onoff_bound = onoff if onoff is not None else m["stop_time_s"] - m["control_start_s"]
-    assert onoff_bound / mpc >= 3.0, f"on-off {onoff_bound} s (bound) / MPC {mpc} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_fusion_costs_one_to_two_seconds(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """VI-C: fusion at 1 Hz settles later than 30 Hz vision by a modest 1-2 s (+0.5 s)."""
-    fused = _ts(full_run[1], "mpc_ekf_cam1", maneuver)
-    full = _ts(full_run[1], "mpc_cam30", maneuver)
-    assert fused is not None and full is not None, f"fusion {fused} s, 30 Hz {full} s"
-    assert 0.0 <= fused - full <= 2.5, f"fusion {fused} s, 30 Hz {full} s"
-
-
-@pytest.mark.parametrize("maneuver", MANEUVERS)
-def test_paper_mpc_reduces_overshoot_and_iae(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """Abstract, VI-A: MPC less oscillatory than on-off (overshoot and IAE)."""
-    mpc, onoff = _m(full_run[1], "mpc_cam30", maneuver), _m(full_run[1], "onoff", maneuver)
-    for key in ("overshoot_deg", "iae_deg_s"):
-        assert mpc[key] < onoff[key], f"{key}: MPC {mpc[key]:.3g}, on-off {onoff[key]:.3g}"
-
-
-@pytest.mark.parametrize(
-    "maneuver",
-    deviation("from 0 deg fusion overshoots 2.6 deg, 30 Hz vision 6.1 deg", "0to30"),
+# ------------------------------------------------------------------ the real runs
+PEAK_CURRENT = (
+    "the MPC peaks 10-46 mA above the on-off current while damping (0.77-0.81 A against "
+    "0.76 A); the paper reports no increase in actuation magnitude"
 )
-def test_paper_fusion_overshoots_slightly_more(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
-) -> None:
-    """VI-C: the fused estimate gives slightly more overshoot than 30 Hz vision."""
-    fused = _m(full_run[1], "mpc_ekf_cam1", maneuver)["overshoot_deg"]
-    full = _m(full_run[1], "mpc_cam30", maneuver)["overshoot_deg"]
-    assert fused >= full, f"fusion {fused:.2f} deg, 30 Hz {full:.2f} deg"
+DEVIATIONS = {
+    ("fusion_more_overshoot", "0to30"): (
+        "from 0 deg the fused loop overshoots less than 30 Hz vision (2.6 against 6.1 "
+        "deg); the paper reports slightly more with fusion"
+    ),
+    ("no_larger_current", "0to30"): PEAK_CURRENT,
+    ("no_larger_current", "90to30"): PEAK_CURRENT,
+}
+"""Claims the calibrated model does not reproduce (docs/calibration.md, "Known
+deviations"), by (claim id, maneuver). Strict xfails: the test fails as soon as the
+model reproduces the claim, so the list and the document can be corrected."""
 
 
-@pytest.mark.parametrize(
-    "maneuver", deviation("the MPC peaks 10-46 mA above the on-off current while damping")
-)
-def test_paper_no_larger_current_than_onoff(
-    full_run: tuple[Path, list[dict[str, Any]]], maneuver: str
+def claim_cases() -> list[Any]:
+    """One case per claim and maneuver (one per claim across the maneuvers)."""
+    cases = []
+    for spec in CLAIMS:
+        for maneuver in MANEUVERS if spec.per_maneuver else (None,):
+            reason = DEVIATIONS.get((spec.id, maneuver or ""))
+            marks = (
+                [pytest.mark.xfail(strict=True, reason=f"known deviation: {reason}")]
+                if reason
+                else []
+            )
+            case_id = spec.id if maneuver is None else f"{spec.id}-{maneuver}"
+            cases.append(pytest.param(spec, maneuver, id=case_id, marks=marks))
+    return cases
+
+
+def test_every_deviation_names_a_claim() -> None:
+    """The deviation list refers to claims and maneuvers that exist."""
+    ids = {c.id for c in CLAIMS}
+    for claim_id, maneuver in DEVIATIONS:
+        assert claim_id in ids and maneuver in MANEUVERS, (claim_id, maneuver)
+
+
+@pytest.mark.slow
+def test_the_runs_are_the_paper_trial(paper_reproduction: Reproduction) -> None:
+    """Every scenario completed the full trial, so no claim rests on a short run."""
+    metrics = paper_reproduction.metrics
+    assert [(m["strategy"], m["maneuver"]) for m in metrics] == [
+        (s, m) for s in STRATEGIES for m in MANEUVERS
+    ]
+    for m in metrics:
+        assert m["completed"], (m["scenario"], m["error"])
+        assert m["stop_time_s"] == pytest.approx(TRIAL_S), m["scenario"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("spec", "maneuver"), claim_cases())
+def test_paper_claim(
+    paper_reproduction: Reproduction, spec: ClaimSpec, maneuver: str | None
 ) -> None:
-    """VII: the improvement comes without increasing the actuation magnitude."""
-    onoff = _m(full_run[1], "onoff", maneuver)["peak_current_a"]
-    for s in ("mpc_cam30", "mpc_ekf_cam1"):
-        peak = _m(full_run[1], s, maneuver)["peak_current_a"]
-        assert peak <= onoff + 0.01, f"{s}_{maneuver}: {peak:.3f} A, on-off {onoff:.3f} A"
+    """The claim holds on the 20 s runs (in ``maneuver``; across both if None)."""
+    outcome = spec.evaluate(MetricsIndex(paper_reproduction.metrics))
+    verdict = outcome.status if maneuver is None else outcome.by_maneuver[maneuver]
+    assert verdict == "pass", (
+        f"{spec.claim} ({spec.criterion}): {verdict}; simulated {outcome.figure}"
+        + "".join(f"; {n}" for n in outcome.notes)
+    )

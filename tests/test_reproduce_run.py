@@ -13,12 +13,28 @@ import re
 import shutil
 import subprocess
 import sys
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from capsule_cosim.harness.cli.main import main
 from capsule_cosim.harness.paper.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
-from capsule_cosim.harness.paper.reproduce import FIGURES, OUTPUT_FILES, reproduce
+from capsule_cosim.harness.paper.document import FIGURES, OUTPUT_FILES
+from capsule_cosim.harness.paper.report import (
+    Cell,
+    Code,
+    Paragraph,
+    Table,
+    render_html,
+    render_markdown,
+)
+from capsule_cosim.harness.paper.reproduce import reproduce
+from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+from capsule_cosim.harness.scenarios.resolve import archive_is_current, stale_sources
+from capsule_cosim.harness.ssp import pack, write_sources
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 from capsule_cosim.harness.workspace import SOURCE_ROOT as REPO
 
 STOP = "3"
@@ -59,6 +75,7 @@ def short_run(
     return out, proc
 
 
+@pytest.mark.slow
 def test_every_file_is_written(short_run: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
     """index.html, README.md, the JSON files and the PNGs; the terminal summary."""
     out, proc = short_run
@@ -73,6 +90,7 @@ def test_every_file_is_written(short_run: tuple[Path, subprocess.CompletedProces
     assert "\r[" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_metrics_json_shape(short_run: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
     """One object per scenario with the run metrics, no wall-clock figures."""
     metrics = json.loads((short_run[0] / "metrics.json").read_text())
@@ -102,6 +120,7 @@ def test_metrics_json_shape(short_run: tuple[Path, subprocess.CompletedProcess[s
     assert set(timing["scenarios"]) == {m["scenario"] for m in metrics}
 
 
+@pytest.mark.slow
 def test_claims_json_shape(short_run: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
     """One object per claim, the verdict recomputable from metrics.json."""
     out = short_run[0]
@@ -119,12 +138,11 @@ def test_claims_json_shape(short_run: tuple[Path, subprocess.CompletedProcess[st
     assert by_id["onoff_over_20s"]["status"] == "inconclusive"
 
 
+@pytest.mark.slow
 def test_same_seeds_same_metrics(
     short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
 ) -> None:
     """A second run, in one process instead of two workers, writes identical files."""
-    from fractions import Fraction
-
     out = tmp_path / "again"
     reproduce(
         out,
@@ -138,6 +156,7 @@ def test_same_seeds_same_metrics(
         assert (out / name).read_bytes() == (short_run[0] / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_report_content(short_run: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
     """Figures referenced relatively, the tables, the same content in both files."""
     out = short_run[0]
@@ -179,6 +198,7 @@ window.addEventListener("load", function () {
 """
 
 
+@pytest.mark.slow
 def test_index_html_in_headless_chromium(
     short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
 ) -> None:
@@ -225,8 +245,6 @@ def test_index_html_in_headless_chromium(
 
 def _cli(*argv: str) -> tuple[int, str]:
     """Run ``capsule-cosim reproduce ARGV`` in-process: (exit status, stderr)."""
-    from capsule_cosim.harness.cli.main import main
-
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = main(["reproduce", *argv])
@@ -264,10 +282,8 @@ def test_out_is_a_file(tmp_path: Path) -> None:
 
 def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Path]:
     """A scenario source folder and fake FMUs under ``tmp_path``."""
-    from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
-
     scen = tmp_path / "ssp_scenarios"
-    shutil.copytree(SCENARIO_DIR / name, scen / name)
+    shutil.copytree(SCENARIO_SOURCES / name, scen / name)
     fmus = tmp_path / "fmus"
     fmus.mkdir()
     for model in re.findall(
@@ -279,9 +295,6 @@ def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Pat
 
 def test_archive_staleness(tmp_path: Path) -> None:
     """An archive is stale when missing, or an FMU or a source changed."""
-    from capsule_cosim.harness.scenarios.resolve import archive_is_current
-    from capsule_cosim.harness.ssp import pack
-
     scen, fmus = _copy_scenario(tmp_path)
     src, archive = scen / "onoff_0to30", scen / "onoff_0to30.ssp"
     assert not archive_is_current(src, archive, fmus)  # missing
@@ -297,10 +310,6 @@ def test_archive_staleness(tmp_path: Path) -> None:
 
 def test_stale_sources_are_detected(tmp_path: Path) -> None:
     """Sources differing from what the code generates are reported."""
-    from capsule_cosim.harness.scenarios.catalogue import paper_scenario
-    from capsule_cosim.harness.scenarios.resolve import stale_sources
-    from capsule_cosim.harness.ssp import write_sources
-
     scen = tmp_path / "ssp_scenarios"
     write_sources(paper_scenario("onoff_0to30"), scen / "onoff_0to30")
     assert stale_sources(scen, ["onoff_0to30"]) == []
@@ -312,15 +321,6 @@ def test_stale_sources_are_detected(tmp_path: Path) -> None:
 
 def test_markdown_and_html_escape_data() -> None:
     """Data with markup characters is escaped in both formats."""
-    from capsule_cosim.harness.paper.report import (
-        Cell,
-        Code,
-        Paragraph,
-        Table,
-        render_html,
-        render_markdown,
-    )
-
     blocks: list[Any] = [
         Paragraph(("<script>alert(1)</script> & a|b *x* mpc_cam30 ", Code("a|b"))),
         Table(("h<1>",), ((Cell(("x|y <b>",), "fail"),),), "cap & <i>", "t"),
@@ -333,12 +333,11 @@ def test_markdown_and_html_escape_data() -> None:
     assert "| x\\|y \\<b> |" in md
 
 
+@pytest.mark.slow
 def test_progress_bar_across_worker_processes(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """With a bar, the workers report their simulated time through the pool's queue."""
-    from fractions import Fraction
-
     reproduce(
         tmp_path / "r",
         backend="inprocess",

@@ -27,13 +27,17 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "run": ("capsule_cosim.harness.cli.run", "run one scenario (.ssp path or scenario name)"),
     "reproduce": (
-        "capsule_cosim.harness.paper.reproduce",
+        "capsule_cosim.harness.cli.reproduce",
         "run the paper's eight scenarios and write the report",
     ),
     "analyze": ("capsule_cosim.harness.cli.analyze", "linear analysis of every operating point"),
     "bench": (
-        "capsule_cosim.harness.bench.suite",
+        "capsule_cosim.harness.cli.bench",
         "benchmarks: MPC step, co-simulation speed, peers",
+    ),
+    "peer": (
+        "capsule_cosim.harness.cli.peer",
+        "stand in for the other PC of the TCP/IP link (LabVIEW side or simulated capsule)",
     ),
 }
 

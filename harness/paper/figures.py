@@ -1,4 +1,4 @@
-"""Figures of the reproduction report (matplotlib, Agg backend; no display needed).
+"""Figures of the reproduction report (matplotlib figures drawn off-screen, no display).
 
 * :func:`plot_maneuver` – the four strategies' pitch for one maneuver, in the manner
   of the paper's Figs. 8 (0 -> 30 deg) and 9 (90 -> 30 deg): the +-2.5 deg band about
@@ -16,9 +16,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 COLORS = {
     "onoff": "#7f7f7f",
@@ -30,18 +31,8 @@ COLORS = {
 DPI = 110
 
 
-def _pyplot() -> Any:
-    """``matplotlib.pyplot`` on the Agg backend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _decorate_pitch(
-    ax: Any, ref_deg: float, band_deg: float, t0: float, preact: tuple[float, float] | None
+    ax: Axes, ref_deg: float, band_deg: float, t0: float, preact: tuple[float, float] | None
 ) -> None:
     """Settling band, target line, control start and pre-actuation window."""
     ax.axhspan(
@@ -88,8 +79,8 @@ def plot_maneuver(
     preact : tuple of float or None
         Pre-actuation window, s.
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(9.0, 5.0), layout="constrained")
+    fig = Figure(figsize=(9.0, 5.0), layout="constrained")
+    ax = fig.subplots()
     _decorate_pitch(ax, math.degrees(ref), band_deg, control_start, preact)
     for strategy, data in runs.items():
         ax.plot(
@@ -107,7 +98,6 @@ def plot_maneuver(
     ax.grid(alpha=0.3)
     fig.legend(loc="outside lower center", fontsize=8, ncol=4)
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
@@ -134,16 +124,8 @@ def plot_currents(
     control_start : float
         Control start, s.
     """
-    plt = _pyplot()
-    fig, axes = plt.subplots(
-        len(strategies),
-        len(maneuvers),
-        figsize=(10.0, 2.0 * len(strategies) + 0.8),
-        sharex=True,
-        sharey=True,
-        squeeze=False,
-        constrained_layout=True,
-    )
+    fig = Figure(figsize=(10.0, 2.0 * len(strategies) + 0.8), layout="constrained")
+    axes = fig.subplots(len(strategies), len(maneuvers), sharex=True, sharey=True, squeeze=False)
     for i, s in enumerate(strategies):
         for j, m in enumerate(maneuvers):
             ax = axes[i][j]
@@ -168,7 +150,6 @@ def plot_currents(
                 ax.set_xlabel("time [s]")
     axes[0][0].legend(loc="upper right", fontsize=7, ncol=4)
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
@@ -214,16 +195,10 @@ def plot_estimate(
     band_deg : float
         Settling band half-width, deg.
     """
-    plt = _pyplot()
     n = len(runs)
-    fig, axes = plt.subplots(
-        2 * n,
-        1,
-        figsize=(9.0, 3.9 * n),
-        sharex=True,
-        squeeze=False,
-        gridspec_kw={"height_ratios": [3, 1.3] * n},
-        constrained_layout=True,
+    fig = Figure(figsize=(9.0, 3.9 * n), layout="constrained")
+    axes = fig.subplots(
+        2 * n, 1, sharex=True, squeeze=False, gridspec_kw={"height_ratios": [3, 1.3] * n}
     )
     for i, (maneuver, data) in enumerate(runs.items()):
         ax, ax_err = axes[2 * i][0], axes[2 * i + 1][0]
@@ -266,5 +241,4 @@ def plot_estimate(
         ax_err.legend(loc="upper right", fontsize=7, ncol=2)
     axes[-1][0].set_xlabel("time [s]")
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path

@@ -1,0 +1,57 @@
+"""``capsule-cosim reproduce``: the paper's eight scenarios, figures, table and claims.
+
+Builds what is missing or stale, runs the eight scenarios in parallel worker processes
+and writes into the output folder (default ``report/``) ``index.html`` and
+``README.md``, ``metrics.json``, ``claims.json``, ``timing.json`` and the PNG figures
+(:mod:`capsule_cosim.harness.paper.reproduce`, :mod:`capsule_cosim.harness.paper.document`);
+then prints the results table and one line per claim.
+
+A failing claim is a finding, not an error: the exit status is 0 once everything is
+written. A simulation that fails is an error (exit 2) after the report is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from capsule_cosim.harness.paper.document import summary_text
+from capsule_cosim.harness.paper.reproduce import parse_stop_time, reproduce
+from capsule_cosim.harness.run.assemble import BACKENDS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``capsule-cosim reproduce``."""
+    parser.add_argument(
+        "--out", type=Path, default=Path("report"), help="output folder (default report/)"
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="worker processes (default: the number of cores; 1 runs in this process)",
+    )
+    parser.add_argument("--backend", choices=BACKENDS, default="fmu", help="slave backend")
+    parser.add_argument(
+        "--stop-time", type=str, default=None, help="stop time, s (default: the scenarios', 20 s)"
+    )
+    parser.add_argument(
+        "--regenerate-sources",
+        action="store_true",
+        help="rewrite ssp_scenarios/<name>/ from components/parameters.py when they differ "
+        "(default: run scenarios generated from the code, leaving the committed ones)",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``capsule-cosim reproduce``; print the summary; 0 when everything was written."""
+    done = reproduce(
+        args.out,
+        backend=args.backend,
+        jobs=args.jobs,
+        stop_time=parse_stop_time(args.stop_time),
+        regenerate=args.regenerate_sources,
+    )
+    print(summary_text(done.metrics, done.claims))
+    print(f"\nreport: {args.out / 'index.html'} (also README.md, metrics.json, claims.json)")
+    return 0
