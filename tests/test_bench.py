@@ -14,13 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from capsule_cosim.harness.bench.suite import (
-    HORIZONS,
-    evaluate_goals,
-    markdown,
-    max_pitch_diff_deg,
-    summarize_engine,
-)
+
+from capsule_cosim.components.closed_loop import build_blocks, paper_config, step_loop
+from capsule_cosim.harness.bench.cosim import max_pitch_diff_deg, summarize_engine
+from capsule_cosim.harness.bench.mpc import HORIZONS, MpcSamples, TimedMpc, run_timed_loop
+from capsule_cosim.harness.bench.report import evaluate_goals, markdown
 from capsule_cosim.harness.workspace import SOURCE_ROOT as REPO
 
 TOP_KEYS = (
@@ -75,6 +73,9 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
         for stat in ("median", "p99", "max"):
             assert isinstance(entry[stat], float) and entry[stat] > 0
         assert entry["median"] <= entry["p99"] <= entry["max"]
+        for part in ("prepare", "update", "solve"):
+            assert isinstance(entry[part]["median"], float) and entry[part]["median"] > 0
+        assert entry["solve"]["median"] < entry["max"]
     for key in ("rtf_fmu", "rtf_inprocess", "overhead_us_per_step"):
         assert isinstance(data[key], float) and math.isfinite(data[key]), key
     for peer in ("libcosim", "fmpy_ssp"):
@@ -115,7 +116,7 @@ def test_unavailable_peer_is_null_with_reason() -> None:
     mpc = {
         str(n): {
             **stats,
-            "linearize": empty,
+            "prepare": empty,
             "update": empty,
             "solve": empty,
             "osqp_iterations": {"median": 25.0, "max": 40},
@@ -157,3 +158,34 @@ def test_unavailable_peer_is_null_with_reason() -> None:
     assert by_goal["libcosim"]["met"] is None and by_goal["rtf_fmu"]["met"] is True
     md = markdown(result)
     assert "n/a (ImportError: no libcosimpy)" in md
+
+
+def test_timed_mpc_commands_equal_the_plain_controller() -> None:
+    """The instrument times the controller without changing what it computes."""
+    cfg = paper_config("mpc_ekf_cam1", "0to30")
+    plain, timed = build_blocks(cfg), build_blocks(cfg)
+    samples = MpcSamples()
+    timed["controller"] = TimedMpc(cfg.controller, samples)
+    for b in (plain, timed):
+        b["controller"].u["theta_ref"] = cfg.theta_ref
+    h = 1e-3
+    commands: list[tuple[float, float]] = []
+    for k in range(1500):
+        step_loop(plain, k * h, h)
+        step_loop(timed, k * h, h)
+        commands.append((plain["controller"].y["u1"], timed["controller"].y["u1"]))
+    assert [a for a, _ in commands] == [b for _, b in commands]
+    assert plain["plant"].y["theta"] == timed["plant"].y["theta"]
+    n = timed["controller"].solves
+    assert n > 0 and len(samples.total) == len(samples.update) == len(samples.solve) == n
+    assert len(samples.iterations) == n and sum(samples.statuses.values()) == n
+    for total, update, solve in zip(samples.total, samples.update, samples.solve, strict=True):
+        assert update > 0 and solve > 0 and update + solve < total
+    assert all(p > 0 for p in samples.prepare())
+
+
+def test_timed_loop_rejects_a_non_mpc_controller() -> None:
+    from capsule_cosim.harness.master import UserError
+
+    with pytest.raises(UserError, match="not an MPC"):
+        run_timed_loop(paper_config("onoff", "90to30"), 0.1, MpcSamples())

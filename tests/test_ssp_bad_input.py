@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
 from capsule_cosim.harness.cli.main import main
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
 from capsule_cosim.harness.ssp import SSD_NAME, write_sources
@@ -157,3 +158,51 @@ def test_missing_fmu(good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_unknown_scenario_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["run", "no_such_scenario", "--out", str(tmp_path)])
     assert rc == 2 and "unknown scenario 'no_such_scenario'" in capsys.readouterr().err
+
+
+SSV_CASES: list[tuple[str, Callable[[str], str], tuple[str, ...]]] = [
+    (
+        "malformed",
+        lambda s: s.replace("</ssv:Parameters>", "</ssv:Parameter>", 1),
+        ("resources/plant.ssv", "malformed XML"),
+    ),
+    (
+        "schema",
+        lambda s: s.replace('version="1.0"', 'versio="1.0"', 1),
+        ("resources/plant.ssv", "invalid against the SSP 1.0 schema"),
+    ),
+    (
+        "unknown-parameter",
+        lambda s: s.replace('<ssv:Parameter name="alpha"', '<ssv:Parameter name="alphax"', 1),
+        ("resources/plant.ssv", "component plant", "parameter alphax", "no variable"),
+    ),
+]
+
+
+@pytest.mark.parametrize(("case", "edit", "needles"), SSV_CASES, ids=[c[0] for c in SSV_CASES])
+def test_bad_ssv(
+    case: str,
+    edit: Callable[[str], str],
+    needles: tuple[str, ...],
+    good: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    d = tmp_path / NAME
+    shutil.copytree(good, d)
+    ssv = d / "resources" / "plant.ssv"
+    text = ssv.read_text()
+    new = edit(text)
+    assert new != text, "the edit must change the file"
+    ssv.write_text(new)
+    err = _run(d, tmp_path, capsys)
+    for n in needles:
+        assert n in err
+
+
+def test_missing_parameter_set(
+    good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    d = _copy(good, tmp_path, lambda s: s.replace("resources/plant.ssv", "resources/nope.ssv"))
+    err = _run(d, tmp_path, capsys)
+    assert "component plant" in err and "parameter set resources/nope.ssv is missing" in err

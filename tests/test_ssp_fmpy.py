@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
 from capsule_cosim.harness.run.assemble import run_loaded

@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
+
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.master import to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
-from capsule_cosim.harness.ssp import load_scenario, pack, source_files
+from capsule_cosim.harness.ssp import (
+    SsdDocument,
+    load_scenario,
+    pack,
+    read_ssp,
+    source_files,
+    write_sources,
+)
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES as SCENARIO_DIR
 
 
@@ -23,8 +33,9 @@ def test_committed_sources_equal_generated(name: str) -> None:
 
 
 def test_every_archive_validates_with_fmpy(tmp_path: Path) -> None:
-    from capsule_cosim.harness.fmu.build import build_fmus
     from fmpy.ssp.ssd import read_ssd
+
+    from capsule_cosim.harness.fmu.build import build_fmus
 
     build_fmus(workspace.fmu_dir())
     for name in SCENARIO_NAMES:
@@ -41,3 +52,42 @@ def test_every_archive_validates_with_fmpy(tmp_path: Path) -> None:
         loaded = load_scenario(archive, backend="fmu")
         assert loaded.scenario.base_step == paper_scenario(name).base_step
         loaded.cleanup()
+
+
+def _without_paths(doc: SsdDocument) -> SsdDocument:
+    """The document with the file paths (which name the folder or archive) blanked."""
+    comps = tuple(
+        dataclasses.replace(
+            c, parameter_sets=tuple(dataclasses.replace(p, label="") for p in c.parameter_sets)
+        )
+        for c in doc.components
+    )
+    return dataclasses.replace(doc, label="", components=comps)
+
+
+def test_reader_reads_what_the_writer_wrote(tmp_path: Path) -> None:
+    from capsule_cosim.harness.bench.libcosim import osp_step_hints
+    from capsule_cosim.harness.fmu.build import build_fmus
+
+    name = "mpc_ekf_cam1_90to30"
+    s = paper_scenario(name)
+    folder = tmp_path / name
+    write_sources(s, folder)
+    build_fmus(workspace.fmu_dir())
+    archive = pack(folder, tmp_path / f"{name}.ssp", workspace.fmu_dir())
+    doc = read_ssp(folder)
+    assert _without_paths(doc) == _without_paths(read_ssp(archive))
+    assert doc.name == s.name and to_fraction(doc.base_step or "") == s.base_step
+    assert to_fraction(doc.stop_time or "") == s.stop_time
+    for read, spec in zip(doc.components, s.components, strict=True):
+        assert (read.name, read.source) == (spec.name, spec.source)
+        assert to_fraction(read.step_size_hint or "") == spec.step
+        assert [(k.name, k.kind, k.type) for k in read.connectors] == [
+            (k.name, k.kind, k.type) for k in spec.connectors
+        ]
+        values = [(p.name, p.value) for ssv in read.parameter_sets for p in ssv.parameters]
+        assert values == list(spec.parameters)
+    assert doc.master is not None and doc.master.records == s.recorded
+    base, hints = osp_step_hints(archive)
+    assert base == float(s.base_step)
+    assert hints == {c.name: float(c.step) for c in s.components}

@@ -1,18 +1,21 @@
 """One timed co-simulation run per engine, for ``capsule-cosim bench``.
 
-Each run happens in a fresh interpreter (``python -m capsule_cosim.harness.bench.engines ENGINE
-ARCHIVE STOP PREFIX``), so every engine starts from the same state, a crash at
-teardown (pythonfmu, FIELD_NOTES) cannot take the benchmark down, and the runs of
-different engines can be interleaved. A run writes ``PREFIX.json`` (timings, counts)
-and ``PREFIX.npz`` (``time`` s, ``theta`` rad: the plant pitch) before it tears down.
+Each run happens in a fresh interpreter (``python -m capsule_cosim.harness.bench.engines
+ENGINE ARCHIVE STOP PREFIX``), so every engine starts from the same state, a crash at
+teardown (pythonfmu's runtime, after several FMUs were freed) cannot take the
+benchmark down, and the runs of different engines can be interleaved. A run writes
+``PREFIX.json`` (timings, counts) and ``PREFIX.npz`` (``time`` s, ``theta`` rad: the
+plant pitch) before it tears down.
 
 Engines
 -------
 ``master_fmu``
     This master, FMU backend (FMPy ``FMU2Slave``, raw ctypes calls).
 ``master_fmu_timed``
-    The same, with every FMU call (``fmi2SetReal/SetInteger/DoStep/GetReal/GetInteger``)
-    wrapped in ``perf_counter_ns`` accumulation: the time spent inside FMU calls.
+    The same, with every raw FMU call of each
+    :class:`~capsule_cosim.harness.master.FmuSlave` (its bound ``fmi2Set*`` and
+    ``fmi2Get*`` calls and ``fmi2DoStep``) wrapped in ``perf_counter_ns``
+    accumulation: the time spent inside FMU calls.
 ``master_inprocess``
     This master, in-process backend (the registry's plain-Python blocks).
 ``master_noop``
@@ -31,9 +34,14 @@ initialisation) is reported separately as ``setup_s``.
 
 from __future__ import annotations
 
+import cProfile
+import ctypes
+import dataclasses
+import io
 import json
 import math
 import os
+import pstats
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -42,7 +50,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.master import ParamValue, Slave, Variable
+
+from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
+from capsule_cosim.harness.bench.libcosim import run_libcosim
+from capsule_cosim.harness.master import FmuSlave, ParamValue, Slave, Variable, to_fraction
+from capsule_cosim.harness.run.assemble import build_execution
+from capsule_cosim.harness.ssp import load_scenario
 
 ENGINES = (
     "master_fmu",
@@ -55,8 +68,6 @@ ENGINES = (
 )
 PITCH = "plant.theta"
 """The compared trajectory."""
-FMU_CALLS = ("_fSetReal", "_fSetInteger", "_fGetReal", "_fGetInteger", "_fDoStep")
-"""The raw ctypes functions of :class:`capsule_cosim.harness.master.slaves.FmuSlave` that are timed."""
 
 
 class NoopSlave(Slave):
@@ -125,8 +136,6 @@ class CallTimer:
         the difference per call is the wrapper's cost, of which one timer read
         (:attr:`timer_ns`) falls inside the interval.
         """
-        import ctypes
-
         try:
             labs = ctypes.CDLL(None).labs
         except (OSError, AttributeError):
@@ -179,12 +188,19 @@ class CallTimer:
         return self.calls * self.outside_ns * 1e-9
 
 
+def time_fmu_calls(slave: FmuSlave, timer: CallTimer) -> None:
+    """Wrap the raw ctypes calls of a bound FMU slave with ``timer``.
+
+    The calls are those a step makes: each bound group's ``fmi2Set*``/``fmi2Get*``
+    (``_in_groups``, ``_out_groups``) and ``fmi2DoStep`` (``_fDoStep``).
+    """
+    slave._in_groups = [dataclasses.replace(g, call=timer.wrap(g.call)) for g in slave._in_groups]
+    slave._out_groups = [dataclasses.replace(g, call=timer.wrap(g.call)) for g in slave._out_groups]
+    slave._fDoStep = timer.wrap(slave._fDoStep)
+
+
 def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any], np.ndarray]:
     """Run this master (``master_*`` and ``profile_fmu``); returns (results, [time, theta])."""
-    from capsule_cosim.harness.master import FmuSlave, to_fraction
-    from capsule_cosim.harness.run.assemble import build_execution
-    from capsule_cosim.harness.ssp import load_scenario
-
     backend = "inprocess" if engine in ("master_inprocess", "master_noop") else "fmu"
     t0 = time.perf_counter()
     loaded = load_scenario(archive, backend=backend)
@@ -200,17 +216,12 @@ def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any],
             timer = CallTimer()
             for s in alg.slaves:
                 if isinstance(s, FmuSlave):
-                    for attr in FMU_CALLS:
-                        setattr(s, attr, timer.wrap(getattr(s, attr)))
+                    time_fmu_calls(s, timer)
         stop_f: Fraction = to_fraction(repr(stop))
         profile_text = None
         c1 = time.process_time()
         t1 = time.perf_counter()
         if engine == "profile_fmu":
-            import cProfile
-            import io
-            import pstats
-
             prof = cProfile.Profile()
             prof.enable()
             ex.run(stop_f)
@@ -259,8 +270,6 @@ def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any],
 def run_fmpy(archive: Path, stop: float) -> tuple[dict[str, Any], np.ndarray]:
     """``fmpy.ssp.simulate_ssp``: total call time, and the loop time estimated as the total
     minus the time of a one-step call (read_ssd, extraction, instantiation, teardown)."""
-    from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
-
     step = 1e-3
     t0 = time.perf_counter()
     simulate_with_fmpy(archive, step, step)
@@ -268,7 +277,7 @@ def run_fmpy(archive: Path, stop: float) -> tuple[dict[str, Any], np.ndarray]:
     t1 = time.perf_counter()
     r = simulate_with_fmpy(archive, stop, step)
     total = time.perf_counter() - t1
-    # Row t holds the outputs of t + h (FIELD_NOTES): restamp to the time they describe.
+    # Row t holds the outputs of t + h: restamp to the time they describe.
     traj = np.vstack([np.asarray(r["time"], dtype=float) + step, np.asarray(r[PITCH], float)])
     components = sorted({n.partition(".")[0] for n in (r.dtype.names or ()) if "." in n})
     steps = len(r)  # one row per global step
@@ -293,8 +302,6 @@ def run_engine(engine: str, archive: Path, stop: float) -> tuple[dict[str, Any],
     if engine == "fmpy_ssp":
         return run_fmpy(archive, stop)
     if engine == "libcosim":
-        from capsule_cosim.harness.bench.libcosim import run_libcosim
-
         return run_libcosim(archive, stop)
     raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES}")
 
@@ -329,5 +336,5 @@ if __name__ == "__main__":
     sys.stdout.flush()
     sys.stderr.flush()
     # The results are written: skip the interpreter teardown, where pythonfmu's runtime
-    # can abort the process after several FMUs were freed (FIELD_NOTES).
+    # can abort the process after several FMUs were freed.
     os._exit(code)

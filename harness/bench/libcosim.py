@@ -4,20 +4,21 @@ libcosim's SSP loader (``CosimExecution.from_ssp_file``) reads the archive itsel
 the base step from ``ssd:DefaultExperiment``'s ``osp:FixedStepAlgorithm/@baseStepSize``,
 each component's rate from its ``osp:StepSizeHint`` (decimation = hint / base step)
 and the ``.ssv`` parameter bindings; it ignores the stop time, which the caller
-gives. :func:`osp_step_hints` reads the same annotations here so the benchmark can
-record them, and :func:`run_libcosim` checks from the recorded samples that the
-controller really stepped at its hint.
+gives. :func:`osp_step_hints` reads the same annotations with this project's reader
+(:func:`capsule_cosim.harness.ssp.read_ssp`) so that the benchmark can record them,
+and :func:`run_libcosim` checks from the recorded samples that the controller really
+stepped at its hint.
 """
 
 from __future__ import annotations
 
 import time
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from capsule_cosim.harness.ssp import NS, OSP_TYPE
+
+from capsule_cosim.harness.ssp import read_ssp
 
 PLANT, PITCH_VAR = "plant", "theta"
 CONTROLLER, COMMAND_VAR = "controller", "u1"
@@ -38,27 +39,9 @@ def osp_step_hints(archive: Path) -> tuple[float | None, dict[str, float | None]
     hints : dict of str to float or None
         Each component's ``osp:StepSizeHint`` value (None if absent: the base step).
     """
-    from lxml import etree
-
-    with zipfile.ZipFile(archive) as zf:
-        root = etree.fromstring(zf.read("SystemStructure.ssd"))
-
-    def osp(el: Any, path: str, attr: str) -> float | None:
-        for a in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
-            if a.get("type") == OSP_TYPE:
-                hit = a.find(path, NS)
-                if hit is not None and hit.get(attr) is not None:
-                    return float(hit.get(attr))
-        return None
-
-    base = None
-    exp = root.find("ssd:DefaultExperiment", NS)
-    if exp is not None:
-        base = osp(exp, "osp:Algorithm/osp:FixedStepAlgorithm", "baseStepSize")
-    hints = {
-        str(c.get("name")): osp(c, "osp:StepSizeHint", "value")
-        for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)
-    }
+    doc = read_ssp(archive)
+    base = float(doc.base_step) if doc.base_step else None
+    hints = {c.name: float(c.step_size_hint) if c.step_size_hint else None for c in doc.components}
     return base, hints
 
 

@@ -1,7 +1,8 @@
 """A scenario as data: components, connections, steps, parameters, events, recording.
 
 This is what an SSP archive (``SystemStructure.ssd`` plus ``.ssv`` parameter sets,
-see :mod:`capsule_cosim.harness.ssp.files` and ``docs/scenarios.md``) is read into and written from.
+see :mod:`capsule_cosim.harness.ssp.reader`, :mod:`capsule_cosim.harness.ssp.writer` and
+``docs/scenarios.md``) is read into and written from.
 """
 
 from __future__ import annotations

@@ -1,0 +1,190 @@
+"""The benchmark's goals and its Markdown report (``bench.md``)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+GOALS = (
+    # key, description, quantity, comparison, target, heading
+    ("mpc_median", "MPC step median, N_p = 20 (ms)", "mpc_median_ms", "<=", 0.5, 0.1),
+    ("mpc_p99", "MPC step p99, N_p = 20 (ms)", "mpc_p99_ms", "<=", 2.0, None),
+    ("rtf_fmu", "FMU backend real-time factor", "rtf_fmu", ">=", 10.0, 30.0),
+    ("overhead", "master overhead per component step (us)", "overhead_us_per_step", "<=", None, 2),
+    ("libcosim", "wall time / libcosim's", "libcosim_wall_ratio", "<", 1.0, 0.5),
+)
+"""(key, description, measured quantity, comparison, goal, the value headed for)."""
+
+ENGINE_LABELS = {
+    "master_fmu": "this master, FMU backend",
+    "master_inprocess": "this master, in-process backend",
+    "master_noop": "this master, no-op slaves",
+    "master_fmu_timed": "this master, FMU calls timed",
+    "libcosim": "libcosim (libcosimpy)",
+    "fmpy_ssp": "fmpy.ssp.simulate_ssp",
+}
+
+
+def _met(v: float | None, op: str, target: float | None) -> bool | None:
+    if v is None or target is None:
+        return None
+    return {"<=": v <= target, ">=": v >= target, "<": v < target}[op]
+
+
+def evaluate_goals(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each goal with the measured value and whether it is met (None: not measured).
+
+    Parameters
+    ----------
+    result : dict
+        The benchmark result (``bench.json``) with ``mpc_step_ms``, ``rtf_fmu``,
+        ``overhead_us_per_step`` and ``libcosim_wall_ratio``.
+    """
+    mpc20 = result["mpc_step_ms"].get("20", {})
+    values = {
+        "mpc_median_ms": mpc20.get("median"),
+        "mpc_p99_ms": mpc20.get("p99"),
+        "rtf_fmu": result.get("rtf_fmu"),
+        "overhead_us_per_step": result.get("overhead_us_per_step"),
+        "libcosim_wall_ratio": result.get("libcosim_wall_ratio"),
+    }
+    out = []
+    for key, desc, quantity, op, goal, heading in GOALS:
+        v = values[quantity]
+        out.append(
+            {
+                "goal": key,
+                "description": desc,
+                "quantity": quantity,
+                "measured": v,
+                "comparison": op,
+                "target": goal,
+                "met": _met(v, op, goal),
+                "headed_for": heading,
+                "headed_for_met": _met(v, op, heading),
+            }
+        )
+    return out
+
+
+def _f(x: Any, nd: int = 3) -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, float)):
+        if not math.isfinite(float(x)):
+            return str(x)
+        return f"{x:.{nd}f}"
+    return str(x)
+
+
+def _mpc_lines(result: dict[str, Any]) -> list[str]:
+    lines = [
+        f"## MPC step (prepare + update + solve), closed loop {result['mpc_case']} "
+        f"for {_f(result['mpc_stop_time_s'], 0)} s",
+        "",
+        "prepare = linearise, discretise and fill the QP (the step less OSQP update and solve).",
+        "",
+        "| N_p | steps | median ms | p99 ms | max ms | CPU-time p99 / max ms "
+        "| prepare median | update median | solve median | OSQP iter median / max |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for n_p, e in result["mpc_step_ms"].items():
+        it = e["osqp_iterations"]
+        cpu = e.get("cpu_time", {})
+        lines.append(
+            f"| {n_p} | {e['n']} | {_f(e['median'])} | {_f(e['p99'])} | {_f(e['max'])} "
+            f"| {_f(cpu.get('p99'))} / {_f(cpu.get('max'))} "
+            f"| {_f(e['prepare']['median'])} | {_f(e['update']['median'])} "
+            f"| {_f(e['solve']['median'])} | {_f(it['median'], 0)} / {it['max']} |"
+        )
+    return lines
+
+
+def _cosim_lines(result: dict[str, Any]) -> list[str]:
+    sc = result["scenario"]
+    lines = [
+        f"## Co-simulation: {sc['name']}, {_f(sc['stop_time_s'], 0)} s simulated",
+        "",
+        "Wall time of the simulation loop (set-up separate), median of the repetitions; "
+        "ratio = this master's FMU-backend wall time / the engine's (below 1: this "
+        "master is faster); pitch difference = largest |theta - theta_master_fmu|.",
+        "",
+        "| engine | wall s | real-time factor | best / CPU-time RTF | set-up s "
+        "| component steps | wall ratio | max pitch diff deg | diff before 1 s deg |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    peers = result["peers"]
+    for e, s in result["engines"].items():
+        p = peers.get(e, {})
+        wall = s.get("wall_s")
+        shown = _f(wall) if wall is not None else f"n/a ({s.get('error')})"
+        lines.append(
+            f"| {ENGINE_LABELS.get(e, e)} | {shown} | {_f(s.get('rtf'), 1)} "
+            f"| {_f(s.get('rtf_best'), 1)} / {_f(s.get('rtf_cpu'), 1)} | {_f(s.get('setup_s'), 2)} "
+            f"| {s.get('component_steps') or 'n/a'} | {_f(p.get('wall_ratio'), 2) if p else ''} "
+            f"| {_f(p.get('max_pitch_diff_deg'), 2) if p else ''} "
+            f"| {_f(p.get('max_pitch_diff_deg_before_1s'), 3) if p else ''} |"
+        )
+    ov = result["overhead"]
+    lines += [
+        "",
+        f"Master overhead: **{_f(result['overhead_us_per_step'], 2)} us per component step** "
+        f"(FMU calls {_f(ov['fmu_call_us_per_step'], 2)} us per step; no-op slaves "
+        f"{_f(ov['noop_slaves_us_per_step'], 2)} us per step). Method: {ov['method']}.",
+    ]
+    return lines
+
+
+def _goal_lines(result: dict[str, Any]) -> list[str]:
+    lines = [
+        "## Goals",
+        "",
+        "| quantity | measured | goal | met | headed for | met |",
+        "|---|---|---|---|---|---|",
+    ]
+    for g in result["goals"]:
+        target = _f(g["target"], 1) if g["target"] is not None else "-"
+        heading = _f(g["headed_for"], 1) if g["headed_for"] is not None else "-"
+        lines.append(
+            f"| {g['description']} | {_f(g['measured'], 3)} "
+            f"| {g['comparison']} {target} | {_f(g['met'])} "
+            f"| {g['comparison']} {heading} | {_f(g['headed_for_met'])} |"
+        )
+    return lines
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, goals."""
+    m = result["machine"]
+    lines = [
+        "# capsule-cosim bench",
+        "",
+        f"Machine: {m['cpu_model']}, {m['logical_cores']} logical cores "
+        f"({m['physical_cores']} physical), load average at start {m['load_average_start']}; "
+        f"Python {m['python']}, FMPy {m['packages'].get('fmpy')}, "
+        f"libcosimpy {m['packages'].get('libcosimpy')}, OSQP {m['packages'].get('osqp')}. "
+        f"{result['reps']} repetition(s){' (--quick)' if result['quick'] else ''}; "
+        f"{result['created']}.",
+        "",
+        *_mpc_lines(result),
+        "",
+        *_cosim_lines(result),
+        "",
+        *_goal_lines(result),
+    ]
+    if result["quick"]:
+        lines += ["", f"(--quick: {result['quick_note']})"]
+    return "\n".join(lines) + "\n"
+
+
+def json_default(x: object) -> object:
+    """``json.dumps`` fallback: numpy scalars as numbers (non-finite as null), else text."""
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x) if math.isfinite(float(x)) else None
+    return str(x)

@@ -1,0 +1,65 @@
+"""``capsule-cosim bench``: MPC step time, co-simulation speed and master overhead, with peers.
+
+Writes ``OUT/bench.json`` and ``OUT/bench.md`` (see
+:mod:`capsule_cosim.harness.bench.suite`) and prints the Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from capsule_cosim.harness.bench.report import markdown
+from capsule_cosim.harness.bench.suite import (
+    DEFAULT_SCENARIO,
+    FULL_REPS,
+    FULL_STOP_S,
+    QUICK_STOP_S,
+    BenchConfig,
+    run_bench,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``capsule-cosim bench``."""
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"1 repetition and a {QUICK_STOP_S:g} s stop time (a smoke run, not figures)",
+    )
+    parser.add_argument("--out", type=Path, default=Path("bench"), help="output folder")
+    parser.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help=f"scenario name or .ssp path (default {DEFAULT_SCENARIO})",
+    )
+    parser.add_argument(
+        "--reps", type=int, default=None, help=f"repetitions (default {FULL_REPS}; 1 quick)"
+    )
+    parser.add_argument(
+        "--stop-time",
+        type=float,
+        default=None,
+        help=f"co-simulation stop time, s (default {FULL_STOP_S:g})",
+    )
+    parser.add_argument("--no-peers", action="store_true", help="skip libcosim and fmpy.ssp")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also profile the FMU-backend run (cProfile) into OUT/profile_fmu.txt",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the benchmark and print its Markdown report."""
+    config = BenchConfig(
+        out=args.out,
+        scenario=args.scenario,
+        quick=args.quick,
+        reps=args.reps,
+        stop_time=args.stop_time,
+        peers=not args.no_peers,
+        profile=args.profile,
+    )
+    print(markdown(run_bench(config)))
+    return 0

@@ -1,0 +1,390 @@
+"""The one reader of SSP 1.0 scenario files: an ``.ssp`` archive or a source folder.
+
+What the files say, read once, before any check against the components' models
+(:mod:`capsule_cosim.harness.ssp.loader` does those). FMPy's
+:func:`fmpy.ssp.ssd.read_ssd` reads the system: the components and their sources, the
+connectors' names and kinds, the ``.ssv`` parameter sets bound to each component, the
+connections and the system's name. lxml reads what FMPy leaves out: the
+``DefaultExperiment`` start and stop times, the OSP annotations (each component's
+``StepSizeHint`` and the ``FixedStepAlgorithm`` base step, as libcosim reads them), the
+connectors' SSC types, the descriptions and this master's annotation (recording and
+timed events). lxml also checks each file first, so that a malformed or invalid file
+is reported with its path and line.
+
+FMPy reads archives only; a source folder is handed to it as an in-memory archive of
+its ``SystemStructure.ssd`` and bound ``.ssv`` files.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import IO
+
+from fmpy.ssp import ssd as fmpy_ssd
+from lxml import etree
+
+from capsule_cosim.harness.master import ParamValue, UserError
+from capsule_cosim.harness.ssp.model import ConnectionSpec
+from capsule_cosim.harness.ssp.osp import (
+    BASE_STEP,
+    CC_TYPE,
+    NS,
+    OSP_TYPE,
+    SSD_NAME,
+    STEP_SIZE_HINT,
+    VALUE_TYPES,
+)
+
+SCHEMA_DIR = Path(str(fmpy_ssd.__file__)).parent / "schema"
+"""FMPy's copy of the SSP 1.0 XML schemas."""
+SSD_SCHEMA = "SystemStructureDescription.xsd"
+SSV_SCHEMA = "SystemStructureParameterValues.xsd"
+
+
+@dataclass(frozen=True)
+class SsdConnector:
+    """A connector as declared: ``name``, ``kind`` and its SSC type element (None if none)."""
+
+    name: str
+    kind: str
+    type: str | None
+
+
+@dataclass(frozen=True)
+class SsvParameter:
+    """One parameter of a ``.ssv`` file.
+
+    Attributes
+    ----------
+    name : str
+        Variable name.
+    type : str
+        Its value element: 'Real', 'Integer', 'Boolean', 'String', 'Enumeration' or 'Binary'.
+    text : str
+        The ``value`` attribute as written.
+    value : float, int, bool or str
+        The value (float for Real, int for Integer, bool for Boolean, else the text).
+    """
+
+    name: str
+    type: str
+    text: str
+    value: ParamValue
+
+
+@dataclass(frozen=True)
+class SsvFile:
+    """A parameter set bound to a component: its archive member and parameters."""
+
+    source: str
+    label: str
+    """The file's path in messages."""
+    parameters: tuple[SsvParameter, ...]
+
+
+@dataclass(frozen=True)
+class SsdComponent:
+    """One ``ssd:Component`` as written.
+
+    Attributes
+    ----------
+    name, source, description : str
+        Instance name, FMU archive member and description.
+    connectors : tuple of SsdConnector
+        Declared connectors, in order.
+    parameter_sets : tuple of SsvFile
+        The ``.ssv`` files of its parameter bindings.
+    step_size_hint : str or None
+        OSP ``StepSizeHint`` value, s, as written (None: the base step).
+    """
+
+    name: str
+    source: str
+    description: str
+    connectors: tuple[SsdConnector, ...]
+    parameter_sets: tuple[SsvFile, ...]
+    step_size_hint: str | None
+
+
+@dataclass(frozen=True)
+class MasterEvent:
+    """A ``cc:Event`` as written: time (s), action, ``component.variable`` and value."""
+
+    time: str | None
+    action: str
+    variable: str
+    value: str | None
+
+
+@dataclass(frozen=True)
+class MasterAnnotation:
+    """This master's annotation on the system: record period (s), recorded outputs, events."""
+
+    record_step: str
+    records: tuple[str, ...]
+    events: tuple[MasterEvent, ...]
+
+
+@dataclass(frozen=True)
+class SsdDocument:
+    """Everything the scenario files say, unchecked against the models.
+
+    Attributes
+    ----------
+    label : str
+        The SSD's path in messages (``<archive or folder>/SystemStructure.ssd``).
+    name, description : str
+        The system structure description's name and description.
+    components : tuple of SsdComponent
+        In document order.
+    connections : tuple of ConnectionSpec
+        In document order (an empty element name: the system's own connector).
+    start_time, stop_time : str or None
+        ``DefaultExperiment`` attributes, s, as written (None if absent).
+    base_step : str or None
+        OSP ``FixedStepAlgorithm/@baseStepSize``, s, as written (None if absent).
+    master : MasterAnnotation or None
+        This master's annotation, if present.
+    """
+
+    label: str
+    name: str
+    description: str
+    components: tuple[SsdComponent, ...]
+    connections: tuple[ConnectionSpec, ...]
+    start_time: str | None
+    stop_time: str | None
+    base_step: str | None
+    master: MasterAnnotation | None
+
+
+class _Members:
+    """The files of an ``.ssp`` archive or of a source folder, by archive member name."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.label = str(path)
+        self.is_archive = path.is_file()
+        self._names: set[str] | None = None
+        if self.is_archive:
+            try:
+                with zipfile.ZipFile(path) as zf:
+                    self._names = set(zf.namelist())
+            except (zipfile.BadZipFile, OSError) as exc:
+                raise UserError(
+                    f"file {self.label}: not a readable SSP (zip) archive: {exc}"
+                ) from None
+        elif not path.is_dir():
+            raise UserError(f"file {self.label}: no such scenario archive or folder")
+        self.read_members: dict[str, bytes] = {}
+
+    def has(self, member: str) -> bool:
+        if self._names is not None:
+            return member in self._names
+        return (self.path / member).is_file()
+
+    def read(self, member: str) -> bytes:
+        label = f"{self.label}/{member}"
+        try:
+            if self.is_archive:
+                with zipfile.ZipFile(self.path) as zf:
+                    data = zf.read(member)
+            else:
+                data = (self.path / member).read_bytes()
+        except (OSError, KeyError, zipfile.BadZipFile) as exc:
+            raise UserError(f"file {label}: cannot read: {exc}") from None
+        self.read_members[member] = data
+        return data
+
+    def for_fmpy(self) -> str | IO[bytes]:
+        """The archive's path, or an in-memory archive of the folder's files read so far."""
+        if self.is_archive:
+            return str(self.path)
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as zf:
+            for member, data in self.read_members.items():
+                zf.writestr(member, data)
+        buf.seek(0)
+        return buf
+
+
+def _parse(members: _Members, member: str, label: str) -> etree._Element:
+    try:
+        return etree.fromstring(members.read(member), base_url=PurePosixPath(member).name)
+    except etree.XMLSyntaxError as exc:
+        raise UserError(f"file {label}: malformed XML: {exc}") from None
+
+
+_SCHEMAS: dict[str, etree.XMLSchema] = {}
+
+
+def _validate(root: etree._Element, schema_file: str, label: str) -> None:
+    if schema_file not in _SCHEMAS:
+        _SCHEMAS[schema_file] = etree.XMLSchema(file=str(SCHEMA_DIR / schema_file))
+    schema = _SCHEMAS[schema_file]
+    if not schema.validate(root):
+        err = schema.error_log[0]
+        raise UserError(
+            f"file {label}: invalid against the SSP 1.0 schema: line {err.line}: {err.message}"
+        )
+
+
+def _annotation_value(el: etree._Element | None, where: tuple[str, str]) -> str | None:
+    """``where = (path, attribute)`` inside the OSP annotation of ``el`` (None if absent)."""
+    if el is None:
+        return None
+    path, attr = where
+    for a in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == OSP_TYPE:
+            hit = a.find(path, NS)
+            if hit is not None:
+                return hit.get(attr)
+    return None
+
+
+def _master_annotation(system: etree._Element) -> MasterAnnotation | None:
+    master = None
+    for a in system.iterfind("ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == CC_TYPE:
+            master = a.find("cc:Master", NS)
+    if master is None:
+        return None
+    return MasterAnnotation(
+        record_step=master.get("recordStep", "0.001"),
+        records=tuple(r.get("variable", "") for r in master.iterfind("cc:Record", NS)),
+        events=tuple(
+            MasterEvent(
+                e.get("time"), e.get("action", "set"), e.get("variable", ""), e.get("value")
+            )
+            for e in master.iterfind("cc:Event", NS)
+        ),
+    )
+
+
+def _connector_type(el: etree._Element) -> str | None:
+    return next((t for t in VALUE_TYPES if el.find(f"ssc:{t}", NS) is not None), None)
+
+
+def _check_bindings(el: etree._Element, where: str, members: _Members) -> list[str]:
+    """The ``.ssv`` members bound to a component, each read and validated."""
+    sources = []
+    for b in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        src = b.get("source")
+        if src is None:
+            raise UserError(
+                f"{where}: inline parameter values are not supported; use a .ssv source"
+            )
+        member = PurePosixPath(src)
+        if member.is_absolute() or ".." in member.parts:
+            raise UserError(f"{where}: parameter source {src!r} must be a relative archive member")
+        if not members.has(src):
+            raise UserError(f"{where}: parameter set {src} is missing")
+        label = f"{members.label}/{src}"
+        _validate(_parse(members, src, label), SSV_SCHEMA, label)
+        sources.append(src)
+    return sources
+
+
+def _value(p: fmpy_ssd.Parameter, label: str) -> SsvParameter:
+    kind = str(p.type)
+    text = "" if p.value is None else str(p.value)
+    value: ParamValue
+    try:
+        if kind == "Real":
+            value = float(text)
+        elif kind == "Integer":
+            value = int(text)
+        elif kind == "Boolean":
+            value = text.strip().lower() in ("true", "1")
+        else:
+            value = text
+    except ValueError:
+        raise UserError(f"file {label}: parameter {p.name}: {text!r} is not a {kind}") from None
+    return SsvParameter(str(p.name), kind, text, value)
+
+
+def read_ssp(path: Path | str) -> SsdDocument:
+    """Read a scenario's SSD and bound ``.ssv`` files from an archive or a source folder.
+
+    Parameters
+    ----------
+    path : Path or str
+        ``<name>.ssp`` or a folder holding ``SystemStructure.ssd``.
+
+    Returns
+    -------
+    SsdDocument
+        What the files say.
+
+    Raises
+    ------
+    UserError
+        A file is missing, unreadable, malformed or invalid against the SSP 1.0 schema,
+        the system nests systems, or a parameter binding is inline, leaves the archive
+        or names a missing ``.ssv``; the message names the file (and the component).
+    """
+    members = _Members(Path(path))
+    label = members.label
+    ssd_label = f"{label}/{SSD_NAME}"
+    if not members.has(SSD_NAME):
+        raise UserError(f"file {label}: no {SSD_NAME}")
+    root = _parse(members, SSD_NAME, ssd_label)
+    _validate(root, SSD_SCHEMA, ssd_label)
+    system = root.find("ssd:System", NS)
+    assert system is not None  # the schema requires it
+    if system.find("ssd:Elements/ssd:System", NS) is not None:
+        raise UserError(f"file {ssd_label}: nested systems are not supported")
+    elements = system.findall("ssd:Elements/ssd:Component", NS)
+    bound = [
+        _check_bindings(el, f"file {ssd_label}: component {el.get('name', '')}", members)
+        for el in elements
+    ]
+    try:
+        ssd = fmpy_ssd.read_ssd(members.for_fmpy(), validate=False)
+    except Exception as exc:  # FMPy raises bare Exceptions
+        raise UserError(f"file {label}: fmpy.ssp.read_ssd rejects it: {exc}") from None
+    read = [e for e in ssd.system.elements if isinstance(e, fmpy_ssd.Component)]
+    components = []
+    for el, comp, sources in zip(elements, read, bound, strict=True):
+        connectors = tuple(
+            SsdConnector(str(c.name or ""), str(c.kind or ""), _connector_type(k))
+            for c, k in zip(
+                comp.connectors, el.findall("ssd:Connectors/ssd:Connector", NS), strict=True
+            )
+        )
+        sets = []
+        for binding, src in zip(comp.parameterBindings, sources, strict=True):
+            ssv_label = f"{label}/{src}"
+            values = binding.parameterValues[0].parameters
+            sets.append(SsvFile(src, ssv_label, tuple(_value(p, ssv_label) for p in values)))
+        components.append(
+            SsdComponent(
+                name=str(comp.name or ""),
+                source=str(comp.source or ""),
+                description=el.get("description", ""),
+                connectors=connectors,
+                parameter_sets=tuple(sets),
+                step_size_hint=_annotation_value(el, STEP_SIZE_HINT),
+            )
+        )
+    connections = tuple(
+        ConnectionSpec(
+            c.startElement or "", c.startConnector or "", c.endElement or "", c.endConnector or ""
+        )
+        for c in ssd.system.connections
+    )
+    de = root.find("ssd:DefaultExperiment", NS)
+    return SsdDocument(
+        label=ssd_label,
+        name=str(ssd.name or members.path.stem),
+        description=root.get("description", ""),
+        components=tuple(components),
+        connections=connections,
+        start_time=de.get("startTime") if de is not None else None,
+        stop_time=de.get("stopTime") if de is not None else None,
+        base_step=_annotation_value(de, BASE_STEP),
+        master=_master_annotation(system),
+    )
