@@ -6,7 +6,9 @@ master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.works
 ``fmus/`` and ``ssp_scenarios/`` of a checkout, the user cache when installed, or
 ``--dest`` (FMUs and archives together). ``--regenerate-sources`` first rewrites the
 eight paper scenarios' sources from code (after a recalibration of
-``components/parameters.py``).
+``components/parameters.py``). ``--native`` (or naming a native FMU) also compiles the
+Python-free FMUs (:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones; with
+no C compiler it says so in one line and skips them.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import build_fmus
+from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import generate_sources
 from capsule_cosim.harness.scenarios.resolve import pack_all
@@ -41,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="rewrite the eight paper scenarios' sources from code before packing",
     )
     parser.add_argument("--no-ssp", action="store_true", help="build the FMUs only")
+    parser.add_argument(
+        "--native",
+        action="store_true",
+        help="also build the Python-free (C) FMUs of the plant, drivers, IMU and camera",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -48,8 +56,17 @@ def main(args: argparse.Namespace) -> int:
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
-    for name, path in build_fmus(fmu_dir, args.names or None, args.force).items():
-        print(f"{name}: {path}")
+    native_names = [n for n in args.names if n in NATIVE_MODELS]
+    python_names = [n for n in args.names if n not in NATIVE_MODELS]
+    if python_names or not args.names:
+        for name, path in build_fmus(fmu_dir, python_names or None, args.force).items():
+            print(f"{name}: {path}")
+    if args.native or native_names:
+        native = build_native_fmus(fmu_dir, native_names or None, args.force)
+        if native.skipped:
+            print(native.skipped)
+        for name, path in native.fmus.items():
+            print(f"{name}: {path}")
     if args.no_ssp:
         return 0
     if args.regenerate_sources:

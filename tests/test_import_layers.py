@@ -1,0 +1,132 @@
+"""The import graph runs downward only: each layer imports nothing from the layers above.
+
+Layers, bottom to top: ``components`` (pure models), ``fmus`` (adapters), then the
+harness's ``master``, ``ssp``, ``fmu``, ``workspace``, ``scenarios``, ``run``, the
+tools (``paper``, ``analysis``, ``bench``, ``link``, ``robustness``) and ``cli`` at the top.
+Every ``import`` statement of every module is read (also those inside functions).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = "capsule_cosim"
+
+# A part may import only the parts listed for it (besides itself and outside packages).
+ALLOWED: dict[str, set[str]] = {
+    "harness": set(),
+    "components": set(),
+    "fmus": {"components"},
+    "harness.master": {"components"},
+    "harness.ssp": {"harness.master", "components"},
+    "harness.workspace": {"components"},
+    "harness.fmu": {"harness.master", "harness.ssp", "harness.workspace", "components", "fmus"},
+    "harness.scenarios": {
+        "harness.master",
+        "harness.ssp",
+        "harness.fmu",
+        "harness.workspace",
+        "components",
+    },
+    "harness.run": {
+        "harness.master",
+        "harness.ssp",
+        "harness.scenarios",
+        "harness.workspace",
+        "components",
+    },
+}
+TOOLS = ("harness.paper", "harness.analysis", "harness.bench", "harness.link", "harness.robustness")
+BELOW_TOOLS = {"components", "fmus", *ALLOWED}
+for _tool in TOOLS:
+    ALLOWED[_tool] = BELOW_TOOLS | set(TOOLS) - {_tool}
+ALLOWED["harness.cli"] = BELOW_TOOLS | set(TOOLS)
+
+
+def _part(module: str) -> str:
+    """The layer of a dotted module name inside the package (``harness.x`` or a top folder)."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "harness" and len(parts) > 1 else parts[0]
+
+
+def _imports(path: Path, module: str) -> list[tuple[int, str]]:
+    """(line, imported module inside the package) of every import in ``path``."""
+    tree = ast.parse(path.read_text(), str(path))
+    out = []
+    package = module.rsplit(".", 1)[0] if path.name != "__init__.py" else module
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                names = [".".join([*base, node.module] if node.module else base)]
+            else:
+                names = [node.module or ""]
+            # ``from pkg import sub``: the module imported is pkg.sub when sub is a module.
+            names = [
+                f"{n}.{a.name}" if _is_module(f"{n}.{a.name}") else n
+                for n in names
+                for a in node.names
+            ]
+        else:
+            continue
+        for name in names:
+            if name.startswith(PKG + "."):
+                out.append((node.lineno, name[len(PKG) + 1 :]))
+            elif node.__class__ is ast.ImportFrom and getattr(node, "level", 0):
+                out.append((node.lineno, name))
+    return out
+
+
+def _is_module(dotted: str) -> bool:
+    """Is ``dotted`` (``capsule_cosim.x.y`` or a relative-resolved ``x.y``) a module or package?"""
+    parts = dotted.split(".")
+    if parts[0] == PKG:
+        parts = parts[1:]
+    path = ROOT.joinpath(*parts)
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def _modules() -> list[tuple[Path, str]]:
+    found = []
+    for top in ("components", "fmus", "harness"):
+        for path in sorted((ROOT / top).rglob("*.py")):
+            rel = path.relative_to(ROOT).with_suffix("")
+            parts = list(rel.parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found.append((path, ".".join(parts)))
+    return found
+
+
+def test_harness_holds_only_subpackages() -> None:
+    loose = sorted(p.name for p in (ROOT / "harness").glob("*.py") if p.name != "__init__.py")
+    assert loose == []
+
+
+@pytest.mark.parametrize(("path", "module"), _modules(), ids=lambda v: str(v))
+def test_imports_run_downward(path: Path, module: str) -> None:
+    """Each module's imports stay within its own part or the parts below it."""
+    mine = _part(module)
+    assert mine in ALLOWED, f"{module}: part {mine} has no place in the layer table"
+    bad = [
+        f"{path.relative_to(ROOT)}:{line}: {mine} imports {target}"
+        for line, target in _imports(path, module)
+        if _part(target) != mine and _part(target) not in ALLOWED[mine]
+    ]
+    assert bad == []
+
+
+def test_no_module_is_over_600_lines() -> None:
+    long = [
+        f"{p.relative_to(ROOT)}: {n}"
+        for p, _ in _modules()
+        if (n := len(p.read_text().splitlines())) > 600
+    ]
+    assert long == []
