@@ -14,6 +14,7 @@ from .base import Block, Parameters
 from .controllers import MpcController, OnOffController
 from .driver import CurrentDriver
 from .estimators import CameraOnlyEstimator, Ekf
+from .labview import LabviewLink, LinkParams
 from .parameters import (
     CameraOnlyParams,
     CameraParams,
@@ -114,6 +115,13 @@ COMPONENTS: dict[str, ComponentType] = {
             OnOffParams,
             "controller",
             "on-off baseline with pre-actuation",
+        ),
+        ComponentType(
+            "LabviewLink",
+            LabviewLink,
+            LinkParams,
+            "controller",
+            "TCP/IP link to the LabVIEW MPC on PC 2 (paper II-D)",
         ),
     )
 }

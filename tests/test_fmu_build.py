@@ -105,7 +105,7 @@ def test_model_description_is_complete(fmus: dict[str, Path], name: str) -> None
 def test_capability_flags_match_implementation(fmus: dict[str, Path], name: str) -> None:
     cs = read_model_description(str(fmus[name])).coSimulation
     assert cs.canSerializeFMUstate is False
-    assert cs.canGetAndSetFMUstate is (name != "MpcController")
+    assert cs.canGetAndSetFMUstate is (name not in ("MpcController", "LabviewLink"))
     assert cs.canBeInstantiatedOnlyOncePerProcess is False
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from capsule_cosim.fmus.capsule_fmu_adapter import escape_log
 from capsule_cosim.harness.fmu.build import build_fmus
-from test_fmu_support import FmuRun, built_fmus, temp_copy_of_sources
+from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, temp_copy_of_sources
 
 H = 1e-3
 NASTY = "load 100% %n %s %d"
@@ -176,7 +176,7 @@ os._exit(0)
 
 @pytest.mark.slow
 def test_all_fmus_in_one_process_exit_cleanly_50_times(fmus: dict[str, Path]) -> None:
-    paths = [str(p) for p in fmus.values()]
+    paths = [str(p) for n, p in fmus.items() if n not in NEEDS_PEER]
 
     def one(_: int) -> tuple[int, str]:
         proc = subprocess.run(

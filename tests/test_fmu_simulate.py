@@ -9,7 +9,7 @@ import pytest
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.fmu.build import SCRIPTS
 from fmpy import read_model_description, simulate_fmu
-from test_fmu_support import FmuRun, built_fmus, input_signal
+from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, input_signal
 
 H = 1e-3
 
@@ -19,7 +19,7 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return built_fmus(tmp_path_factory.getbasetemp())
 
 
-@pytest.mark.parametrize("name", sorted(SCRIPTS))
+@pytest.mark.parametrize("name", sorted(set(SCRIPTS) - set(NEEDS_PEER)))
 def test_simulates_alone_with_default_experiment(fmus: dict[str, Path], name: str) -> None:
     md = read_model_description(str(fmus[name]))
     result = simulate_fmu(str(fmus[name]))
@@ -28,7 +28,7 @@ def test_simulates_alone_with_default_experiment(fmus: dict[str, Path], name: st
         assert all(math.isfinite(x) for x in result[out])
 
 
-@pytest.mark.parametrize("name", sorted(SCRIPTS))
+@pytest.mark.parametrize("name", sorted(set(SCRIPTS) - set(NEEDS_PEER)))
 def test_fmu_equals_plain_block(fmus: dict[str, Path], name: str) -> None:
     """Same inputs through fmpy's FMU2Slave and through the Block: equal to 1e-12."""
     stop = 1.6 if COMPONENTS[name].role == "controller" else 0.5
@@ -152,7 +152,7 @@ def _libcosim_run(path: Path, inputs: dict[str, float], n: int) -> dict[str, flo
     return out
 
 
-@pytest.mark.parametrize("name", sorted(SCRIPTS))
+@pytest.mark.parametrize("name", sorted(set(SCRIPTS) - set(NEEDS_PEER)))
 def test_libcosim_matches_fmpy(fmus: dict[str, Path], name: str) -> None:
     """libcosim loads, initializes and steps every FMU with the same outputs as fmpy."""
     n = 1300 if COMPONENTS[name].role == "controller" else 300

@@ -18,6 +18,8 @@ from fmpy.fmi2 import (
 )
 
 _BUILT: dict[str, Path] = {}
+NEEDS_PEER = ("LabviewLink",)
+"""FMUs that cannot run alone: the link needs a peer (tests/test_link_*.py run it)."""
 
 
 def built_fmus(root: Path) -> dict[str, Path]:

@@ -51,6 +51,7 @@ SCRIPTS: dict[str, str] = {
     "CameraOnlyEstimator": "capsule_camera_only_fmu",
     "MpcController": "capsule_mpc_fmu",
     "OnOffController": "capsule_onoff_fmu",
+    "LabviewLink": "capsule_link_fmu",
 }
 """Registry name (FMU model identifier) -> adapter script in ``fmus/`` (unique stems)."""
 

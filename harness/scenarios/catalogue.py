@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.master import gcd, rate_to_period, to_fraction
@@ -200,23 +201,80 @@ def all_paper_scenarios() -> Iterator[Scenario]:
         yield paper_scenario(name)
 
 
+LABVIEW_NAME = "labview_mpc_ekf_cam1_0to30"
+"""``mpc_ekf_cam1_0to30`` with the TCP/IP link to LabVIEW in the controller slot."""
+LINK_EXTRA_INPUTS = (
+    ("estimator", "bias_hat", "link", "bias_hat"),
+    ("estimator", "var_theta", "link", "var_theta"),
+    ("camera", "frame", "link", "frame"),
+)
+"""What the estimate message carries beyond the controller's inputs."""
+
+
+def labview_scenario() -> Scenario:
+    """``mpc_ekf_cam1_0to30`` with the MPC on PC 2 behind the link (paper II-D).
+
+    The component ``link`` (:class:`components.labview.LabviewLink`) takes the
+    controller's place, connections and ``theta_ref``; it exchanges at the controller's
+    communication rate, so a peer stepping the same MPC once per exchange reproduces
+    the all-local run.
+    """
+    local = paper_scenario("mpc_ekf_cam1_0to30")
+    ctl = local.component("controller")
+    link = "LabviewLink"
+
+    def rename(element: str) -> str:
+        return "link" if element == "controller" else element
+
+    connections = tuple(
+        ConnectionSpec(
+            rename(c.start_element), c.start_connector, rename(c.end_element), c.end_connector
+        )
+        for c in local.connections
+    ) + tuple(ConnectionSpec(*c) for c in LINK_EXTRA_INPUTS)
+    used_in = {c.end_connector for c in connections if c.end_element == "link"}
+    connectors = tuple(
+        ConnectorSpec(p.name, "input", p.kind) for p in LabviewLink.INPUTS if p.name in used_in
+    ) + tuple(ConnectorSpec(p.name, "output", p.kind) for p in LabviewLink.OUTPUTS)
+    params = LinkParams(rate_hz=float(1 / ctl.step))
+    spec = ComponentSpec(
+        name="link",
+        source=f"resources/{link}.fmu",
+        step=ctl.step,
+        connectors=connectors,
+        parameters=(*_param_values(link, params), ("theta_ref", ctl.parameter("theta_ref"))),
+        description=COMPONENTS[link].description,
+    )
+    recorded = tuple(v.replace("controller.", "link.") for v in local.recorded)
+    return dataclasses.replace(
+        local,
+        name=LABVIEW_NAME,
+        description=f"the MPC on PC 2 behind the TCP/IP link; {local.description}",
+        components=tuple(spec if c.name == "controller" else c for c in local.components),
+        connections=connections,
+        recorded=(*recorded, "link.age"),
+    )
+
+
 def generate_sources(dest: Path = SCENARIO_SOURCES) -> list[Path]:
-    """(Re)write ``dest/<name>/`` for the eight scenarios; returns the folders."""
+    """(Re)write ``dest/<name>/`` for the eight scenarios and the LabVIEW one; returns the folders."""
     from capsule_cosim.harness.ssp import write_sources
 
     out = []
-    for s in all_paper_scenarios():
+    for s in (*all_paper_scenarios(), labview_scenario()):
         write_sources(s, Path(dest) / s.name)
         out.append(Path(dest) / s.name)
     return out
 
 
 __all__ = [
+    "LABVIEW_NAME",
     "SCENARIO_NAMES",
     "EkfParams",
     "MpcParams",
     "all_paper_scenarios",
     "dataclasses",
     "generate_sources",
+    "labview_scenario",
     "paper_scenario",
 ]

@@ -1,0 +1,115 @@
+"""``capsule-cosim peer``: stand in for one PC of the test bed over the TCP/IP link.
+
+``--role controller`` plays PC 2: it runs this project's MPC (the ``controller`` of
+``--scenario``) on the estimates it receives and answers with commands, either
+listening (``--listen HOST:PORT``, port 0 picks a free one) or connecting to a PC 1
+that listens (``--connect HOST:PORT``). ``--role estimator`` plays PC 1: it listens,
+and runs the bridged scenario with the controller that connects, recording the run
+into ``--out``. The first line printed is the address listened on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from capsule_cosim.harness.link import (
+    DEFAULT_SCENARIO,
+    ControllerSession,
+    PeerServer,
+    connect_with_retry,
+    controller_factory,
+    controller_handler,
+    parse_address,
+    run_estimator,
+)
+from capsule_cosim.harness.master import TimeError, UserError, to_fraction
+from capsule_cosim.harness.scenarios.catalogue import LABVIEW_NAME
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``capsule-cosim peer``."""
+    parser.add_argument("--role", choices=("controller", "estimator"), required=True)
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--listen", metavar="HOST:PORT", help="listen for the other PC here")
+    where.add_argument(
+        "--connect", metavar="HOST:PORT", help="controller role: connect to a listening PC 1"
+    )
+    parser.add_argument(
+        "--delay-ms", type=float, default=0.0, help="controller role: hold each answer D ms"
+    )
+    parser.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help=f"controller role: scenario whose controller runs (default {DEFAULT_SCENARIO})",
+    )
+    parser.add_argument(
+        "--sessions", type=int, default=None, help="controller role: serve N links, then exit"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=60.0,
+        help="longest wait for the other PC to connect (and, as estimator, for each command), s",
+    )
+    parser.add_argument("--stop-time", default=None, help="estimator role: stop time, s")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help=f"estimator role: output folder (default results/{LABVIEW_NAME})",
+    )
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early."""
+    if args.delay_ms < 0:
+        raise UserError(f"--delay-ms {args.delay_ms}: must not be negative")
+    if args.role == "estimator":
+        return _estimator(args)
+    if args.connect:
+        host, port = parse_address(args.connect, "--connect")
+    else:
+        host, port = parse_address(args.listen, "--listen")
+    factory, model = controller_factory(args.scenario)
+    delay = args.delay_ms / 1000.0
+    what = f"capsule-cosim peer: controller ({model} of {args.scenario})"
+    if args.connect:
+        conn = connect_with_retry(host, port, args.timeout)
+        _say(f"{what} connected to {host}:{port}")
+        _say(str(ControllerSession(conn, factory, delay, initiator=True).run()))
+        return 0
+    server = PeerServer(host, port, controller_handler(factory, delay))
+    _say(f"{what} listening on {server.address[0]}:{server.address[1]}")
+    server.serve(args.sessions, log=_say)
+    return 0
+
+
+def _estimator(args: argparse.Namespace) -> int:
+    if args.connect:
+        raise UserError("--role estimator listens: give --listen HOST:PORT")
+    if args.delay_ms:
+        raise UserError("--delay-ms applies to --role controller")
+    host, port = parse_address(args.listen, "--listen")
+    stop = None
+    if args.stop_time is not None:
+        try:
+            stop = to_fraction(args.stop_time)
+        except TimeError as exc:
+            raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
+    out = Path(args.out) if args.out else Path("results") / LABVIEW_NAME
+    _say(f"capsule-cosim peer: estimator (simulated PC 1) listening on {host}:{port}")
+    run = run_estimator(host, port, out, args.timeout, stop)
+    if run.result.error is not None:
+        print(
+            f"capsule-cosim peer: error: {run.result.error} (results up to "
+            f"t = {run.result.sim_s:.3f} s written to {run.out})",
+            file=sys.stderr,
+        )
+        return 1
+    _say(f"{run.name}: {run.result.sim_s:.1f} s simulated; results in {run.out}")
+    return 0

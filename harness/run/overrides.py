@@ -1,0 +1,141 @@
+"""Parameter overrides for one run: ``component.variable=value``, checked like ``.ssv`` values.
+
+``capsule-cosim run SCENARIO --param link.port=50123`` changes a start value of a loaded
+scenario without touching its files. An override names a component of the scenario and
+one of its model's variables that an ``.ssv`` may set (a parameter or an input, not an
+output); the value must parse as the variable's type (Real: a finite number; Integer:
+an integer; Boolean: true/false/1/0; String: as given). Ranges are checked where the
+``.ssv`` values are, when the component is set up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.ssp import LoadedScenario
+from capsule_cosim.harness.ssp.model import ParamValue
+
+
+@dataclasses.dataclass(frozen=True)
+class Override:
+    """One parsed override.
+
+    Attributes
+    ----------
+    component, variable : str
+        Where the value goes.
+    value : float, int, bool or str
+        The value, of the variable's type.
+    text : str
+        The override as given (used in messages).
+    """
+
+    component: str
+    variable: str
+    value: ParamValue
+    text: str
+
+
+def _typed(text: str, value: str, kind: str) -> ParamValue:
+    """``value`` parsed as an FMI ``kind``; UserError naming the override if it does not."""
+    v = value.strip()
+    try:
+        if kind == "Real":
+            number = float(v)
+            if not math.isfinite(number):
+                raise UserError(f"--param {text}: value {v} is not finite")
+            return number
+        if kind in ("Integer", "Enumeration"):
+            number = float(v)
+            if not number.is_integer():
+                raise ValueError(v)
+            return int(number)
+        if kind == "Boolean":
+            if v.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(v)
+            return v.lower() in ("true", "1")
+    except ValueError:
+        raise UserError(f"--param {text}: {v!r} is not a {kind}") from None
+    return value
+
+
+def parse_overrides(loaded: LoadedScenario, items: Sequence[str]) -> list[Override]:
+    """Parse and check ``component.variable=value`` strings against a loaded scenario.
+
+    Parameters
+    ----------
+    loaded : LoadedScenario
+        The scenario the overrides apply to (its components and their variables).
+    items : sequence of str
+        Overrides as given on the command line.
+
+    Returns
+    -------
+    list of Override
+        In the order given (a later one for the same variable wins).
+
+    Raises
+    ------
+    UserError
+        Malformed text, unknown component or variable, an output, or a value that is
+        not of the variable's type; the message names the override.
+    """
+    out = []
+    components = [c.name for c in loaded.scenario.components]
+    for text in items:
+        target, eq, value = text.partition("=")
+        component, dot, variable = target.strip().partition(".")
+        if not eq or not dot or not component or not variable:
+            raise UserError(f"--param {text}: expected component.variable=value")
+        if component not in loaded.variables:
+            raise UserError(
+                f"--param {text}: scenario {loaded.scenario.name} has no component "
+                f"{component!r} (components: {', '.join(components)})"
+            )
+        variables = loaded.variables[component]
+        model = loaded.scenario.component(component).model
+        if variable not in variables:
+            raise UserError(
+                f"--param {text}: component {component} ({model}) has no variable {variable!r}"
+            )
+        var = variables[variable]
+        if var.causality == "output":
+            raise UserError(
+                f"--param {text}: {component}.{variable} is an output and cannot be given a value"
+            )
+        out.append(Override(component, variable, _typed(text, value, var.type), text))
+    return out
+
+
+def apply_overrides(loaded: LoadedScenario, items: Sequence[str]) -> LoadedScenario:
+    """Set the start values of ``items`` in ``loaded`` (in place) and return it.
+
+    Parameters
+    ----------
+    loaded : LoadedScenario
+        A checked scenario; its :attr:`~LoadedScenario.scenario` is replaced by one with
+        the new start values (each replaces the ``.ssv`` value or is added to it).
+    items : sequence of str
+        ``component.variable=value`` strings (see :func:`parse_overrides`).
+
+    Returns
+    -------
+    LoadedScenario
+        ``loaded``.
+    """
+    overrides = parse_overrides(loaded, items)
+    if not overrides:
+        return loaded
+    s = loaded.scenario
+    components = []
+    for c in s.components:
+        values = dict(c.parameters)
+        for o in overrides:
+            if o.component == c.name:
+                values[o.variable] = o.value
+        components.append(dataclasses.replace(c, parameters=tuple(values.items())))
+    loaded.scenario = dataclasses.replace(s, components=tuple(components))
+    return loaded

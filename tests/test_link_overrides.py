@@ -1,0 +1,87 @@
+"""``--param component.variable=value``: checked like .ssv values, applied to one run."""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.run.assemble import run_loaded
+from capsule_cosim.harness.run.overrides import apply_overrides, parse_overrides
+from capsule_cosim.harness.scenarios.catalogue import labview_scenario, paper_scenario
+from capsule_cosim.harness.ssp import LoadedScenario, load_scenario, write_sources
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("scenarios")
+    write_sources(paper_scenario("mpc_cam30_0to30"), root / "local")
+    write_sources(labview_scenario(), root / "labview")
+    return root
+
+
+def load(folder: Path, name: str) -> LoadedScenario:
+    return load_scenario(folder / name, backend="inprocess")
+
+
+@pytest.mark.parametrize(
+    ("item", "needle"),
+    [
+        ("link.port", "expected component.variable=value"),
+        ("port=5", "expected component.variable=value"),
+        ("pc2.port=5", "has no component 'pc2' (components: imu, camera, estimator, link"),
+        ("link.hostname=10", "component link (LabviewLink) has no variable 'hostname'"),
+        ("link.u1=0.5", "link.u1 is an output"),
+        ("link.port=50123.5", "'50123.5' is not a Integer"),
+        ("link.timeout_s=fast", "'fast' is not a Real"),
+        ("plant.theta0=nan", "value nan is not finite"),
+    ],
+)
+def test_bad_overrides_name_what_is_wrong(folder: Path, item: str, needle: str) -> None:
+    loaded = load(folder, "labview")
+    with pytest.raises(UserError, match=needle.replace("(", r"\(").replace(")", r"\)")) as info:
+        parse_overrides(loaded, [item])
+    assert str(info.value).startswith(f"--param {item}:")
+
+
+def test_overrides_are_typed_and_replace_or_add_start_values(folder: Path) -> None:
+    loaded = load(folder, "labview")
+    items = ["link.port=50123", "link.timeout_s=0.25", "link.mode=1", "link.theta_hat=0.1"]
+    parsed = parse_overrides(loaded, items)
+    assert [(o.variable, o.value) for o in parsed] == [
+        ("port", 50123),
+        ("timeout_s", 0.25),
+        ("mode", 1),
+        ("theta_hat", 0.1),
+    ]
+    assert isinstance(parsed[0].value, int) and isinstance(parsed[1].value, float)
+    before = dict(loaded.scenario.component("plant").parameters)
+    apply_overrides(loaded, items)
+    link = dict(loaded.scenario.component("link").parameters)
+    assert link["port"] == 50123 and link["timeout_s"] == 0.25 and link["mode"] == 1
+    assert link["theta_hat"] == 0.1  # an input's start value, added
+    assert list(link).count("port") == 1
+    assert dict(loaded.scenario.component("plant").parameters) == before
+
+
+def test_override_changes_the_run(folder: Path) -> None:
+    """plant.theta0 = 10 deg: the run starts there; without it from 0 deg."""
+    theta0 = math.radians(10.0)
+    stop = Fraction(1, 10)
+    plain = run_loaded(load(folder, "local"), "inprocess", stop)
+    moved = run_loaded(
+        apply_overrides(load(folder, "local"), [f"plant.theta0={theta0!r}"]), "inprocess", stop
+    )
+    assert plain.data["plant.theta"][0] == 0.0
+    assert moved.data["plant.theta"][0] == pytest.approx(theta0, abs=1e-12)
+
+
+def test_ranges_are_checked_at_set_up_like_ssv_values(folder: Path) -> None:
+    loaded = apply_overrides(load(folder, "labview"), ["link.port=0"])
+    with pytest.raises(
+        RuntimeError, match=r"component link failed during set-up: LinkParams.port = 0"
+    ):
+        run_loaded(loaded, "inprocess", Fraction(1, 10))
