@@ -24,6 +24,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, TypeVar
 
+import numpy as np
+
 TIME_EPS = 1e-9
 """Tolerance (s) when comparing a sample instant with a communication point."""
 V = TypeVar("V")
@@ -169,6 +171,43 @@ class SampleClock:
     def reset(self) -> None:
         """Back to sample 0."""
         self.k = 0
+
+
+class JitteredClock(SampleClock):
+    """Sample instants whose spacing is drawn uniformly from ``[1/rate, 1/rate + jitter]``.
+
+    A controller whose loop time varies (the paper's 100-150 ms per QP iteration) is
+    modelled by periods drawn from a seeded generator, so a run is reproducible.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Nominal rate r, Hz: the shortest period is 1/r.
+    jitter_s : float
+        Width of the period's uniform distribution, s (>= 0).
+    seed : int
+        Seed of the generator.
+    phase_s : float
+        Instant of sample 0, s.
+    """
+
+    def __init__(self, rate_hz: float, jitter_s: float, seed: int, phase_s: float = 0.0) -> None:
+        super().__init__(rate_hz, phase_s)
+        self.jitter_s = float(jitter_s)
+        self.seed = int(seed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to sample 0, with the generator re-seeded."""
+        self.k = 0
+        self._rng = np.random.default_rng(self.seed)
+        self._times = [self.phase_s]
+
+    def instant(self, k: int) -> float:
+        while len(self._times) <= k:
+            period = 1.0 / self.rate_hz + self._rng.uniform(0.0, self.jitter_s)
+            self._times.append(self._times[-1] + period)
+        return self._times[k]
 
 
 def deliver(pipeline: deque[tuple[float, V]], t: float) -> Iterator[V]:

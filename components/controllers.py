@@ -18,7 +18,7 @@ import osqp
 import scipy.sparse as sp
 
 from .actuation import TorqueMap, load_table
-from .base import Block, Port, SampleClock
+from .base import Block, JitteredClock, Port, SampleClock
 from .dynamics import PitchModel, discretize_affine
 from .parameters import (
     DIAGONAL,
@@ -66,9 +66,15 @@ class _ScheduledController(Block):
     params: ScheduleParams
     pattern: tuple[float, float, float, float]
 
-    def _init_schedule(self, rate_hz: float, delay_s: float) -> None:
+    def _init_schedule(self, rate_hz: float, delay_s: float, jitter_s: float = 0.0) -> None:
         p = self.params
-        self.clock = SampleClock(rate_hz, phase_s=p.control_start_s)
+        self.clock = (
+            JitteredClock(rate_hz, jitter_s, getattr(p, "jitter_seed", 0), p.control_start_s)
+            if jitter_s > 0.0
+            else SampleClock(rate_hz, phase_s=p.control_start_s)
+        )
+        self.one_period = delay_s < 0.0
+        delay_s = 1.0 / rate_hz if self.one_period else delay_s
         self.delay_s = delay_s
         self.pending: deque[tuple[float, float]] = deque()
         self.command = 0.0
@@ -88,7 +94,12 @@ class _ScheduledController(Block):
     def _step(self, t: float, h: float) -> None:
         p = self.params
         for instant in self.clock.due(t, h):
-            self.pending.append((instant + self.delay_s, self.compute(instant)))
+            # A one-period computation delay publishes at the next sample instant.
+            if self.one_period and isinstance(self.clock, JitteredClock):
+                ready = self.clock.instant(self.clock.k + 1)
+            else:
+                ready = instant + self.delay_s
+            self.pending.append((ready, self.compute(instant)))
         end = t + h
         while self.pending and self.pending[0][0] <= end + 1e-9:
             self.command = self.pending.popleft()[1]
@@ -164,14 +175,21 @@ class MpcController(_ScheduledController):
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
+        self._steps = np.arange(1, p.N_p + 1, dtype=float)
+        self._rest_table: tuple[np.ndarray, np.ndarray] | None = None
         self._build_qp()
         self.reset()
 
     def reset(self) -> None:
         """Back to before control start; the OSQP workspace is kept (set up once)."""
         p = self.params
-        self._init_schedule(p.rate_hz, self.ts if p.delay_s < 0 else p.delay_s)
+        self._init_schedule(p.rate_hz, p.delay_s, p.jitter_s)
         self.u_prev = 0.0
+        self.ref_now: float | None = None
+        self.ref_t = 0.0
+        self.ref_wait = 0.0
+        self.waiting = False
+        self.d_hat = 0.0
         self.last_status = "not run"
         self.solves = 0
         self.failures = 0
@@ -279,16 +297,127 @@ class MpcController(_ScheduledController):
         x[0] = min(max(float(x[0]), tm.theta_min), tm.theta_max)
         return x
 
+    def reference(self, t: float) -> np.ndarray | float:
+        """Advance the reference trajectory to the step at ``t`` (s); theta_r over the horizon, rad.
+
+        Without ``ref_rate`` the reference is ``theta_ref`` itself. Otherwise it is a
+        governed ramp, planned from rest:
+
+        * while the pitch is still moving at the start of control (falling after the
+          pre-actuation, say), the present current is held;
+        * from the first step at rest, theta_r starts at the pitch estimate and waits
+          until the slew limit lets the current reach the one that holds it there;
+        * it then moves towards ``theta_ref`` at ``ref_rate``, never more than
+          ``ref_lead`` ahead of the estimate (a pitch still held on its stop by a
+          current too weak to lift it does not let the reference run away).
+
+        Over the horizon, at the instants the predicted states describe
+        (``t + delay + j T_s``), the ramp is extrapolated at ``ref_rate``. Called once
+        per control step.
+        """
+        p = self.params
+        target = self.u["theta_ref"]
+        if p.ref_rate <= 0.0:
+            return target
+        tm = self.model.torque_map
+        theta = min(max(self.u["theta_hat"], tm.theta_min), tm.theta_max)
+        if self.ref_now is None:
+            if abs(self.u["omega_hat"]) > p.rest_rate:
+                self.waiting = True
+                return theta
+            self.waiting = False
+            need = abs(self._hold_current(theta) + self.d_hat - self.measured_current())
+            self.ref_wait = t + math.ceil(need / p.du_max - 1e-9) * self.ts
+            self.ref_now, self.ref_t = theta, t
+        r, up = self.ref_now, target >= self.ref_now
+        if t >= self.ref_wait - 1e-9:
+            r = r + (1.0 if up else -1.0) * p.ref_rate * (t - self.ref_t)
+            if p.ref_lead > 0.0:
+                ahead = self.u["theta_hat"] + (p.ref_lead if up else -p.ref_lead)
+                r = max(min(r, ahead), self.ref_now) if up else min(max(r, ahead), self.ref_now)
+            r = min(r, target) if up else max(r, target)
+        self.ref_now, self.ref_t = r, t
+        lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts * self._steps
+        reach = p.ref_rate * lead
+        return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
+
+    def input_target(self, ref: np.ndarray | float) -> np.ndarray:
+        """The current the input weight R pulls u_j towards over the horizon, A.
+
+        The current that holds theta_r,j statically plus the estimated input
+        disturbance d; the present current while waiting for the pitch to come to rest.
+        """
+        N = self.params.N_p
+        if self.waiting:
+            return np.full(N, self.measured_current())
+        refs = np.broadcast_to(ref, (N,))
+        return np.array([self._hold_current(r) for r in refs]) + self.d_hat
+
+    def _observe_disturbance(self, theta: float, omega: float, current: float) -> None:
+        """Update d, the current the model lacks to hold the measured pitch, A.
+
+        Off the stops and near rest, the plant holds ``theta`` with ``current``, so
+        ``d -> current - i_eq(theta)`` with time constant ``disturbance_time_s``. Resting
+        on the lower stop with ``current`` flowing proves only that lifting needs more,
+        ``d >= current - i_eq(theta_min)``. The model is then driven by ``u - d``.
+        """
+        p = self.params
+        tm = self.model.torque_map
+        if theta <= tm.theta_min + p.contact_tol:
+            self.d_hat = max(self.d_hat, current - self._hold_current(tm.theta_min))
+        elif abs(omega) <= p.rest_rate:
+            gain = min(self.ts / p.disturbance_time_s, 1.0)
+            self.d_hat += gain * (current - self._hold_current(theta) - self.d_hat)
+        self.d_hat = min(max(self.d_hat, -p.u_max), p.u_max)
+
+    def rest_pitch(self, current: float) -> float:
+        """The pitch (rad) at which ``current`` (A) holds the capsule statically.
+
+        The lower stop when the current cannot lift it; otherwise the equilibrium on
+        the branch where the holding current rises with the pitch (the pattern's reach).
+        """
+        if self._rest_table is None:
+            tm = self.model.torque_map
+            grid = np.linspace(tm.theta_min, tm.theta_max, 721)
+            hold = np.array([self.model.equilibrium_current(float(g)) for g in grid])
+            ok = np.isfinite(hold) & (hold > 0.0)
+            rising = np.logical_and.accumulate(ok & (np.diff(hold, prepend=-np.inf) > 0.0))
+            self._rest_table = (hold[rising], grid[rising])
+        hold, grid = self._rest_table
+        return float(np.interp(current, hold, grid, left=grid[0], right=grid[-1]))
+
+    def _hold_current(self, theta: float) -> float:
+        """The pattern current that holds ``theta`` (rad) statically, within [0, u_max], A."""
+        i0 = self.model.equilibrium_current(float(theta))
+        if not math.isfinite(i0):
+            return self.params.u_max
+        return min(max(i0, 0.0), self.params.u_max)
+
     def compute(self, t: float) -> float:
         p = self.params
         N, nx = p.N_p, 3
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
+        if p.disturbance_time_s > 0.0:
+            self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))
+        ref = self.reference(t)
+        if p.ref_rate > 0.0:
+            # Linearise at the equilibrium that holds the reference now: the prediction
+            # is of the deviation from the planned trajectory, well conditioned even while
+            # the pitch still rests on a stop.
+            th_r = float(np.atleast_1d(ref)[0])
+            u_r = self._hold_current(th_r)
+            lin, u_lin = self._clip(np.array([th_r, 0.0, u_r])), u_r
+        else:
+            lin, u_lin = None, self.u_prev
         if p.delay_compensation and self.delay_s > 0:
             x0 = self._clip(x0)
-            Ad, Bd, dd = discretize_affine(x0, self.u_prev, self.delay_s, self.model, self.contact)
-            x0 = Ad @ x0 + Bd[:, 0] * self.u_prev + dd
+            at = x0 if lin is None else lin
+            Ad, Bd, dd = discretize_affine(at, u_lin, self.delay_s, self.model, self.contact)
+            x0 = Ad @ x0 + Bd[:, 0] * (self.u_prev - self.d_hat) + dd
         x0 = self._clip(x0)
-        A, B, d = discretize_affine(x0, self.u_prev, self.ts, self.model, self.contact)
+        at = x0 if lin is None else lin
+        A, B, d = discretize_affine(at, u_lin, self.ts, self.model, self.contact)
+        d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
         Ax = self._constraint_values(A, B)
         lo, hi = self._l, self._u
         first = A @ x0 + d
@@ -305,8 +434,13 @@ class MpcController(_ScheduledController):
         hi[base] += self.u_prev
         q = self._q
         q[:] = 0.0
-        q[0 : N * nx : nx] = -2.0 * p.Q_theta * self.u["theta_ref"]
-        q[N * nx] = -2.0 * p.S * self.u_prev
+        q[0 : N * nx : nx] = -2.0 * p.Q_theta * ref
+        if p.input_target:
+            # R (u_j - i_eq(theta_r,j) - d)^2: the input weight pulls towards the current
+            # that holds the reference trajectory, corrected by the integrated pitch
+            # error d (offset-free against a torque map or gravity moment off by a factor).
+            q[N * nx : N * nx + N] += -2.0 * p.R * self.input_target(ref)
+        q[N * nx] += -2.0 * p.S * self.u_prev
         self.solver.update(q=q, l=lo, u=hi, Ax=Ax)
         res = self.solver.solve(raise_error=False)
         self.solves += 1

@@ -13,6 +13,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from .base import Block, Port, SampleClock
+from .filters import CriticalLowPass
 from .parameters import CameraOnlyParams, EkfParams, G
 
 ESTIMATOR_INPUTS = (
@@ -31,16 +32,30 @@ ESTIMATOR_OUTPUTS = (
 )
 
 
-def accel_model(x: np.ndarray) -> np.ndarray:
-    """h_a(x) = g [sin(theta), cos(theta)], m/s^2, shape (2, 1) (paper III-C)."""
+def accel_model(
+    x: np.ndarray, gyro: float = 0.0, omega_dot: float = 0.0, lever: float = 0.0
+) -> np.ndarray:
+    """Specific force at the IMU, m/s^2, shape (2, 1).
+
+    ``h_a = [g sin(theta) - L omega^2, g cos(theta) + L omega']`` with
+    ``omega = y_g - b_g``: the gravity projection of paper III-C plus the rigid-body
+    acceleration of the IMU at the lever arm L from the contact, whose centripetal and
+    tangential parts follow from the gyro (``lever = 0``: gravity only).
+    """
     th = float(x[0, 0])
-    return np.array([[G * math.sin(th)], [G * math.cos(th)]])
+    omega = gyro - float(x[1, 0])
+    return np.array(
+        [[G * math.sin(th) - lever * omega * omega], [G * math.cos(th) + lever * omega_dot]]
+    )
 
 
-def accel_jacobian(x: np.ndarray) -> np.ndarray:
+def accel_jacobian(
+    x: np.ndarray, gyro: float = 0.0, omega_dot: float = 0.0, lever: float = 0.0
+) -> np.ndarray:
     """dh_a/dx, shape (2, 2)."""
     th = float(x[0, 0])
-    return np.array([[G * math.cos(th), 0.0], [-G * math.sin(th), 0.0]])
+    omega = gyro - float(x[1, 0])
+    return np.array([[G * math.cos(th), 2.0 * lever * omega], [-G * math.sin(th), 0.0]])
 
 
 def camera_model(x: np.ndarray) -> np.ndarray:
@@ -88,35 +103,73 @@ class Ekf(Block):
         f.F = np.array([[1.0, -dt], [0.0, 1.0]])
         f.B = np.array([[dt], [0.0]])
         f.Q = np.diag([(p.sigma_gyro * dt) ** 2, p.sigma_bias_walk**2 * dt])
+        self.q_theta = float(f.Q[0, 0])
         self.filter = f
         self.R_acc = np.eye(2) * p.sigma_acc**2
         self.R_cam = np.array([[p.sigma_cam**2]])
         self.clock = SampleClock(p.rate_hz)
         self.last_frame = 0.0
-        self._publish(0.0)
+        self.last_gyro: float | None = None
+        self.gated = 0
+        self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
+        self._publish(0.0, None)
 
     def _step(self, t: float, h: float) -> None:
         u = self.u
         f = self.filter
-        for _ in self.clock.due(t, h):
+        p = self.params
+        for instant in self.clock.due(t, h):
             if u["imu_sample"] == 0:
                 continue  # nothing delivered over the BLE link yet: keep the initial prior
             # x is the prior for this sample instant: correct it with the measurements
             # taken now, publish the estimate at t_k, then propagate to t_k+1 with y_g,k.
             z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])
-            f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc)
+            gyro = u["gyro"]
+            omega_dot = 0.0 if self.last_gyro is None else (gyro - self.last_gyro) * p.rate_hz
+            self.last_gyro = gyro
+            args = (gyro, omega_dot, p.lever_arm_m)
+            if self._consistent(z_acc, accel_jacobian(f.x, *args), accel_model(f.x, *args)):
+                f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc, args=args, hx_args=args)
             if u["frame"] != self.last_frame:
                 self.last_frame = u["frame"]
                 f.update(np.array([[u["theta_cam"]]]), camera_jacobian, camera_model, R=self.R_cam)
-            self._publish(u["gyro"])
+            self._publish(u["gyro"], instant)
+            # Holding the sampled rate over dt integrates it with an error of about
+            # half the rate change per sample: large through an impact, nil at rest.
+            dt = 1.0 / p.rate_hz
+            f.Q[0, 0] = self.q_theta + (0.5 * omega_dot * dt * dt) ** 2
             f.predict(u=np.array([[u["gyro"]]]))
 
-    def _publish(self, gyro: float) -> None:
+    def _consistent(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray) -> bool:
+        """Chi-square gate on the accelerometer innovation (impacts, unmodelled transients).
+
+        ``nu' S^-1 nu <= accel_gate`` with ``S = H P H' + R``; a gate of 0 accepts all.
+        """
+        gate = self.params.accel_gate
+        if gate <= 0.0:
+            return True
+        nu = z - hx
+        S = H @ self.filter.P @ H.T + self.R_acc
+        if float((nu.T @ np.linalg.solve(S, nu)).item()) <= gate:
+            self.gated = 0
+            return True
+        # An outlier is brief; an innovation that persists is the estimate that is wrong
+        # (after an impact, say), so after a run of rejections the samples count again.
+        self.gated += 1
+        return self.gated > self.params.gate_run
+
+    def _publish(self, gyro: float, instant: float | None) -> None:
         x, P = self.filter.x, self.filter.P
         self.posterior = (x.copy(), P.copy())
-        self.y["theta_hat"] = float(x[0, 0])
+        theta, omega = float(x[0, 0]), gyro - float(x[1, 0])
+        if self.feedback.w > 0.0:
+            if instant is None:
+                self.feedback.state = None
+            else:
+                theta, omega = self.feedback.update(theta, instant)
+        self.y["theta_hat"] = theta
         self.y["bias_hat"] = float(x[1, 0])
-        self.y["omega_hat"] = gyro - float(x[1, 0])
+        self.y["omega_hat"] = omega
         self.y["var_theta"] = float(P[0, 0])
 
 
@@ -148,6 +201,7 @@ class CameraOnlyEstimator(Block):
         self.samples: deque[tuple[float, float]] = deque(maxlen=p.window)
         self.last_frame = 0.0
         self.held: deque[tuple[float, float]] = deque()
+        self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
         self.y.update(theta_hat=p.theta0, omega_hat=0.0, bias_hat=0.0, var_theta=p.sigma_cam**2)
 
     def _difference(self, instant: float, window: float) -> None:
@@ -165,6 +219,11 @@ class CameraOnlyEstimator(Block):
         u = self.u
         window = self.params.velocity_window_s
         for instant in self.clock.due(t, h):
+            if self.feedback.w > 0.0:
+                if u["frame"] > 0:
+                    theta, omega = self.feedback.update(u["theta_cam"], instant)
+                    self.y["theta_hat"], self.y["omega_hat"] = theta, omega
+                continue
             if window > 0.0:
                 self._difference(instant, window)
             if u["frame"] == self.last_frame:

@@ -257,10 +257,12 @@ class EkfParams(Parameters):
         low_open=True,
     )
     sigma_acc: float = parameter(
-        5.0,
+        0.5,
         "m/s2",
-        "accelerometer noise assumed by the filter, inflated for a_lin",
-        "calibrated: |a_lin| = L |theta''| reaches 1-3 m/s2 in transients (paper III-C)",
+        "accelerometer error assumed by the filter after the rigid-body compensation of a_lin",
+        "design: the differenced omega' lags half a sample (a third of L theta'' at 5 Hz, "
+        "0.07 m/s2 per degree of residual oscillation) plus the lever arm's model error; "
+        "noise 0.011 m/s2 (ImuParams)",
         low=0.0,
         low_open=True,
     )
@@ -271,6 +273,27 @@ class EkfParams(Parameters):
         "= CameraParams.noise",
         low=0.0,
         low_open=True,
+    )
+    lever_arm_m: float = parameter(
+        PlantParams().L,
+        "m",
+        "contact to IMU distance L of the rigid-body acceleration in h_a (0: gravity only)",
+        "= PlantParams.L, derived from the geometry (components/geometry.py)",
+        low=0.0,
+    )
+    accel_gate: float = parameter(
+        13.8,
+        "1",
+        "chi-square gate on the accelerometer innovation (0: accept every sample)",
+        "chi-square, 2 degrees of freedom, 99.9 %",
+        low=0.0,
+    )
+    gate_run: int = parameter(
+        5,
+        "1",
+        "consecutive gated accelerometer samples after which they are accepted again",
+        "design: 0.1 s at 50 Hz, shorter than any rest after an impact",
+        low=0,
     )
     theta0: float = parameter(0.0, "rad", "initial estimate", "scenario")
     var_theta0: float = parameter(
@@ -283,6 +306,14 @@ class EkfParams(Parameters):
         "assumed: ICM-20948 offset spread",
         low=0.0,
         low_open=True,
+    )
+    feedback_cutoff_hz: float = parameter(
+        1.0,
+        "Hz",
+        "natural frequency of the critically damped low-pass on theta_hat, omega_hat (0: none)",
+        "design: a third of the slowest pitch mode on the 0-30 deg path (2.9 Hz at 15 deg), "
+        "so the mode reaches the controller attenuated >= 9x (docs/calibration.md)",
+        low=0.0,
     )
 
 
@@ -314,6 +345,14 @@ class CameraOnlyParams(Parameters):
         "s",
         "omega_hat = (held theta now - held theta one window ago) / window; 0: fit over frames",
         "paper IV-B: the MPC differences the latest measurement at its own update (10 Hz)",
+        low=0.0,
+    )
+    feedback_cutoff_hz: float = parameter(
+        1.0,
+        "Hz",
+        "natural frequency of the critically damped low-pass on theta_hat, omega_hat (0: none)",
+        "design: a third of the slowest pitch mode on the 0-30 deg path (2.9 Hz at 15 deg), "
+        "so the mode reaches the controller attenuated >= 9x (docs/calibration.md)",
         low=0.0,
     )
 
@@ -387,12 +426,18 @@ class MpcParams(ScheduleParams, ModelKnowledge):
     )
     N_p: int = parameter(20, "1", "prediction horizon", "calibrated", low=1, high=200)
     Q_theta: float = parameter(
-        1.0e3, "1/rad2", "pitch error weight", "calibrated (docs/calibration.md)", low=0.0
+        10.0, "1/rad2", "pitch error weight", "design (docs/calibration.md)", low=0.0
     )
     Q_omega: float = parameter(
         0.1, "s2/rad2", "pitch rate weight", "calibrated (docs/calibration.md)", low=0.0
     )
-    R: float = parameter(0.01, "1/A2", "input weight", "calibrated (docs/calibration.md)", low=0.0)
+    R: float = parameter(
+        10.0,
+        "1/A2",
+        "input weight on u - i_eq(theta_r) (input_target = 1) or on u",
+        "design (docs/calibration.md)",
+        low=0.0,
+    )
     S: float = parameter(
         1200.0, "1/A2", "input-variation weight", "calibrated (docs/calibration.md)", low=0.0
     )
@@ -423,6 +468,52 @@ class MpcParams(ScheduleParams, ModelKnowledge):
     )
     pattern: int = parameter(
         0, "1", "0: diagonal pair (paper); 1: vertical (all four)", "paper II-D", low=0, high=1
+    )
+    input_target: int = parameter(
+        1,
+        "1",
+        "1: R weighs u - i_eq(theta_r), the current holding the reference; 0: R weighs u",
+        "design option",
+        low=0,
+        high=1,
+    )
+    ref_lead: float = parameter(
+        math.radians(2.0),
+        "rad",
+        "largest lead of the reference over the pitch estimate (0: unbounded)",
+        "design: a lift-off snap bounded by the lead stays within the settling band",
+        low=0.0,
+    )
+    disturbance_time_s: float = parameter(
+        1.0,
+        "s",
+        "time constant of the input-disturbance estimate d (0: none; offset-free tracking)",
+        "design: slower than the 1 Hz feedback low-pass, faster than a 20 s trial",
+        low=0.0,
+    )
+    rest_rate: float = parameter(
+        0.1,
+        "rad/s",
+        "largest |omega_hat| at which the pitch counts as at rest for the estimate of d",
+        "design: a tenth of the 10 deg/s reference rate, above the estimate's noise",
+        low=0.0,
+    )
+    jitter_s: float = parameter(
+        0.0,
+        "s",
+        "width of the uniform spread of the control period, [1/rate_hz, 1/rate_hz + jitter_s]",
+        "paper II-D: 100-150 ms per iteration (jitter_s = 0.05 at 10 Hz)",
+        low=0.0,
+    )
+    jitter_seed: int = parameter(3, "1", "seed of the control-period jitter", "scenario", low=0)
+    ref_rate: float = parameter(
+        math.radians(10.0),
+        "rad/s",
+        "rate of the reference trajectory from the rest pitch of the present current to "
+        "theta_ref (0: a step)",
+        "design: a ramp corner at rate v leaves a residual v / w_n <= 0.6 deg for w_n >= 18 "
+        "rad/s, a quarter of the settling band (docs/calibration.md)",
+        low=0.0,
     )
     contact_tol: float = parameter(
         math.radians(1.0),
