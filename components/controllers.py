@@ -170,13 +170,15 @@ class MpcController(_ScheduledController):
         super().__init__()
         self.params = params or MpcParams()
         p = self.params
-        self.pattern = DIAGONAL if p.pattern == 0 else VERTICAL
-        self.model = controller_model(p, self.pattern, p.tau_c)
+        patterns = {0: (DIAGONAL,), 1: (VERTICAL,), 2: (DIAGONAL, VERTICAL)}[p.pattern]
+        self.models = {pat: controller_model(p, pat, p.tau_c) for pat in patterns}
+        self.pattern = patterns[0]
+        self.model = self.models[self.pattern]
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
         self._steps = np.arange(1, p.N_p + 1, dtype=float)
-        self._rest_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._rest_tables: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._build_qp()
         self.reset()
 
@@ -376,14 +378,14 @@ class MpcController(_ScheduledController):
         The lower stop when the current cannot lift it; otherwise the equilibrium on
         the branch where the holding current rises with the pitch (the pattern's reach).
         """
-        if self._rest_table is None:
+        if self.pattern not in self._rest_tables:
             tm = self.model.torque_map
             grid = np.linspace(tm.theta_min, tm.theta_max, 721)
             hold = np.array([self.model.equilibrium_current(float(g)) for g in grid])
             ok = np.isfinite(hold) & (hold > 0.0)
             rising = np.logical_and.accumulate(ok & (np.diff(hold, prepend=-np.inf) > 0.0))
-            self._rest_table = (hold[rising], grid[rising])
-        hold, grid = self._rest_table
+            self._rest_tables[self.pattern] = (hold[rising], grid[rising])
+        hold, grid = self._rest_tables[self.pattern]
         return float(np.interp(current, hold, grid, left=grid[0], right=grid[-1]))
 
     def _hold_current(self, theta: float) -> float:
@@ -393,9 +395,26 @@ class MpcController(_ScheduledController):
             return self.params.u_max
         return min(max(i0, 0.0), self.params.u_max)
 
+    def choose_pattern(self, target: float) -> None:
+        """With ``pattern = 2``, the diagonal pair unless ``target`` (rad) is beyond its reach.
+
+        Beyond its reach means that holding ``target`` would need more than
+        ``reach_fraction`` of ``u_max`` on the diagonal pair; the vertical pattern
+        (all four coils, paper II-D) takes over there.
+        """
+        if len(self.models) == 1:
+            return
+        diag = self.models[DIAGONAL].equilibrium_current(float(target))
+        ok = math.isfinite(diag) and 0.0 < diag <= self.params.reach_fraction * self.params.u_max
+        chosen = DIAGONAL if ok else VERTICAL
+        if chosen != self.pattern:
+            self.pattern, self.model = chosen, self.models[chosen]
+            self.ref_now = None  # a new trajectory, planned with the new pattern
+
     def compute(self, t: float) -> float:
         p = self.params
         N, nx = p.N_p, 3
+        self.choose_pattern(self.u["theta_ref"])
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))

@@ -467,7 +467,22 @@ class MpcParams(ScheduleParams, ModelKnowledge):
         high=1,
     )
     pattern: int = parameter(
-        0, "1", "0: diagonal pair (paper); 1: vertical (all four)", "paper II-D", low=0, high=1
+        2,
+        "1",
+        "0: diagonal pair; 1: vertical (all four); 2: the diagonal pair unless the target is "
+        "beyond its reach",
+        "paper II-D: the two excitation modes",
+        low=0,
+        high=2,
+    )
+    reach_fraction: float = parameter(
+        0.9,
+        "1",
+        "largest holding current on the diagonal pair, as a fraction of u_max, for pattern 2",
+        "design: leaves 10 % of the current range for regulation",
+        low=0.0,
+        low_open=True,
+        high=1.0,
     )
     input_target: int = parameter(
         1,

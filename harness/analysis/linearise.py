@@ -30,8 +30,12 @@ I_MAX_A = 1.0
 
 
 def pattern_mode(pattern: int) -> str:
-    """Excitation mode of an ``MpcParams.pattern`` index (0: diagonal, otherwise vertical)."""
-    return "diagonal" if pattern == 0 else "vertical"
+    """Excitation mode of an ``MpcParams.pattern`` index (1: vertical, otherwise diagonal).
+
+    Pattern 2 chooses from the target: the diagonal pair within its reach (up to about
+    33 deg), which covers the analysed operating points.
+    """
+    return "vertical" if pattern == 1 else "diagonal"
 
 
 def plant_model(

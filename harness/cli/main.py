@@ -26,6 +26,14 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "build every FMU into fmus/ and pack the SSP scenarios",
     ),
     "run": ("capsule_cosim.harness.cli.run", "run one scenario (.ssp path or scenario name)"),
+    "swap": (
+        "capsule_cosim.harness.cli.swap",
+        "put another FMU into a scenario's slot (checks the slot's contract)",
+    ),
+    "check-slot": (
+        "capsule_cosim.harness.cli.check_slot",
+        "check that an FMU fits a scenario slot (variables, causality, type, unit, counters)",
+    ),
     "reproduce": (
         "capsule_cosim.harness.cli.reproduce",
         "run the paper's eight scenarios and write the report",
@@ -34,6 +42,14 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": (
         "capsule_cosim.harness.cli.bench",
         "benchmarks: MPC step, co-simulation speed, peers",
+    ),
+    "sweep": (
+        "capsule_cosim.harness.cli.sweep",
+        "design-space sweeps and Monte-Carlo runs on Dask (a TOML spec)",
+    ),
+    "robustness": (
+        "capsule_cosim.harness.cli.robustness",
+        "robustness sweeps of the closed loop: exchange, sub-step, delays, rates, seeds, targets",
     ),
     "peer": (
         "capsule_cosim.harness.cli.peer",

@@ -1,0 +1,40 @@
+"""``capsule-cosim robustness [--out DIR] [--only NAME ...] [--jobs N]``: the robustness sweeps.
+
+Writes one CSV per sweep and ``summary.md`` with the verdict of each
+(:mod:`capsule_cosim.harness.robustness`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.robustness.sweeps import SWEEPS, run_sweep
+from capsule_cosim.harness.robustness.verdicts import VERDICTS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``capsule-cosim robustness``."""
+    parser.add_argument("--out", type=Path, default=Path("robustness"), help="output folder")
+    parser.add_argument(
+        "--only", nargs="*", default=None, choices=sorted(SWEEPS), help="sweeps to run"
+    )
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the sweeps, write the tables and the summary, print the verdicts."""
+    if args.jobs < 1:
+        raise UserError(f"--jobs {args.jobs}: must be at least 1")
+    if args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a folder")
+    lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
+    for name in args.only or list(SWEEPS):
+        path = run_sweep(name, args.out, args.jobs)
+        ok, text = VERDICTS[name](path)
+        lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
+        print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)
+    (args.out / "summary.md").write_text("\n".join(lines) + "\n")
+    return 0

@@ -1,0 +1,183 @@
+"""The robustness checks of the closed loop, as sweeps over cases (`capsule-cosim robustness`).
+
+Each sweep varies one thing the paper's outcomes must not depend on, and records the
+settling time of every case (s from control start; empty: not settled in the 20 s
+trial). The verdicts are judged from these tables by :mod:`.verdicts`.
+
+* ``exchange``: the eight paper scenarios under Gauss-Seidel and Jacobi exchange;
+* ``substep``: the plant's RK4 sub-step 1, 0.5, 0.25, 0.1 ms;
+* ``latency``: a camera latency of 33 ms (one frame), both exchange orders;
+* ``jitter``: the MPC period drawn uniformly in 100-150 ms (the paper's loop time);
+* ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
+* ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
+* ``targets``: targets 10-40 deg from 0 and from 90 deg, camera 30 Hz and the EKF.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.harness.robustness.cases import run_case
+
+STOP_TIME_S = 20.0
+"""Trial length, s (paper IV-D)."""
+CAMERA_RATES_HZ = (1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0)
+CAMERA_SEEDS = (2, 7, 11, 13, 17)
+SEED_PAIRS = tuple((imu, cam) for imu, cam in zip(range(1, 21), range(101, 121), strict=True))
+TARGETS_DEG = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+SUBSTEPS_S = (1e-3, 5e-4, 2.5e-4, 1e-4)
+CLOSED_LOOP = ("mpc_cam30", "mpc_ekf_cam1")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row of a sweep: what varies (``labels``) and the loop it runs.
+
+    Attributes
+    ----------
+    sweep : str
+        Sweep name.
+    labels : dict
+        The values that identify the case (strategy, maneuver, the varied quantity).
+    config : LoopConfig
+        The loop.
+    exchange : str
+        Exchange order of the master.
+    """
+
+    sweep: str
+    labels: dict[str, Any]
+    config: LoopConfig
+    exchange: str = "gauss-seidel"
+
+
+def _with(cfg: LoopConfig, part: str, **changes: Any) -> LoopConfig:
+    """``cfg`` with fields of one of its parameter sets changed."""
+    return dataclasses.replace(cfg, **{part: dataclasses.replace(getattr(cfg, part), **changes)})
+
+
+def _paper_cases() -> Iterator[tuple[str, str, LoopConfig]]:
+    for strategy in STRATEGIES:
+        for maneuver in MANEUVERS:
+            yield strategy, maneuver, paper_config(strategy, maneuver)
+
+
+def exchange_cases() -> Iterator[Case]:
+    for strategy, maneuver, cfg in _paper_cases():
+        for exchange in ("gauss-seidel", "jacobi"):
+            labels = {"strategy": strategy, "maneuver": maneuver, "exchange": exchange}
+            yield Case("exchange", labels, cfg, exchange)
+
+
+def substep_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for h in SUBSTEPS_S:
+                cfg = _with(paper_config(strategy, maneuver), "plant", substep_s=h)
+                yield Case(
+                    "substep", {"strategy": strategy, "maneuver": maneuver, "substep_s": h}, cfg
+                )
+
+
+def latency_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for exchange in ("gauss-seidel", "jacobi"):
+                cfg = _with(paper_config(strategy, maneuver), "camera", latency_s=0.033)
+                labels = {"strategy": strategy, "maneuver": maneuver, "exchange": exchange}
+                yield Case("latency", {**labels, "camera_latency_s": 0.033}, cfg, exchange)
+
+
+def jitter_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for seed in (3, 4, 5):
+                cfg = _with(
+                    paper_config(strategy, maneuver), "controller", jitter_s=0.05, jitter_seed=seed
+                )
+                labels = {"strategy": strategy, "maneuver": maneuver, "period_s": "0.10-0.15"}
+                yield Case("jitter", {**labels, "jitter_seed": seed}, cfg)
+
+
+def camera_rate_cases() -> Iterator[Case]:
+    for rate in CAMERA_RATES_HZ:
+        for seed in CAMERA_SEEDS:
+            cfg = _with(paper_config("mpc_cam30", "0to30"), "camera", hold_rate_hz=rate, seed=seed)
+            yield Case("camera_rate", {"camera_hz": rate, "camera_seed": seed}, cfg)
+
+
+def seed_cases() -> Iterator[Case]:
+    for imu_seed, cam_seed in SEED_PAIRS:
+        for strategy, maneuver, cfg in _paper_cases():
+            cfg = _with(_with(cfg, "imu", seed=imu_seed), "camera", seed=cam_seed)
+            labels = {"strategy": strategy, "maneuver": maneuver, "imu_seed": imu_seed}
+            yield Case("seeds", {**labels, "camera_seed": cam_seed}, cfg)
+
+
+def target_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for target in TARGETS_DEG:
+                cfg = dataclasses.replace(
+                    paper_config(strategy, maneuver), theta_ref=math.radians(target)
+                )
+                labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
+                yield Case("targets", labels, cfg)
+
+
+SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
+    "exchange": exchange_cases,
+    "substep": substep_cases,
+    "latency": latency_cases,
+    "jitter": jitter_cases,
+    "camera_rate": camera_rate_cases,
+    "seeds": seed_cases,
+    "targets": target_cases,
+}
+"""Sweep name -> its cases."""
+
+
+def _run(case: Case) -> dict[str, Any]:
+    """One case's row: its labels, settling time (s, or '' if not settled), final error."""
+    result = run_case(case.config, STOP_TIME_S, case.exchange)  # type: ignore[arg-type]
+    ts = result.settling_time_s
+    return {
+        **case.labels,
+        "settling_time_s": "" if ts is None else round(ts, 3),
+        "overshoot_deg": round(float(result.metrics["overshoot_deg"]), 3),
+    }
+
+
+def run_sweep(name: str, out: Path, jobs: int = 1) -> Path:
+    """Run sweep ``name`` and write ``out/<name>.csv``; returns the file.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SWEEPS`.
+    out : Path
+        Output folder (created).
+    jobs : int
+        Worker processes (1: in this process).
+    """
+    cases = list(SWEEPS[name]())
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            rows = list(pool.map(_run, cases, chunksize=2))
+    else:
+        rows = [_run(c) for c in cases]
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.csv"
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path

@@ -1,0 +1,151 @@
+"""Verdicts of the robustness sweeps, from their CSV tables (the acceptance figures).
+
+Bands: camera 30 Hz settles in 2-6 s; the EKF with a 1 Hz camera settles 0-3 s after
+camera 30 Hz; on-off and camera-only 5 Hz are not settled within the trial. Each
+function returns ``(passed, text)`` with the figures behind the verdict.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+
+CAM30_BAND_S = (2.0, 6.0)
+FUSION_COST_BAND_S = (0.0, 3.0)
+ENGINE_TOLERANCE_S = 1.0
+SUBSTEP_TOLERANCE_S = 0.3
+SEED_PAIRS_REQUIRED = 18
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _ts(row: dict[str, str]) -> float | None:
+    v = row["settling_time_s"]
+    return None if v == "" else float(v)
+
+
+def _fmt(v: float | None) -> str:
+    return "not settled" if v is None else f"{v:.2f} s"
+
+
+def _bands(times: dict[tuple[str, str], float | None]) -> list[str]:
+    """Band failures of one set of cases keyed (strategy, maneuver)."""
+    bad = []
+    for (strategy, maneuver), ts in times.items():
+        if strategy == "mpc_cam30" and (ts is None or not CAM30_BAND_S[0] <= ts <= CAM30_BAND_S[1]):
+            bad.append(f"{strategy} {maneuver} {_fmt(ts)}")
+        if strategy == "mpc_ekf_cam1":
+            ref = times.get(("mpc_cam30", maneuver))
+            cost = None if ts is None or ref is None else ts - ref
+            lo, hi = FUSION_COST_BAND_S
+            if cost is None or not lo <= cost <= hi:
+                bad.append(f"{strategy} {maneuver} {_fmt(ts)} (camera 30 Hz {_fmt(ref)})")
+        if strategy in ("onoff", "mpc_cam5") and ts is not None:
+            bad.append(f"{strategy} {maneuver} settles in {ts:.2f} s")
+    return bad
+
+
+def exchange(path: Path) -> tuple[bool, str]:
+    by: dict[tuple[str, str], dict[str, float | None]] = defaultdict(dict)
+    for r in _rows(path):
+        by[(r["strategy"], r["maneuver"])][r["exchange"]] = _ts(r)
+    worst, bad = 0.0, []
+    for key, v in by.items():
+        gs, ja = v["gauss-seidel"], v["jacobi"]
+        if (gs is None) != (ja is None):
+            bad.append(f"{key[0]} {key[1]}: {_fmt(gs)} vs {_fmt(ja)}")
+        elif gs is not None and ja is not None:
+            worst = max(worst, abs(gs - ja))
+    ok = not bad and worst <= ENGINE_TOLERANCE_S
+    return (
+        ok,
+        f"largest Gauss-Seidel/Jacobi difference {worst:.2f} s; verdicts differ: {bad or 'none'}",
+    )
+
+
+def substep(path: Path) -> tuple[bool, str]:
+    by: dict[tuple[str, str], list[float | None]] = defaultdict(list)
+    for r in _rows(path):
+        by[(r["strategy"], r["maneuver"])].append(_ts(r))
+    spread = {k: (None if None in v else max(v) - min(v)) for k, v in by.items()}  # type: ignore[type-var]
+    ok = all(s is not None and s <= SUBSTEP_TOLERANCE_S for s in spread.values())
+    text = "; ".join(
+        f"{k[0]} {k[1]} spread {'(unsettled)' if s is None else f'{s:.2f} s'}"
+        for k, s in spread.items()
+    )
+    return ok, text
+
+
+def _band_sweep(path: Path, key: str) -> tuple[bool, str]:
+    groups: dict[str, dict[tuple[str, str], float | None]] = defaultdict(dict)
+    for r in _rows(path):
+        groups[r[key]][(r["strategy"], r["maneuver"])] = _ts(r)
+    bad = [f"[{g}] {b}" for g, times in groups.items() for b in _bands(times)]
+    return not bad, f"band failures: {bad or 'none'}"
+
+
+def latency(path: Path) -> tuple[bool, str]:
+    return _band_sweep(path, "exchange")
+
+
+def jitter(path: Path) -> tuple[bool, str]:
+    return _band_sweep(path, "jitter_seed")
+
+
+def camera_rate(path: Path) -> tuple[bool, str]:
+    settled: dict[float, list[bool]] = defaultdict(list)
+    for r in _rows(path):
+        settled[float(r["camera_hz"])].append(_ts(r) is not None)
+    rates = sorted(settled)
+    frac = {f: sum(v) / len(v) for f, v in settled.items()}
+    inside = [f for f in rates if frac[f] == 1.0]
+    block = bool(inside) and all(frac[f] == 1.0 for f in rates if f >= min(inside))
+    ok = block and frac.get(30.0) == 1.0 and frac.get(5.0, 1.0) < 1.0
+    text = ", ".join(f"{f:g} Hz {frac[f]:.0%}" for f in rates)
+    return ok, f"settled fraction: {text}"
+
+
+def seeds(path: Path) -> tuple[bool, str]:
+    groups: dict[tuple[str, str], dict[tuple[str, str], float | None]] = defaultdict(dict)
+    for r in _rows(path):
+        groups[(r["imu_seed"], r["camera_seed"])][(r["strategy"], r["maneuver"])] = _ts(r)
+    held: dict[str, int] = defaultdict(int)
+    for times in groups.values():
+        for maneuver in ("0to30", "90to30"):
+            sub = {k: v for k, v in times.items() if k[1] == maneuver}
+            cam30, ekf = sub[("mpc_cam30", maneuver)], sub[("mpc_ekf_cam1", maneuver)]
+            order = cam30 is not None and ekf is not None and cam30 < ekf
+            rest = sub[("onoff", maneuver)] is None and sub[("mpc_cam5", maneuver)] is None
+            held[maneuver] += int(order and rest)
+    n = len(groups)
+    ok = all(held[m] >= SEED_PAIRS_REQUIRED for m in ("0to30", "90to30"))
+    return (
+        ok,
+        f"ordering held in {held['0to30']}/{n} (0->30) and {held['90to30']}/{n} (90->30) seed pairs",
+    )
+
+
+def targets(path: Path) -> tuple[bool, str]:
+    missed = [
+        f"{r['strategy']} {r['maneuver']} {r['target_deg']} deg"
+        for r in _rows(path)
+        if _ts(r) is None
+    ]
+    n = len(_rows(path))
+    return not missed, f"{n - len(missed)}/{n} settle; not settled: {missed or 'none'}"
+
+
+VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
+    "exchange": exchange,
+    "substep": substep,
+    "latency": latency,
+    "jitter": jitter,
+    "camera_rate": camera_rate,
+    "seeds": seeds,
+    "targets": targets,
+}

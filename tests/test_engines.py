@@ -1,0 +1,61 @@
+"""Other engines on the same archive: Jacobi exchange here equals libcosim; verdicts agree.
+
+libcosim and FMPy's SSP simulator both exchange Jacobi-style. This master with
+``exchange="jacobi"`` must reproduce libcosim's pitch up to the control start (to
+1e-9 deg), and every engine must give the same verdict and a settling time within 1 s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from capsule_cosim.harness.robustness.engines import ENGINES, pitch_record, settling_of
+from capsule_cosim.harness.scenarios.resolve import resolve
+
+pytest.importorskip("libcosimpy")
+
+pytestmark = pytest.mark.slow
+STOP_S = 20.0
+CONTROL_START_S = 1.0
+
+
+@pytest.fixture(scope="module")
+def archives() -> dict[str, object]:
+    return {
+        n: resolve(n, "fmu", log=lambda _: None) for n in ("mpc_cam30_0to30", "mpc_ekf_cam1_90to30")
+    }
+
+
+def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object]) -> None:
+    t_j, th_j = pitch_record(archives["mpc_cam30_0to30"], "jacobi", 2.0)  # type: ignore[arg-type]
+    t_l, th_l = pitch_record(archives["mpc_cam30_0to30"], "libcosim", 2.0)  # type: ignore[arg-type]
+    keep = t_l <= CONTROL_START_S + 1e-9
+    on_grid = np.interp(t_l[keep], t_j, th_j)
+    assert keep.sum() > 900
+    assert np.max(np.abs(np.degrees(on_grid - th_l[keep]))) <= 1e-9
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "mpc_cam30_0to30",
+        pytest.param(
+            "mpc_ekf_cam1_90to30",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="known deviation: FMPy's simulate_ssp follows libcosim and this master "
+                "to 3 s, then lifts the capsule 1 s earlier and does not settle in 20 s; "
+                "libcosim and Jacobi agree exactly (5.72 s), Gauss-Seidel 5.02 s",
+            ),
+        ),
+    ],
+)
+def test_every_engine_gives_the_same_verdict(archives: dict[str, object], name: str) -> None:
+    times = {e: settling_of(archives[name], e, STOP_S) for e in ENGINES}  # type: ignore[arg-type]
+    assert all(ts is not None for ts in times.values()), times
+    spread = max(times.values()) - min(times.values())  # type: ignore[type-var, operator]
+    assert spread <= 1.0, times
+    assert all(math.isfinite(ts) for ts in times.values()), times  # type: ignore[arg-type]
