@@ -340,7 +340,7 @@ class MpcController(_ScheduledController):
             r = min(r, target) if up else max(r, target)
         self.ref_now, self.ref_t = r, t
         lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts * self._steps
-        reach = p.ref_rate * lead
+        reach = p.ref_rate * np.maximum(lead - max(self.ref_wait - t, 0.0), 0.0)
         return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
 
     def input_target(self, ref: np.ndarray | float) -> np.ndarray:

@@ -134,10 +134,12 @@ class Ekf(Block):
                 self.last_frame = u["frame"]
                 f.update(np.array([[u["theta_cam"]]]), camera_jacobian, camera_model, R=self.R_cam)
             self._publish(u["gyro"], instant)
-            # Holding the sampled rate over dt integrates it with an error of about
-            # half the rate change per sample: large through an impact, nil at rest.
+            # Holding the sampled rate over dt integrates it with an error of about half
+            # the rate change per sample: large through an impact, nil at rest. Only the
+            # change beyond what the gyro noise explains counts.
             dt = 1.0 / p.rate_hz
-            f.Q[0, 0] = self.q_theta + (0.5 * omega_dot * dt * dt) ** 2
+            excess = max(abs(omega_dot * dt) - 3.0 * math.sqrt(2.0) * p.sigma_gyro, 0.0)
+            f.Q[0, 0] = self.q_theta + (0.5 * excess * dt) ** 2
             f.predict(u=np.array([[u["gyro"]]]))
 
     def _consistent(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray) -> bool:

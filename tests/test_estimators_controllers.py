@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
+
 from capsule_cosim.components.closed_loop import build_blocks, paper_config, run_closed_loop
 from capsule_cosim.components.controllers import MpcController, OnOffController
 from capsule_cosim.components.estimators import CameraOnlyEstimator, Ekf
@@ -21,7 +23,6 @@ from capsule_cosim.components.parameters import (
     PlantParams,
 )
 from capsule_cosim.components.sensors import Camera, Imu
-from scipy.stats import chi2
 
 
 def rate(t: float) -> float:
@@ -40,6 +41,10 @@ def ekf_run(seed: int, t_end: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.
             theta0=0.5 + math.radians(2.0) * (seed % 3 - 1),
             sigma_acc=math.hypot(imu_p.acc_noise, 0.005),
             sigma_cam=cam_p.noise,
+            # the truth below has no rigid-body acceleration, and the raw estimate is
+            # compared with it
+            lever_arm_m=0.0,
+            feedback_cutoff_hz=0.0,
         )
     )
     h = 0.02
@@ -86,7 +91,7 @@ def test_ekf_nees_within_chi_square_band_and_bias_converges() -> None:
 
 
 def test_ekf_outputs_gyro_minus_bias() -> None:
-    ekf = Ekf()
+    ekf = Ekf(EkfParams(feedback_cutoff_hz=0.0))
     ekf.u.update(gyro=0.3, acc_x=0.0, acc_z=G, imu_sample=1.0, theta_cam=0.0, frame=0.0)
     ekf.do_step(0.0, 0.02)
     assert ekf.y["omega_hat"] == pytest.approx(0.3 - ekf.y["bias_hat"], abs=1e-15)
@@ -108,7 +113,9 @@ def test_ekf_waits_for_the_first_imu_sample() -> None:
 
 
 def test_camera_only_velocity_is_the_slope_of_held_samples() -> None:
-    est = CameraOnlyEstimator(CameraOnlyParams(rate_hz=50.0, window=3, velocity_window_s=0.0))
+    est = CameraOnlyEstimator(
+        CameraOnlyParams(rate_hz=50.0, window=3, velocity_window_s=0.0, feedback_cutoff_hz=0.0)
+    )
     samples = [(0.2, 1.0), (0.4, 2.0), (0.6, 3.0)]  # (time, frame)
     k = 0
     for t_s, frame in samples:
@@ -123,7 +130,9 @@ def test_camera_only_velocity_is_the_slope_of_held_samples() -> None:
 
 def test_camera_only_velocity_differences_the_held_value_over_the_window() -> None:
     """With a 5 Hz hold and a 0.1 s window the rate alternates between 0 and 2x the slope."""
-    est = CameraOnlyEstimator(CameraOnlyParams(rate_hz=50.0, velocity_window_s=0.1))
+    est = CameraOnlyEstimator(
+        CameraOnlyParams(rate_hz=50.0, velocity_window_s=0.1, feedback_cutoff_hz=0.0)
+    )
     seen = []
     for k in range(100):  # 2 s at 20 ms
         t = k * 0.02
@@ -212,7 +221,7 @@ def test_controller_refuses_nan_estimate() -> None:
 
 def test_ekf_and_mpc_parameters_are_validated() -> None:
     with pytest.raises(ValueError, match=r"EkfParams\.sigma_acc"):
-        EkfParams(sigma_acc=0.0)
+        EkfParams(sigma_acc=0.0, feedback_cutoff_hz=0.0)
     with pytest.raises(ValueError, match=r"MpcParams\.rate_hz"):
         MpcParams(rate_hz=0.0)
     with pytest.raises(ValueError, match=r"MpcParams\.N_p"):

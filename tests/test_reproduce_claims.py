@@ -267,17 +267,19 @@ def test_unknown_claim_id() -> None:
 
 
 # ------------------------------------------------------------------ the real runs
-PEAK_CURRENT = (
-    "the MPC peaks 10-46 mA above the on-off current while damping (0.77-0.81 A against "
-    "0.76 A); the paper reports no increase in actuation magnitude"
+CAM5_SETTLES = (
+    "from 0 deg camera-only 5 Hz settles (3.5 s): the governed reference and the 1 Hz "
+    "pre-sampling low-pass leave the aliased 5 Hz residual below the band; the paper "
+    "reports loss of regulation (its loop acted on the stale frames)"
 )
 DEVIATIONS = {
     ("fusion_more_overshoot", "0to30"): (
-        "from 0 deg the fused loop overshoots less than 30 Hz vision (2.6 against 6.1 "
+        "from 0 deg the fused loop overshoots less than 30 Hz vision (0.6 against 0.8 "
         "deg); the paper reports slightly more with fusion"
     ),
-    ("no_larger_current", "0to30"): PEAK_CURRENT,
-    ("no_larger_current", "90to30"): PEAK_CURRENT,
+    ("mpc_cam5_does_not_settle", "0to30"): CAM5_SETTLES,
+    ("mpc_cam30_fastest", "0to30"): CAM5_SETTLES,
+    ("ordering_consistent", ""): CAM5_SETTLES,
 }
 """Claims the calibrated model does not reproduce (docs/calibration.md, "Known
 deviations"), by (claim id, maneuver). Strict xfails: the test fails as soon as the
@@ -301,10 +303,10 @@ def claim_cases() -> list[Any]:
 
 
 def test_every_deviation_names_a_claim() -> None:
-    """The deviation list refers to claims and maneuvers that exist."""
+    """The deviation list refers to claims and maneuvers that exist ("" for a claim across both)."""
     ids = {c.id for c in CLAIMS}
     for claim_id, maneuver in DEVIATIONS:
-        assert claim_id in ids and maneuver in MANEUVERS, (claim_id, maneuver)
+        assert claim_id in ids and maneuver in (*MANEUVERS, ""), (claim_id, maneuver)
 
 
 @pytest.mark.slow

@@ -1,0 +1,115 @@
+"""The pieces of the robust loop against closed forms: low-pass, jitter, governor, gate, d."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from capsule_cosim.components.base import JitteredClock
+from capsule_cosim.components.controllers import MpcController
+from capsule_cosim.components.estimators import Ekf
+from capsule_cosim.components.filters import CriticalLowPass
+from capsule_cosim.components.parameters import EkfParams, G, MpcParams
+
+
+@pytest.mark.parametrize("dt", [0.02, 0.005, 1 / 30])
+def test_low_pass_step_response_is_the_closed_form(dt: float) -> None:
+    """y = 1 - (1 + w t) e^-wt and y' = w^2 t e^-wt for a unit step, at any sample rate."""
+    f = CriticalLowPass(1.0)
+    w = 2 * math.pi
+    f.update(0.0, 0.0)
+    f.update(1.0, 0.0)  # the step at t = 0, held from now on
+    for k in range(1, round(2.0 / dt)):
+        t = k * dt
+        y, dy = f.update(1.0, t)
+        assert y == pytest.approx(1 - (1 + w * t) * math.exp(-w * t), abs=1e-12)
+        assert dy == pytest.approx(w * w * t * math.exp(-w * t), abs=1e-10)
+
+
+def test_low_pass_attenuates_the_pitch_mode() -> None:
+    """|H(j w)| = 1 / (1 + (f/fc)^2) for the critically damped pair: 5.3 Hz over 28x at 1 Hz."""
+    f = CriticalLowPass(1.0)
+    dt, fm = 1 / 50, 5.3
+    ys = [f.update(math.sin(2 * math.pi * fm * k * dt), k * dt)[0] for k in range(2000)]
+    amp = (max(ys[1000:]) - min(ys[1000:])) / 2
+    assert amp == pytest.approx(1 / (1 + fm**2), rel=0.1)
+
+
+def test_jittered_periods_are_uniform_in_the_band_and_seeded() -> None:
+    a, b = JitteredClock(10.0, 0.05, seed=3), JitteredClock(10.0, 0.05, seed=3)
+    ta = np.array([a.instant(k) for k in range(2000)])
+    periods = np.diff(ta)
+    assert periods.min() >= 0.1 and periods.max() <= 0.15
+    assert periods.mean() == pytest.approx(0.125, abs=2e-3)
+    assert list(ta[:50]) == [b.instant(k) for k in range(50)]
+    assert [JitteredClock(10.0, 0.05, seed=4).instant(k) for k in range(5)] != list(ta[:5])
+
+
+def _mpc(**kw: float) -> MpcController:
+    c = MpcController(MpcParams(**kw))  # type: ignore[arg-type]
+    c.u.update(theta_ref=math.radians(30), theta_hat=0.0, omega_hat=0.0)
+    for k in range(1, 5):
+        c.u[f"i{k}"] = 0.0
+    return c
+
+
+def test_rest_pitch_inverts_the_holding_current() -> None:
+    c = _mpc()
+    for deg in (5.0, 15.0, 25.0, 30.0):
+        i = c._hold_current(math.radians(deg))
+        assert math.degrees(c.rest_pitch(i)) == pytest.approx(deg, abs=0.05)
+    assert c.rest_pitch(0.3) == 0.0  # below lift-off: the lower stop
+
+
+def test_governor_waits_for_the_current_then_ramps_within_the_lead() -> None:
+    """From 0 A the ramp waits ceil(i_lift / du_max) steps, then moves at ref_rate, but
+    never more than ref_lead ahead of an estimate that stays on the stop."""
+    c = _mpc()
+    p = c.params
+    wait = math.ceil(c._hold_current(0.0) / p.du_max) * c.ts
+    seen = []
+    for k in range(40):
+        c.reference(1.0 + k * c.ts)
+        seen.append(c.ref_now)
+    steps_waiting = round(wait / c.ts)
+    assert seen[:steps_waiting] == [0.0] * steps_waiting
+    assert seen[steps_waiting] == pytest.approx(p.ref_rate * c.ts)
+    assert max(seen) == pytest.approx(p.ref_lead)
+
+
+def test_governor_horizon_extrapolates_at_the_rate_up_to_the_target() -> None:
+    c = _mpc(ref_lead=0.0)
+    c.u["i1"] = c.u["i3"] = c._hold_current(0.0)  # the lift-off current flows: no wait
+    r = np.atleast_1d(c.reference(1.0))
+    lead = c.delay_s + c.ts * np.arange(1, c.params.N_p + 1)
+    assert np.allclose(r, np.minimum(c.params.ref_rate * lead, math.radians(30)))
+
+
+def test_disturbance_estimate_converges_to_the_missing_current() -> None:
+    """At rest at 25 deg with 0.05 A more than the model needs, d -> 0.05 A."""
+    c = _mpc()
+    th = math.radians(25.0)
+    need = c._hold_current(th) + 0.05
+    for _ in range(200):
+        c._observe_disturbance(th, 0.0, need)
+    assert c.d_hat == pytest.approx(0.05, abs=1e-6)
+
+
+def test_ekf_gates_an_outlier_and_accepts_a_persistent_innovation() -> None:
+    ekf = Ekf(EkfParams(feedback_cutoff_hz=0.0, theta0=0.0))
+    ekf.u.update(gyro=0.0, acc_x=0.0, acc_z=G, imu_sample=1.0, theta_cam=0.0, frame=0.0)
+    t = 0.0
+    for _ in range(50):
+        ekf.do_step(t, 0.02)
+        t += 0.02
+    before = ekf.y["theta_hat"]
+    ekf.u.update(acc_x=G, acc_z=0.0)  # one sample claiming upright: an outlier
+    ekf.do_step(t, 0.02)
+    t += 0.02
+    assert ekf.y["theta_hat"] == pytest.approx(before, abs=1e-6)
+    for _ in range(ekf.params.gate_run + 20):
+        ekf.do_step(t, 0.02)
+        t += 0.02
+    assert ekf.y["theta_hat"] > math.radians(10.0)  # it persisted, so it counts
