@@ -7,6 +7,8 @@ backend, so a component has the same name, variables and parameters in both.
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import typing
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,6 +54,40 @@ class ComponentType:
     params: type
     role: str
     description: str
+
+    @classmethod
+    def from_block(cls, block: Any, name: str, role: str = "") -> ComponentType:
+        """The entry of a Block class outside the catalogue (a user's component).
+
+        Like the catalogue's blocks, the class must subclass :class:`Block`, implement its
+        abstract methods and take a frozen :class:`Parameters` dataclass as its
+        constructor's first argument (``def __init__(self, params: MyParams | None = None)``).
+        The description is the first line of its docstring.
+
+        Raises
+        ------
+        TypeError
+            One line saying what the class lacks.
+        """
+        label = getattr(block, "__name__", repr(block))
+        if not (isinstance(block, type) and issubclass(block, Block)):
+            raise TypeError(f"{label} is not a subclass of capsule_cosim.components.base.Block")
+        if inspect.isabstract(block):
+            raise TypeError(f"{label} does not implement {', '.join(block.__abstractmethods__)}")
+        need = f"{label}.__init__ must take a frozen Parameters dataclass as its first argument"
+        try:
+            hints = typing.get_type_hints(block.__init__)
+            args = list(inspect.signature(block.__init__).parameters)[1:]
+        except (NameError, TypeError, ValueError) as exc:
+            raise TypeError(f"{need}: {exc}") from None
+        hint = hints.get(args[0]) if args else None
+        params = next((c for c in typing.get_args(hint) or (hint,) if isinstance(c, type)), None)
+        if not (params is not None and issubclass(params, Parameters)):
+            raise TypeError(need)
+        if not (dataclasses.is_dataclass(params) and params.__dataclass_params__.frozen):  # type: ignore[attr-defined]
+            raise TypeError(f"{need}: {params.__name__} is not a frozen dataclass")
+        doc = (block.__doc__ or "").strip().splitlines()
+        return cls(name, block, params, role, doc[0].strip() if doc else name)
 
     def fmi_parameters(self) -> list[dataclasses.Field[Any]]:
         """Parameter fields exposed as FMI parameters (numeric, ``fmi`` metadata true)."""

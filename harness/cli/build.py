@@ -8,7 +8,9 @@ master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.works
 eight paper scenarios' sources from code (after a recalibration of
 ``components/parameters.py``). ``--native`` (or naming a native FMU) also compiles the
 Python-free FMUs (:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones; with
-no C compiler it says so in one line and skips them.
+no C compiler it says so in one line and skips them. ``--component PATH.py:ClassName
+[--name NAME]`` builds a user's Block into ``NAME.fmu`` instead
+(:mod:`capsule_cosim.harness.fmu.custom`; in ``--dest``, default the current folder).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import build_fmus
+from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import generate_sources
@@ -49,10 +52,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also build the Python-free (C) FMUs of the plant, drivers, IMU and camera",
     )
+    parser.add_argument(
+        "--component",
+        metavar="PATH.py:ClassName",
+        default=None,
+        help="build a user's Block (a capsule_cosim.components.base.Block subclass) into an FMU",
+    )
+    parser.add_argument(
+        "--name", default=None, help="model name of the --component FMU (default: the class name)"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    """Build the FMUs and pack the scenarios; print one line per file."""
+    """Build the FMUs and pack the scenarios (or one user component); print one line per file."""
+    if args.component is not None:
+        path = build_component(args.component, args.name, args.dest, args.force)
+        print(f"{path.stem}: {path}")
+        return 0
+    if args.name is not None:
+        raise UserError("--name needs --component")
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())

@@ -8,6 +8,8 @@ Archive layout (``<Model>.fmu``)::
     resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
     resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
     resources/capsule-cosim-bundle/components/...    the components package and its data
+    resources/capsule-cosim-block/<file>.py    a user's Block (user components only), and
+    resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
     resources/pythonfmu/*.py                   pythonfmu's Python side
     resources/capsule_cosim_build.json         hashes of every source (rebuild check)
 
@@ -30,11 +32,15 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from xml.dom import minidom
 from xml.etree.ElementTree import tostring
 
 import pythonfmu
+from fmpy.validation import validate_fmu
+
+from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
 BUILDER_VERSION = "1"
@@ -54,6 +60,44 @@ SCRIPTS: dict[str, str] = {
     "LabviewLink": "capsule_link_fmu",
 }
 """Registry name (FMU model identifier) -> adapter script in ``fmus/`` (unique stems)."""
+
+
+@dataclass(frozen=True)
+class FmuSource:
+    """What one FMU is built from, besides the adapter, the components and pythonfmu.
+
+    A registry component (:func:`builtin_source`) and a user's Block
+    (:func:`capsule_cosim.harness.fmu.custom.block_source`) differ only in these fields,
+    so both go through :func:`build_source`: the same adapter, bundle, model
+    description and validation.
+
+    Attributes
+    ----------
+    name : str
+        Model identifier, also the slave class name in the script.
+    script : str
+        Module stem of the slave script (unique among the project's FMUs).
+    script_text : bytes
+        The slave script.
+    entries : tuple of str
+        Modules of ``components`` whose import closure is bundled.
+    resources : tuple of (str, bytes)
+        Further files under ``resources/`` (a user's Block module), sorted by name.
+    """
+
+    name: str
+    script: str
+    script_text: bytes
+    entries: tuple[str, ...] = ("registry",)
+    resources: tuple[tuple[str, bytes], ...] = ()
+
+
+def builtin_source(name: str, source_root: Path = SOURCE_ROOT) -> FmuSource:
+    """The :class:`FmuSource` of the registry component ``name`` (script in ``fmus/``)."""
+    if name not in SCRIPTS:
+        raise KeyError(f"no FMU adapter script for component {name!r}")
+    script = SCRIPTS[name]
+    return FmuSource(name, script, (source_root / "fmus" / f"{script}.py").read_bytes())
 
 
 def _sha(data: bytes) -> str:
@@ -93,10 +137,12 @@ def _runtime_modules(package: Path, entry: str = "registry") -> set[Path]:
     return seen
 
 
-def _component_files(source_root: Path) -> list[Path]:
+def _component_files(source_root: Path, entries: Iterable[str] = ("registry",)) -> list[Path]:
     """Files of the components package shipped in an FMU (runtime modules and data), sorted."""
     root = source_root / "components"
-    files = _runtime_modules(root) | set((root / "data").glob("*.csv"))
+    files = set((root / "data").glob("*.csv"))
+    for entry in entries:
+        files |= _runtime_modules(root, entry)
     return sorted(files, key=lambda p: p.relative_to(source_root).as_posix())
 
 
@@ -112,13 +158,13 @@ def _pythonfmu_files() -> tuple[list[Path], dict[str, Path]]:
     return py, bins
 
 
-def source_hashes(name: str, source_root: Path = SOURCE_ROOT) -> dict[str, object]:
-    """Content hashes deciding whether the FMU ``name`` must be rebuilt.
+def source_hashes(source: FmuSource, source_root: Path = SOURCE_ROOT) -> dict[str, object]:
+    """Content hashes deciding whether the FMU of ``source`` must be rebuilt.
 
     Parameters
     ----------
-    name : str
-        Registry name.
+    source : FmuSource
+        What the FMU is built from.
     source_root : Path
         Tree holding ``components/`` and ``fmus/``.
 
@@ -131,7 +177,7 @@ def source_hashes(name: str, source_root: Path = SOURCE_ROOT) -> dict[str, objec
     files: dict[str, str] = {}
     adapter = source_root / "fmus" / "capsule_fmu_adapter.py"
     files["fmus/capsule_fmu_adapter.py"] = _sha(adapter.read_bytes())
-    for f in _component_files(source_root):
+    for f in _component_files(source_root, source.entries):
         files[f.relative_to(source_root).as_posix()] = _sha(f.read_bytes())
     py, bins = _pythonfmu_files()
     for f in py:
@@ -139,25 +185,28 @@ def source_hashes(name: str, source_root: Path = SOURCE_ROOT) -> dict[str, objec
     for key, f in bins.items():
         files[f"pythonfmu/binaries/{key}"] = _sha(f.read_bytes())
     bundle = _sha(json.dumps(files, sort_keys=True).encode())[:12]
-    script = source_root / "fmus" / f"{SCRIPTS[name]}.py"
-    files[f"fmus/{script.name}"] = _sha(script.read_bytes())
+    files[f"fmus/{source.script}.py"] = _sha(source.script_text)
+    for member, data in source.resources:
+        files[f"resources/{member}"] = _sha(data)
     fmu = _sha(json.dumps([BUILDER_VERSION, bundle, files], sort_keys=True).encode())[:12]
     return {"bundle": bundle, "fmu": fmu, "files": files}
 
 
 def _stage(
-    name: str, source_root: Path, stage: Path, hashes: dict[str, object]
+    source: FmuSource, source_root: Path, stage: Path, hashes: dict[str, object]
 ) -> dict[str, bytes]:
-    """Write the resources of FMU ``name`` into ``stage`` and return archive entries."""
+    """Write the resources of the FMU of ``source`` into ``stage`` and return archive entries."""
     entries: dict[str, bytes] = {}
-    script = SCRIPTS[name]
-    module = f"{script}_{hashes['fmu']}"
+    name = source.name
+    module = f"{source.script}_{hashes['fmu']}"
     entries["resources/slavemodule.txt"] = module.encode()
-    entries[f"resources/{module}.py"] = (source_root / "fmus" / f"{script}.py").read_bytes()
+    entries[f"resources/{module}.py"] = source.script_text
+    for member, data in source.resources:
+        entries[f"resources/{member}"] = data
     entries[f"resources/capsule_fmu_adapter_{hashes['bundle']}.py"] = (
         source_root / "fmus" / "capsule_fmu_adapter.py"
     ).read_bytes()
-    for f in _component_files(source_root):
+    for f in _component_files(source_root, source.entries):
         rel = f.relative_to(source_root).as_posix()
         entries[f"resources/{BUNDLE_DIR}/{rel}"] = f.read_bytes()
     py, bins = _pythonfmu_files()
@@ -192,7 +241,12 @@ def _model_description(name: str, resources: Path, module: str) -> bytes:
         sys.path.remove(str(resources))
         for added in set(sys.modules) - before:
             if added == module or added.startswith(
-                ("capsule_fmu_adapter_", "_capsule_components_")
+                (
+                    "capsule_fmu_adapter_",
+                    "capsule_block_loader_",
+                    "_capsule_components_",
+                    "_capsule_block_",
+                )
             ):
                 del sys.modules[added]
     pretty = minidom.parseString(tostring(xml, encoding="utf-8")).toprettyxml(
@@ -223,8 +277,63 @@ def stored_hash(fmu: Path) -> str | None:
         return None
 
 
+def build_source(
+    source: FmuSource, dest: Path, source_root: Path = SOURCE_ROOT, force: bool = False
+) -> Path:
+    """Build ``dest/<name>.fmu`` from ``source`` unless an up-to-date one exists.
+
+    The staged slave is instantiated as an importer would (its ``to_xml`` is the model
+    description) and the archive is checked with ``fmpy.validate_fmu``.
+
+    Parameters
+    ----------
+    source : FmuSource
+        What the FMU is built from.
+    dest : Path
+        Output folder.
+    source_root : Path
+        Tree holding ``components/`` and ``fmus/``.
+    force : bool
+        Rebuild even when the stored hash matches.
+
+    Returns
+    -------
+    Path
+        The archive.
+
+    Raises
+    ------
+    UserError
+        If the slave cannot be instantiated or FMPy finds problems (one line each).
+    """
+    name = source.name
+    dest.mkdir(parents=True, exist_ok=True)
+    target = dest / f"{name}.fmu"
+    hashes = source_hashes(source, source_root)
+    if not force and target.exists() and stored_hash(target) == hashes["fmu"]:
+        return target
+    with tempfile.TemporaryDirectory(prefix="capsule_fmu_") as tmp:
+        stage = Path(tmp)
+        entries = _stage(source, source_root, stage, hashes)
+        module = entries["resources/slavemodule.txt"].decode()
+        try:
+            xml = _model_description(name, stage / "resources", module)
+        except Exception as exc:
+            raise UserError(f"FMU {name}: {type(exc).__name__}: {exc}") from None
+        entries["modelDescription.xml"] = xml
+    _write_zip(target, entries)
+    problems = validate_fmu(str(target))
+    if problems:
+        target.unlink()
+        raise UserError(
+            f"FMU {name}: fmpy.validate_fmu finds {len(problems)} problem(s):\n  "
+            + "\n  ".join(" ".join(str(p).split()) for p in problems)
+        )
+    return target
+
+
 def build_fmu(name: str, dest: Path, source_root: Path = SOURCE_ROOT, force: bool = False) -> Path:
-    """Build one FMU ``dest/<name>.fmu`` unless an up-to-date one exists.
+    """Build the FMU ``dest/<name>.fmu`` of a registry component (:func:`build_source`).
 
     Parameters
     ----------
@@ -242,20 +351,7 @@ def build_fmu(name: str, dest: Path, source_root: Path = SOURCE_ROOT, force: boo
     Path
         The archive.
     """
-    if name not in SCRIPTS:
-        raise KeyError(f"no FMU adapter script for component {name!r}")
-    dest.mkdir(parents=True, exist_ok=True)
-    target = dest / f"{name}.fmu"
-    hashes = source_hashes(name, source_root)
-    if not force and target.exists() and stored_hash(target) == hashes["fmu"]:
-        return target
-    with tempfile.TemporaryDirectory(prefix="capsule_fmu_") as tmp:
-        stage = Path(tmp)
-        entries = _stage(name, source_root, stage, hashes)
-        module = entries["resources/slavemodule.txt"].decode()
-        entries["modelDescription.xml"] = _model_description(name, stage / "resources", module)
-    _write_zip(target, entries)
-    return target
+    return build_source(builtin_source(name, source_root), dest, source_root, force)
 
 
 def build_fmus(
@@ -302,10 +398,13 @@ def interface_markdown() -> str:
         "",
         "Generated by `capsule_cosim.harness.fmu.build.interface_markdown()` from `components/registry.py`;",
         "`tests/test_fmu_interface.py` checks that this file is up to date. A model swapped",
-        "in for one of these FMUs must offer the same variable names, causalities, types and",
-        "units. Every FMU is FMI 2.0 co-simulation; outputs change only in `doStep` (no",
-        "direct feedthrough), parameters are `fixed` (set before initialization). Sampled",
-        "blocks act at exactly k/rate whatever the communication step.",
+        "in for one of these FMUs must offer the inputs and outputs that all components of",
+        "its slot share, with the same names, causalities, types and units; the Integer",
+        "ports are sample counters. Extra variables are allowed. `capsule-cosim check-slot`",
+        "checks an FMU against a slot, `capsule-cosim swap` puts it in (`docs/extending.md`).",
+        "Every FMU is FMI 2.0 co-simulation; outputs change only in `doStep` (no direct",
+        "feedthrough), parameters are `fixed` (set before initialization). Sampled blocks act",
+        "at exactly k/rate whatever the communication step.",
         "",
     ]
     for name, ct in COMPONENTS.items():

@@ -1,0 +1,187 @@
+"""Put another FMU into a scenario's slot: ``capsule-cosim swap``.
+
+:func:`swap` checks the FMU against the slot's contract (:mod:`.slots`), then writes a
+new archive in which the slot's component has the new FMU as its source and an
+``.ssv`` of the new FMU's parameters at their defaults, plus the start values the
+scenario gave the slot's contract inputs (the controller's ``theta_ref``: a set-point
+belongs to the scenario, not to the component). Everything else (the other
+components, their parameters, the connections, timed events and recording) is kept;
+connectors of the old component that the new FMU lacks (ports beyond the contract)
+are dropped with their connections, events and recorded variables, each with one
+line in the log. The new archive is loaded once, as ``capsule-cosim run`` will.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from fractions import Fraction
+from pathlib import Path, PurePosixPath
+
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.master import TimeError, UserError, to_fraction
+from capsule_cosim.harness.scenarios.resolve import log_stderr, pack_checked, resolve
+from capsule_cosim.harness.scenarios.slots import SlotFit, check_slot
+from capsule_cosim.harness.ssp import ComponentSpec, Scenario, load_scenario, write_sources
+
+
+@dataclass(frozen=True)
+class Swapped:
+    """What :func:`swap` wrote.
+
+    Attributes
+    ----------
+    archive : Path
+        The new ``.ssp``.
+    component : str
+        The component (instance) that was replaced.
+    fit : SlotFit
+        The contract check of the new FMU.
+    dropped : tuple of str
+        Connectors, connections, events and recorded variables removed with it.
+    """
+
+    archive: Path
+    component: str
+    fit: SlotFit
+    dropped: tuple[str, ...]
+
+
+def slot_component(s: Scenario, slot: str, label: str) -> ComponentSpec:
+    """The component filling ``slot``: the one named so, else the one whose model has that role."""
+    named = [c for c in s.components if c.name == slot]
+    if named:
+        return named[0]
+    by_role = [
+        c for c in s.components if c.model in COMPONENTS and COMPONENTS[c.model].role == slot
+    ]
+    if len(by_role) == 1:
+        return by_role[0]
+    raise UserError(
+        f"file {label}: no component fills slot {slot} "
+        f"(components: {', '.join(c.name for c in s.components)})"
+    )
+
+
+def _replaced(s: Scenario, old: ComponentSpec, new: ComponentSpec) -> tuple[Scenario, list[str]]:
+    """``s`` with ``old`` replaced by ``new``; references to connectors ``new`` lacks dropped."""
+    kept = {k.name for k in new.connectors}
+    gone = {k.name for k in old.connectors} - kept
+    dropped = [f"connector {old.name}.{k}" for k in sorted(gone)]
+
+    def lost(full: str) -> bool:
+        comp, _, var = full.partition(".")
+        return comp == old.name and var in gone
+
+    connections = []
+    for link in s.connections:
+        ends = (
+            f"{link.start_element}.{link.start_connector}",
+            f"{link.end_element}.{link.end_connector}",
+        )
+        if any(lost(e) for e in ends):
+            dropped.append(f"connection {link}")
+        else:
+            connections.append(link)
+    events = tuple(e for e in s.events if not lost(e.variable))
+    dropped += [
+        f"event {e.action} {e.variable} at {float(e.time)} s" for e in s.events if lost(e.variable)
+    ]
+    recorded = tuple(v for v in s.recorded if not lost(v))
+    dropped += [f"recorded {v}" for v in s.recorded if lost(v)]
+    components = tuple(new if c is old else c for c in s.components)
+    return replace(
+        s, components=components, connections=tuple(connections), events=events, recorded=recorded
+    ), dropped
+
+
+def swap(
+    scenario: str,
+    slot: str,
+    fmu: Path | str,
+    out: Path | str,
+    step: str | None = None,
+    log: Callable[[str], None] = log_stderr,
+) -> Swapped:
+    """Write ``out``: the scenario with the FMU ``fmu`` in ``slot``.
+
+    Parameters
+    ----------
+    scenario : str
+        A ``.ssp`` archive or a paper scenario name (built and packed if needed).
+    slot : str
+        The slot to fill (plant, driver, imu, camera, estimator, controller).
+    fmu : Path or str
+        The new FMU; it must fit the slot's contract.
+    out : Path or str
+        The new ``.ssp``; its stem is the new scenario's name.
+    step : str, optional
+        Communication step of the new component, s (default: the slot's present step).
+    log : callable
+        Receives one line per build action and per dropped reference.
+
+    Returns
+    -------
+    Swapped
+        The archive and what was done.
+
+    Raises
+    ------
+    UserError
+        If the FMU does not fit (one line per mismatch) or the inputs are bad.
+    """
+    fmu, out = Path(fmu), Path(out)
+    if out.suffix != ".ssp":
+        raise UserError(f"--out {out}: the new scenario must be a .ssp file")
+    fit = check_slot(fmu, slot).require()
+    archive = resolve(scenario, "fmu", log)
+    loaded = load_scenario(archive, backend="fmu")
+    try:
+        s = loaded.scenario
+        old = slot_component(s, slot, loaded.label)
+        member = f"resources/{fmu.name}"
+        clash = [c.name for c in s.components if c.source == member and c is not old]
+        if clash:
+            raise UserError(
+                f"FMU {fmu}: {member} is already the source of {', '.join(clash)}; rename the file"
+            )
+        new_step = old.step
+        if step is not None:
+            try:
+                new_step = to_fraction(step)
+            except TimeError as exc:
+                raise UserError(f"--step {step}: {exc}") from None
+        names = {p.name for p in fit.checked} | set(fit.extra)
+        inputs = {p.name for p in fit.checked if p.causality == "input"}
+        start_inputs = tuple((k, v) for k, v in old.parameters if k in inputs)
+        given = {k for k, _ in start_inputs}
+        new = replace(
+            old,
+            source=member,
+            step=Fraction(new_step),
+            connectors=tuple(k for k in old.connectors if k.name in names),
+            parameters=tuple((k, v) for k, v in fit.parameters if k not in given) + start_inputs,
+            description=fit.description or fit.model,
+        )
+        swapped, dropped = _replaced(s, old, new)
+        swapped = replace(
+            swapped,
+            name=out.stem,
+            description=f"{s.description}; {slot}: {fit.model} ({fmu.name})",
+        )
+        for line in dropped:
+            log(f"dropped {line} ({fit.model} has no such variable)")
+        with tempfile.TemporaryDirectory(prefix="capsule-cosim-swap-") as tmp:
+            src, fmus = Path(tmp) / "src", Path(tmp) / "fmus"
+            fmus.mkdir()
+            write_sources(swapped, src)
+            for c in swapped.components:
+                name = PurePosixPath(c.source).name
+                origin = fmu if c is new else loaded.fmus[c.name]
+                shutil.copyfile(origin, fmus / name)
+            pack_checked(src, out, fmus)
+    finally:
+        loaded.cleanup()
+    return Swapped(out, old.name, fit, tuple(dropped))
