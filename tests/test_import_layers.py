@@ -40,7 +40,14 @@ ALLOWED: dict[str, set[str]] = {
         "components",
     },
 }
-TOOLS = ("harness.paper", "harness.analysis", "harness.bench", "harness.link", "harness.robustness")
+TOOLS = (
+    "harness.paper",
+    "harness.analysis",
+    "harness.bench",
+    "harness.link",
+    "harness.robustness",
+    "harness.sweep",
+)
 BELOW_TOOLS = {"components", "fmus", *ALLOWED}
 for _tool in TOOLS:
     ALLOWED[_tool] = BELOW_TOOLS | set(TOOLS) - {_tool}

@@ -38,6 +38,7 @@ from capsule_cosim.harness.bench.cosim import bench_cosim, resolve_archive, sha2
 from capsule_cosim.harness.bench.machine import load_average, machine_info
 from capsule_cosim.harness.bench.mpc import HORIZONS, bench_mpc, mpc_parameters
 from capsule_cosim.harness.bench.report import evaluate_goals, json_default, markdown
+from capsule_cosim.harness.bench.sweep_scaling import bench_sweep_scaling
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
 from capsule_cosim.harness.ssp import load_scenario
@@ -166,6 +167,7 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         if sha256(frozen) != scenario["archive_sha256"]:
             raise UserError(f"file {archive}: changed while the benchmark started; run again")
         result.update(bench_cosim(frozen, stop, reps, config.peers, config.profile, Path(tmp), out))
+    result["sweep_scaling_2_workers"] = bench_sweep_scaling(result["mpc_case"], config.quick)
     result["machine"]["load_average_end"] = load_average()
     result["bench_wall_s"] = time.perf_counter() - t_start
     result["goals"] = evaluate_goals(result)

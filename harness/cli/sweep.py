@@ -1,0 +1,80 @@
+"""``capsule-cosim sweep SPEC.toml --out DIR``: a design-space sweep or Monte-Carlo on Dask.
+
+Runs every cell of the spec not yet in DIR (on a local cluster of worker processes, or
+on the cluster at ``--scheduler``), writes ``results.parquet`` and ``results.csv`` as
+the cells complete, then the figures. See ``docs/sweeps.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
+from capsule_cosim.harness.sweep.figures import write_figures
+from capsule_cosim.harness.sweep.table import CSV, TABLE
+
+
+def _log(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``capsule-cosim sweep``."""
+    parser.add_argument("spec", type=Path, help="the sweep specification (.toml)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="a running Dask scheduler, e.g. tcp://host:8786 (default: a local cluster)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes of the local cluster (default: the cores)",
+    )
+    parser.add_argument(
+        "--dashboard-address",
+        default=":8787",
+        help="where the local cluster serves its dashboard (default :8787)",
+    )
+    parser.add_argument(
+        "--retry-failed", action="store_true", help="run the cells recorded as failed again"
+    )
+    parser.add_argument(
+        "--stability-map",
+        type=Path,
+        default=None,
+        metavar="CSV",
+        help="stability_map.csv of capsule-cosim analyze, drawn beside the simulated map",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="write the table only")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the sweep, draw the figures, print a summary; 1 if a cell failed."""
+    spec = load_spec(args.spec)
+    outcome = run_sweep(
+        spec,
+        args.out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        progress=sys.stderr.isatty(),
+        retry_failed=args.retry_failed,
+        dashboard_address=args.dashboard_address,
+        log=_log,
+    )
+    figures = []
+    if not args.no_figures:
+        rows = read_results(args.out).to_pylist()
+        figures = write_figures(spec, rows, args.out, args.stability_map, _log)
+    print(
+        f"{spec.path.name}: {outcome.cells} cells ({outcome.ran} run, {outcome.skipped} "
+        f"already done, {outcome.failed} failed) in {outcome.wall_s:.1f} s; "
+        f"results in {args.out / TABLE} and {CSV}"
+        + (f"; figures: {', '.join(p.name for p in figures)}" if figures else "")
+    )
+    return 1 if outcome.failed else 0
