@@ -183,6 +183,68 @@ class ActuationTable:
             raise TableError(f"{path}: {exc}") from None
 
 
+PITCH_RANGE_DEG = (0.0, 90.0)
+"""Pitch range an imported table must cover, deg (the capsule's, paper III-A)."""
+
+
+def check_import_layout(path: str | Path) -> None:
+    """Refuse a CSV whose header row is not comma-separated (before it is parsed).
+
+    Spreadsheet exports in some locales separate cells by ``;`` (often after a UTF-8
+    byte-order mark) or by tabs; read as comma-separated, such a file has one column
+    per row, and the reader's complaint would be about a missing column.
+
+    Raises
+    ------
+    TableError
+        Naming the file, the line and the separator found.
+    """
+    path = Path(path)
+    try:
+        with path.open(encoding="utf-8-sig", errors="replace") as fh:
+            lines = [(n, line) for n, line in enumerate(fh, start=1) if line.strip()][:1]
+    except OSError as exc:
+        raise TableError(f"{path}: cannot read ({exc.strerror})") from exc
+    if not lines:
+        return
+    number, header = lines[0]
+    for sep, name in ((";", "semicolons"), ("\t", "tabs")):
+        if sep in header and "," not in header:
+            raise TableError(
+                f"{path}:{number}: the header row is separated by {name}, not commas; "
+                "export the table as comma-separated values with '.' as decimal point"
+            )
+
+
+def check_pitch_coverage(table: ActuationTable, source: str) -> None:
+    """Refuse an imported table that does not span :data:`PITCH_RANGE_DEG`.
+
+    Angles written in radians under a ``[deg]`` header span at most 1.571 "deg": the
+    message then says so.
+
+    Raises
+    ------
+    TableError
+        Naming ``source``, the angle column and the range it covers.
+    """
+    column = table.provenance.get("angle_column", "theta_rad")
+    lo, hi = (math.degrees(float(x)) for x in (table.theta_rad[0], table.theta_rad[-1]))
+    want_lo, want_hi = PITCH_RANGE_DEG
+    tol = 1e-6
+    if lo <= want_lo + tol and hi >= want_hi - tol:
+        return
+    hint = ""
+    if "deg" in column.lower() and hi <= math.pi / 2 * (1 + 1e-3):
+        hint = (
+            f"; its values ({lo:.4g} to {hi:.4g}) look like radians: "
+            "mark the column [rad] or convert them to degrees"
+        )
+    raise TableError(
+        f"{source}: angle column {column!r} covers {lo:.4g} to {hi:.4g} deg, but the "
+        f"table must cover {want_lo:g} to {want_hi:g} deg{hint}"
+    )
+
+
 def load_table(path: str | Path | None = None) -> ActuationTable:
     """Load an actuation table; ``None`` loads the committed default FE table."""
     return ActuationTable.from_csv(DEFAULT_TABLE_PATH if path is None else path)

@@ -14,7 +14,10 @@ sources) and the ``components`` package is stored under
 ``resources/capsule-cosim-bundle/`` (not importable by name from ``resources``). Each
 instance imports that private copy under the alias ``_capsule_components_<n>``
 (:func:`private_registry`), restoring whatever ``components`` the host had imported,
-so two FMUs (or the host) never share a copy by accident. From the source tree
+so two FMUs (or the host) never share a copy by accident. The slave script of a
+user's Block (built by ``capsule-cosim build --component``) extends the registry its
+slave sees with that Block (:meth:`BlockSlave.component_registry`,
+``fmus/capsule_block_loader.py``). From the source tree
 (``capsule_cosim.fmus.capsule_fmu_adapter``) the installed ``capsule_cosim.components``
 package is used.
 
@@ -24,7 +27,16 @@ pythonfmu turns an exception escaping any callback into fmi2Fatal and uses log t
 a printf format. Every callback here therefore catches exceptions, logs them with
 ``%`` escaped (:func:`escape_log`) under ``logStatusError`` and ``do_step`` returns
 False, which pythonfmu reports as fmi2Discard; the instance stays able to terminate
-and be freed. A failed instance refuses further steps.
+and be freed. A failed instance refuses further steps. ``KeyboardInterrupt`` and
+``SystemExit`` are logged the same way, then propagate (fmi2Fatal, with their text).
+
+Instances that come and go
+--------------------------
+pythonfmu's loader (0.6.4 on) runs the script again on every fmi2Instantiate, keeps the
+MRO list of each class it finds, adds ``resources`` to ``sys.path`` again and releases
+a borrowed reference to the module dictionary: :class:`SlaveClass` and the slave undo
+each. Getters and setters reach a :class:`SlaveState`, which does not refer back to the
+slave, so a freed instance and its Block go at once, not at the next full collection.
 """
 
 from __future__ import annotations
@@ -36,9 +48,12 @@ import hashlib
 import importlib
 import math
 import os
+import re
 import sys
 import threading
 import uuid
+import weakref
+from abc import ABCMeta
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -46,6 +61,7 @@ from types import ModuleType
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement, tostring
 
+import pythonfmu
 from pythonfmu import DefaultExperiment, Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Integer, Real
@@ -203,6 +219,74 @@ def registry_module(resources: str | None) -> ModuleType:
     return importlib.import_module("capsule_cosim.components.registry")
 
 
+_PYTHONFMU = tuple(int(n) for n in re.findall(r"\d+", pythonfmu.__version__)[:3])
+LOADER_RELEASES_GLOBALS = _PYTHONFMU >= (0, 6, 4)
+"""pythonfmu's loader releases a borrowed reference on every instantiate (0.6.4 to 0.7.0)."""
+
+_SLAVE_CLASSES: dict[tuple[str, str], type] = {}
+"""(module, qualified name) -> the slave class first defined under that name."""
+
+
+class SlaveClass(ABCMeta):
+    """Metaclass of the slaves in an FMU: a class statement run again returns the class
+    first defined under its module and name; run by the loader (in a namespace not the
+    module's) it also removes the other classes there and takes back the reference."""
+
+    def __new__(
+        mcls, name: str, bases: tuple[type, ...], namespace: dict[str, Any], **kwargs: Any
+    ) -> SlaveClass:
+        if __package__:
+            return super().__new__(mcls, name, bases, namespace, **kwargs)
+        caller = sys._getframe(1)
+        if caller.f_locals is not caller.f_globals:
+            if LOADER_RELEASES_GLOBALS:
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(caller.f_globals))
+            for key in [k for k, v in caller.f_locals.items() if isinstance(v, type)]:
+                del caller.f_locals[key]
+        key = (str(namespace.get("__module__", "")), str(namespace.get("__qualname__", name)))
+        if key not in _SLAVE_CLASSES:
+            _SLAVE_CLASSES[key] = super().__new__(mcls, name, bases, namespace, **kwargs)
+        return _SLAVE_CLASSES[key]  # type: ignore[return-value]
+
+
+class SlaveState:
+    """What the FMI getters and setters of one instance reach: the parameter values, the
+    inputs ``u`` and outputs ``y`` (the Block's own dictionaries once it is built), the
+    Block, and a weak reference to the slave (for logging)."""
+
+    __slots__ = ("block", "owner", "params", "u", "y")
+
+    def __init__(self, owner: BlockSlave) -> None:
+        self.owner, self.block = weakref.ref(owner), None
+        self.params: dict[str, Any] = {}
+        self.u: dict[str, float] = {}
+        self.y: dict[str, float] = {}
+
+
+def _get(state: SlaveState, field: str, name: str) -> Any:
+    return getattr(state, field)[name]
+
+
+def _set_param(state: SlaveState, name: str, value: Any) -> None:
+    if state.block is not None:
+        if (owner := state.owner()) is not None:
+            owner.log(
+                escape_log(f"{owner.component}: parameter {name} is fixed after initialization"),
+                Fmi2Status.warning,
+            )
+        return
+    state.params[name] = value
+
+
+def _set_input(state: SlaveState, name: str, value: float) -> None:
+    state.u[name] = float(value)
+
+
+def _in_state(field: str) -> Any:
+    """An attribute of the slave kept in its :class:`SlaveState`."""
+    return property(lambda s: getattr(s._state, field), lambda s, v: setattr(s._state, field, v))
+
+
 @dataclasses.dataclass(frozen=True)
 class VarInfo:
     """What the model description needs about one registered variable.
@@ -213,6 +297,9 @@ class VarInfo:
         Variable name, 'Real' or 'Integer', unit ('' for Integer), FMI causality.
     display_unit : str or None
         Display unit.
+    low, high : float or None
+        Accepted range of a parameter (``min``/``max``; an exclusive bound is given as
+        ``min`` too, the Block refuses the bound itself at initialization).
     """
 
     name: str
@@ -220,6 +307,8 @@ class VarInfo:
     unit: str
     causality: str
     display_unit: str | None
+    low: float | None = None
+    high: float | None = None
 
 
 def _frozen_dataclass(obj: object) -> bool:
@@ -227,12 +316,13 @@ def _frozen_dataclass(obj: object) -> bool:
     return bool(params is not None and params.frozen)
 
 
-class BlockSlave(Fmi2Slave):
+class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
     """FMI 2.0 co-simulation slave delegating to one registry component.
 
     Subclasses set :attr:`component` (the registry name, which is also the class name
-    and thus the FMU model identifier). Variables: every FMI parameter of the
-    component (causality parameter, variability fixed, initial exact), its inputs
+    and thus the FMU model identifier); a user's Block's script also extends
+    :meth:`component_registry`. Variables: every FMI parameter of the component
+    (causality parameter, variability fixed, initial exact), its inputs
     (continuous Real / discrete Integer, initial exact) and outputs (initial
     calculated; continuous for the plant and driver, discrete for sampled blocks).
     The Block is built from the parameter values in ``exit_initialization_mode``.
@@ -244,15 +334,24 @@ class BlockSlave(Fmi2Slave):
     version = VERSION
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
 
+    params = _in_state("params")
+    block = _in_state("block")
+    _u = _in_state("u")
+    _y = _in_state("y")
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if __package__ != "fmus":
+        self._state = SlaveState(self)
+        if not __package__:
             # pythonfmu finds the slave class through the module's source file: forget
             # the script module so the next instantiate (possibly of a re-extracted copy
             # whose first folder was deleted) imports the script from its own resources.
             sys.modules.pop(type(self).__module__, None)
+            if self.resources and sys.path.count(self.resources) > 1:  # one per instance
+                first = sys.path.index(self.resources) + 1
+                sys.path[first:] = [p for p in sys.path[first:] if p != self.resources]
             pin_library(self.resources, self.component)
-        self.registry = registry_module(self.resources)
+        self.registry = self.component_registry()
         self.ctype = self.registry.COMPONENTS[self.component]
         block_cls = self.ctype.block
         self.sampled = block_cls.SAMPLE_RATE_ATTR is not None
@@ -270,6 +369,10 @@ class BlockSlave(Fmi2Slave):
         for p in block_cls.OUTPUTS:
             self._register_port(p, Fmi2Causality.output)
 
+    def component_registry(self) -> ModuleType:
+        """The registry holding :attr:`component` (a user component's script adds it)."""
+        return registry_module(self.resources)
+
     # --- registration ---------------------------------------------------------------
     def _register_parameter(self, f: dataclasses.Field[Any]) -> None:
         name = f.name
@@ -280,8 +383,8 @@ class BlockSlave(Fmi2Slave):
         if source:
             desc = f"{desc} [{source}]"
         cls: type[Real] | type[Integer] = Integer if integer else Real
-        getter: Callable[[], Any] = partial(self._get_param, name)
-        setter: Callable[[Any], None] = partial(self._set_param, name)
+        getter: Callable[[], Any] = partial(_get, self._state, "params", name)
+        setter: Callable[[Any], None] = partial(_set_param, self._state, name)
         var = cls(
             name,
             causality=Fmi2Causality.parameter,
@@ -293,7 +396,8 @@ class BlockSlave(Fmi2Slave):
         )
         self.register_variable(var, nested=False)
         disp = DISPLAY_UNITS.get(unit, (None, 1.0))[0]
-        self.info.append(VarInfo(name, cls.__name__, unit, "parameter", disp))
+        low, high = f.metadata.get("low"), f.metadata.get("high")
+        self.info.append(VarInfo(name, cls.__name__, unit, "parameter", disp, low, high))
 
     def _register_port(self, p: Any, causality: Fmi2Causality) -> None:
         name = p.name
@@ -302,13 +406,13 @@ class BlockSlave(Fmi2Slave):
         if causality == Fmi2Causality.input:
             variability = Fmi2Variability.discrete if integer else Fmi2Variability.continuous
             initial: Fmi2Initial | None = None  # FMI 2.0: not given for inputs
-            getter: Callable[[], Any] = partial(self._get_input, name)
-            setter: Callable[[Any], None] | None = partial(self._set_input, name)
+            getter: Callable[[], Any] = partial(_get, self._state, "u", name)
+            setter: Callable[[Any], None] | None = partial(_set_input, self._state, name)
         else:
             continuous = not integer and not self.sampled
             variability = Fmi2Variability.continuous if continuous else Fmi2Variability.discrete
             initial = Fmi2Initial.calculated
-            getter = partial(self._get_output, name)
+            getter = partial(_get, self._state, "y", name)
             setter = None
         var = cls(
             name,
@@ -323,27 +427,6 @@ class BlockSlave(Fmi2Slave):
         unit = "" if integer else p.unit
         disp = p.display_unit or DISPLAY_UNITS.get(unit, (None, 1.0))[0]
         self.info.append(VarInfo(name, cls.__name__, unit, causality.name, disp))
-
-    def _get_param(self, name: str) -> Any:
-        return self.params[name]
-
-    def _get_input(self, name: str) -> float:
-        return self._u[name]
-
-    def _set_input(self, name: str, value: float) -> None:
-        self._u[name] = float(value)
-
-    def _get_output(self, name: str) -> float:
-        return self._y[name]
-
-    def _set_param(self, name: str, value: Any) -> None:
-        if self.block is not None:
-            self.log(
-                escape_log(f"{self.component}: parameter {name} is fixed after initialization"),
-                Fmi2Status.warning,
-            )
-            return
-        self.params[name] = value
 
     # --- FMI callbacks ----------------------------------------------------------------
     def _fail(self, where: str, exc: BaseException) -> None:
@@ -361,8 +444,10 @@ class BlockSlave(Fmi2Slave):
         """Build the Block from the parameter values (errors are logged, not raised)."""
         try:
             self._make_block()
-        except Exception as exc:
+        except BaseException as exc:
             self._fail("initialization", exc)
+            if not isinstance(exc, Exception):
+                raise
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Advance the Block from ``current_time`` over ``step_size`` (s).
@@ -382,8 +467,10 @@ class BlockSlave(Fmi2Slave):
             if self.block is None:
                 self._make_block()
             self.block.do_step(current_time, step_size)
-        except Exception as exc:
+        except BaseException as exc:
             self._fail(f"do_step at t = {current_time!r} s", exc)
+            if not isinstance(exc, Exception):
+                raise
             return False
         return True
 
@@ -482,6 +569,11 @@ class BlockSlave(Fmi2Slave):
                 typed.set("unit", info.unit)
                 if info.display_unit:
                     typed.set("displayUnit", info.display_unit)
+            for attr, bound in (("min", info.low), ("max", info.high)):
+                if bound is not None:
+                    typed.set(
+                        attr, str(int(bound)) if info.kind == "Integer" else repr(float(bound))
+                    )
 
         structure = root.find("ModelStructure")
         assert structure is not None

@@ -3,7 +3,8 @@
 ``capsule-cosim lut generate [--coarse] --out TABLE.csv`` solves the 3-D magnetostatic
 model (:mod:`components.magnetics.fe_model`, needs the ``fea`` extra: NGSolve).
 ``capsule-cosim lut import MAXWELL.csv --out TABLE.csv [--map SPEC]`` converts an ANSYS
-Maxwell CSV export (:mod:`components.magnetics.maxwell`).
+Maxwell CSV export (:mod:`components.magnetics.maxwell`); the export must be
+comma-separated and span the pitch range 0 to 90 deg.
 """
 
 from __future__ import annotations
@@ -12,7 +13,11 @@ import argparse
 import math
 from pathlib import Path
 
-from capsule_cosim.components.actuation import TableError
+from capsule_cosim.components.actuation import (
+    TableError,
+    check_import_layout,
+    check_pitch_coverage,
+)
 from capsule_cosim.harness.master import UserError
 
 
@@ -53,6 +58,7 @@ def _generate(args: argparse.Namespace) -> int:
     import dataclasses
 
     import numpy as np
+
     from capsule_cosim.components.geometry import CapsuleGeometry, CoilGeometry, MagnetGeometry
     from capsule_cosim.components.magnetics import fe_model
 
@@ -110,9 +116,11 @@ def _import(args: argparse.Namespace) -> int:
     from capsule_cosim.components.magnetics.maxwell import read_maxwell_csv
 
     try:
+        check_import_layout(args.maxwell_csv)
         table = read_maxwell_csv(
             args.maxwell_csv, args.mapping, angle_column=args.angle_column, current=args.current
         )
+        check_pitch_coverage(table, str(args.maxwell_csv))
     except TableError as exc:
         raise UserError(str(exc)) from None
     _write(table, args.out)

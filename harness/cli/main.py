@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 
 # The models use tiny matrices: one BLAS thread (a thread pool oversubscribes the cores
@@ -82,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
         code = 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM where a command asked for it
         print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
-        code = 130
+        code = 128 + int(getattr(exc, "signum", signal.SIGINT))
     slaves = sys.modules.get("capsule_cosim.harness.master.slaves")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):
         # Every FMU is freed by now and every file closed; skip the interpreter's

@@ -3,18 +3,31 @@
 SCENARIO is a ``.ssp`` path, a scenario source folder, or a scenario name
 (``ssp_scenarios/<name>.ssp``; with ``--backend inprocess`` the source folder
 ``ssp_scenarios/<name>/`` also works without FMUs).
+
+Exit status: 0 completed, 1 a component failed (a hung step included), 2 bad input or
+a run projected over an hour without ``--yes``, 130 / 143 stopped by SIGINT / SIGTERM
+(the results and metrics of what ran are written).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import shutil
 import sys
+import tempfile
 from fractions import Fraction
 from pathlib import Path
 
-from capsule_cosim.harness.master import EXCHANGES, TimeError, UserError, to_fraction
+from capsule_cosim.harness.master import (
+    DEFAULT_STEP_TIMEOUT_S,
+    EXCHANGES,
+    TimeError,
+    UserError,
+    to_fraction,
+)
 from capsule_cosim.harness.run.assemble import BACKENDS
-from capsule_cosim.harness.run.progress import time_progress
+from capsule_cosim.harness.run.control import interruptible
 from capsule_cosim.harness.run.session import record_run
 from capsule_cosim.harness.scenarios.resolve import resolve
 
@@ -34,30 +47,72 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=None, help="output folder (default results/<name>)"
     )
     parser.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
+    parser.add_argument(
+        "--step-timeout",
+        type=float,
+        default=DEFAULT_STEP_TIMEOUT_S,
+        metavar="S",
+        help=(
+            f"wall time one step of one component may take, s (default {DEFAULT_STEP_TIMEOUT_S:g})"
+        ),
+    )
+    parser.add_argument(
+        "--isolate",
+        action="store_true",
+        help="run each FMU in a child process (a crash or hang cannot take the run down)",
+    )
+    parser.add_argument(
+        "--yes", action="store_true", help="run even if the projected wall time exceeds 1 h"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     """Run, write the three outputs, print a summary line; nonzero exit on failure."""
+    with interruptible():
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     stop: Fraction | None = None
     if args.stop_time is not None:
         try:
             stop = to_fraction(args.stop_time)
         except TimeError as exc:
             raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
+    timeout = args.step_timeout
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise UserError(f"--step-timeout {timeout:g}: must be a positive number of seconds")
     path = resolve(args.scenario, args.backend)
-    progress = None
-    if sys.stderr.isatty():
-        progress = time_progress(float(stop) if stop is not None else None)
-    run = record_run(
-        path,
-        args.backend,
-        args.out,
-        stop,
-        plot=not args.no_plot,
-        progress=progress,
-        exchange=args.exchange,
-    )
+    # A scenario named by the user may come back as a private copy in a fresh
+    # temporary folder, which is this command's to remove.
+    private = not Path(args.scenario).exists() and path.parent.parent == Path(tempfile.gettempdir())
+    try:
+        run = record_run(
+            path,
+            args.backend,
+            args.out,
+            stop,
+            plot=not args.no_plot,
+            exchange=args.exchange,
+            show_progress=sys.stderr.isatty(),
+            step_timeout=timeout,
+            isolate=args.isolate,
+            confirmed=args.yes,
+            hard_stop=True,
+        )
+    finally:
+        if private:
+            shutil.rmtree(path.parent, ignore_errors=True)
     result, metrics = run.result, run.metrics
+    if result.stop is not None:
+        what = result.stop.message
+        if result.stop.reason == "signal":
+            what = f"interrupted at t = {result.sim_s:.3f} s ({what})"
+        print(
+            f"capsule-cosim run: {what}; results up to there written to {run.out}",
+            file=sys.stderr,
+        )
+        return result.stop.exit_code
     if result.error is not None:
         print(
             f"capsule-cosim run: error: {result.error} (results up to t = {result.sim_s:.3f} s "

@@ -4,7 +4,9 @@ Time is integer ticks of a rational base step (:mod:`capsule_cosim.harness.maste
 the gcd of every communication step, recording period, event time and the span, so
 every instant is exact. At each communication point the execution applies the
 **manipulators** due (timed events), lets the **observers** record, then has the
-**algorithm** step the slaves due at that point.
+**algorithm** step the slaves due at that point. Setting :attr:`Execution.halt` (from
+a signal handler, a watchdog or a progress callback) ends the run at the next
+communication point, after the observers have recorded it.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ class Execution:
     observers: list[Observer] = field(default_factory=list)
     time: float = 0.0
     error: SlaveError | None = None
+    halt: str | None = None
+    """Why the run should end now (None: run on); checked at every communication point."""
 
     def timebase(self, stop_time: Fraction) -> TimeBase:
         """The base tick: gcd of every step, recording period, event time and the span."""
@@ -73,6 +77,9 @@ class Execution:
         progress_every: int = 2000,
     ) -> None:
         """Simulate from the start time to ``stop_time`` s.
+
+        The run returns early, with :attr:`time` the last point recorded, when
+        :attr:`halt` is set.
 
         Raises
         ------
@@ -111,6 +118,8 @@ class Execution:
                 for i in due:
                     if i >= n:
                         self.observers[i - n].observe(self.time, alg, tick)
+                if self.halt is not None:
+                    return
                 if slaves_due:
                     alg.step(tb, tick, slaves_due, periods, stop)
                 count += 1

@@ -9,13 +9,19 @@
 Both expose the same calls: the master binds the connected inputs and the observed
 outputs once (:meth:`Slave.bind`), then per step passes the input values as one list
 and reads the outputs as one list. All values travel as Python floats; Integer
-variables are converted at the FMU boundary (exactly, for |n| < 2^53).
+variables are converted at the FMU boundary (exactly, for |n| < 2^53). The variables of
+a slave's model come from :mod:`capsule_cosim.harness.master.variables`.
+
+Every slave counts its steps in :attr:`Slave.beat` (odd while a step is under way),
+which a watchdog thread reads to find a step that does not return
+(:mod:`capsule_cosim.harness.master.watchdog`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import os
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
@@ -24,12 +30,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fmpy import read_model_description
-
 from capsule_cosim.components.base import Block
-from capsule_cosim.components.registry import COMPONENTS, ComponentType
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.master.variables import Variable, block_variables, read_fmu_variables
 
 ParamValue = float | int | str | bool
+
+FMI2_FATAL = 4
+"""fmi2Status fmi2Fatal."""
 
 
 PYTHONFMU_LOADED = False
@@ -71,28 +79,6 @@ class SlaveError(RuntimeError):
         self.detail = detail
 
 
-@dataclass(frozen=True)
-class Variable:
-    """One variable of a slave's model.
-
-    Attributes
-    ----------
-    name : str
-        Variable name.
-    causality : str
-        'input', 'output', 'parameter' (FMI 2.0 causality; 'local' etc. also possible).
-    type : str
-        'Real', 'Integer', 'Boolean' or 'String'.
-    start : float or None
-        Declared start value, if any.
-    """
-
-    name: str
-    causality: str
-    type: str
-    start: float | None = None
-
-
 class Slave(ABC):
     """One component instance.
 
@@ -106,6 +92,8 @@ class Slave(ABC):
         self.name = name
         self.inputs: tuple[str, ...] = ()
         self.outputs: tuple[str, ...] = ()
+        self.beat = 0
+        """Incremented on entering and on leaving :meth:`do_step` (odd: inside a step)."""
 
     @property
     @abstractmethod
@@ -144,53 +132,8 @@ class Slave(ABC):
     def terminate(self) -> None:  # noqa: B027 - optional hook
         """End the run and free resources."""
 
-
-def block_variables(ctype: ComponentType) -> dict[str, Variable]:
-    """The variables of a registry component (inputs, outputs, FMI parameters)."""
-    out: dict[str, Variable] = {}
-    for p in ctype.block.INPUTS:
-        out[p.name] = Variable(p.name, "input", p.kind, float(p.start))
-    for p in ctype.block.OUTPUTS:
-        out[p.name] = Variable(p.name, "output", p.kind, float(p.start))
-    for f in ctype.fmi_parameters():
-        kind = "Integer" if f.type in ("int", int) else "Real"
-        default = f.default
-        start = float(default) if isinstance(default, (int, float)) else None
-        out[f.name] = Variable(f.name, "parameter", kind, start)
-    return out
-
-
-def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[str, int]]:
-    """The variables of an FMU, read from its ``modelDescription.xml``.
-
-    Parameters
-    ----------
-    fmu_path : Path
-        The .fmu file.
-
-    Returns
-    -------
-    model_description : fmpy.model_description.ModelDescription
-        FMPy's reading of the model description (not validated against the schema).
-    variables : dict of str to Variable
-        Every model variable by name; ``start`` is the declared start value of a Real,
-        Integer or Boolean variable (Boolean as 0.0 or 1.0), else None.
-    value_references : dict of str to int
-        The FMI value reference of each variable.
-    """
-    md = read_model_description(str(fmu_path), validate=False)
-    variables: dict[str, Variable] = {}
-    value_references: dict[str, int] = {}
-    for v in md.modelVariables:
-        start = None
-        if v.start is not None and v.type in ("Real", "Integer", "Boolean"):
-            try:
-                start = float(v.start in ("true", True) if v.type == "Boolean" else v.start)
-            except (TypeError, ValueError):
-                start = None
-        variables[v.name] = Variable(v.name, v.causality, v.type, start)
-        value_references[v.name] = v.valueReference
-    return md, variables, value_references
+    def discard(self) -> None:  # noqa: B027 - optional hook
+        """Release what can be released without calling the component (it may be hung)."""
 
 
 class BlockSlave(Slave):
@@ -238,10 +181,13 @@ class BlockSlave(Slave):
         return self.block
 
     def do_step(self, t: float, h: float) -> None:
+        self.beat += 1
         try:
             self._block.do_step(t, h)
         except Exception as exc:  # the component's own error, with the time
             raise SlaveError(self.name, t, f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            self.beat += 1
 
     def get_outputs(self) -> list[float]:
         y = self._block.y
@@ -295,6 +241,7 @@ class FmuSlave(Slave):
         self.fmu: Any = None
         self._t = math.nan
         self._failed = False
+        self._fatal = False
 
     @property
     def variables(self) -> Mapping[str, Variable]:
@@ -310,16 +257,24 @@ class FmuSlave(Slave):
     def _logger(
         self, env: Any, instance: bytes, status: int, category: bytes, message: bytes
     ) -> None:
-        text = message.decode("utf-8", "replace") if message else ""
-        self.messages.append(text)
+        # The message is a printf format: without arguments "%%" stands for "%".
+        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+        self.messages.append(" ".join(text.split()))
         if len(self.messages) > 50:
             del self.messages[:-50]
 
-    def _fail(self, what: str, exc: Exception) -> SlaveError:
-        log = " | ".join(m.strip() for m in self.messages[-3:] if m.strip())
-        detail = f"{what}: {exc}" + (f"; FMU log: {log}" if log else "; FMU logged nothing")
+    def _fail(self, what: str, exc: Exception, status: int | None = None) -> SlaveError:
+        log = " | ".join(m for m in self.messages[-3:] if m)
+        reason = " ".join(str(exc).split())
+        detail = f"{what}: {reason}" + (f"; FMU log: {log}" if log else "; FMU logged nothing")
         self._failed = True
+        if (getattr(exc, "status", None) if status is None else status) == FMI2_FATAL:
+            self._fatal = True
         return SlaveError(self.name, self._t, detail)
+
+    def _status_error(self, what: str, status: int) -> SlaveError:
+        label = ["ok", "warning", "discard", "error", "fatal", "pending"][min(status, 5)]
+        return self._fail(what, RuntimeError(f"status {status} ({label})"), status)
 
     def setup(self, start_values: Mapping[str, ParamValue], start_time: float) -> None:
         from fmpy import extract
@@ -330,14 +285,22 @@ class FmuSlave(Slave):
             fmi2CallbackLoggerTYPE,
         )
 
-        unzip = extract(str(self.fmu_path), unzipdir=str(self._unzip_root / self.name))
-        self._unzipdir = unzip
-        self.fmu = FMU2Slave(
-            guid=self.md.guid,
-            unzipDirectory=unzip,
-            modelIdentifier=self.model_identifier(),
-            instanceName=self.name,
-        )
+        cwd = os.getcwd()
+        try:
+            unzip = extract(str(self.fmu_path), unzipdir=str(self._unzip_root / self.name))
+            self._unzipdir = unzip
+            self.fmu = FMU2Slave(
+                guid=self.md.guid,
+                unzipDirectory=unzip,
+                modelIdentifier=self.model_identifier(),
+                instanceName=self.name,
+            )
+        except Exception as exc:  # a missing or unloadable binary, a damaged archive
+            raise SlaveError(
+                self.name, math.nan, f"{self.fmu_path.name} cannot be loaded: {exc}"
+            ) from exc
+        finally:
+            os.chdir(cwd)  # FMPy stays in the binary's folder when loading it fails
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(self._logger)
         cb.allocateMemory = defaultCallbacks.allocateMemory
@@ -349,8 +312,12 @@ class FmuSlave(Slave):
         PYTHONFMU_LOADED = True
         try:
             self.fmu.instantiate(callbacks=cb, loggingOn=True)
-            # Error messages only: every category on would log each call.
+            # Error messages only: every category on would log each call. pythonfmu
+            # logs an exception that escaped the slave (fmi2Fatal) under no category,
+            # which only an empty category name lets through.
             cats = [c for c in ("logStatusError", "logStatusFatal") if c in self._categories()]
+            if "pythonfmu" in str(self.md.generationTool or "").lower():
+                cats.append("")
             if cats:
                 self.fmu.setDebugLogging(True, cats)
             self.fmu.setupExperiment(startTime=start_time)
@@ -430,8 +397,9 @@ class FmuSlave(Slave):
         if self._in_all_real:
             for g in self._in_groups:
                 g.values[:] = values
-                if g.call(c, g.refs, len(g.index), g.values) > 1:
-                    raise self._fail(g.name, RuntimeError("status error"))
+                status = g.call(c, g.refs, len(g.index), g.values)
+                if status > 1:
+                    raise self._status_error(g.name, status)
             return
         for g in self._in_groups:
             arr = g.values
@@ -444,15 +412,17 @@ class FmuSlave(Slave):
             else:
                 for j, i in enumerate(g.index):
                     arr[j] = int(values[i])
-            if g.call(c, g.refs, len(g.index), arr) > 1:
-                raise self._fail(g.name, RuntimeError("status error"))
+            status = g.call(c, g.refs, len(g.index), arr)
+            if status > 1:
+                raise self._status_error(g.name, status)
 
     def do_step(self, t: float, h: float) -> None:
         self._t = t
+        self.beat += 1
         status = self._fDoStep(self._c, t, h, 1)
+        self.beat += 1
         if status > 1:
-            label = ["ok", "warning", "discard", "error", "fatal", "pending"][min(status, 5)]
-            raise self._fail("fmi2DoStep", RuntimeError(f"status {status} ({label})"))
+            raise self._status_error("fmi2DoStep", status)
 
     def get_outputs(self) -> list[float]:
         c = self._c
@@ -460,14 +430,16 @@ class FmuSlave(Slave):
             if not self._out_groups:
                 return []
             g = self._out_groups[0]
-            if g.call(c, g.refs, len(g.index), g.values) > 1:
-                raise self._fail(g.name, RuntimeError("status error"))
+            status = g.call(c, g.refs, len(g.index), g.values)
+            if status > 1:
+                raise self._status_error(g.name, status)
             return g.values[:]  # a new list of floats
         out = self._out_buf
         for g in self._out_groups:
             arr = g.values
-            if g.call(c, g.refs, len(g.index), arr) > 1:
-                raise self._fail(g.name, RuntimeError("status error"))
+            status = g.call(c, g.refs, len(g.index), arr)
+            if status > 1:
+                raise self._status_error(g.name, status)
             for j, i in enumerate(g.index):
                 out[i] = float(arr[j])
         return list(out)
@@ -489,13 +461,20 @@ class FmuSlave(Slave):
 
     def terminate(self) -> None:
         if self.fmu is not None:
-            # After a fatal error the instance is unusable and fmi2Terminate may crash
-            # (pythonfmu): only free it.
+            # After a failure fmi2Terminate may crash (pythonfmu): only free the
+            # instance. After fmi2Fatal pythonfmu has already released the instance's
+            # Python objects, and fmi2FreeInstance would release them again (a crash):
+            # the instance is left as it is.
             if not self._failed:
                 with contextlib.suppress(Exception):
                     self.fmu.terminate()
-            with contextlib.suppress(Exception):
-                self.fmu.freeInstance()
+            if not self._fatal:
+                with contextlib.suppress(Exception):
+                    self.fmu.freeInstance()
             self.fmu = None
+        self.discard()
+
+    def discard(self) -> None:
+        """Remove the extraction folder (if this slave made it); the binary stays loaded."""
         if self._own_dir:
             shutil.rmtree(self._unzip_root, ignore_errors=True)

@@ -1,13 +1,17 @@
 """Assemble the master's execution from a loaded scenario, and run it.
 
 The glue between the scenario data (:mod:`capsule_cosim.harness.ssp`), the slaves of
-either backend and the master's parts (:mod:`capsule_cosim.harness.master`).
+either backend and the master's parts (:mod:`capsule_cosim.harness.master`). A run
+streams its recording to sinks (the CSV file first) as it goes, is timed step by step
+by the watchdog, and ends early when its :class:`~capsule_cosim.harness.run.control.RunControl`
+asks; whichever way it ends, the slaves are terminated and the sinks closed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -15,43 +19,68 @@ from pathlib import Path
 import numpy as np
 
 from capsule_cosim.harness.master import (
+    DEFAULT_STEP_TIMEOUT_S,
     BlockSlave,
+    CsvSink,
     Exchange,
     Execution,
     FmuSlave,
     Link,
     MultiRateAlgorithm,
+    ProcessSlave,
+    RowSink,
     ScheduledEvents,
     Slave,
     SlaveError,
+    StepTimeout,
+    StepWatchdog,
     TimeError,
     TimeSeriesObserver,
     UserError,
 )
+from capsule_cosim.harness.master.watchdog import Hang
+from capsule_cosim.harness.run.control import RunControl, Stop
 from capsule_cosim.harness.ssp import LoadedScenario
 
 BACKENDS = ("fmu", "inprocess")
 
 
-def make_slaves(loaded: LoadedScenario, backend: str) -> list[Slave]:
-    """One slave per component, in execution order, set up and bound."""
+def make_slaves(
+    loaded: LoadedScenario,
+    backend: str,
+    isolate: bool = False,
+    step_timeout: float | None = DEFAULT_STEP_TIMEOUT_S,
+) -> list[Slave]:
+    """One slave per component, in execution order, set up and bound.
+
+    ``isolate`` runs each FMU in a child process (:class:`ProcessSlave`, FMU backend
+    only), whose calls wait at most ``step_timeout`` s of wall time.
+    """
     s = loaded.scenario
     if backend not in BACKENDS:
         raise UserError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+    if isolate and backend != "fmu":
+        raise UserError("--isolate runs FMUs in child processes; it needs --backend fmu")
     driven = {(c.end_element, c.end_connector) for c in s.connections}
+    for c in s.components:
+        if backend == "fmu" and c.name not in loaded.fmus:
+            raise UserError(f"file {loaded.label}: component {c.name}: FMU {c.source} is missing")
     slaves: list[Slave] = []
     try:
-        for c in s.components:
+        if isolate:  # every child starts at once; each is set up below
+            limit = DEFAULT_STEP_TIMEOUT_S if step_timeout is None else step_timeout
+            for c in s.components:
+                slaves.append(ProcessSlave(c.name, loaded.fmus[c.name], limit))
+        for k, c in enumerate(s.components):
             slave: Slave
-            if backend == "fmu":
-                if c.name not in loaded.fmus:
-                    raise UserError(
-                        f"file {loaded.label}: component {c.name}: FMU {c.source} is missing"
-                    )
+            if isolate:
+                slave = slaves[k]
+            elif backend == "fmu":
                 slave = FmuSlave(c.name, loaded.fmus[c.name])
+                slaves.append(slave)
             else:
                 slave = BlockSlave(c.name, c.model)
-            slaves.append(slave)
+                slaves.append(slave)
             slave.setup(dict(c.parameters), float(s.start_time))
             inputs = [
                 k.name for k in c.connectors if k.kind == "input" and (c.name, k.name) in driven
@@ -79,6 +108,8 @@ def build_execution(
     record: tuple[str, ...] | None = None,
     record_step: Fraction | None = None,
     exchange: Exchange = "gauss-seidel",
+    isolate: bool = False,
+    step_timeout: float | None = DEFAULT_STEP_TIMEOUT_S,
 ) -> tuple[Execution, TimeSeriesObserver]:
     """The execution of a scenario with its recorder.
 
@@ -94,9 +125,13 @@ def build_execution(
         Recording period, s (default: the scenario's).
     exchange : {'gauss-seidel', 'jacobi'}
         Data-exchange order of the algorithm.
+    isolate : bool
+        Each FMU in a child process (FMU backend).
+    step_timeout : float or None
+        Wall-time limit of one call of an isolated FMU, s.
     """
     s = loaded.scenario
-    slaves = make_slaves(loaded, backend)
+    slaves = make_slaves(loaded, backend, isolate, step_timeout)
     index = {sl.name: i for i, sl in enumerate(slaves)}
     links = []
     for c in s.connections:
@@ -126,15 +161,21 @@ class RunResult:
     Attributes
     ----------
     data : dict of str to ndarray
-        Recorded series, ``time`` first (s, SI units).
+        Recorded series, ``time`` first (s, SI units); empty series when the rows were
+        only streamed to sinks.
     wall_s : float
         Wall-clock time of the simulation loop, s.
     sim_s : float
         Simulated time reached, s.
     error : SlaveError or None
-        The failure that stopped the run, if any.
+        The failure that stopped the run, if any (a hung step included).
     steps : dict of str to int
         Steps taken per component.
+    stop : Stop or None
+        Why the run ended early at :attr:`sim_s` without a failure (a signal, the
+        wall-time projection).
+    rows : int
+        Rows recorded.
     """
 
     data: dict[str, np.ndarray]
@@ -142,6 +183,8 @@ class RunResult:
     sim_s: float
     error: SlaveError | None = None
     steps: dict[str, int] = field(default_factory=dict)
+    stop: Stop | None = None
+    rows: int = 0
 
     @property
     def real_time_factor(self) -> float:
@@ -156,6 +199,13 @@ def run_loaded(
     progress: Callable[[float], None] | None = None,
     csv_path: Path | None = None,
     exchange: Exchange = "gauss-seidel",
+    *,
+    make_sinks: Callable[[tuple[str, ...]], Sequence[RowSink]] | None = None,
+    keep: bool = True,
+    step_timeout: float | None = DEFAULT_STEP_TIMEOUT_S,
+    isolate: bool = False,
+    control: RunControl | None = None,
+    on_stuck: Callable[[SlaveError], None] | None = None,
 ) -> RunResult:
     """Run a loaded scenario; on a slave failure the rows so far are kept (and written).
 
@@ -170,28 +220,85 @@ def run_loaded(
     progress : callable or None
         Called with the simulated time, s, now and then.
     csv_path : Path or None
-        Write the recording there (also after a failure).
+        Stream the recording there, chunk by chunk.
     exchange : {'gauss-seidel', 'jacobi'}
         Data-exchange order of the algorithm.
+    make_sinks : callable or None
+        Given the recorded variables, returns further receivers of the recorded rows
+        (after the CSV file).
+    keep : bool
+        Keep the whole record in memory for :attr:`RunResult.data`.
+    step_timeout : float or None
+        Wall-time limit of one step, s (None: no watchdog).
+    isolate : bool
+        Each FMU in a child process (FMU backend).
+    control : RunControl or None
+        Ends the run early when asked.
+    on_stuck : callable or None
+        Called from the watchdog's thread with the failure when a hung step does not
+        return even after the interrupt; the recording is flushed and the slaves'
+        files removed first. It should end the process.
+
+    Raises
+    ------
+    SlaveError
+        A slave failed during set-up.
+    UserError
+        The stop time is not after the start, or an instant is not representable.
     """
     stop = loaded.scenario.stop_time if stop_time is None else stop_time
     if stop <= loaded.scenario.start_time:
         raise UserError(f"stop time {float(stop)} s is not after the start time")
-    ex, obs = build_execution(loaded, backend, exchange=exchange)
+    ex, obs = build_execution(
+        loaded, backend, exchange=exchange, isolate=isolate, step_timeout=step_timeout
+    )
+    slaves = ex.algorithm.slaves
     err: SlaveError | None = None
-    t0 = _time.perf_counter()
+    watchdog: StepWatchdog | None = None
+    wall = 0.0
     try:
-        ex.run(stop, progress=progress)
-    except SlaveError as exc:
-        err = exc
-    except TimeError as exc:
-        raise UserError(f"file {loaded.label}: {exc}") from None
+        if csv_path is not None:
+            obs.sinks.append(CsvSink(csv_path, obs.variables))
+        if make_sinks is not None:
+            obs.sinks.extend(make_sinks(obs.variables))
+        obs.keep = keep
+        if control is not None:
+            control.attach(ex)
+        if step_timeout is not None:
+
+            def on_hang(hang: Hang) -> None:
+                if control is not None:
+                    control.request(Stop("timeout", hang.message()))
+
+            def stuck(hang: Hang) -> None:
+                with contextlib.suppress(Exception):
+                    obs.close()
+                for sl in slaves:
+                    with contextlib.suppress(Exception):
+                        sl.discard()
+                if on_stuck is not None:
+                    on_stuck(hang.error())
+
+            watchdog = StepWatchdog(slaves, step_timeout, lambda: ex.time, on_hang, stuck)
+        t0 = _time.perf_counter()
+        try:
+            with watchdog if watchdog is not None else contextlib.nullcontext():
+                ex.run(stop, progress=progress)
+        except SlaveError as exc:
+            err = exc
+        except StepTimeout:
+            pass  # the watchdog's hang, reported below
+        except TimeError as exc:
+            raise UserError(f"file {loaded.label}: {exc}") from None
+        finally:
+            wall = _time.perf_counter() - t0
+        if watchdog is not None and watchdog.hang is not None:
+            err = watchdog.hang.error()
     finally:
-        wall = _time.perf_counter() - t0
         ex.terminate()
-    if csv_path is not None:
-        obs.write_csv(csv_path)
-    steps = {
-        sl.name: n for sl, n in zip(ex.algorithm.slaves, ex.algorithm.steps_taken, strict=True)
-    }
-    return RunResult(obs.arrays(), wall, ex.time, err, steps)
+        obs.close()
+    steps = {sl.name: n for sl, n in zip(slaves, ex.algorithm.steps_taken, strict=True)}
+    data = obs.arrays() if keep else {"time": np.empty(0)}
+    early = ex.halt is not None and ex.time < float(stop)  # a request after the end is moot
+    halted = control.stop if control is not None and early and err is None else None
+    return RunResult(data, wall, ex.time, err, steps, halted, obs.rows_seen)

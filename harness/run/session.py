@@ -1,24 +1,41 @@
 """One recorded run: load a scenario, run it, write results.csv, metrics.json, trajectory.png.
 
-``results.csv`` is written by the master as the run goes; ``metrics.json`` holds the
-closed-loop metrics (:mod:`capsule_cosim.harness.run.metrics`) with the run's wall-clock
-figures and its completion status, and is written even when the run fails part-way.
+``results.csv`` is streamed by the master as the run goes, in chunks of at most 0.5 s
+of simulated time, so a crash or a kill keeps every row up to the last chunk.
+``metrics.json`` holds the closed-loop metrics (gathered chunk by chunk,
+:mod:`capsule_cosim.harness.run.accumulate`) with the run's wall-clock figures and its
+completion status, and is written whenever the run ends: completed, failed part-way,
+stopped by SIGINT or SIGTERM (:mod:`capsule_cosim.harness.run.control`), or by the step
+watchdog. Memory does not grow with the length of the run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
+import sys
+import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.harness.master import Exchange
+from capsule_cosim.harness.master import (
+    DEFAULT_STEP_TIMEOUT_S,
+    Exchange,
+    RowSink,
+    SlaveError,
+    UserError,
+)
+from capsule_cosim.harness.run.accumulate import MetricsSink, SparseRecord
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
+from capsule_cosim.harness.run.control import RunControl, check_projection, pace_guard
 from capsule_cosim.harness.run.figures import plot_trajectory
-from capsule_cosim.harness.run.metrics import compute_metrics
+from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 
 DEFAULT_TARGET_RAD = math.radians(30.0)
@@ -40,6 +57,24 @@ def controller_settings(loaded: LoadedScenario) -> tuple[float, float]:
     )
 
 
+def prepare_out(out: Path) -> None:
+    """Make sure ``out`` is a folder this process can write.
+
+    Raises
+    ------
+    UserError
+        ``out`` is a file, cannot be created, or cannot be written.
+    """
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
 @dataclass(frozen=True)
 class RecordedRun:
     """What :func:`record_run` produced.
@@ -49,7 +84,7 @@ class RecordedRun:
     name : str
         Scenario name.
     result : RunResult
-        The master's result (data, wall time, error).
+        The master's result (the figure's series, wall time, error, early stop).
     metrics : dict
         The ``metrics.json`` object.
     out : Path
@@ -70,6 +105,12 @@ def record_run(
     plot: bool = True,
     progress: Callable[[float], None] | None = None,
     exchange: Exchange = "gauss-seidel",
+    *,
+    show_progress: bool = False,
+    step_timeout: float | None = DEFAULT_STEP_TIMEOUT_S,
+    isolate: bool = False,
+    confirmed: bool = False,
+    hard_stop: bool = False,
 ) -> RecordedRun:
     """Run the scenario at ``path`` and write its three outputs into ``out``.
 
@@ -89,34 +130,153 @@ def record_run(
         Called with the simulated time, s, now and then.
     exchange : {'gauss-seidel', 'jacobi'}
         Data-exchange order of the master.
+    show_progress : bool
+        Draw a progress bar with the time left on stderr.
+    step_timeout : float or None
+        Wall time one step may take, s (None: no watchdog).
+    isolate : bool
+        Run each FMU in a child process of its own.
+    confirmed : bool
+        Run even when the wall time is projected over an hour.
+    hard_stop : bool
+        When a hung step ignores the watchdog's interrupt, write what ran, print the
+        failure and end the process (exit status 1) from the watchdog's thread.
+
+    Raises
+    ------
+    UserError
+        Bad input (the scenario, ``out``, a component's set-up) or a run projected over
+        an hour without ``confirmed``.
     """
-    loaded = load_scenario(path, backend=backend)
+    control = RunControl()
+    with control.signals():
+        loaded = load_scenario(path, backend=backend)
+        try:
+            return _record(
+                loaded,
+                backend,
+                out,
+                stop_time,
+                plot,
+                progress,
+                exchange,
+                control,
+                show_progress=show_progress,
+                step_timeout=step_timeout,
+                isolate=isolate,
+                confirmed=confirmed,
+                hard_stop=hard_stop,
+            )
+        finally:
+            loaded.cleanup()
+
+
+def _record(
+    loaded: LoadedScenario,
+    backend: str,
+    out: Path | None,
+    stop_time: Fraction | None,
+    plot: bool,
+    progress: Callable[[float], None] | None,
+    exchange: Exchange,
+    control: RunControl,
+    *,
+    show_progress: bool,
+    step_timeout: float | None,
+    isolate: bool,
+    confirmed: bool,
+    hard_stop: bool,
+) -> RecordedRun:
+    s = loaded.scenario
+    name = s.name
+    out = out or Path("results") / name
+    prepare_out(out)
+    stop = s.stop_time if stop_time is None else stop_time
+    if stop <= s.start_time:
+        raise UserError(f"stop time {float(stop)} s is not after the start time")
+    check_projection(loaded, stop, "isolate" if isolate else backend, confirmed)
+    ref, t0 = controller_settings(loaded)
+    sinks: dict[str, Any] = {}
+
+    def make_sinks(variables: tuple[str, ...]) -> list[RowSink]:
+        sinks["metrics"] = MetricsSink(variables, ref, t0)
+        sinks["record"] = SparseRecord(variables)
+        return [sinks["metrics"], sinks["record"]]
+
+    bar = SimTimeBar(["run"], float(stop)) if show_progress else None
+    guard = pace_guard(control, float(s.start_time), float(stop), confirmed)
+
+    def tick(t: float) -> None:
+        guard(t)
+        if bar is not None:
+            bar.update("run", t)
+        if progress is not None:
+            progress(t)
+
+    started = time.perf_counter()
+
+    def stuck(error: SlaveError) -> None:
+        if bar is not None:
+            bar.close()
+        partial = RunResult({}, time.perf_counter() - started, error.time, error)
+        _write_metrics(out, name, backend, exchange, partial, sinks.get("metrics"), None)
+        print(f"capsule-cosim run: error: {error} (results written to {out})", file=sys.stderr)
+        loaded.cleanup()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(1)
+
     try:
-        name = loaded.scenario.name
-        out = out or Path("results") / name
-        out.mkdir(parents=True, exist_ok=True)
         result = run_loaded(
             loaded,
             backend,
-            stop_time=stop_time,
-            progress=progress,
-            csv_path=out / "results.csv",  # type: ignore[arg-type]
+            stop_time=stop,
+            progress=tick,
+            csv_path=out / "results.csv",
             exchange=exchange,
+            make_sinks=make_sinks,
+            keep=False,
+            step_timeout=step_timeout,
+            isolate=isolate,
+            control=control,
+            on_stuck=stuck if hard_stop else None,
         )
-        ref, t0 = controller_settings(loaded)
-        metrics = compute_metrics(result.data, ref, t0) if result.data["time"].size else {}
-        metrics.update(
-            scenario=name,
-            backend=backend,
-            exchange=exchange,
-            wall_time_s=result.wall_s,
-            real_time_factor=result.real_time_factor,
-            completed=result.error is None,
-            error=None if result.error is None else str(result.error),
-        )
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        if plot and result.data["time"].size:
-            plot_trajectory(result.data, out / "trajectory.png", f"{name} ({backend})", ref)
-        return RecordedRun(name, result, metrics, out)
+    except SlaveError as exc:  # set-up: a parameter the component refuses, an unloadable FMU
+        raise UserError(f"file {loaded.label}: {exc}") from None
     finally:
-        loaded.cleanup()
+        if bar is not None:
+            bar.close()
+    record: SparseRecord = sinks["record"]
+    data = record.arrays()
+    result = dataclasses.replace(result, data=data)
+    metrics = _write_metrics(out, name, backend, exchange, result, sinks["metrics"], result.stop)
+    if plot and data["time"].size:
+        plot_trajectory(data, out / "trajectory.png", f"{name} ({backend})", ref)
+    return RecordedRun(name, result, metrics, out)
+
+
+def _write_metrics(
+    out: Path,
+    name: str,
+    backend: str,
+    exchange: str,
+    result: RunResult,
+    sink: MetricsSink | None,
+    stopped: Any,
+) -> dict[str, Any]:
+    if sink is not None:
+        sink.close()  # fold in the rows still held
+    metrics = sink.metrics() if sink is not None and sink.rows else {}
+    metrics.update(
+        scenario=name,
+        backend=backend,
+        exchange=exchange,
+        wall_time_s=result.wall_s,
+        real_time_factor=result.real_time_factor,
+        completed=result.error is None and stopped is None,
+        error=None if result.error is None else str(result.error),
+    )
+    if stopped is not None:
+        metrics["stopped"] = f"at t = {result.sim_s:.6f} s: {stopped.message}"
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics

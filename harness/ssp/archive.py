@@ -3,6 +3,11 @@
 An archive holds the sources (``SystemStructure.ssd``, ``resources/<component>.ssv``)
 and the FMUs at the members the components name (``resources/<Model>.fmu``), stored
 uncompressed.
+
+Extraction is bounded: a member larger than :data:`MAX_MEMBER_BYTES`, an archive
+larger than :data:`MAX_TOTAL_BYTES` in all, or a member that expands more than
+:data:`MAX_RATIO` times its compressed size (a zip bomb) is refused before anything is
+written. The sizes are those the archive declares; the extraction stops at them.
 """
 
 from __future__ import annotations
@@ -14,6 +19,13 @@ from pathlib import Path, PurePosixPath
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.ssp.osp import SSD_NAME
 from capsule_cosim.harness.ssp.reader import read_ssp
+
+MAX_MEMBER_BYTES = 2**30 - 1
+"""Largest member extracted, bytes (below 1 GiB)."""
+MAX_TOTAL_BYTES = 4 * 2**30
+"""Largest sum of the extracted members, bytes."""
+MAX_RATIO = 200
+"""Largest ratio of a member's size to its compressed size (members over 1 MiB)."""
 
 
 def pack(source_dir: Path, archive: Path, fmu_dir: Path) -> Path:
@@ -66,8 +78,9 @@ def safe_extract(archive: Path, dest: Path) -> None:
     Raises
     ------
     UserError
-        The archive is not a readable zip, or a member's path is absolute or would be
-        extracted outside ``dest`` (zip-slip); nothing is extracted then.
+        The archive is not a readable zip, a member's path is absolute or would be
+        extracted outside ``dest`` (zip-slip), or a member or the whole is too large or
+        too highly compressed; nothing is extracted then.
     """
     try:
         zf = zipfile.ZipFile(archive)
@@ -75,6 +88,7 @@ def safe_extract(archive: Path, dest: Path) -> None:
         raise UserError(f"file {archive}: not a readable SSP (zip) archive: {exc}") from None
     root = dest.resolve()
     with zf:
+        check_sizes(f"file {archive}", zf)
         for info in zf.infolist():
             name = info.filename
             if (
@@ -90,3 +104,35 @@ def safe_extract(archive: Path, dest: Path) -> None:
                     "extraction folder (zip-slip)"
                 )
         zf.extractall(root)
+
+
+def check_sizes(label: str, zf: zipfile.ZipFile) -> None:
+    """Refuse a zip whose members are too large or too highly compressed to extract.
+
+    Raises
+    ------
+    UserError
+        Starting with ``label`` (the archive in words), naming the member and its sizes.
+    """
+    total = 0
+    for info in zf.infolist():
+        total += info.file_size
+        _check_size(label, info, total)
+
+
+def _check_size(label: str, info: zipfile.ZipInfo, total: int) -> None:
+    name, size = info.filename, info.file_size
+    if size > MAX_MEMBER_BYTES:
+        raise UserError(
+            f"{label}: member {name!r} is {size} bytes, over the limit of {MAX_MEMBER_BYTES} bytes"
+        )
+    if size > 2**20 and size > MAX_RATIO * max(info.compress_size, 1):
+        raise UserError(
+            f"{label}: member {name!r} expands {size / max(info.compress_size, 1):.0f} "
+            f"times ({info.compress_size} to {size} bytes), over the limit of {MAX_RATIO} "
+            "(a zip bomb?)"
+        )
+    if total > MAX_TOTAL_BYTES:
+        raise UserError(
+            f"{label}: members add up to over {MAX_TOTAL_BYTES} bytes (at {name!r}), over the limit"
+        )

@@ -5,19 +5,27 @@ folder, for the FMUs) or a source folder, reads it with the one reader
 (:func:`capsule_cosim.harness.ssp.reader.read_ssp`) and checks every component,
 connector, parameter, step and connection against the variables of its model: the
 FMU's (:func:`capsule_cosim.harness.master.read_fmu_variables`) or, for the in-process
-backend, the registry's. Every bad input stops with one :class:`UserError` naming the
-file, the component and the connector or parameter.
+backend, the registry's. An FMU must carry a binary for this platform that is a
+shared library of this platform's format, and no member too large to extract. Every
+``.ssv`` value is checked against its variable's declared range (``min``/``max`` in the
+FMU's ``modelDescription.xml``, the parameter's accepted range in process) and a
+parameter may be given once per component, so a bad value is refused here, before any
+FMU starts. Every bad input stops with one :class:`UserError` naming the file, the
+component and the connector or parameter (and the value).
 """
 
 from __future__ import annotations
 
 import math
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path, PurePosixPath
 from typing import Any
+
+from fmpy import platform, sharedLibraryExtension
 
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.master import (
@@ -30,7 +38,7 @@ from capsule_cosim.harness.master import (
     read_fmu_variables,
     to_fraction,
 )
-from capsule_cosim.harness.ssp.archive import safe_extract
+from capsule_cosim.harness.ssp.archive import check_sizes, safe_extract
 from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.ssp.reader import MasterAnnotation, SsdComponent, SsdDocument, read_ssp
 
@@ -38,6 +46,52 @@ DEFAULT_START = "0"
 DEFAULT_STOP = "20"
 DEFAULT_BASE_STEP = "0.001"
 """s, when the SSD has no ``DefaultExperiment`` times or no OSP base step."""
+
+BINARY_MAGIC = {
+    ".so": (b"\x7fELF",),
+    ".dylib": (b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe"),
+    ".dll": (b"MZ",),
+}
+"""First bytes of a shared library, by file extension (ELF, Mach-O, PE)."""
+
+
+def check_fmu_binary(fmu: Path, model_identifier: str, where: str, member: str) -> None:
+    """Refuse an FMU without a loadable-looking binary for this platform.
+
+    Raises
+    ------
+    UserError
+        The FMU is not a readable zip, a member is too large to extract, the binary
+        ``binaries/<platform>/<modelIdentifier><ext>`` is missing (the platforms it has
+        are named) or does not start like a shared library of this platform.
+    """
+    binary = f"binaries/{platform}/{model_identifier}{sharedLibraryExtension}"
+    try:
+        with zipfile.ZipFile(fmu) as zf:
+            check_sizes(f"{where}: FMU {member}", zf)
+            names = set(zf.namelist())
+            if binary not in names:
+                have = sorted(
+                    {
+                        n.split("/")[1]
+                        for n in names
+                        if n.count("/") >= 2 and n.startswith("binaries/")
+                    }
+                )
+                raise UserError(
+                    f"{where}: FMU {member} has no binary for this platform ({binary}); "
+                    f"it has {', '.join(have) or 'no binaries'}"
+                )
+            with zf.open(binary) as fh:
+                head = fh.read(4)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise UserError(f"{where}: FMU {member} is not a readable zip archive: {exc}") from None
+    magic = BINARY_MAGIC.get(sharedLibraryExtension, ())
+    if magic and not head.startswith(magic):
+        raise UserError(
+            f"{where}: FMU {member}: {binary} is not a shared library of this platform "
+            f"(starts with {head!r})"
+        )
 
 
 def registry_variables(model: str) -> dict[str, Variable] | None:
@@ -142,9 +196,12 @@ def _model_variables(
                 + (" from the archive" if is_archive else "")
             )
         try:
-            _, variables, _ = read_fmu_variables(fmu)
+            md, variables, _ = read_fmu_variables(fmu)
         except Exception as exc:
             raise UserError(f"{where}: FMU {comp.source} is unreadable: {exc}") from None
+        if md.coSimulation is None:
+            raise UserError(f"{where}: FMU {comp.source} does not support co-simulation")
+        check_fmu_binary(fmu, str(md.coSimulation.modelIdentifier), where, comp.source)
         return variables
     found = registry_variables(member.stem)
     if found is None:
@@ -184,22 +241,38 @@ def _connectors(
 
 
 def _parameters(
-    comp: SsdComponent, variables: Mapping[str, Variable]
+    comp: SsdComponent, variables: Mapping[str, Variable], backend: str
 ) -> tuple[tuple[str, Any], ...]:
     model = PurePosixPath(comp.source).stem
+    declared = (
+        f"the modelDescription.xml of {comp.source}"
+        if backend == "fmu"
+        else f"the in-process model {model}"
+    )
     out: list[tuple[str, Any]] = []
+    given: dict[str, str] = {}
     for ssv in comp.parameter_sets:
         for p in ssv.parameters:
             pw = f"file {ssv.label}: component {comp.name}: parameter {p.name}"
+            if p.name in given:
+                raise UserError(f"{pw}: given again (first in {given[p.name]})")
+            given[p.name] = ssv.label
             if p.name not in variables:
                 raise UserError(f"{pw}: model {model} has no variable {p.name!r}")
             var = variables[p.name]
             if var.causality == "output":
                 raise UserError(f"{pw}: an output cannot be given a value")
             if p.type != var.type and not (p.type == "Integer" and var.type == "Real"):
-                raise UserError(f"{pw}: type mismatch: {p.type} value for a {var.type} variable")
+                article = "an" if var.type[0] in "AEIOU" else "a"
+                raise UserError(
+                    f"{pw}: type mismatch: {p.type} value for {article} {var.type} variable"
+                )
             if isinstance(p.value, float) and not math.isfinite(p.value):
                 raise UserError(f"{pw}: value {p.value} is not finite")
+            if isinstance(p.value, (int, float)) and not isinstance(p.value, bool):
+                reason = var.range_error(float(p.value))
+                if reason is not None:
+                    raise UserError(f"{pw}: value {p.text} is {reason} declared by {declared}")
             out.append((p.name, p.value))
     return tuple(out)
 
@@ -285,7 +358,7 @@ def _check(
         if (root / comp.source).is_file():
             fmus[comp.name] = root / comp.source
         connectors = _connectors(comp, where, vars_)
-        parameters = _parameters(comp, vars_)
+        parameters = _parameters(comp, vars_, backend)
         step = _step(comp, base, doc.label)
         components.append(
             ComponentSpec(comp.name, comp.source, step, connectors, parameters, comp.description)

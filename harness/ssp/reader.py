@@ -13,6 +13,11 @@ is reported with its path and line.
 
 FMPy reads archives only; a source folder is handed to it as an in-memory archive of
 its ``SystemStructure.ssd`` and bound ``.ssv`` files.
+
+Refused here, each with the file and the element named: a component that is not an
+FMU (``type`` other than ``application/x-fmu-sharedlibrary``, e.g. a nested
+``application/x-ssp-definition``), a parameter given twice in one ``.ssv``, and an
+SSD or SSV file larger than :data:`MAX_XML_BYTES`.
 """
 
 from __future__ import annotations
@@ -42,6 +47,10 @@ SCHEMA_DIR = Path(str(fmpy_ssd.__file__)).parent / "schema"
 """FMPy's copy of the SSP 1.0 XML schemas."""
 SSD_SCHEMA = "SystemStructureDescription.xsd"
 SSV_SCHEMA = "SystemStructureParameterValues.xsd"
+FMU_TYPE = "application/x-fmu-sharedlibrary"
+"""The component type this master runs (the SSP default)."""
+MAX_XML_BYTES = 64 * 2**20
+"""Largest SSD or SSV file read, bytes."""
 
 
 @dataclass(frozen=True)
@@ -191,8 +200,14 @@ class _Members:
         try:
             if self.is_archive:
                 with zipfile.ZipFile(self.path) as zf:
+                    size = zf.getinfo(member).file_size
+                    if size > MAX_XML_BYTES:
+                        raise UserError(_too_large(label, size))
                     data = zf.read(member)
             else:
+                size = (self.path / member).stat().st_size
+                if size > MAX_XML_BYTES:
+                    raise UserError(_too_large(label, size))
                 data = (self.path / member).read_bytes()
         except (OSError, KeyError, zipfile.BadZipFile) as exc:
             raise UserError(f"file {label}: cannot read: {exc}") from None
@@ -209,6 +224,10 @@ class _Members:
                 zf.writestr(member, data)
         buf.seek(0)
         return buf
+
+
+def _too_large(label: str, size: int) -> str:
+    return f"file {label}: {size} bytes is larger than the {MAX_XML_BYTES} bytes accepted"
 
 
 def _parse(members: _Members, member: str, label: str) -> etree._Element:
@@ -306,6 +325,17 @@ def _value(p: fmpy_ssd.Parameter, label: str) -> SsvParameter:
     return SsvParameter(str(p.name), kind, text, value)
 
 
+def _no_repeats(values: tuple[SsvParameter, ...], where: str) -> None:
+    first: dict[str, SsvParameter] = {}
+    for p in values:
+        if p.name in first:
+            raise UserError(
+                f"{where}: parameter {p.name} is given twice "
+                f"(values {first[p.name].text!r} and {p.text!r})"
+            )
+        first[p.name] = p
+
+
 def read_ssp(path: Path | str) -> SsdDocument:
     """Read a scenario's SSD and bound ``.ssv`` files from an archive or a source folder.
 
@@ -338,6 +368,13 @@ def read_ssp(path: Path | str) -> SsdDocument:
     if system.find("ssd:Elements/ssd:System", NS) is not None:
         raise UserError(f"file {ssd_label}: nested systems are not supported")
     elements = system.findall("ssd:Elements/ssd:Component", NS)
+    for el in elements:
+        kind = el.get("type", FMU_TYPE)
+        if kind != FMU_TYPE:
+            raise UserError(
+                f"file {ssd_label}: component {el.get('name', '')}: type {kind} is not "
+                f"supported (only FMUs, {FMU_TYPE})"
+            )
     bound = [
         _check_bindings(el, f"file {ssd_label}: component {el.get('name', '')}", members)
         for el in elements
@@ -358,8 +395,9 @@ def read_ssp(path: Path | str) -> SsdDocument:
         sets = []
         for binding, src in zip(comp.parameterBindings, sources, strict=True):
             ssv_label = f"{label}/{src}"
-            values = binding.parameterValues[0].parameters
-            sets.append(SsvFile(src, ssv_label, tuple(_value(p, ssv_label) for p in values)))
+            values = tuple(_value(p, ssv_label) for p in binding.parameterValues[0].parameters)
+            _no_repeats(values, f"file {ssv_label}: component {comp.name}")
+            sets.append(SsvFile(src, ssv_label, values))
         components.append(
             SsdComponent(
                 name=str(comp.name or ""),

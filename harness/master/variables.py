@@ -1,0 +1,123 @@
+"""The variables of a component's model: an FMU's (modelDescription.xml) or a registry Block's.
+
+:class:`Variable` is what the loader and the slaves need of one variable: name,
+causality, type, declared start value and declared range (FMI ``min``/``max``, or a
+registry parameter's accepted range).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fmpy import read_model_description
+
+from capsule_cosim.components.registry import ComponentType
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One variable of a slave's model.
+
+    Attributes
+    ----------
+    name : str
+        Variable name.
+    causality : str
+        'input', 'output', 'parameter' (FMI 2.0 causality; 'local' etc. also possible).
+    type : str
+        'Real', 'Integer', 'Boolean' or 'String'.
+    start : float or None
+        Declared start value, if any.
+    min, max : float or None
+        Declared range (FMI ``min``/``max``, inclusive; None: unbounded).
+    min_open : bool
+        The lower bound itself is refused (registry parameters declared ``low_open``).
+    """
+
+    name: str
+    causality: str
+    type: str
+    start: float | None = None
+    min: float | None = None
+    max: float | None = None
+    min_open: bool = False
+
+    def range_error(self, value: float) -> str | None:
+        """Why ``value`` is outside the declared range (None when it is inside)."""
+        low = self.min
+        high = self.max
+        if low is not None and (value < low or (self.min_open and value == low)):
+            return f"below the minimum {'>' if self.min_open else '>='} {low:g}"
+        if high is not None and value > high:
+            return f"above the maximum <= {high:g}"
+        return None
+
+
+def block_variables(ctype: ComponentType) -> dict[str, Variable]:
+    """The variables of a registry component (inputs, outputs, FMI parameters)."""
+    out: dict[str, Variable] = {}
+    for p in ctype.block.INPUTS:
+        out[p.name] = Variable(p.name, "input", p.kind, float(p.start))
+    for p in ctype.block.OUTPUTS:
+        out[p.name] = Variable(p.name, "output", p.kind, float(p.start))
+    for f in ctype.fmi_parameters():
+        kind = "Integer" if f.type in ("int", int) else "Real"
+        default = f.default
+        start = float(default) if isinstance(default, (int, float)) else None
+        low, high = f.metadata.get("low"), f.metadata.get("high")
+        out[f.name] = Variable(
+            f.name,
+            "parameter",
+            kind,
+            start,
+            None if low is None else float(low),
+            None if high is None else float(high),
+            bool(f.metadata.get("low_open", False)),
+        )
+    return out
+
+
+def _bound(text: Any) -> float | None:
+    try:
+        return None if text is None else float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[str, int]]:
+    """The variables of an FMU, read from its ``modelDescription.xml``.
+
+    Parameters
+    ----------
+    fmu_path : Path
+        The .fmu file.
+
+    Returns
+    -------
+    model_description : fmpy.model_description.ModelDescription
+        FMPy's reading of the model description (not validated against the schema).
+    variables : dict of str to Variable
+        Every model variable by name; ``start`` is the declared start value of a Real,
+        Integer or Boolean variable (Boolean as 0.0 or 1.0), else None; ``min`` and
+        ``max`` its declared range (or its declared type's).
+    value_references : dict of str to int
+        The FMI value reference of each variable.
+    """
+    md = read_model_description(str(fmu_path), validate=False)
+    variables: dict[str, Variable] = {}
+    value_references: dict[str, int] = {}
+    for v in md.modelVariables:
+        start = None
+        if v.start is not None and v.type in ("Real", "Integer", "Boolean"):
+            try:
+                start = float(v.start in ("true", True) if v.type == "Boolean" else v.start)
+            except (TypeError, ValueError):
+                start = None
+        declared = getattr(v, "declaredType", None)
+        low = _bound(v.min if v.min is not None else getattr(declared, "min", None))
+        high = _bound(v.max if v.max is not None else getattr(declared, "max", None))
+        variables[v.name] = Variable(v.name, v.causality, v.type, start, low, high)
+        value_references[v.name] = v.valueReference
+    return md, variables, value_references
