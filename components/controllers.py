@@ -37,6 +37,11 @@ CONTROLLER_INPUTS = (
     *(Port(f"i{k}", "A", f"measured current of coil {k}") for k in range(1, 5)),
 )
 CONTROLLER_OUTPUTS = tuple(Port(f"u{k}", "A", f"current command of coil {k}") for k in range(1, 5))
+MPC_HEALTH_INPUTS = (
+    Port("var_theta", "rad2", "variance of the pitch estimate (unconnected: 0)"),
+    Port("age", "s", "age of the estimate's data (unconnected: 0)"),
+)
+"""The estimate's health, on which the MPC falls back to a safe hold."""
 
 
 def controller_model(
@@ -162,8 +167,17 @@ class MpcController(_ScheduledController):
     the constraint matrix values, bounds and linear cost and warm-starts OSQP. A
     failed solve keeps the previous command (bounded, slew-feasible) and records
     the status in :attr:`last_status`.
+
+    Safe hold (:class:`components.faults.FallbackParams`): while ``var_theta`` exceeds
+    ``fallback_var`` or ``age`` exceeds ``fallback_age_s``, the estimate is not fit for
+    feedback and the MPC commands the feed-forward current that holds its last
+    reference statically, ``i_eq(theta_r) + d`` (the input target at rest; the
+    disturbance estimate d and the reference trajectory are frozen), reached within
+    the slew limit. It resumes once both have stayed within their limits for
+    ``recover_s``. Unconnected, both inputs read 0 and the hold never engages.
     """
 
+    INPUTS = CONTROLLER_INPUTS + MPC_HEALTH_INPUTS
     params: MpcParams
 
     def __init__(self, params: MpcParams | None = None) -> None:
@@ -195,6 +209,9 @@ class MpcController(_ScheduledController):
         self.last_status = "not run"
         self.solves = 0
         self.failures = 0
+        self.holding = False
+        self.holds = 0
+        self.healthy_t: float | None = None
 
     # --- QP structure -------------------------------------------------------------
     def _build_qp(self) -> None:
@@ -411,8 +428,39 @@ class MpcController(_ScheduledController):
             self.pattern, self.model = chosen, self.models[chosen]
             self.ref_now = None  # a new trajectory, planned with the new pattern
 
+    def estimate_unfit(self, t: float) -> bool:
+        """Hold at ``t`` (s)? True from a limit's crossing until ``recover_s`` of health."""
+        p = self.params
+        var, age = self.u["var_theta"], self.u["age"]
+        bad = (p.fallback_var > 0.0 and var > p.fallback_var) or (
+            p.fallback_age_s > 0.0 and age > p.fallback_age_s
+        )
+        if bad:
+            self.holds += 0 if self.holding else 1
+            self.holding, self.healthy_t = True, None
+        elif self.holding:
+            if self.healthy_t is None:
+                self.healthy_t = t
+            if t - self.healthy_t >= p.recover_s - 1e-9:
+                self.holding, self.healthy_t = False, None
+        return self.holding
+
+    def hold(self, t: float) -> float:
+        """The safe-hold command at ``t`` (s): i_eq(last reference) + d, slew-limited, A."""
+        p = self.params
+        ref = self.u["theta_ref"] if self.ref_now is None else self.ref_now
+        if self.ref_now is not None:
+            self.ref_t = t  # the reference trajectory waits for the estimate
+        target = min(max(self._hold_current(ref) + self.d_hat, -p.u_max), p.u_max)
+        cmd = min(max(target, self.u_prev - p.du_max), self.u_prev + p.du_max)
+        self.last_status = "hold"
+        self.u_prev = cmd
+        return cmd
+
     def compute(self, t: float) -> float:
         p = self.params
+        if self.estimate_unfit(t):
+            return self.hold(t)
         N, nx = p.N_p, 3
         self.choose_pattern(self.u["theta_ref"])
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])

@@ -1,7 +1,9 @@
 """Pitch estimators for the estimator slot: the EKF (paper III-C) and camera-only (cases B, C).
 
-Both have the same interface: inputs ``gyro, acc_x, acc_z, theta_cam, frame``;
-outputs ``theta_hat, omega_hat, bias_hat, var_theta``.
+Both have the same interface: inputs ``gyro, acc_x, acc_z, imu_sample, theta_cam,
+frame``; outputs ``theta_hat, omega_hat, bias_hat, var_theta``. Both tell a stale
+sensor from its sample counter and say so through ``var_theta``; the EKF also
+publishes the age of its IMU data and which sensors are stale (``age``, ``stale``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from collections import deque
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from .base import Block, Port, SampleClock
+from .base import TIME_EPS, Block, Port, SampleClock
 from .filters import CriticalLowPass
 from .parameters import CameraOnlyParams, EkfParams, G
 
@@ -30,6 +32,12 @@ ESTIMATOR_OUTPUTS = (
     Port("bias_hat", "rad/s", "gyro bias estimate"),
     Port("var_theta", "rad2", "variance of the pitch estimate"),
 )
+EKF_HEALTH_OUTPUTS = (
+    Port("age", "s", "time since the last fresh IMU sample (0 while the IMU delivers)"),
+    Port("stale", "1", "stale sensors: 1 the IMU (coasting), 2 the camera, 3 both", kind="Integer"),
+)
+STALE_IMU, STALE_CAMERA = 1, 2
+"""Bits of the EKF's ``stale`` output."""
 
 
 def accel_model(
@@ -82,11 +90,27 @@ class Ekf(Block):
     ``h_a = g [sin theta, cos theta]`` (R = sigma_acc^2 I) and, only when ``frame``
     has changed, with the camera ``h_c = theta`` (R = sigma_cam^2).
     Outputs: theta_hat, bias_hat, omega_hat = y_g - bias_hat, var_theta = P[0, 0].
+
+    Faults (:class:`components.faults.EkfFaultParams`). ``imu_sample`` says whether the
+    IMU sample on the inputs is new. One that is not (lost on the link) is not fused
+    again, and the held rate is integrated over the gap. When the counter has not
+    advanced for longer than ``imu_timeout_s`` the IMU is stale and the filter
+    *coasts*: ``F = I`` (a frozen rate is not integrated, a frozen accelerometer not
+    fused), ``P_theta`` grows by ``coast_noise^2 dt`` per sample, the camera alone
+    corrects the pitch, and the published rate is 0 (before the feedback low-pass).
+    With ``camera_gate > 0`` a camera frame is fused only if its innovation passes the
+    chi-square gate ``nu^2 / (P_theta + R) <= camera_gate``: a pitch that truly moved
+    while the filter was blind is admitted because ``P_theta`` has grown with it, and a
+    gated frame raises the variance R the next frames are fused with (a noise burst).
+    The camera is stale when ``frame`` has not advanced for longer than
+    ``camera_timeout_s`` (reported; the accelerometer keeps the pitch observable).
+    Extra outputs: ``age``, the time since the last fresh IMU sample, and ``stale``
+    (:data:`STALE_IMU`, :data:`STALE_CAMERA`).
     """
 
     SAMPLE_RATE_ATTR = "rate_hz"
     INPUTS = ESTIMATOR_INPUTS
-    OUTPUTS = ESTIMATOR_OUTPUTS
+    OUTPUTS = ESTIMATOR_OUTPUTS + EKF_HEALTH_OUTPUTS
 
     def __init__(self, params: EkfParams | None = None) -> None:
         super().__init__()
@@ -104,13 +128,23 @@ class Ekf(Block):
         f.B = np.array([[dt], [0.0]])
         f.Q = np.diag([(p.sigma_gyro * dt) ** 2, p.sigma_bias_walk**2 * dt])
         self.q_theta = float(f.Q[0, 0])
+        self.Q_coast = np.diag([p.coast_noise**2 * dt, p.sigma_bias_walk**2 * dt])
         self.filter = f
         self.R_acc = np.eye(2) * p.sigma_acc**2
         self.R_cam = np.array([[p.sigma_cam**2]])
         self.clock = SampleClock(p.rate_hz)
         self.last_frame = 0.0
         self.last_gyro: float | None = None
+        self.last_gyro_t = 0.0
+        self.omega_dot = self.excess = 0.0
         self.gated = 0
+        self.last_sample = 0.0
+        self.imu_t = 0.0  # instant of the last fresh IMU sample, s
+        self.frame_t: float | None = None  # instant of the last new frame, s
+        self.coasting = False
+        self.camera_stale = False
+        self.frames_gated = 0
+        self.camera_excess, self.camera_excess_t = 0.0, 0.0
         self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
         self._publish(0.0, None)
 
@@ -121,26 +155,67 @@ class Ekf(Block):
         for instant in self.clock.due(t, h):
             if u["imu_sample"] == 0:
                 continue  # nothing delivered over the BLE link yet: keep the initial prior
+            fresh = u["imu_sample"] != self.last_sample
+            if fresh:
+                self.last_sample, self.imu_t = u["imu_sample"], instant
+            self.coasting = instant - self.imu_t > p.imu_timeout_s + TIME_EPS
             # x is the prior for this sample instant: correct it with the measurements
             # taken now, publish the estimate at t_k, then propagate to t_k+1 with y_g,k.
-            z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])
-            gyro = u["gyro"]
-            omega_dot = 0.0 if self.last_gyro is None else (gyro - self.last_gyro) * p.rate_hz
-            self.last_gyro = gyro
-            args = (gyro, omega_dot, p.lever_arm_m)
-            if self._consistent(z_acc, accel_jacobian(f.x, *args), accel_model(f.x, *args)):
-                f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc, args=args, hx_args=args)
+            if fresh:
+                self._fuse_accelerometer(instant)
+            if self.frame_t is None:
+                self.frame_t = instant  # a camera that never delivers goes stale from here
             if u["frame"] != self.last_frame:
-                self.last_frame = u["frame"]
-                f.update(np.array([[u["theta_cam"]]]), camera_jacobian, camera_model, R=self.R_cam)
-            self._publish(u["gyro"], instant)
-            # Holding the sampled rate over dt integrates it with an error of about half
-            # the rate change per sample: large through an impact, nil at rest. Only the
-            # change beyond what the gyro noise explains counts.
-            dt = 1.0 / p.rate_hz
-            excess = max(abs(omega_dot * dt) - 3.0 * math.sqrt(2.0) * p.sigma_gyro, 0.0)
-            f.Q[0, 0] = self.q_theta + (0.5 * excess * dt) ** 2
-            f.predict(u=np.array([[u["gyro"]]]))
+                self.last_frame, self.frame_t = u["frame"], instant
+                z_cam = np.array([[u["theta_cam"]]])
+                R_cam = self._camera_consistent(z_cam, instant)
+                if R_cam is not None:
+                    f.update(z_cam, camera_jacobian, camera_model, R=R_cam)
+            self.camera_stale = instant - self.frame_t > p.camera_timeout_s + TIME_EPS
+            if self.coasting:
+                self._publish(float(f.x[1, 0]), instant)  # rate unknown: 0
+                f.P = f.P + self.Q_coast  # F = I: theta and b_g held, uncertainty grows
+                f.x_prior, f.P_prior = f.x.copy(), f.P.copy()
+            elif fresh:
+                self._publish(u["gyro"], instant)
+                f.predict(u=np.array([[u["gyro"]]]))
+            else:
+                self._bridge(instant)
+
+    def _fuse_accelerometer(self, instant: float) -> None:
+        """Update with a fresh accelerometer sample and set the rate-integration noise."""
+        u, f, p = self.u, self.filter, self.params
+        z_acc = np.array([[u["acc_x"]], [u["acc_z"]]])
+        gyro = u["gyro"]
+        omega_dot = 0.0
+        if self.last_gyro is not None:
+            gap = round((instant - self.last_gyro_t) * p.rate_hz)
+            if gap / p.rate_hz <= p.imu_timeout_s + TIME_EPS:  # not across a coast
+                omega_dot = (gyro - self.last_gyro) * p.rate_hz / gap
+        self.last_gyro, self.last_gyro_t = gyro, instant
+        args = (gyro, omega_dot, p.lever_arm_m)
+        if self._consistent(z_acc, accel_jacobian(f.x, *args), accel_model(f.x, *args)):
+            f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc, args=args, hx_args=args)
+        # Holding the sampled rate over dt integrates it with an error of about half
+        # the rate change per sample: large through an impact, nil at rest. Only the
+        # change beyond what the gyro noise explains counts.
+        dt = 1.0 / p.rate_hz
+        excess = max(abs(omega_dot * dt) - 3.0 * math.sqrt(2.0) * p.sigma_gyro, 0.0)
+        f.Q[0, 0] = self.q_theta + (0.5 * excess * dt) ** 2
+        self.omega_dot, self.excess = omega_dot, excess
+
+    def _bridge(self, instant: float) -> None:
+        """Propagate over the interval of a lost sample with the last fresh rate held.
+
+        Held over ``n`` more intervals, the rate is about ``n + 1/2`` rate changes off
+        (half of one for a fresh sample), and the integration noise counts them.
+        """
+        f, p = self.filter, self.params
+        n = round((instant - self.last_gyro_t) * p.rate_hz)
+        gyro = self.u["gyro"]  # the last fresh sample, held on the inputs
+        self._publish(gyro, instant)
+        f.Q[0, 0] = self.q_theta + ((n + 0.5) * self.excess / p.rate_hz) ** 2
+        f.predict(u=np.array([[gyro]]))
 
     def _consistent(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray) -> bool:
         """Chi-square gate on the accelerometer innovation (impacts, unmodelled transients).
@@ -160,6 +235,29 @@ class Ekf(Block):
         self.gated += 1
         return self.gated > self.params.gate_run
 
+    def _camera_consistent(self, z: np.ndarray, instant: float) -> np.ndarray | None:
+        """The camera variance to fuse the frame ``z`` with, or None if it is gated out.
+
+        Chi-square gate ``nu^2 / (P_theta + R) <= camera_gate`` (0: every frame, with
+        sigma_cam^2). A gated frame also says how noisy the camera is now (a burst):
+        ``nu^2 - P_theta``; the frames that pass are fused with that variance, which
+        decays back to sigma_cam^2 with the time constant ``camera_trust_s``.
+        """
+        p = self.params
+        if p.camera_gate <= 0.0:
+            return self.R_cam
+        P = float(self.filter.P[0, 0])
+        base = float(self.R_cam[0, 0])
+        age = instant - self.camera_excess_t
+        excess = self.camera_excess * math.exp(-age / p.camera_trust_s)
+        nu = float(z[0, 0] - self.filter.x[0, 0])
+        if nu * nu <= p.camera_gate * (P + base + excess):
+            return np.array([[base + excess]])
+        self.frames_gated += 1
+        self.camera_excess = max(excess, nu * nu - P - base)
+        self.camera_excess_t = instant
+        return None
+
     def _publish(self, gyro: float, instant: float | None) -> None:
         x, P = self.filter.x, self.filter.P
         self.posterior = (x.copy(), P.copy())
@@ -173,6 +271,9 @@ class Ekf(Block):
         self.y["bias_hat"] = float(x[1, 0])
         self.y["omega_hat"] = omega
         self.y["var_theta"] = float(P[0, 0])
+        self.y["age"] = 0.0 if instant is None else instant - self.imu_t
+        stale = (STALE_IMU if self.coasting else 0) | (STALE_CAMERA if self.camera_stale else 0)
+        self.y["stale"] = float(stale)
 
 
 class CameraOnlyEstimator(Block):
@@ -184,7 +285,10 @@ class CameraOnlyEstimator(Block):
     twice the mean rate, the paper's "acting on stale state information"); with
     ``velocity_window_s = 0`` it is the least-squares slope of the last ``window`` held
     samples against their arrival times. The inputs are polled at ``rate_hz``.
-    bias_hat = 0 and var_theta = sigma_cam^2.
+    bias_hat = 0 and var_theta = sigma_cam^2 while frames arrive; when ``frame`` has not
+    advanced for longer than ``stale_timeout_s`` the camera is stale and
+    ``var_theta = sigma_cam^2 + coast_noise^2 age`` grows with the age of the last frame
+    (:class:`components.faults.CameraOnlyFaultParams`).
     """
 
     SAMPLE_RATE_ATTR = "rate_hz"
@@ -203,8 +307,21 @@ class CameraOnlyEstimator(Block):
         self.samples: deque[tuple[float, float]] = deque(maxlen=p.window)
         self.last_frame = 0.0
         self.held: deque[tuple[float, float]] = deque()
+        self.seen_frame = 0.0
+        self.frame_t: float | None = None  # instant of the last new frame, s
+        self.stale = False
         self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
         self.y.update(theta_hat=p.theta0, omega_hat=0.0, bias_hat=0.0, var_theta=p.sigma_cam**2)
+
+    def _track_frames(self, instant: float) -> None:
+        """Age of the last frame at ``instant`` (s); a stale camera's variance grows with it."""
+        p = self.params
+        if self.frame_t is None or self.u["frame"] != self.seen_frame:
+            self.seen_frame, self.frame_t = self.u["frame"], instant
+        age = instant - self.frame_t
+        self.stale = age > p.stale_timeout_s + TIME_EPS
+        var = p.sigma_cam**2
+        self.y["var_theta"] = var + p.coast_noise**2 * age if self.stale else var
 
     def _difference(self, instant: float, window: float) -> None:
         """omega_hat from the held camera value now and one window ago (once frames exist)."""
@@ -221,6 +338,7 @@ class CameraOnlyEstimator(Block):
         u = self.u
         window = self.params.velocity_window_s
         for instant in self.clock.due(t, h):
+            self._track_frames(instant)
             if self.feedback.w > 0.0:
                 if u["frame"] > 0:
                     theta, omega = self.feedback.update(u["theta_cam"], instant)

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass, field
 
 from .base import Parameters, parameter
+from .faults import CameraOnlyFaultParams, EkfFaultParams, FallbackParams, SensorFaultParams
 from .geometry import CapsuleGeometry, CoilGeometry
 
 G = 9.81
@@ -158,8 +159,8 @@ class DriverParams(Parameters):
 
 
 @dataclass(frozen=True)
-class ImuParams(Parameters):
-    """ICM-20948 IMU at the capsule centre (paper II-C and III-C)."""
+class ImuParams(SensorFaultParams):
+    """ICM-20948 IMU at the capsule centre (paper II-C and III-C), with its faults."""
 
     rate_hz: float = parameter(50.0, "Hz", "IMU sample rate", "paper III-C", low=0.0, low_open=True)
     gyro_noise: float = parameter(
@@ -202,8 +203,8 @@ class ImuParams(Parameters):
 
 
 @dataclass(frozen=True)
-class CameraParams(Parameters):
-    """Front-facing camera tracking the fiducial bands (paper II-A, III-C, IV-B)."""
+class CameraParams(SensorFaultParams):
+    """The front camera tracking the fiducial bands (paper II-A, III-C, IV-B), with its faults."""
 
     frame_rate_hz: float = parameter(
         30.0, "Hz", "acquisition rate", "paper III-C: 30 fps", low=0.0, low_open=True
@@ -234,8 +235,8 @@ class CameraParams(Parameters):
 
 
 @dataclass(frozen=True)
-class EkfParams(Parameters):
-    """EKF on [theta, b_g] (paper III-C)."""
+class EkfParams(EkfFaultParams):
+    """EKF on [theta, b_g] (paper III-C), tolerant of stale sensors and camera outliers."""
 
     rate_hz: float = parameter(
         50.0, "Hz", "propagation rate (IMU rate)", "paper III-C", low=0.0, low_open=True
@@ -318,8 +319,8 @@ class EkfParams(Parameters):
 
 
 @dataclass(frozen=True)
-class CameraOnlyParams(Parameters):
-    """Camera-only estimator, the paper's cases B and C."""
+class CameraOnlyParams(CameraOnlyFaultParams):
+    """Camera-only estimator, the paper's cases B and C, detecting a stale camera."""
 
     rate_hz: float = parameter(
         50.0, "Hz", "polling rate of the frame counter", "assumed", low=0.0, low_open=True
@@ -407,8 +408,8 @@ class ModelKnowledge(Parameters):
 
 
 @dataclass(frozen=True)
-class MpcParams(ScheduleParams, ModelKnowledge):
-    """Constrained linear-time-varying MPC (paper III-B)."""
+class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
+    """Constrained linear-time-varying MPC (paper III-B), with a safe hold on a bad estimate."""
 
     rate_hz: float = parameter(
         10.0,

@@ -8,6 +8,7 @@ from collections import deque
 import numpy as np
 
 from .base import Block, Port, SampleClock, deliver
+from .faults import FaultInjector
 from .parameters import CameraParams, G, ImuParams
 
 
@@ -24,6 +25,11 @@ class Imu(Block):
     on the outputs at ``t_k + latency_s`` (the BLE link of paper II-C), at the first
     communication point at or after that instant, and holds until the next; ``sample``
     counts the samples delivered (0 before the first, whose outputs are placeholders).
+
+    Faults (:class:`components.faults.SensorFaultParams`, off by default): in the fault
+    window a sample is lost with probability ``dropout_prob`` (``sample`` does not
+    advance), is delayed by up to ``latency_jitter_s`` more, and carries extra noise of
+    ``burst_scale`` times the gyro and accelerometer standard deviations.
     """
 
     SAMPLE_RATE_ATTR = "rate_hz"
@@ -52,6 +58,7 @@ class Imu(Block):
         self.bias = p.gyro_bias0
         self.pipeline: deque[tuple[float, tuple[float, float, float]]] = deque()
         self.delivered = 0
+        self.faults = FaultInjector(p)
         self.y.update(gyro=0.0, acc_x=0.0, acc_z=G, sample=0.0)
 
     def _step(self, t: float, h: float) -> None:
@@ -64,8 +71,14 @@ class Imu(Block):
                 self.u["f_x"] + p.acc_noise * float(n[1]),
                 self.u["f_z"] + p.acc_noise * float(n[2]),
             )
-            self.pipeline.append((instant + p.latency_s, sample))
             self.bias += p.gyro_bias_walk * math.sqrt(dt) * float(n[3])
+            if self.faults.lost(instant):
+                continue
+            if self.faults.active(instant) and p.burst_scale > 0.0:
+                extra = self.faults.burst(instant, (p.gyro_noise, p.acc_noise, p.acc_noise))
+                sample = (sample[0] + extra[0], sample[1] + extra[1], sample[2] + extra[2])
+            due = self.faults.delivery(instant, instant + p.latency_s)
+            self.pipeline.append((due, sample))
         for gyro, acc_x, acc_z in deliver(self.pipeline, t):
             self.delivered += 1
             self.y.update(gyro=gyro, acc_x=acc_x, acc_z=acc_z, sample=float(self.delivered))
@@ -79,6 +92,11 @@ class Camera(Block):
     "downsampled and held"). That frame's value appears on ``theta_cam`` at
     ``m / hold_rate_hz + latency_s`` and ``frame`` then counts ``m + 1``, so ``frame``
     changes only when a new held sample appears. Before the first, ``frame = 0``.
+
+    Faults (:class:`components.faults.SensorFaultParams`, off by default): in the fault
+    window a held sample is lost with probability ``dropout_prob`` (``frame`` does not
+    advance), is delayed by up to ``latency_jitter_s`` more, and a frame acquired there
+    carries extra noise of ``burst_scale`` times ``noise``.
     """
 
     SAMPLE_RATE_ATTR = "hold_rate_hz"
@@ -102,6 +120,7 @@ class Camera(Block):
         self.last_frame_value = math.nan
         self.pipeline: deque[tuple[float, float]] = deque()
         self.published = 0
+        self.faults = FaultInjector(p)
         self.y.update(theta_cam=0.0, frame=0.0)
 
     def _step(self, t: float, h: float) -> None:
@@ -112,20 +131,24 @@ class Camera(Block):
         fi = 0
         for th in holds:
             while fi < len(frames) and frames[fi] <= th + 1e-9:
-                self._acquire()
+                self._acquire(frames[fi])
                 fi += 1
             if math.isnan(self.last_frame_value):
-                self._acquire()  # hold instant before any acquisition: grab one now
-            self.pipeline.append((th + p.latency_s, self.last_frame_value))
+                self._acquire(th)  # hold instant before any acquisition: grab one now
+            if not self.faults.lost(th):
+                due = self.faults.delivery(th, th + p.latency_s)
+                self.pipeline.append((due, self.last_frame_value))
         while fi < len(frames):
-            self._acquire()
+            self._acquire(frames[fi])
             fi += 1
         for value in deliver(self.pipeline, t):
             self.published += 1
             self.y["theta_cam"] = value
             self.y["frame"] = float(self.published)
 
-    def _acquire(self) -> None:
-        self.last_frame_value = self.u["theta"] + self.params.noise * float(
-            self.rng.standard_normal()
-        )
+    def _acquire(self, instant: float) -> None:
+        """Take a frame at ``instant`` (s): the pitch plus its noise (and a burst's)."""
+        p = self.params
+        self.last_frame_value = self.u["theta"] + p.noise * float(self.rng.standard_normal())
+        if p.burst_scale > 0.0 and self.faults.active(instant):
+            self.last_frame_value += self.faults.burst(instant, (p.noise,))[0]

@@ -104,12 +104,14 @@ def test_ekf_gates_an_outlier_and_accepts_a_persistent_innovation() -> None:
     for _ in range(50):
         ekf.do_step(t, 0.02)
         t += 0.02
+        ekf.u["imu_sample"] += 1.0  # a new IMU sample every period
     before = ekf.y["theta_hat"]
     ekf.u.update(acc_x=G, acc_z=0.0)  # one sample claiming upright: an outlier
     ekf.do_step(t, 0.02)
     t += 0.02
     assert ekf.y["theta_hat"] == pytest.approx(before, abs=1e-6)
     for _ in range(ekf.params.gate_run + 20):
+        ekf.u["imu_sample"] += 1.0
         ekf.do_step(t, 0.02)
         t += 0.02
     assert ekf.y["theta_hat"] > math.radians(10.0)  # it persisted, so it counts

@@ -5,12 +5,13 @@ reference into ``<name>.ssp``, and the archive is checked (FMPy's ``read_ssd`` a
 master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.workspace`):
 ``fmus/`` and ``ssp_scenarios/`` of a checkout, the user cache when installed, or
 ``--dest`` (FMUs and archives together). ``--regenerate-sources`` first rewrites the
-eight paper scenarios' sources from code (after a recalibration of
-``components/parameters.py``). ``--native`` (or naming a native FMU) also compiles the
-Python-free FMUs (:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones; with
-no C compiler it says so in one line and skips them. ``--component PATH.py:ClassName
-[--name NAME]`` builds a user's Block into ``NAME.fmu`` instead
-(:mod:`capsule_cosim.harness.fmu.custom`; in ``--dest``, default the current folder).
+sources of the scenarios generated from code, the eight paper scenarios and the fault
+scenarios (after a recalibration of ``components/parameters.py``). ``--native`` (or
+naming a native FMU) also compiles the Python-free FMUs
+(:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones; with no C compiler
+it says so in one line and skips them. ``--component PATH.py:ClassName [--name NAME]``
+builds a user's Block into ``NAME.fmu`` instead (:mod:`capsule_cosim.harness.fmu.custom`;
+in ``--dest``, default the current folder).
 """
 
 from __future__ import annotations
@@ -23,8 +24,7 @@ from capsule_cosim.harness.fmu.build import build_fmus
 from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.scenarios.catalogue import generate_sources
-from capsule_cosim.harness.scenarios.resolve import pack_all
+from capsule_cosim.harness.scenarios.resolve import generate_all_sources, pack_all
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--regenerate-sources",
         action="store_true",
-        help="rewrite the eight paper scenarios' sources from code before packing",
+        help="rewrite the paper and fault scenarios' sources from code before packing",
     )
     parser.add_argument("--no-ssp", action="store_true", help="build the FMUs only")
     parser.add_argument(
@@ -88,7 +88,7 @@ def main(args: argparse.Namespace) -> int:
     if args.no_ssp:
         return 0
     if args.regenerate_sources:
-        for d in generate_sources(scenario_dir):
+        for d in generate_all_sources(scenario_dir):
             print(f"sources: {d}")
     archives = pack_all(scenario_dir, fmu_dir, archive_dir)
     if not archives:

@@ -1,12 +1,13 @@
 """The one scenario resolver: a name or a path to a runnable, current scenario.
 
-A paper scenario name resolves to its archive in the workspace's archive folder
-(:mod:`capsule_cosim.harness.workspace`). What is missing or stale is made first: the
-FMUs are built (only those whose sources changed), and an archive is packed again when
-its members differ from its source folder or from the built FMUs. When the source
-folders differ from what the code generates (``components/parameters.py`` changed and
-the sources were not written out), the run uses sources generated into a private
-folder, so what runs is always what the code says. A path is used as given.
+A scenario name (a paper scenario, or a fault scenario of :mod:`.faults`) resolves to
+its archive in the workspace's archive folder (:mod:`capsule_cosim.harness.workspace`).
+What is missing or stale is made first: the FMUs are built (only those whose sources
+changed), and an archive is packed again when its members differ from its source
+folder or from the built FMUs. When the source folders differ from what the code
+generates (``components/parameters.py`` changed and the sources were not written out),
+the run uses sources generated into a private folder, so what runs is always what the
+code says. A path is used as given.
 """
 
 from __future__ import annotations
@@ -27,8 +28,26 @@ from capsule_cosim.harness.scenarios.catalogue import (
     generate_sources,
     paper_scenario,
 )
-from capsule_cosim.harness.ssp import SSD_NAME, load_scenario, pack, source_files
+from capsule_cosim.harness.scenarios.faults import (
+    FAULT_NAMES,
+    fault_scenario,
+    generate_fault_sources,
+)
+from capsule_cosim.harness.ssp import SSD_NAME, Scenario, load_scenario, pack, source_files
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
+
+KNOWN_NAMES = SCENARIO_NAMES + FAULT_NAMES
+"""The scenario names that resolve: the eight paper scenarios and the fault scenarios."""
+
+
+def generated_scenario(name: str) -> Scenario:
+    """The scenario the code generates for ``name`` (one of :data:`KNOWN_NAMES`)."""
+    return fault_scenario(name) if name in FAULT_NAMES else paper_scenario(name)
+
+
+def generate_all_sources(dest: Path = SCENARIO_SOURCES) -> list[Path]:
+    """(Re)write ``dest/<name>/`` for every generated scenario; returns the folders."""
+    return [*generate_sources(dest), *generate_fault_sources(dest)]
 
 
 def _folder_files(folder: Path) -> dict[str, bytes]:
@@ -41,14 +60,14 @@ def _folder_files(folder: Path) -> dict[str, bytes]:
 
 
 def stale_sources(scenario_dir: Path, names: Sequence[str] | None = None) -> list[str]:
-    """Paper scenarios whose source folder differs from what the code generates.
+    """Scenarios whose source folder differs from what the code generates.
 
     Parameters
     ----------
     scenario_dir : Path
         Folder holding ``<name>/``.
     names : sequence of str, optional
-        Scenario names (default: the eight).
+        Scenario names of :data:`KNOWN_NAMES` (default: the eight paper scenarios).
 
     Returns
     -------
@@ -59,7 +78,7 @@ def stale_sources(scenario_dir: Path, names: Sequence[str] | None = None) -> lis
     for name in names or SCENARIO_NAMES:
         folder = scenario_dir / name
         have = _folder_files(folder) if folder.is_dir() else {}
-        if have != source_files(paper_scenario(name)):
+        if have != source_files(generated_scenario(name)):
             out.append(name)
     return out
 
@@ -144,7 +163,7 @@ def prepare_inputs(
     backend : {'fmu', 'inprocess'}
         'inprocess' runs the source folders and needs no FMU.
     names : sequence of str, optional
-        Paper scenario names (default: the eight).
+        Scenario names of :data:`KNOWN_NAMES` (default: the eight paper scenarios).
     regenerate : bool
         Rewrite stale source folders in ``scenario_dir``.
     log : callable
@@ -160,12 +179,12 @@ def prepare_inputs(
     inputs = Inputs({})
     run_dir = scenario_dir
     if stale and regenerate:
-        generate_sources(scenario_dir)
+        generate_all_sources(scenario_dir)
         log(f"regenerated {len(stale)} scenario source folder(s) in {scenario_dir}")
     elif stale:
         inputs.tmp = tempfile.TemporaryDirectory(prefix="capsule-cosim-sources-")
         run_dir = archive_dir = Path(inputs.tmp.name)
-        generate_sources(run_dir)
+        generate_all_sources(run_dir)
         note = (
             f"The committed sources of {len(stale)} scenario(s) in {scenario_dir.name}/ "
             f"({', '.join(stale)}) differ from components/parameters.py; this run used "
@@ -229,7 +248,7 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
     Parameters
     ----------
     scenario : str
-        A ``.ssp`` path, a scenario folder, or a paper scenario name.
+        A ``.ssp`` path, a scenario folder, or a scenario name of :data:`KNOWN_NAMES`.
     backend : {'fmu', 'inprocess'}
         The slave backend the scenario will run on.
     log : callable
@@ -246,8 +265,8 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
         return p
     if "/" in scenario or scenario.endswith(".ssp"):
         raise UserError(f"file {scenario}: no such scenario archive or folder")
-    if scenario not in SCENARIO_NAMES:
-        raise UserError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
+    if scenario not in KNOWN_NAMES:
+        raise UserError(f"unknown scenario {scenario!r}; known: {', '.join(KNOWN_NAMES)}")
     inputs = prepare_inputs(backend, [scenario], log=log)
     source = inputs.sources[scenario]
     if inputs.tmp is None:

@@ -43,7 +43,15 @@ ModelState *model_copy(const ModelState *s) {
 }
 
 int model_check(Instance *inst) {
-    (void)inst;
+    /* The sensor faults of components/faults.py are injected by the Python FMU only. */
+    if (inst->v[VR_dropout_prob] != 0.0 || inst->v[VR_latency_jitter_s] != 0.0 ||
+        inst->v[VR_burst_scale] != 0.0) {
+        fmu_log(inst, fmi2Error,
+                "%s: dropout_prob, latency_jitter_s and burst_scale must be 0 (fault "
+                "injection is not implemented in the native FMU; use the Python FMU)",
+                MODEL_IDENTIFIER);
+        return 1;
+    }
     return 0;
 }
 
