@@ -243,10 +243,10 @@ class SlaveClass(ABCMeta):
                 ctypes.pythonapi.Py_IncRef(ctypes.py_object(caller.f_globals))
             for key in [k for k, v in caller.f_locals.items() if isinstance(v, type)]:
                 del caller.f_locals[key]
-        key = (str(namespace.get("__module__", "")), str(namespace.get("__qualname__", name)))
-        if key not in _SLAVE_CLASSES:
-            _SLAVE_CLASSES[key] = super().__new__(mcls, name, bases, namespace, **kwargs)
-        return _SLAVE_CLASSES[key]  # type: ignore[return-value]
+        class_key = (str(namespace.get("__module__", "")), str(namespace.get("__qualname__", name)))
+        if class_key not in _SLAVE_CLASSES:
+            _SLAVE_CLASSES[class_key] = super().__new__(mcls, name, bases, namespace, **kwargs)
+        return _SLAVE_CLASSES[class_key]  # type: ignore[return-value]
 
 
 class SlaveState:
@@ -357,11 +357,11 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self.sampled = block_cls.SAMPLE_RATE_ATTR is not None
         self.info: list[VarInfo] = []
         self.param_fields = self.ctype.fmi_parameters()
-        self.params: dict[str, float] = {f.name: f.default for f in self.param_fields}
-        self.block: Any = None
+        self.params = {f.name: f.default for f in self.param_fields}
+        self.block = None
         self.failed: str | None = None
-        self._u: dict[str, float] = {p.name: float(p.start) for p in block_cls.INPUTS}
-        self._y: dict[str, float] = {p.name: float(p.start) for p in block_cls.OUTPUTS}
+        self._u = {p.name: float(p.start) for p in block_cls.INPUTS}
+        self._y = {p.name: float(p.start) for p in block_cls.OUTPUTS}
         for f in self.param_fields:
             self._register_parameter(f)
         for p in block_cls.INPUTS:

@@ -9,11 +9,12 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
-from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus, stored_hash
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 from test_fmu_support import built_fmus, temp_copy_of_sources
+
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus, stored_hash
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, temp_copy_of_sources
+
 from capsule_cosim.fmus.capsule_fmu_adapter import escape_log
 from capsule_cosim.harness.fmu.build import build_fmus
-from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, temp_copy_of_sources
 
 H = 1e-3
 NASTY = "load 100% %n %s %d"

@@ -6,10 +6,11 @@ import math
 from pathlib import Path
 
 import pytest
-from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.fmu.build import SCRIPTS
 from fmpy import read_model_description, simulate_fmu
 from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, input_signal
+
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.fmu.build import SCRIPTS
 
 H = 1e-3
 

@@ -8,7 +8,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.harness.fmu.build import build_fmus
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -16,6 +15,8 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+
+from capsule_cosim.harness.fmu.build import build_fmus
 
 _BUILT: dict[str, Path] = {}
 NEEDS_PEER = ("LabviewLink",)

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.actuation import load_table
 from capsule_cosim.components.geometry import CoilGeometry
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.actuation import ActuationTable, load_table
 from capsule_cosim.components.geometry import CapsuleGeometry
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.actuation import ActuationTable, TableError
 from capsule_cosim.components.geometry import CapsuleGeometry
 from capsule_cosim.components.magnetics.maxwell import (

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.actuation import TorqueMap, load_table
 from capsule_cosim.components.geometry import CapsuleGeometry
 from capsule_cosim.harness.cli import main as cli

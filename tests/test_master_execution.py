@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
 from capsule_cosim.harness.master import TimedEvent
 from capsule_cosim.harness.run.assemble import run_loaded

@@ -6,6 +6,7 @@ from collections.abc import Mapping, Sequence
 from fractions import Fraction
 
 import pytest
+
 from capsule_cosim.harness.master import (
     Execution,
     Link,

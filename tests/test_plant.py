@@ -7,10 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+
 from capsule_cosim.components.dynamics import PitchModel, actuated_jacobian, pitch_rhs
 from capsule_cosim.components.parameters import DIAGONAL, G, PlantParams
 from capsule_cosim.components.plant import Plant
-from scipy.integrate import solve_ivp
 
 THETA_30 = math.radians(30.0)
 

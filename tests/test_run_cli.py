@@ -7,8 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from capsule_cosim.harness import workspace
 from fmpy.util import read_csv
+
+from capsule_cosim.harness import workspace
 
 
 def test_run_end_to_end(tmp_path: Path) -> None:

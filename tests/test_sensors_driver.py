@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from capsule_cosim.components.driver import CurrentDriver
 from capsule_cosim.components.parameters import CameraParams, DriverParams, G, ImuParams
 from capsule_cosim.components.sensors import Camera, Imu

@@ -52,7 +52,7 @@ def serve_main() -> None:
 def _serve(conn: Connection, name: str, fmu_path: str, unzip_root: str) -> None:
     """The child's loop: one :class:`FmuSlave`, driven by messages on ``conn``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    slave: FmuSlave | None = None
+    slave: Any = None
     try:
         slave = FmuSlave(name, Path(fmu_path), Path(unzip_root))
         while True:

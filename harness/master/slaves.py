@@ -315,7 +315,9 @@ class FmuSlave(Slave):
             # Error messages only: every category on would log each call. pythonfmu
             # logs an exception that escaped the slave (fmi2Fatal) under no category,
             # which only an empty category name lets through.
-            cats = [c for c in ("logStatusError", "logStatusFatal") if c in self._categories()]
+            cats: list[str] = [
+                c for c in ("logStatusError", "logStatusFatal") if c in self._categories()
+            ]
             if "pythonfmu" in str(self.md.generationTool or "").lower():
                 cats.append("")
             if cats:

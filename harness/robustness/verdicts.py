@@ -72,7 +72,10 @@ def substep(path: Path) -> tuple[bool, str]:
     by: dict[tuple[str, str], list[float | None]] = defaultdict(list)
     for r in _rows(path):
         by[(r["strategy"], r["maneuver"])].append(_ts(r))
-    spread = {k: (None if None in v else max(v) - min(v)) for k, v in by.items()}  # type: ignore[type-var]
+    spread: dict[tuple[str, str], float | None] = {}
+    for k, v in by.items():
+        known = [x for x in v if x is not None]
+        spread[k] = max(known) - min(known) if len(known) == len(v) else None
     ok = all(s is not None and s <= SUBSTEP_TOLERANCE_S for s in spread.values())
     text = "; ".join(
         f"{k[0]} {k[1]} spread {'(unsettled)' if s is None else f'{s:.2f} s'}"

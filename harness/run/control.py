@@ -121,7 +121,7 @@ class RunControl:
         if threading.current_thread() is not threading.main_thread():
             yield self
             return
-        previous: dict[int, Any] = {}
+        previous: dict[Any, Any] = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, self._on_signal)
         try:
