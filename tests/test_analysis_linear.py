@@ -1,6 +1,6 @@
 """Linear analysis (capsule_cosim.harness.analysis): Jacobians, equilibria, python-control
-objects, MPC gain, the lifted period, and the lifted loop model against the nonlinear
-blocks in the linear regime."""
+objects, the MPC gain, the lifted period, the lifted loop model against the nonlinear
+blocks in the linear regime, its delay and gain margins and the settling prediction."""
 
 from __future__ import annotations
 
@@ -11,9 +11,10 @@ import control
 import numpy as np
 import pytest
 
-from capsule_cosim.components.closed_loop import build_blocks, paper_config, step_loop
+from capsule_cosim.components.closed_loop import LoopConfig, build_blocks, paper_config, step_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.dynamics import actuated_jacobian, actuated_rhs
+from capsule_cosim.components.filters import CriticalLowPass
 from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness import analysis as an
 from capsule_cosim.harness.master import TimeError
@@ -91,12 +92,14 @@ def test_lifted_period_is_the_least_common_multiple_of_the_clocks_and_the_step()
         an.lifted_period([math.pi], 1e-3)
 
 
-def _set_controller(ctl: MpcController, x: np.ndarray, u_prev: float, ref: float) -> None:
+def _set_controller(ctl: MpcController, x: np.ndarray, u_prev: float, ref: float, d: float) -> None:
+    """The controller at rest on its reference: the governed ramp has reached ``ref``."""
     ctl.reset()
     ctl.u_prev = u_prev
     ctl.u["theta_hat"], ctl.u["omega_hat"], ctl.u["theta_ref"] = x[0], x[1], ref
     for k in range(4):
         ctl.u[f"i{k + 1}"] = ctl.pattern[k] * x[2]
+    ctl.ref_now, ctl.ref_t, ctl.ref_wait, ctl.waiting, ctl.d_hat = ref, 0.0, 0.0, False, d
 
 
 def test_unconstrained_mpc_matches_osqp() -> None:
@@ -104,53 +107,102 @@ def test_unconstrained_mpc_matches_osqp() -> None:
     ctl = MpcController(mpc)
     th0 = math.radians(30.0)
     x0, u0 = an.equilibrium(ctl.model, th0)
-    for dx, du in ((np.zeros(3), 0.0), (np.array([0.01, 0.05, 0.02]), 0.01)):
-        _set_controller(ctl, x0 + dx, u0 + du, th0)
+    for dx, du, d in (
+        (np.zeros(3), 0.0, 0.0),
+        (np.array([0.01, 0.05, 0.02]), 0.01, 0.03),
+        (np.array([-0.02, 0.08, -0.01]), -0.01, -0.02),
+    ):
+        _set_controller(ctl, x0 + dx, u0 + du, th0, d)
         u_osqp = ctl.compute(0.0)
-        u_closed = an.mpc_unconstrained_input(ctl.model, x0 + dx, u0 + du, th0, mpc)
-        assert u_osqp == pytest.approx(u_closed, abs=2e-5)
-    # the linear feedback used by the loop model = the controller's local slope
+        # the controller updated d before solving: the closed form takes the updated value
+        u_closed = an.mpc_unconstrained_input(ctl.model, x0 + dx, u0 + du, th0, mpc, ctl.d_hat)
+        assert u_osqp == pytest.approx(u_closed, abs=5e-5)
+
+
+def test_mpc_gain_at_the_reference_equilibrium() -> None:
+    mpc = MpcParams()
+    th0 = math.radians(30.0)
     fb = an.mpc_feedback(mpc, th0)
-    xs, us = an.equilibrium(ctl.model, fb.theta_op)
-    for k, eps in enumerate((1e-3, 1e-2, 1e-3)):
-        d = np.zeros(3)
-        d[k] = eps
-        _set_controller(ctl, xs + d, us, th0)
-        up = ctl.compute(0.0)
-        _set_controller(ctl, xs - d, us, th0)
-        dn = ctl.compute(0.0)
-        assert -(up - dn) / (2 * eps) == pytest.approx(fb.K[0, k], rel=2e-2, abs=1e-4)
-    # the condensed LTI gain is close to the re-linearising one
-    np.testing.assert_allclose(fb.K_lti, fb.K, rtol=0.1, atol=1e-3)
+    # offset-free: the steady state is the reference, with no disturbance estimate
+    assert fb.theta_op == pytest.approx(th0, abs=1e-9)
+    assert fb.d_op == pytest.approx(0.0, abs=1e-12)
+    # the finite-difference slope of the closed form equals the analytic condensed gain
+    np.testing.assert_allclose(fb.K[0], fb.K_lti[0, :3], rtol=1e-5, atol=1e-9)
+    assert fb.K_d == pytest.approx(fb.K_lti[0, 3], rel=1e-5)
+    # the model is driven by u - d and R weighs u - i_eq - d: raising d and u_prev together
+    # raises the command one for one
+    assert fb.K_prev + fb.K_d == pytest.approx(-1.0, abs=1e-6)
+    assert fb.d_gain == pytest.approx(min(fb.ts / mpc.disturbance_time_s, 1.0))
+    eps = 1e-6
+    slope = (
+        an.hold_current(an.plant_model(), th0 + eps, 1.0)
+        - an.hold_current(an.plant_model(), th0 - eps, 1.0)
+    ) / (2 * eps)
+    assert fb.i_eq_slope == pytest.approx(slope, rel=1e-6)
 
 
-def _nonlinear_from_operating_point(
-    strategy: str, dtheta: float, stop: float
-) -> tuple[np.ndarray, float]:
-    """Run the plain blocks (run_closed_loop's order) from the MPC's fixed point, noise off."""
+def test_low_pass_step_matches_the_component() -> None:
+    dt = 0.02
+    A, b = an.low_pass_step(1.0, dt)
+    lp = CriticalLowPass(1.0)
+    lp.reset(0.1, -0.3, t=0.0)
+    state, held = np.array([0.1, -0.3]), 0.1
+    for k, x in enumerate((0.5, -0.2, 0.7, 0.0), start=1):
+        y, dy = lp.update(x, k * dt)
+        state, held = A @ state + b * held, x
+        np.testing.assert_allclose([y, dy], state, rtol=1e-12, atol=1e-15)
+
+
+class _ClosedFormMpc(MpcController):
+    """The MPC with its QP solved in closed form (no constraints active, no solver
+    tolerance): isolates the loop's structure from OSQP's 1e-5 A accuracy."""
+
+    def compute(self, t: float) -> float:
+        x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
+        self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))
+        self.reference(t)
+        ref = self.u["theta_ref"]
+        self.u_prev = an.mpc_unconstrained_input(
+            self.model, x0, self.u_prev, ref, self.params, self.d_hat
+        )
+        return self.u_prev
+
+
+def _quiet_config(strategy: str, camera_latency: float) -> LoopConfig:
+    """The paper's 0 -> 30 deg loop with the noise off and control from t = 0."""
     cfg = paper_config(strategy, "0to30")
-    fb = an.mpc_feedback(cfg.controller, cfg.theta_ref)  # type: ignore[arg-type]
-    th_op = fb.theta_op
-    est = dataclasses.replace(cfg.estimator, theta0=th_op)
-    cfg = dataclasses.replace(
+    return dataclasses.replace(
         cfg,
-        plant=dataclasses.replace(cfg.plant, theta0=th_op + dtheta),
-        camera=dataclasses.replace(cfg.camera, noise=0.0),
+        camera=dataclasses.replace(cfg.camera, noise=0.0, latency_s=camera_latency),
         imu=dataclasses.replace(
             cfg.imu, gyro_noise=0.0, acc_noise=0.0, gyro_bias0=0.0, gyro_bias_walk=0.0
         ),
-        estimator=est,
         controller=dataclasses.replace(cfg.controller, control_start_s=0.0),
     )
+
+
+def _nonlinear_from_steady_state(
+    cfg: LoopConfig, dtheta: float, stop: float, closed_form: bool
+) -> np.ndarray:
+    """Run the plain blocks (run_closed_loop's order) from the loop's steady state with the
+    plant displaced by ``dtheta`` (rad); the pitch deviation (rad) every 1 ms."""
+    fb = an.mpc_feedback(cfg.controller, cfg.theta_ref)  # type: ignore[arg-type]
+    cfg = dataclasses.replace(
+        cfg,
+        plant=dataclasses.replace(cfg.plant, theta0=fb.theta_op + dtheta),
+        estimator=dataclasses.replace(cfg.estimator, theta0=fb.theta_op),
+    )
     b = build_blocks(cfg)
+    if closed_form:
+        b["controller"] = _ClosedFormMpc(cfg.controller)  # type: ignore[arg-type]
     plant, drv, ctl = (b[k] for k in ("plant", "driver", "controller"))
-    _, u_op = an.equilibrium(an.plant_model(), th_op)
-    drv.i = [p * u_op for p in ctl.pattern]  # type: ignore[attr-defined]
+    drv.i = [p * fb.u_op for p in ctl.pattern]  # type: ignore[attr-defined]
     for k in range(4):
         drv.y[f"i{k + 1}"] = drv.i[k]  # type: ignore[attr-defined]
-    ctl.command = ctl.u_prev = u_op  # type: ignore[attr-defined]
+    steady = np.array([fb.theta_op, 0.0, fb.u_op])
+    _set_controller(ctl, steady, fb.u_op, cfg.theta_ref, fb.d_op)  # type: ignore[arg-type]
+    ctl.command = fb.u_op  # type: ignore[attr-defined]
     plant._publish(tuple(drv.i))  # type: ignore[attr-defined]
-    ctl.u["theta_ref"] = cfg.theta_ref
     h = 1e-3
     n = round(stop / h)
     theta = np.empty(n + 1)
@@ -158,20 +210,113 @@ def _nonlinear_from_operating_point(
     for k in range(n):
         step_loop(b, k * h, h)
         theta[k + 1] = plant.y["theta"]
-    return theta - th_op, th_op
+    return theta - fb.theta_op
+
+
+def _relative_gap(strategy: str, latency: float, dtheta_deg: float, closed_form: bool) -> float:
+    stop = 4.0
+    cfg = _quiet_config(strategy, latency)
+    dtheta = math.radians(dtheta_deg)
+    nl = _nonlinear_from_steady_state(cfg, dtheta, stop, closed_form)
+    _, lin, _ = an.linear_response(an.LoopCase.from_loop_config(cfg), {"theta": dtheta}, stop)
+    scale = max(np.max(np.abs(nl)), np.max(np.abs(lin)))
+    return float(np.max(np.abs(nl - lin)) / scale)
 
 
 @pytest.mark.parametrize(
-    ("strategy", "stop"), [("mpc_cam30", 2.0), ("mpc_cam5", 4.0), ("mpc_ekf_cam1", 4.0)]
+    ("strategy", "latency"),
+    [("mpc_cam30", 0.0), ("mpc_cam5", 0.0), ("mpc_ekf_cam1", 0.0), ("mpc_cam30", 0.033)],
 )
 def test_lifted_model_reproduces_the_nonlinear_loop_in_the_linear_regime(
-    strategy: str, stop: float
+    strategy: str, latency: float
 ) -> None:
-    """The linear periodic model and the nonlinear blocks, same 1 ms grid, tiny perturbation."""
-    dtheta = math.radians(1e-3)
-    nl, _ = _nonlinear_from_operating_point(strategy, dtheta, stop)
+    """The linear periodic model and the nonlinear blocks (OSQP), same 1 ms grid, from a
+    0.01 deg displacement: within 2 % (OSQP's tolerance and the plant's curvature)."""
+    assert _relative_gap(strategy, latency, 0.01, closed_form=False) < 0.02
+
+
+@pytest.mark.parametrize("strategy", ["mpc_cam30", "mpc_ekf_cam1"])
+def test_lifted_model_is_exact_in_the_linear_limit(strategy: str) -> None:
+    """With the QP in closed form the gap shrinks with the displacement (the plant's
+    curvature): the model has the loop's structure exactly."""
+    small = _relative_gap(strategy, 0.0, 1e-3, closed_form=True)
+    assert small < 2e-3
+    assert _relative_gap(strategy, 0.0, 1e-2, closed_form=True) > 3.0 * small
+
+
+def test_input_delay_equals_an_uncompensated_computation_delay() -> None:
+    """An extra delay of whole steps at the plant input is the same loop as a longer
+    computation delay that the MPC does not compensate."""
+    base = an.paper_case("mpc_cam30")
+    plain = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, delay_compensation=0))
+    longer = dataclasses.replace(plain, mpc=dataclasses.replace(plain.mpc, delay_s=0.1 + 0.047))
+    rho = an.lifted_loop(plain, input_delay=0.047).spectral_radius
+    assert rho == pytest.approx(an.lifted_loop(longer).spectral_radius, rel=1e-9)
+    # a delay just off the grid is the grid's delay in the limit, from either side
+    for tau in (0.047 - 1e-7, 0.047 + 1e-7):
+        assert an.lifted_loop(plain, input_delay=tau).spectral_radius == pytest.approx(
+            rho, abs=1e-5
+        )
+
+
+@pytest.mark.parametrize("strategy", ["mpc_cam30", "mpc_ekf_cam1"])
+def test_paper_cases_keep_a_delay_margin_of_30_ms(strategy: str) -> None:
     case = an.paper_case(strategy)
-    case = dataclasses.replace(case, mpc=dataclasses.replace(case.mpc, control_start_s=0.0))
-    _, lin, _ = an.linear_response(case, {"theta": dtheta}, stop)
-    scale = max(np.max(np.abs(nl)), np.max(np.abs(lin)))
-    assert np.max(np.abs(nl - lin)) < 0.05 * scale
+    for path in an.DELAY_PATHS:
+        assert an.delay_margin(case, path, max_delay_s=0.064) >= 0.03, path
+
+
+def test_delay_margin_is_the_stability_boundary() -> None:
+    """Just inside the margin the lifted loop is stable, just beyond it unstable."""
+    case = an.paper_case("mpc_cam5")
+    tol = 5e-4
+    m_in = an.delay_margin(case, "input", max_delay_s=5.12, tol_s=tol)
+    assert 0.0 < m_in < 5.12
+    assert an.lifted_loop(case, input_delay=m_in).stable
+    assert not an.lifted_loop(case, input_delay=m_in + 2 * tol).stable
+    m_meas = an.delay_margin(case, "measurement", max_delay_s=5.12)
+    assert m_meas == pytest.approx(round(m_meas / case.step) * case.step)
+    assert an.lifted_loop(an.with_measurement_delay(case, m_meas)).stable
+    assert not an.lifted_loop(an.with_measurement_delay(case, m_meas + case.step)).stable
+
+
+def test_gain_range_is_the_stability_boundary() -> None:
+    case = an.paper_case("mpc_cam30")
+    k_low, k_high = an.lifted_gain_margin(case)
+    assert k_low == 0.0  # the open loop at 30 deg is stable (lightly damped)
+    assert 1.0 < k_high < 20.0
+    assert an.lifted_loop(case, input_gain=k_high).stable
+    assert not an.lifted_loop(case, input_gain=k_high + 2 * 19.0 / 2**12).stable
+
+
+def test_settling_prediction_from_decay_rate_and_initial_deviation() -> None:
+    case = an.paper_case("mpc_cam30")
+    lf = an.lifted_loop(case)
+    pred = an.predict_settling(case, lifted=lf)
+    span = case.theta_ref - case.plant.theta0
+    assert pred.decay_rate == pytest.approx(lf.decay_rate)
+    assert pred.ramp_time == pytest.approx(span / case.mpc.ref_rate)
+    np.testing.assert_allclose(
+        pred.path_thetas, an.path_operating_points(case.plant.theta0, case.theta_ref, 2.5)
+    )
+    assert pred.path_thetas.size == 12
+    dt = pred.ramp_time / pred.path_thetas.size
+    assert pred.path_gain == pytest.approx(math.exp(-np.sum(pred.path_decay_rates) * dt))
+    assert pred.initial_deviation == pytest.approx(case.mpc.ref_lead * pred.path_gain)
+    e0, b = pred.initial_deviation, pred.band
+    expected = pred.ramp_time + max(0.0, math.log(e0 / b)) / pred.decay_rate
+    assert pred.settling_time == pytest.approx(expected)
+    assert pred.settles_within(20.0, 1.0) == (1.0 + expected + 1.0 <= 20.0)
+    # a step reference: the whole step is the initial deviation, no ramp
+    step = dataclasses.replace(case, mpc=dataclasses.replace(case.mpc, ref_rate=0.0))
+    ps = an.predict_settling(step)
+    assert ps.ramp_time == 0.0 and ps.initial_deviation == pytest.approx(span)
+    assert ps.settling_time == pytest.approx(math.log(span / b) / ps.decay_rate)
+
+
+def test_an_unstable_loop_is_predicted_never_to_settle() -> None:
+    case = an.map_case("camera_only", 20.0, 1.0)
+    assert not an.lifted_loop(case).stable
+    pred = an.predict_settling(case)
+    assert pred.settling_time == math.inf and not pred.settles_within(20.0, 1.0)
+    assert math.isnan(an.delay_margin(case, "input"))

@@ -1,7 +1,8 @@
 """The exact lifted periodic model of the sampled closed loop (paper III-IV).
 
 :func:`lifted_loop` runs :class:`LinearLoopSim` over one least common period T_L of all
-the loop's clocks, after a warm-up that fills its queues, with the EKF's *periodic* (not
+the loop's clocks, after a warm-up that fills its queues, at the loop's steady state
+near theta_ref (the governed reference constant there), with the EKF's *periodic* (not
 merely steady-state) Kalman gains. The result is the monodromy matrix over T_L as a
 discrete-time :class:`control.StateSpace`; the loop is stable iff its spectral radius is
 below one. :func:`linear_response` runs the same linear loop from t = 0 as a time
@@ -66,6 +67,11 @@ class LiftedLoop:
         return math.log(max(self.spectral_radius, 1e-300)) / self.period
 
     @property
+    def decay_rate(self) -> float:
+        """Decay rate of the slowest mode, ``-ln(rho) / T_L``, 1/s (<= 0: not decaying)."""
+        return -self.growth_rate
+
+    @property
     def stable(self) -> bool:
         """rho < 1."""
         return self.spectral_radius < 1.0
@@ -107,9 +113,10 @@ def _ekf_periodic_gains(
     """Kalman gains of the EKF's periodic steady state over one period of ``ops``.
 
     The covariance recursion of :class:`components.estimators.Ekf` (filterpy: predict
-    ``P = F P F' + Q``; Joseph-form updates) with the Jacobians at theta0 is iterated
-    over the period until P repeats; returns the gain of every update in order
-    (a zero matrix for a predict).
+    ``P = F P F' + Q``; Joseph-form updates) with the Jacobians at theta0 (at rest) is
+    iterated over the period until P repeats; returns the gain of every update in order
+    (a zero matrix for a predict). At rest the filter's gyro-integration term of Q is
+    nil (it counts only rate changes beyond what the gyro noise explains).
     """
     dt = 1.0 / est.rate_hz
     F = np.array([[1.0, -dt], [0.0, 1.0]])
@@ -145,8 +152,8 @@ def _ekf_periodic_gains(
     return run(P)[1]
 
 
-def lifted_loop(case: LoopCase, input_gain: float = 1.0) -> LiftedLoop:
-    """Exact linear periodic model of the sampled loop at the equilibrium of theta_ref.
+def lifted_loop(case: LoopCase, input_gain: float = 1.0, input_delay: float = 0.0) -> LiftedLoop:
+    """Exact linear periodic model of the sampled loop at its steady state near theta_ref.
 
     Parameters
     ----------
@@ -154,7 +161,10 @@ def lifted_loop(case: LoopCase, input_gain: float = 1.0) -> LiftedLoop:
         The loop.
     input_gain : float
         Extra gain k on the plant input (the command into the drivers), 1; used to
-        find the lifted model's gain margin (:func:`lifted_gain_margin`).
+        find the gain range (:func:`lifted_gain_margin`).
+    input_delay : float
+        Extra pure delay on the command into the drivers, s, unknown to the MPC; used
+        to find the delay margin at the plant input (:func:`delay_margin`).
 
     Returns
     -------
@@ -174,35 +184,43 @@ def lifted_loop(case: LoopCase, input_gain: float = 1.0) -> LiftedLoop:
     period = lifted_period(rates, case.step)
     h = case.step
     warm = (
-        case.mpc.control_start_s + fb.delay + case.camera.latency_s + 3.0 / case.camera.hold_rate_hz
+        case.mpc.control_start_s
+        + fb.delay
+        + input_delay
+        + case.camera.latency_s
+        + case.imu.latency_s
+        + 3.0 / case.camera.hold_rate_hz
+        + 3.0 / case.estimator.rate_hz
     )
     n_a = math.ceil(warm / period) * round(period / h)
     n_b = n_a + round(period / h)
 
+    def sim(gains: list[np.ndarray] | None) -> LinearLoopSim:
+        return LinearLoopSim(case, fb, plant, gains, input_gain, input_delay)
+
     # Pass 1: structure only; record the EKF's operations and what the MPC reads.
-    sim = LinearLoopSim(case, fb, plant, None, input_gain)
+    first = sim(None)
     for k in range(n_b):
         if k == n_a:
-            sim.recording = True
-        sim.step(k * h)
+            first.recording = True
+        first.step(k * h)
     gains = None
     if isinstance(case.estimator, EkfParams):
-        gains = _ekf_periodic_gains(sim.ekf_ops, case.estimator, fb.theta_op)
-    records = sim.records
+        gains = _ekf_periodic_gains(first.ekf_ops, case.estimator, fb.theta_op)
 
     # Pass 2: numeric over one period from t_a.
-    sim = LinearLoopSim(case, fb, plant, gains, input_gain)
+    second = sim(gains)
     for k in range(n_a):
-        sim.step(k * h)
-    names = sim.start_numeric()
+        second.step(k * h)
+    names = second.start_numeric()
     for k in range(n_a, n_b):
-        sim.step(k * h)
-    if len(sim.slots()) != len(names):
+        second.step(k * h)
+    if len(second.slots()) != len(names):
         raise RuntimeError("lifted model: the loop's queues are not periodic over T_L")
-    Phi = sim.read_state()
+    Phi = second.read_state()
     n = Phi.shape[0]
     sys = control.ss(Phi, np.zeros((n, 1)), np.zeros((1, n)), np.zeros((1, 1)), dt=period)
-    rho = float(np.max(np.abs(sys.poles())))
+    rho = float(np.max(np.abs(np.linalg.eigvals(Phi))))
     return LiftedLoop(
         case=case,
         period=period,
@@ -210,7 +228,7 @@ def lifted_loop(case: LoopCase, input_gain: float = 1.0) -> LiftedLoop:
         state_names=names,
         spectral_radius=rho,
         feedback=fb,
-        records=records,
+        records=first.records,
     )
 
 

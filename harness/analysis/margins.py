@@ -1,16 +1,26 @@
-"""Margins of the sampled loop: the exact lifted gain range and an LTI approximation.
+"""Margins of the sampled loop: the exact lifted gain range and delay margins, and an LTI loop.
 
-:func:`lifted_gain_margin` bisects a gain on the plant input of the exact lifted model.
-:func:`control.margin` needs an LTI loop: :func:`loop_transfer` rebuilds the loop broken
-at the plant input at the MPC rate, with the hold and the estimator replaced by their
-mean measurement delays (:func:`equivalent_delays`; modified z-transform, exact for a
-pure delay), for the margins and the Bode plot.
+:func:`lifted_gain_margin` bisects a gain on the plant input of the exact lifted model;
+:func:`delay_margin` bisects an extra pure delay, at the plant input (the command into
+the drivers, exact for any delay inside the lifted model's 1 ms grid: the delayed
+command switches inside a step and the drivers' lag is integrated across the switch)
+or on the measurement path (added to the camera's and the IMU's latencies, which the
+co-simulation delivers at the first communication point at or after them, so the
+margin is resolved to the 1 ms step as a run would see it).
+
+:func:`control.margin` needs an LTI loop: :func:`loop_transfer` rebuilds the loop
+broken at the controller output at the MPC rate, with the hold and the estimator
+replaced by their mean measurement delays (:func:`equivalent_delays`; modified
+z-transform, exact for a pure delay), the estimator's low-pass as a continuous
+critically damped filter and the disturbance estimate as a first-order filter at the
+MPC rate, for the margins and the Bode plot.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import control
 import numpy as np
@@ -20,12 +30,28 @@ from capsule_cosim.harness.analysis.lifted_loop import LiftedLoop, lifted_loop
 from capsule_cosim.harness.analysis.linearise import linear_plant
 from capsule_cosim.harness.analysis.loop_case import LoopCase
 
+DELAY_PATHS = ("input", "measurement")
+"""Where :func:`delay_margin` adds the delay: the plant input or the sensors' outputs."""
 
-def lifted_gain_margin(case: LoopCase, k_max: float = 20.0, iters: int = 18) -> tuple[float, float]:
-    """Gain margin of the exact lifted loop: the range (k_low, k_high) of a gain k on the
+
+def _bisect(stable: Callable[[float], bool], lo: float, hi: float, iters: int) -> float:
+    """Bisect between ``lo`` (stable) and ``hi`` (unstable); the last stable value."""
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if stable(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def lifted_gain_margin(case: LoopCase, k_max: float = 20.0, iters: int = 12) -> tuple[float, float]:
+    """Gain range of the exact lifted loop: the range (k_low, k_high) of a gain k on the
     plant input for which the loop stays stable (k = 1 nominal), by bisection.
 
-    k_low = 0 when the open loop is stable; nan bounds when the nominal loop is unstable.
+    k_low = 0 when the open loop is stable; k_high = inf when stable up to ``k_max``;
+    nan bounds when the nominal loop is unstable. Each bound is the last stable gain
+    of the bisection (within ``(k_max - 1) / 2^iters`` of the boundary).
     """
     if not lifted_loop(case).stable:
         return math.nan, math.nan
@@ -33,18 +59,77 @@ def lifted_gain_margin(case: LoopCase, k_max: float = 20.0, iters: int = 18) -> 
     def stable(k: float) -> bool:
         return lifted_loop(case, input_gain=k).stable
 
-    def bisect(lo: float, hi: float, lo_stable: bool) -> float:
-        for _ in range(iters):
-            mid = 0.5 * (lo + hi)
-            if stable(mid) == lo_stable:
-                lo = mid
-            else:
-                hi = mid
-        return 0.5 * (lo + hi)
-
-    k_high = math.inf if stable(k_max) else bisect(1.0, k_max, True)
-    k_low = 0.0 if stable(1e-6) else bisect(1e-6, 1.0, False)
+    k_high = math.inf if stable(k_max) else _bisect(stable, 1.0, k_max, iters)
+    k_low = 0.0 if stable(1e-6) else _bisect(stable, 1.0, 1e-6, iters)
     return k_low, k_high
+
+
+def with_measurement_delay(case: LoopCase, delay: float) -> LoopCase:
+    """``case`` with ``delay`` (s) added to the camera's and the IMU's latencies."""
+    return replace(
+        case,
+        camera=replace(case.camera, latency_s=case.camera.latency_s + delay),
+        imu=replace(case.imu, latency_s=case.imu.latency_s + delay),
+    )
+
+
+def delay_margin(
+    case: LoopCase,
+    path: str = "input",
+    max_delay_s: float = 0.32,
+    first_s: float = 0.005,
+    tol_s: float = 2.5e-4,
+) -> float:
+    """Largest extra pure delay (s) that keeps the lifted loop stable.
+
+    Parameters
+    ----------
+    case : LoopCase
+        The loop.
+    path : {"input", "measurement"}
+        ``input``: on the command into the drivers, unknown to the MPC (its delay
+        compensation does not cover it), any real delay. ``measurement``: added to the
+        camera's and the IMU's latencies, in whole communication steps.
+    max_delay_s : float
+        Search limit, s: inf is returned when the loop is still stable there.
+    first_s : float
+        First trial delay, s; the trial doubles until the loop is unstable, then the
+        boundary is bisected (the stable delays are taken to form one interval from 0).
+    tol_s : float
+        Resolution of the input-delay bisection, s.
+
+    Returns
+    -------
+    float
+        The delay margin, s (nan when the nominal loop is unstable).
+    """
+    if path not in DELAY_PATHS:
+        raise ValueError(f"unknown delay path {path!r}; expected one of {DELAY_PATHS}")
+    if not lifted_loop(case).stable:
+        return math.nan
+    h = case.step
+
+    def stable(tau: float) -> bool:
+        if path == "input":
+            return lifted_loop(case, input_delay=tau).stable
+        return lifted_loop(with_measurement_delay(case, round(tau / h) * h)).stable
+
+    lo, hi = 0.0, first_s if path == "input" else max(h, round(first_s / h) * h)
+    while stable(hi):
+        if hi >= max_delay_s:
+            return math.inf
+        lo, hi = hi, min(2.0 * hi, max_delay_s)
+    if path == "input":
+        iters = max(1, math.ceil(math.log2(max(hi - lo, tol_s) / tol_s)))
+        return _bisect(stable, lo, hi, iters)
+    k_lo, k_hi = round(lo / h), round(hi / h)  # stable at k_lo steps, unstable at k_hi
+    while k_hi - k_lo > 1:
+        mid = (k_lo + k_hi) // 2
+        if stable(mid * h):
+            k_lo = mid
+        else:
+            k_hi = mid
+    return k_lo * h
 
 
 def _delay(n: int, ts: float) -> control.StateSpace:
@@ -84,6 +169,24 @@ def sampled_delayed_output(
     return control.series(frac, _delay(n + 1, ts))
 
 
+def filtered_plant(plant: control.StateSpace, cutoff_hz: float) -> control.StateSpace:
+    """The plant with the estimator's low-pass on theta: outputs [y, y', i].
+
+    ``y'' = w^2 (theta - y) - 2 w y'`` (:class:`components.filters.CriticalLowPass` in
+    continuous time), states [theta, omega, i, y, y'].
+    """
+    w = 2.0 * math.pi * cutoff_hz
+    A = np.zeros((5, 5))
+    A[:3, :3] = plant.A
+    A[3, 4] = 1.0
+    A[4, 0], A[4, 3], A[4, 4] = w * w, -w * w, -2.0 * w
+    B = np.zeros((5, 1))
+    B[:3, :] = plant.B
+    C = np.zeros((3, 5))
+    C[0, 3] = C[1, 4] = C[2, 2] = 1.0
+    return control.ss(A, B, C, np.zeros((3, 1)))
+
+
 @dataclass(frozen=True)
 class EquivalentDelays:
     """Mean measurement delays seen by the MPC (from :attr:`LiftedLoop.records`).
@@ -91,15 +194,18 @@ class EquivalentDelays:
     Attributes
     ----------
     theta : float
-        Mean age of theta_hat, s.
+        Mean age of theta_hat (with the low-pass: of the filter's input), s.
     omega : list of (float, float)
-        Camera-only: (mean weight 1/s, mean age s) of each sample in omega_hat
-        (difference or slope, see :class:`MeasurementRecord`);
-        EKF: [(1, mean age of the gyro sample)] (omega read directly).
+        Camera-only without the low-pass: (mean weight 1/s, mean age s) of each sample
+        in omega_hat; EKF without it: [(1, mean age of the gyro sample)]; with the
+        low-pass: [(1, mean age of the filter's input)].
+    filtered : bool
+        The estimate is the low-pass's output.
     """
 
     theta: float
     omega: list[tuple[float, float]]
+    filtered: bool = False
 
 
 def equivalent_delays(lifted: LiftedLoop) -> EquivalentDelays:
@@ -114,38 +220,48 @@ def equivalent_delays(lifted: LiftedLoop) -> EquivalentDelays:
         )
         for j in range(n_terms)
     ]
-    return EquivalentDelays(theta=th, omega=om)
+    return EquivalentDelays(theta=th, omega=om, filtered=all(r.filtered for r in recs))
 
 
 def loop_transfer(lifted: LiftedLoop) -> control.StateSpace:
-    """LTI loop broken at the plant input, at the MPC rate (mean-delay approximation).
+    """LTI loop broken at the controller output, at the MPC rate (mean-delay approximation).
 
-    ``L(z) = z^-d K [theta(t_k - a_theta); omega_hat_k; i_k] / u`` with the ZOH plant,
-    the d-period computation delay, and the measurement replaced by its mean delays
-    (:func:`equivalent_delays`): camera-only omega_hat is the weighted sum of delayed
-    theta samples, the EKF's omega_hat the delayed gyro. Negative-feedback convention
-    (closed loop ``L / (1 + L)``), ready for :func:`control.margin`.
+    ``L(z) = z^-d C(z) [theta_hat_k; omega_hat_k; i_k] / u + K_prev z^-1`` with the ZOH
+    plant, the d-period computation delay, the measurement replaced by its mean delays
+    (:func:`equivalent_delays`; with the estimator's low-pass, the continuous filter
+    :func:`filtered_plant` driven by the delayed pitch) and
+    ``C(z) = K + K_d g z / (z - (1 - g)) [-di_eq/dtheta, 0, 1]`` (the disturbance
+    estimate). Negative-feedback convention (closed loop ``L / (1 + L)``), ready for
+    :func:`control.margin`.
     """
     case = lifted.case
     fb = lifted.feedback
     ts = fb.ts
     P = linear_plant(case.pitch_model(), fb.theta_op)
     d = equivalent_delays(lifted)
-    K = fb.K[0]
-    theta_path = sampled_delayed_output(P, ts, d.theta, 0)
-    if lifted.case.estimator_name == "ekf":
-        omega_path = sampled_delayed_output(P, ts, d.omega[0][1], 1)
+    if d.filtered:
+        Pf = filtered_plant(P, case.estimator.feedback_cutoff_hz)
+        theta_path = sampled_delayed_output(Pf, ts, d.theta, 0)
+        omega_path = sampled_delayed_output(Pf, ts, d.theta, 1)
     else:
-        omega_path = None
-        for w, age in d.omega:
-            term = w * sampled_delayed_output(P, ts, age, 0)
-            omega_path = term if omega_path is None else omega_path + term
+        theta_path = sampled_delayed_output(P, ts, d.theta, 0)
+        if case.estimator_name == "ekf":
+            omega_path = sampled_delayed_output(P, ts, d.omega[0][1], 1)
+        else:
+            omega_path = None
+            for w, age in d.omega:
+                term = w * sampled_delayed_output(P, ts, age, 0)
+                omega_path = term if omega_path is None else omega_path + term
     i_path = sampled_delayed_output(P, ts, 0.0, 2)
+    K = fb.K[0]
     meas = float(K[0]) * theta_path + float(K[2]) * i_path
     if omega_path is not None:
         meas = meas + float(K[1]) * omega_path
-    n_delay = round(fb.delay / ts)
-    L = control.series(meas, _delay(n_delay, ts))
+    if fb.d_gain > 0.0:
+        g = fb.d_gain
+        est = control.ss(control.tf([g, 0.0], [1.0, -(1.0 - g)], dt=ts))
+        meas = meas + fb.K_d * control.series(i_path - fb.i_eq_slope * theta_path, est)
+    L = control.series(meas, _delay(round(fb.delay / ts), ts))
     if fb.K_prev:
         # u_prev = the command computed one period earlier
         L = L + fb.K_prev * _delay(1, ts)
@@ -179,7 +295,7 @@ class LoopMargins:
 
 
 def loop_margins(lifted: LiftedLoop, lifted_range: bool = False) -> LoopMargins:
-    """:func:`control.margin` of the loop broken at the plant input (and the lifted range)."""
+    """:func:`control.margin` of the LTI loop (and the lifted gain range)."""
     L = loop_transfer(lifted)
     gm, pm, wcg, wcp = control.margin(L)
     cl = control.feedback(L, 1)

@@ -1,18 +1,26 @@
 """The paper's MPC (III-B) without active constraints, as a linear state feedback.
 
-With no active constraint, the condensed QP has the closed-form minimiser
-``U* = -H^-1 (Gamma' Qbar (Phi x0 + c) - Gamma' r)``, so ``u_0 = u_ff - K x0``
-(:class:`CondensedQp`, :func:`mpc_gain`). The controller re-linearises its prediction
-model at every step, which changes the model only to second order in the deviation;
-its steady state sits slightly off theta_ref (the ``R u^2`` term), so the first-order
-model of the MPC as it runs is the slope of the re-linearising map at its fixed point
-theta* (:func:`mpc_feedback`).
+Near the steady state the controller of :class:`components.controllers.MpcController`
+solves, every T_s, the QP of its prediction model linearised at the *reference
+equilibrium* ``(theta_r, 0, i_eq(theta_r))``, with the input weight pulling towards the
+holding current plus the input-disturbance estimate, ``R (u_j - i_eq(theta_r) - d)^2``,
+and the model driven by ``u - d``. Once the governed reference has reached theta_ref it
+is constant, so the governor is not part of the linear model; without active
+constraints the QP then has the closed-form minimiser
+``U* = -H^-1 (Gamma' Qbar (Phi x0 + c - r) - R 1 (u_r + d) - S D' e_0 u_prev)`` and
+the command is affine in the estimate, the command in force and d:
+``u_0 = u_ff - K x_hat - K_prev u_prev - K_d d`` (:func:`mpc_gain`, analytic;
+:func:`mpc_ltv_gain`, the slope of :func:`mpc_unconstrained_input`). Near rest the
+estimate d follows ``d <- d + g (i - i_eq(theta_hat) - d)`` with
+``g = T_s / disturbance_time_s`` (:class:`MpcFeedback` holds g and the slope of
+i_eq). With ``ref_rate = 0`` the controller re-linearises at the measured state; the
+same functions then give the slope of that map at its fixed point.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
@@ -28,11 +36,11 @@ class CondensedQp:
     """Condensed form of the paper's MPC cost (III-B) for one prediction model.
 
     ``X = Phi x0 + Gamma U + c`` stacks x_1..x_Np; the cost is
-    ``J = (X - r)' Qbar (X - r) + R |U|^2 + S |D U - e_0 u_prev|^2`` where
+    ``J = (X - r)' Qbar (X - r) + R |U - u_t|^2 + S |D U - e_0 u_prev|^2`` where
     ``(D U - e_0 u_prev)_j = u_j - u_{j-1}`` for j = 0..Np-2 and u_{-1} = u_prev (the
-    command in force), as :class:`components.controllers.MpcController` sets it up.
-    The unconstrained minimiser is
-    ``U* = -Hinv (Gamma' Qbar (Phi x0 + c - r) - S D' e_0 u_prev)``,
+    command in force), and u_t the input target (0 without one), as
+    :class:`components.controllers.MpcController` sets it up. The unconstrained
+    minimiser is ``U* = -Hinv (Gamma' Qbar (Phi x0 + c - r) - R u_t - S D' e_0 u_prev)``,
     ``Hinv = (Gamma' Qbar Gamma + R I + S D'D)^-1``.
     """
 
@@ -43,13 +51,21 @@ class CondensedQp:
     Hinv: np.ndarray
     prev: np.ndarray
     """S D' e_0, shape (Np,): the linear cost coefficient of u_prev."""
+    R: float
+    """Input weight R, 1/A^2."""
 
-    def first_input(self, x0: np.ndarray, theta_ref: float, u_prev: float = 0.0) -> float:
-        """u_0 of the unconstrained minimiser, A."""
+    def first_input(
+        self, x0: np.ndarray, theta_ref: float, u_prev: float = 0.0, u_target: float = 0.0
+    ) -> float:
+        """u_0 of the unconstrained minimiser, A (``u_target``: the input target u_t, A)."""
         N = self.Gamma.shape[1]
         r = np.zeros(3 * N)
         r[0::3] = theta_ref
-        g = self.Gamma.T @ self.Qbar @ (self.Phi @ x0 + self.c - r) - self.prev * u_prev
+        g = (
+            self.Gamma.T @ self.Qbar @ (self.Phi @ x0 + self.c - r)
+            - self.prev * u_prev
+            - self.R * u_target
+        )
         return float(-(self.Hinv @ g)[0])
 
     @property
@@ -94,7 +110,9 @@ def condensed_qp(Ad: np.ndarray, Bd: np.ndarray, dd: np.ndarray, mpc: MpcParams)
         e0[0] = 1.0
     Hu = mpc.R * np.eye(N) + mpc.S * D.T @ D
     Hinv = np.linalg.inv(Gamma.T @ Qbar @ Gamma + Hu)
-    return CondensedQp(Phi=Phi, Gamma=Gamma, c=c, Qbar=Qbar, Hinv=Hinv, prev=mpc.S * D.T @ e0)
+    return CondensedQp(
+        Phi=Phi, Gamma=Gamma, c=c, Qbar=Qbar, Hinv=Hinv, prev=mpc.S * D.T @ e0, R=mpc.R
+    )
 
 
 def mpc_period(mpc: MpcParams) -> tuple[float, float]:
@@ -103,24 +121,23 @@ def mpc_period(mpc: MpcParams) -> tuple[float, float]:
     return ts, ts if mpc.delay_s < 0 else mpc.delay_s
 
 
-def mpc_unconstrained_input(
-    model: PitchModel, x_hat: np.ndarray, u_prev: float, theta_ref: float, mpc: MpcParams
-) -> float:
-    """u_0 of the MPC's QP without constraints, exactly as :class:`MpcController` sets it up.
+def hold_current(model: PitchModel, theta: float, u_max: float) -> float:
+    """The pattern current holding ``theta`` (rad) statically, within [0, u_max], A.
 
-    The model is re-linearised at (x_hat, u_prev) and, with delay compensation, x_hat is
-    first predicted over the computation delay. Use it to cross-check the OSQP answer.
+    As :meth:`components.controllers.MpcController._hold_current` (u_max where the
+    pattern has no moment).
     """
-    ts, delay = mpc_period(mpc)
+    i0 = model.equilibrium_current(float(theta))
+    if not math.isfinite(i0):
+        return u_max
+    return min(max(i0, 0.0), u_max)
+
+
+def _clip(model: PitchModel, x: np.ndarray) -> np.ndarray:
     tm = model.torque_map
-    x0 = np.asarray(x_hat, dtype=float).copy()
-    x0[0] = min(max(x0[0], tm.theta_min), tm.theta_max)  # as the controller does
-    contact = _contact(mpc, model)
-    if mpc.delay_compensation and delay > 0:
-        Ad, Bd, dd = discretize_affine(x0, u_prev, delay, model, contact)
-        x0 = Ad @ x0 + Bd[:, 0] * u_prev + dd
-    Ad, Bd, dd = discretize_affine(x0, u_prev, ts, model, contact)
-    return condensed_qp(Ad, Bd, dd, mpc).first_input(x0, theta_ref, u_prev)
+    x = np.asarray(x, dtype=float).copy()
+    x[0] = min(max(float(x[0]), tm.theta_min), tm.theta_max)
+    return x
 
 
 def _contact(mpc: MpcParams, model: PitchModel) -> tuple[float, float, float]:
@@ -128,37 +145,100 @@ def _contact(mpc: MpcParams, model: PitchModel) -> tuple[float, float, float]:
     return (model.torque_map.theta_min, model.torque_map.theta_max, float(mpc.contact_tol))
 
 
+def mpc_unconstrained_input(
+    model: PitchModel,
+    x_hat: np.ndarray,
+    u_prev: float,
+    theta_ref: float,
+    mpc: MpcParams,
+    d_hat: float = 0.0,
+) -> float:
+    """u_0 of the MPC's QP without constraints, as :class:`MpcController` sets it up at rest.
+
+    The reference is constant at ``theta_ref`` (the governed ramp has ended). With
+    ``ref_rate > 0`` the model is linearised at ``(theta_ref, 0, i_eq(theta_ref))``,
+    otherwise at ``(x_hat, u_prev)``; it is driven by ``u - d_hat``; with delay
+    compensation x_hat is first predicted over the computation delay with
+    ``u_prev - d_hat``; with ``input_target`` R weighs ``u - i_eq(theta_ref) - d_hat``.
+    ``d_hat`` (A) is the disturbance estimate after this step's update. Use it to
+    cross-check the OSQP answer.
+    """
+    ts, delay = mpc_period(mpc)
+    contact = _contact(mpc, model)
+    u_r = hold_current(model, theta_ref, mpc.u_max)
+    x0 = _clip(model, x_hat)
+    if mpc.ref_rate > 0.0:
+        lin: np.ndarray | None = _clip(model, np.array([theta_ref, 0.0, u_r]))
+        u_lin = u_r
+    else:
+        lin, u_lin = None, u_prev
+    if mpc.delay_compensation and delay > 0:
+        at = x0 if lin is None else lin
+        Ad, Bd, dd = discretize_affine(at, u_lin, delay, model, contact)
+        x0 = Ad @ x0 + Bd[:, 0] * (u_prev - d_hat) + dd
+    x0 = _clip(model, x0)
+    at = x0 if lin is None else lin
+    Ad, Bd, dd = discretize_affine(at, u_lin, ts, model, contact)
+    dd = dd - Bd[:, 0] * d_hat
+    target = u_r + d_hat if mpc.input_target else 0.0
+    return condensed_qp(Ad, Bd, dd, mpc).first_input(x0, theta_ref, u_prev, target)
+
+
 @dataclass(frozen=True)
 class MpcFeedback:
-    """The unconstrained MPC linearised at an equilibrium: ``u = u_ff - K x0``.
+    """The unconstrained MPC linearised at its steady state: ``u = u_ff - K x - K_prev u_prev - K_d d``.
 
     Attributes
     ----------
     K : ndarray, shape (1, 3)
-        Gain on x0 = [theta, omega, i] (A/rad, A s/rad, 1).
+        Gain on x_hat = [theta_hat, omega_hat, i] (A/rad, A s/rad, 1).
     K_prev : float
-        Gain on u_prev (nonzero only with delay compensation), 1.
+        Gain on u_prev, the command in force, 1.
+    K_d : float
+        Gain on the input-disturbance estimate d, 1.
     ts : float
         T_s, s.
     delay : float
         Computation delay, s.
     theta_op : float
-        Pitch of the linearisation, rad (theta_ref, or the MPC's fixed point theta*).
-    K_lti : ndarray, shape (1, 3)
-        The condensed-QP gain of the LTI model at the equilibrium of theta_ref.
+        Pitch of the steady state theta*, rad (theta_ref when the loop is offset-free).
+    u_op : float
+        Plant current holding theta*, A.
+    d_op : float
+        Disturbance estimate at the steady state d*, A.
+    d_gain : float
+        Gain g of the disturbance update near rest, ``min(T_s / disturbance_time_s, 1)``
+        (0: no estimate), 1.
+    i_eq_slope : float
+        d i_eq / d theta of the controller's model at theta*, A/rad.
+    K_lti : ndarray, shape (1, 4)
+        [K, K_d] of the analytic condensed QP at the reference equilibrium
+        (:func:`mpc_gain`), for comparison.
     """
 
     K: np.ndarray
     K_prev: float
+    K_d: float
     ts: float
     delay: float
     theta_op: float
+    u_op: float
+    d_op: float
+    d_gain: float
+    i_eq_slope: float
     K_lti: np.ndarray
 
 
 def _controller_pitch_model(mpc: MpcParams) -> PitchModel:
     pattern = PATTERNS[pattern_mode(mpc.pattern)]
     return controller_model(mpc, pattern, mpc.tau_c)
+
+
+def _steady_disturbance(mpc: MpcParams, model: PitchModel, theta: float, current: float) -> float:
+    """Fixed point of the disturbance update at rest: ``current - i_eq(theta)`` (0 without)."""
+    if mpc.disturbance_time_s <= 0.0:
+        return 0.0
+    return min(max(current - hold_current(model, theta, mpc.u_max), -mpc.u_max), mpc.u_max)
 
 
 def mpc_fixed_point(
@@ -169,20 +249,27 @@ def mpc_fixed_point(
 ) -> float:
     """Pitch theta* (rad) at which the unconstrained MPC holds the plant in equilibrium.
 
-    The input weight R u^2 penalises the holding current, so the MPC settles slightly
-    off theta_ref: theta* solves ``u_mpc([theta*, 0, i0(theta*)], u_prev = i0) = i0(theta*)``
-    with i0 the plant's static-balance current.
+    theta* solves ``u_mpc([theta*, 0, i0], u_prev = i0, d*) = i0`` with i0 the plant's
+    static-balance current and d* = i0 - i_eq(theta*) the disturbance estimate's fixed
+    point (0 without it). With the input target and the disturbance estimate the loop
+    is offset-free (theta* = theta_ref) even when the controller's model differs from
+    the plant; without them the ``R u^2`` term leaves an offset.
     """
     model = model or _controller_pitch_model(mpc)
     plant = plant or model
 
     def g(th: float) -> float:
         x, i0 = equilibrium(plant, th)
-        return mpc_unconstrained_input(model, x, i0, theta_ref, mpc) - i0
+        d = _steady_disturbance(mpc, model, th, i0)
+        return mpc_unconstrained_input(model, x, i0, theta_ref, mpc, d) - i0
 
+    if abs(g(theta_ref)) <= 1e-12:
+        return theta_ref
+    tm = model.torque_map
     span = math.radians(5.0)
+    lo, hi = max(theta_ref - span, tm.theta_min), min(theta_ref + span, tm.theta_max)
     try:
-        return float(brentq(g, theta_ref - span, theta_ref + span, xtol=1e-12))
+        return float(brentq(g, lo, hi, xtol=1e-12))
     except ValueError:
         return theta_ref
 
@@ -192,60 +279,71 @@ def mpc_ltv_gain(
     x_hat: np.ndarray,
     u_prev: float,
     theta_ref: float,
+    d_hat: float = 0.0,
     model: PitchModel | None = None,
     eps: float = 1e-6,
-) -> tuple[np.ndarray, float]:
-    """Jacobian of the re-linearising MPC's u_0 w.r.t. (x_hat, u_prev) (central differences).
+) -> tuple[np.ndarray, float, float]:
+    """Slope of :func:`mpc_unconstrained_input` at (x_hat, u_prev, d_hat) (central differences).
 
-    Returns (-du0/dx_hat (1, 3), -du0/du_prev), i.e. ``du_0 = -K dx_hat - K_prev du_prev``.
-    Differs from :attr:`CondensedQp.gain` by the curvature of the model times the
-    offset between the expansion point and the MPC's own steady state (first order).
+    Returns ``(K (1, 3), K_prev, K_d)`` with ``du_0 = -K dx_hat - K_prev du_prev - K_d dd``.
+    Linearised at the reference equilibrium the map is affine and this equals
+    :func:`mpc_gain`; re-linearising at the measured state (``ref_rate = 0``) it differs
+    from it by the model's curvature times the offset of the expansion point.
     """
     model = model or _controller_pitch_model(mpc)
-    K = np.zeros((1, 3))
     x_hat = np.asarray(x_hat, dtype=float)
+
+    def u0(x: np.ndarray, up: float, d: float) -> float:
+        return mpc_unconstrained_input(model, x, up, theta_ref, mpc, d)
+
+    K = np.zeros((1, 3))
     for k in range(3):
-        d = np.zeros(3)
-        d[k] = eps
-        up = mpc_unconstrained_input(model, x_hat + d, u_prev, theta_ref, mpc)
-        dn = mpc_unconstrained_input(model, x_hat - d, u_prev, theta_ref, mpc)
-        K[0, k] = -(up - dn) / (2 * eps)
-    up = mpc_unconstrained_input(model, x_hat, u_prev + eps, theta_ref, mpc)
-    dn = mpc_unconstrained_input(model, x_hat, u_prev - eps, theta_ref, mpc)
-    return K, -(up - dn) / (2 * eps)
+        dx = np.zeros(3)
+        dx[k] = eps
+        K[0, k] = -(u0(x_hat + dx, u_prev, d_hat) - u0(x_hat - dx, u_prev, d_hat)) / (2 * eps)
+    K_prev = -(u0(x_hat, u_prev + eps, d_hat) - u0(x_hat, u_prev - eps, d_hat)) / (2 * eps)
+    K_d = -(u0(x_hat, u_prev, d_hat + eps) - u0(x_hat, u_prev, d_hat - eps)) / (2 * eps)
+    return K, K_prev, K_d
 
 
-def mpc_gain(mpc: MpcParams, theta0: float, model: PitchModel | None = None) -> MpcFeedback:
-    """Linear state feedback of the unconstrained MPC at the equilibrium of theta0.
+def mpc_gain(mpc: MpcParams, theta_ref: float, model: PitchModel | None = None) -> np.ndarray:
+    """Analytic ``[K, K_d]`` (shape (1, 4)) of the unconstrained MPC at the reference equilibrium.
 
-    The prediction model is the controller's own (:func:`controller_model`: its
-    alpha, c_theta, tau_c, table and pattern). With delay compensation the
-    measured state is predicted over the delay with u_prev, so
-    ``u = u_ff - K (Ad_d x_hat + Bd_d u_prev)``.
+    The prediction model is the controller's own (:func:`controller_model`: its alpha,
+    c_theta, tau_c, table and pattern) linearised at ``(theta_ref, 0, i_eq(theta_ref))``
+    (the model the controller uses with ``ref_rate > 0``). With ``F = -e_0' Hinv`` and
+    ``W = Gamma' Qbar``: ``-K = F W Phi A_e``, ``-K_d = -F W Phi B_e - F W Gamma 1 - R F 1``
+    (the last term with the input target), where (A_e, B_e) predict over the
+    computation delay (identity and 0 without delay compensation).
     """
     model = model or _controller_pitch_model(mpc)
     ts, delay = mpc_period(mpc)
-    x0, u0 = equilibrium(model, theta0)
-    Ad, Bd, dd = discretize_affine(x0, u0, ts, model)
+    u_r = hold_current(model, theta_ref, mpc.u_max)
+    x0 = np.array([theta_ref, 0.0, u_r])
+    Ad, Bd, dd = discretize_affine(x0, u_r, ts, model)
     qp = condensed_qp(Ad, Bd, dd, mpc)
-    K = qp.gain
-    K_prev = qp.gain_prev
+    F = -qp.Hinv[0, :]
+    W = qp.Gamma.T @ qp.Qbar
+    gx = F @ W @ qp.Phi
+    Ae, Be = np.eye(3), np.zeros(3)
     if mpc.delay_compensation and delay > 0:
-        Ae, Be, _ = discretize_affine(x0, u0, delay, model)
-        K_prev += float((K @ Be)[0, 0])
-        K = K @ Ae
-    return MpcFeedback(K=K, K_prev=K_prev, ts=ts, delay=delay, theta_op=theta0, K_lti=K)
+        Ae, Be2, _ = discretize_affine(x0, u_r, delay, model)
+        Be = Be2[:, 0]
+    ones = np.ones(mpc.N_p)
+    dud = -gx @ Be - F @ W @ qp.Gamma @ ones - (mpc.R * F @ ones if mpc.input_target else 0.0)
+    return np.concatenate([-(gx @ Ae), [-dud]]).reshape(1, 4)
 
 
 _FEEDBACK_CACHE: dict[tuple[object, ...], MpcFeedback] = {}
 
 
 def mpc_feedback(mpc: MpcParams, theta_ref: float, plant: PitchModel | None = None) -> MpcFeedback:
-    """First-order model of the MPC as it runs: at its fixed point, re-linearising.
+    """First-order model of the MPC as it runs, at its steady state.
 
-    theta_op = :func:`mpc_fixed_point`; K, K_prev = :func:`mpc_ltv_gain` there;
-    K_lti = :func:`mpc_gain` (the textbook LTI gain at theta_ref) for reference.
-    Results are cached per (mpc, theta_ref, plant numbers).
+    theta* = :func:`mpc_fixed_point`, d* its disturbance estimate; K, K_prev, K_d =
+    :func:`mpc_ltv_gain` there; K_lti = :func:`mpc_gain` for reference; the
+    disturbance update's gain g and the slope of i_eq at theta*. Results are cached
+    per (mpc, theta_ref, plant numbers).
     """
     key: tuple[object, ...] = (mpc, theta_ref)
     if plant is not None:
@@ -270,8 +368,26 @@ def mpc_feedback(mpc: MpcParams, theta_ref: float, plant: PitchModel | None = No
 
 def _mpc_feedback(mpc: MpcParams, theta_ref: float, plant: PitchModel | None) -> MpcFeedback:
     model = _controller_pitch_model(mpc)
-    lti = mpc_gain(mpc, theta_ref, model)
+    ts, delay = mpc_period(mpc)
     th = mpc_fixed_point(mpc, theta_ref, model, plant)
     x, u = equilibrium(plant or model, th)
-    K, K_prev = mpc_ltv_gain(mpc, x, u, theta_ref, model)
-    return replace(lti, K=K, K_prev=K_prev, theta_op=th, K_lti=lti.K)
+    d = _steady_disturbance(mpc, model, th, u)
+    K, K_prev, K_d = mpc_ltv_gain(mpc, x, u, theta_ref, d, model)
+    eps = 1e-6
+    slope = (
+        hold_current(model, th + eps, mpc.u_max) - hold_current(model, th - eps, mpc.u_max)
+    ) / (2 * eps)
+    gain = min(ts / mpc.disturbance_time_s, 1.0) if mpc.disturbance_time_s > 0.0 else 0.0
+    return MpcFeedback(
+        K=K,
+        K_prev=K_prev,
+        K_d=K_d,
+        ts=ts,
+        delay=delay,
+        theta_op=th,
+        u_op=u,
+        d_op=d,
+        d_gain=gain,
+        i_eq_slope=slope,
+        K_lti=mpc_gain(mpc, theta_ref, model),
+    )

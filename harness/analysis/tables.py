@@ -1,9 +1,10 @@
-"""Tables of the linear analysis: the CSV writer and the rows of ``paper_cases.csv``.
+"""Tables of the linear analysis: the CSV writer, the margin columns and ``paper_cases.csv``.
 
 The rows of ``operating_points.csv`` come from :meth:`OperatingPoint.row` and those of
-``stability_map.csv`` from :func:`stability_map`; :func:`paper_case_rows` builds the
-paper's three MPC cases (lifted verdict, MPC gain, margins) and keeps their loops for
-the Bode plot.
+``stability_map.csv`` from :func:`stability_map`; :func:`margin_columns` are the
+lifted margins and the settling prediction both tables carry; :func:`paper_case_rows`
+builds the paper's three MPC cases (lifted verdict, MPC gain, margins) and keeps their
+loops for the Bode plot.
 """
 
 from __future__ import annotations
@@ -16,9 +17,20 @@ from pathlib import Path
 
 import control
 
-from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
-from capsule_cosim.harness.analysis.loop_case import PAPER_CASES, paper_case
-from capsule_cosim.harness.analysis.margins import loop_margins, loop_transfer
+from capsule_cosim.harness.analysis.lifted_loop import LiftedLoop, lifted_loop
+from capsule_cosim.harness.analysis.loop_case import PAPER_CASES, LoopCase, paper_case
+from capsule_cosim.harness.analysis.margins import (
+    delay_margin,
+    lifted_gain_margin,
+    loop_margins,
+    loop_transfer,
+)
+from capsule_cosim.harness.analysis.settling import TRIAL_S, predict_settling
+
+MAP_DELAY_SEARCH_S = 0.64
+"""Delay-margin search limit of the stability map's cells, s (beyond it: inf)."""
+PAPER_DELAY_SEARCH_S = 5.12
+"""Delay-margin search limit of the paper cases, s."""
 
 
 def write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> Path:
@@ -44,6 +56,35 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> Path:
     return path
 
 
+def margin_columns(
+    case: LoopCase, lifted: LiftedLoop, max_delay_s: float = MAP_DELAY_SEARCH_S
+) -> dict[str, float | bool]:
+    """Lifted margins and settling prediction of one loop, as table columns.
+
+    ``delay_margin_input_s`` / ``delay_margin_measurement_s``: :func:`delay_margin`
+    at the plant input / on the measurement path (inf: stable up to
+    ``delay_search_max_s``; nan: the nominal loop is unstable); ``gain_low`` /
+    ``gain_high``: :func:`lifted_gain_margin`; ``decay_rate_1_s``: sigma at theta_ref;
+    ``path_gain``, ``initial_deviation_deg``, ``predicted_settling_s``: the prediction
+    of :func:`predict_settling` for the maneuver from the plant's initial pitch;
+    ``predicted_settles``: within the paper's 20 s trial.
+    """
+    k_low, k_high = lifted_gain_margin(case)
+    pred = predict_settling(case, lifted=lifted)
+    return {
+        "delay_margin_input_s": delay_margin(case, "input", max_delay_s),
+        "delay_margin_measurement_s": delay_margin(case, "measurement", max_delay_s),
+        "delay_search_max_s": max_delay_s,
+        "gain_low": k_low,
+        "gain_high": k_high,
+        "decay_rate_1_s": pred.decay_rate,
+        "path_gain": pred.path_gain,
+        "initial_deviation_deg": math.degrees(pred.initial_deviation),
+        "predicted_settling_s": pred.settling_time,
+        "predicted_settles": pred.settles_within(TRIAL_S, case.mpc.control_start_s),
+    }
+
+
 @dataclass(frozen=True)
 class PaperCaseTable:
     """The paper's MPC cases: rows of ``paper_cases.csv`` and their loops for the Bode plot.
@@ -64,38 +105,49 @@ class PaperCaseTable:
     margins: dict[str, tuple[float, float, float, float]]
 
 
-def paper_case_rows(gain_range: bool = True) -> PaperCaseTable:
+def paper_case_rows(
+    margins: bool = True, max_delay_s: float = PAPER_DELAY_SEARCH_S
+) -> PaperCaseTable:
     """Rows of ``paper_cases.csv`` and the loops and margins for the Bode plot.
 
     Parameters
     ----------
-    gain_range : bool
-        Bisect the exact lifted gain range (``lifted_gain_low/high``; nan otherwise).
+    margins : bool
+        Add the lifted margins and the settling prediction (:func:`margin_columns`).
+    max_delay_s : float
+        Delay-margin search limit, s.
     """
     rows: list[dict[str, object]] = []
     loops: dict[str, control.StateSpace] = {}
-    margins: dict[str, tuple[float, float, float, float]] = {}
+    lti: dict[str, tuple[float, float, float, float]] = {}
     for name, label in PAPER_CASES.items():
         case = paper_case(name)
         lf = lifted_loop(case)
-        m = loop_margins(lf, lifted_range=gain_range)
-        K = lf.feedback.K[0]
-        rows.append(
+        m = loop_margins(lf)
+        fb = lf.feedback
+        K = fb.K[0]
+        row: dict[str, object] = {
+            "case": name,
+            "description": label,
+            "mpc_rate_hz": case.mpc.rate_hz,
+            "camera_rate_hz": case.camera.hold_rate_hz,
+            "estimator": case.estimator_name,
+            "theta_op_deg": math.degrees(fb.theta_op),
+            "K_theta_a_per_rad": float(K[0]),
+            "K_omega_a_s_per_rad": float(K[1]),
+            "K_i": float(K[2]),
+            "K_prev": fb.K_prev,
+            "K_d": fb.K_d,
+            "d_gain": fb.d_gain,
+            "period_s": lf.period,
+            "spectral_radius": lf.spectral_radius_per_sample,
+            "growth_rate_1_s": lf.growth_rate,
+            "stable": lf.stable,
+        }
+        if margins:
+            row.update(margin_columns(case, lf, max_delay_s))
+        row.update(
             {
-                "case": name,
-                "description": label,
-                "mpc_rate_hz": case.mpc.rate_hz,
-                "camera_rate_hz": case.camera.hold_rate_hz,
-                "estimator": case.estimator_name,
-                "theta_op_deg": math.degrees(lf.feedback.theta_op),
-                "K_theta_a_per_rad": float(K[0]),
-                "K_omega_a_s_per_rad": float(K[1]),
-                "K_i": float(K[2]),
-                "K_prev": lf.feedback.K_prev,
-                "period_s": lf.period,
-                "spectral_radius": lf.spectral_radius_per_sample,
-                "growth_rate_1_s": lf.growth_rate,
-                "stable": lf.stable,
                 "gain_margin": m.gain_margin,
                 "gain_margin_db": 20 * math.log10(m.gain_margin) if m.gain_margin > 0 else math.nan,
                 "phase_margin_deg": m.phase_margin_deg,
@@ -103,13 +155,12 @@ def paper_case_rows(gain_range: bool = True) -> PaperCaseTable:
                 "w_gain_crossover_rad_s": m.w_phase_rad_s,
                 "lti_spectral_radius": m.lti_spectral_radius,
                 "lti_stable": m.lti_spectral_radius < 1.0,
-                "lifted_gain_low": m.lifted_gain_range[0],
-                "lifted_gain_high": m.lifted_gain_range[1],
             }
         )
+        rows.append(row)
         loops[label] = loop_transfer(lf)
-        margins[label] = (m.gain_margin, m.phase_margin_deg, m.w_gain_rad_s, m.w_phase_rad_s)
-    return PaperCaseTable(rows=rows, loops=loops, margins=margins)
+        lti[label] = (m.gain_margin, m.phase_margin_deg, m.w_gain_rad_s, m.w_phase_rad_s)
+    return PaperCaseTable(rows=rows, loops=loops, margins=lti)
 
 
 def paper_case_marks(rows: Sequence[Mapping[str, object]]) -> list[tuple[str, float, float, str]]:
@@ -126,10 +177,25 @@ def paper_case_marks(rows: Sequence[Mapping[str, object]]) -> list[tuple[str, fl
 
 
 def paper_case_summary(rows: Sequence[Mapping[str, object]]) -> list[str]:
-    """One line per paper case: lifted verdict and the LTI approximation's margins."""
-    return [
-        f"{r['case']}: spectral radius {r['spectral_radius']:.3f} per T_s -> "
-        f"{'stable' if r['stable'] else 'UNSTABLE'}; GM {r['gain_margin']:.3g}, "
-        f"PM {r['phase_margin_deg']:.1f} deg (LTI approx.)"
-        for r in rows
-    ]
+    """One line per paper case: lifted verdict, margins and predicted settling."""
+    out = []
+    for r in rows:
+        line = (
+            f"{r['case']}: spectral radius {r['spectral_radius']:.4f} per T_s -> "
+            f"{'stable' if r['stable'] else 'UNSTABLE'}"
+        )
+        if "delay_margin_input_s" in r:
+            line += (
+                f"; delay margin {_ms(r['delay_margin_input_s'])} (input), "
+                f"{_ms(r['delay_margin_measurement_s'])} (measurement); "
+                f"gain {r['gain_low']:.3g} to {r['gain_high']:.3g}; "
+                f"decay {r['decay_rate_1_s']:.3g} 1/s; "
+                f"predicted settling {r['predicted_settling_s']:.3g} s"
+            )
+        out.append(line)
+    return out
+
+
+def _ms(value: object) -> str:
+    v = float(str(value))
+    return f"{v * 1e3:.0f} ms" if math.isfinite(v) else str(v)

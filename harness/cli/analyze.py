@@ -1,8 +1,9 @@
 """``capsule-cosim analyze [--out analysis/]``: linear analysis of every operating point.
 
-Writes ``operating_points.csv``, ``stability_map.csv``, ``paper_cases.csv``,
-``pole_map.png``, ``bode_30deg.png``, ``stability_map.png`` and a ``README.md``
-explaining them (see :func:`capsule_cosim.harness.analysis.outputs.run_analysis`).
+Writes ``operating_points.csv``, ``stability_map.csv``, ``paper_cases.csv`` (with the
+lifted margins and settling predictions unless ``--no-margins``), ``pole_map.png``,
+``bode_30deg.png``, ``stability_map.png`` and a ``README.md`` explaining them (see
+:func:`capsule_cosim.harness.analysis.outputs.run_analysis`).
 """
 
 from __future__ import annotations
@@ -38,9 +39,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated camera hold rates, Hz (default: 1..30)",
     )
     parser.add_argument(
-        "--no-gain-range",
+        "--no-margins",
         action="store_true",
-        help="skip the lifted gain-margin bisection (faster)",
+        help="skip the lifted delay and gain margins and the settling predictions (faster)",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="processes for the stability map (default 1)"
+    )
+    parser.add_argument(
+        "--max-delay-s",
+        type=float,
+        default=None,
+        help="delay-margin search limit, s (default: 5.12 for the paper cases, 0.64 for the map)",
     )
 
 
@@ -64,7 +74,9 @@ def main(args: argparse.Namespace) -> int:
         step_deg=args.step_deg,
         mpc_rates=_rates(args.mpc_rates, DEFAULT_MPC_RATES),
         camera_rates=_rates(args.camera_rates, DEFAULT_CAMERA_RATES),
-        gain_range=not args.no_gain_range,
+        margins=not args.no_margins,
+        jobs=args.jobs,
+        max_delay_s=args.max_delay_s,
     )
     for line in paper_case_summary(table.rows):
         print(line)
