@@ -28,12 +28,13 @@ typecheck: $(STAMP)
 build: $(STAMP)
 	$(BIN)/capsule-cosim build
 
+# Two workers, one per core; a test file stays on one worker (its module fixtures run once).
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # The tests not marked slow: under a minute.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 demo: $(STAMP)
 	$(BIN)/capsule-cosim reproduce --out report

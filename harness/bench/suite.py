@@ -71,6 +71,8 @@ class BenchConfig:
         Run libcosim and ``fmpy.ssp`` too.
     profile : bool
         Also profile the FMU-backend run (cProfile).
+    sweep : bool
+        Measure the sweep scaling on Dask (1 and 2 workers).
     """
 
     out: Path = Path("bench")
@@ -80,6 +82,7 @@ class BenchConfig:
     stop_time: float | None = None
     peers: bool = True
     profile: bool = False
+    sweep: bool = True
 
     def repetitions(self) -> int:
         """Repetitions of each measurement."""
@@ -167,7 +170,9 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         if sha256(frozen) != scenario["archive_sha256"]:
             raise UserError(f"file {archive}: changed while the benchmark started; run again")
         result.update(bench_cosim(frozen, stop, reps, config.peers, config.profile, Path(tmp), out))
-    result["sweep_scaling_2_workers"] = bench_sweep_scaling(result["mpc_case"], config.quick)
+    result["sweep_scaling_2_workers"] = (
+        bench_sweep_scaling(result["mpc_case"], config.quick) if config.sweep else None
+    )
     result["machine"]["load_average_end"] = load_average()
     result["bench_wall_s"] = time.perf_counter() - t_start
     result["goals"] = evaluate_goals(result)

@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-peers", action="store_true", help="skip libcosim and fmpy.ssp")
     parser.add_argument(
+        "--no-sweep", action="store_true", help="skip the sweep-scaling measurement on Dask"
+    )
+    parser.add_argument(
         "--profile",
         action="store_true",
         help="also profile the FMU-backend run (cProfile) into OUT/profile_fmu.txt",
@@ -60,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
         stop_time=args.stop_time,
         peers=not args.no_peers,
         profile=args.profile,
+        sweep=not args.no_sweep,
     )
     print(markdown(run_bench(config)))
     return 0
