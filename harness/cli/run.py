@@ -64,6 +64,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--yes", action="store_true", help="run even if the projected wall time exceeds 1 h"
     )
+    parser.add_argument("--realtime", action="store_true", help="pace the run to the wall clock")
+    parser.add_argument(
+        "--rt-factor",
+        type=float,
+        default=1.0,
+        help="with --realtime: simulated seconds per wall-clock second (default 1)",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="COMPONENT.VARIABLE=VALUE",
+        help="set a parameter for this run (checked like .ssv values); repeatable",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -79,6 +93,8 @@ def _main(args: argparse.Namespace) -> int:
             stop = to_fraction(args.stop_time)
         except TimeError as exc:
             raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
+    if not (math.isfinite(args.rt_factor) and args.rt_factor > 0):
+        raise UserError(f"--rt-factor {args.rt_factor:g}: must be a positive number")
     timeout = args.step_timeout
     if not (math.isfinite(timeout) and timeout > 0):
         raise UserError(f"--step-timeout {timeout:g}: must be a positive number of seconds")
@@ -97,8 +113,10 @@ def _main(args: argparse.Namespace) -> int:
             show_progress=sys.stderr.isatty(),
             step_timeout=timeout,
             isolate=args.isolate,
-            confirmed=args.yes,
+            confirmed=args.yes or args.realtime,
             hard_stop=True,
+            realtime=args.rt_factor if args.realtime else None,
+            overrides=args.param,
         )
     finally:
         if private:

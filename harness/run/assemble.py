@@ -27,6 +27,7 @@ from capsule_cosim.harness.master import (
     FmuSlave,
     Link,
     MultiRateAlgorithm,
+    Observer,
     ProcessSlave,
     RowSink,
     ScheduledEvents,
@@ -206,6 +207,7 @@ def run_loaded(
     isolate: bool = False,
     control: RunControl | None = None,
     on_stuck: Callable[[SlaveError], None] | None = None,
+    observers: Sequence[Observer] = (),
 ) -> RunResult:
     """Run a loaded scenario; on a slave failure the rows so far are kept (and written).
 
@@ -238,6 +240,8 @@ def run_loaded(
         Called from the watchdog's thread with the failure when a hung step does not
         return even after the interrupt; the recording is flushed and the slaves'
         files removed first. It should end the process.
+    observers : sequence of Observer
+        Further observers of the execution (e.g. real-time pacing).
 
     Raises
     ------
@@ -252,6 +256,7 @@ def run_loaded(
     ex, obs = build_execution(
         loaded, backend, exchange=exchange, isolate=isolate, step_timeout=step_timeout
     )
+    ex.observers.extend(observers)
     slaves = ex.algorithm.slaves
     err: SlaveError | None = None
     watchdog: StepWatchdog | None = None

@@ -18,7 +18,7 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -31,10 +31,12 @@ from capsule_cosim.harness.master import (
     SlaveError,
     UserError,
 )
+from capsule_cosim.harness.master.pacing import RealTimePacer
 from capsule_cosim.harness.run.accumulate import MetricsSink, SparseRecord
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
 from capsule_cosim.harness.run.control import RunControl, check_projection, pace_guard
 from capsule_cosim.harness.run.figures import plot_trajectory
+from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 
@@ -111,6 +113,8 @@ def record_run(
     isolate: bool = False,
     confirmed: bool = False,
     hard_stop: bool = False,
+    realtime: float | None = None,
+    overrides: Sequence[str] = (),
 ) -> RecordedRun:
     """Run the scenario at ``path`` and write its three outputs into ``out``.
 
@@ -141,6 +145,12 @@ def record_run(
     hard_stop : bool
         When a hung step ignores the watchdog's interrupt, write what ran, print the
         failure and end the process (exit status 1) from the watchdog's thread.
+    realtime : float or None
+        Pace the run to this many times real time (None: as fast as it goes); the
+        overruns and the lateness go into metrics.json.
+    overrides : sequence of str
+        ``component.variable=value`` parameter values for this run, checked like
+        ``.ssv`` values.
 
     Raises
     ------
@@ -152,6 +162,7 @@ def record_run(
     with control.signals():
         loaded = load_scenario(path, backend=backend)
         try:
+            apply_overrides(loaded, list(overrides))
             return _record(
                 loaded,
                 backend,
@@ -166,6 +177,7 @@ def record_run(
                 isolate=isolate,
                 confirmed=confirmed,
                 hard_stop=hard_stop,
+                pacer=None if realtime is None else RealTimePacer(realtime),
             )
         finally:
             loaded.cleanup()
@@ -186,6 +198,7 @@ def _record(
     isolate: bool,
     confirmed: bool,
     hard_stop: bool,
+    pacer: RealTimePacer | None = None,
 ) -> RecordedRun:
     s = loaded.scenario
     name = s.name
@@ -240,6 +253,7 @@ def _record(
             isolate=isolate,
             control=control,
             on_stuck=stuck if hard_stop else None,
+            observers=() if pacer is None else (pacer,),
         )
     except SlaveError as exc:  # set-up: a parameter the component refuses, an unloadable FMU
         raise UserError(f"file {loaded.label}: {exc}") from None
@@ -249,7 +263,16 @@ def _record(
     record: SparseRecord = sinks["record"]
     data = record.arrays()
     result = dataclasses.replace(result, data=data)
-    metrics = _write_metrics(out, name, backend, exchange, result, sinks["metrics"], result.stop)
+    extra = {}
+    if pacer is not None:
+        extra = {
+            "rt_factor": pacer.factor,
+            "rt_overruns": pacer.overruns,
+            "rt_lateness_p99_ms": pacer.lateness_p99_ms(),
+        }
+    metrics = _write_metrics(
+        out, name, backend, exchange, result, sinks["metrics"], result.stop, extra
+    )
     if plot and data["time"].size:
         plot_trajectory(data, out / "trajectory.png", f"{name} ({backend})", ref)
     return RecordedRun(name, result, metrics, out)
@@ -263,6 +286,7 @@ def _write_metrics(
     result: RunResult,
     sink: MetricsSink | None,
     stopped: Any,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     if sink is not None:
         sink.close()  # fold in the rows still held
@@ -276,6 +300,7 @@ def _write_metrics(
         completed=result.error is None and stopped is None,
         error=None if result.error is None else str(result.error),
     )
+    metrics.update(extra or {})
     if stopped is not None:
         metrics["stopped"] = f"at t = {result.sim_s:.6f} s: {stopped.message}"
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

@@ -24,8 +24,10 @@ from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import (
+    LABVIEW_NAME,
     SCENARIO_NAMES,
     generate_sources,
+    labview_scenario,
     paper_scenario,
 )
 from capsule_cosim.harness.scenarios.faults import (
@@ -36,12 +38,15 @@ from capsule_cosim.harness.scenarios.faults import (
 from capsule_cosim.harness.ssp import SSD_NAME, Scenario, load_scenario, pack, source_files
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
-KNOWN_NAMES = SCENARIO_NAMES + FAULT_NAMES
-"""The scenario names that resolve: the eight paper scenarios and the fault scenarios."""
+KNOWN_NAMES = (*SCENARIO_NAMES, LABVIEW_NAME, *FAULT_NAMES)
+"""The scenario names that resolve: the eight paper scenarios, the LabVIEW-bridged one
+and the fault scenarios."""
 
 
 def generated_scenario(name: str) -> Scenario:
     """The scenario the code generates for ``name`` (one of :data:`KNOWN_NAMES`)."""
+    if name == LABVIEW_NAME:
+        return labview_scenario()
     return fault_scenario(name) if name in FAULT_NAMES else paper_scenario(name)
 
 
