@@ -23,6 +23,10 @@ TOL_TAU = 0.02
 TOL_FORCE = 0.03
 
 
+# Every test here uses the coarse FE solve (about a minute).
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def coarse() -> fe_model.GenerationResult:
     committed = load_table()

@@ -90,6 +90,7 @@ def test_the_csv_is_written_chunk_by_chunk_and_equals_the_record(
     assert np.array_equal(back["plant.theta"], r.data["plant.theta"])
 
 
+@pytest.mark.slow
 def test_a_streaming_recorder_keeps_memory_flat(tmp_path: Path) -> None:
     """The observer, the CSV file, the metrics and the figure's record hold a bounded
     number of rows (here small bounds): the peak memory of 100 000 rows is that of
