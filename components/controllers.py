@@ -192,7 +192,6 @@ class MpcController(_ScheduledController):
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
         self._steps = np.arange(1, p.N_p + 1, dtype=float)
-        self._rest_tables: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._build_qp()
         self.reset()
 
@@ -388,22 +387,6 @@ class MpcController(_ScheduledController):
             gain = min(self.ts / p.disturbance_time_s, 1.0)
             self.d_hat += gain * (current - self._hold_current(theta) - self.d_hat)
         self.d_hat = min(max(self.d_hat, -p.u_max), p.u_max)
-
-    def rest_pitch(self, current: float) -> float:
-        """The pitch (rad) at which ``current`` (A) holds the capsule statically.
-
-        The lower stop when the current cannot lift it; otherwise the equilibrium on
-        the branch where the holding current rises with the pitch (the pattern's reach).
-        """
-        if self.pattern not in self._rest_tables:
-            tm = self.model.torque_map
-            grid = np.linspace(tm.theta_min, tm.theta_max, 721)
-            hold = np.array([self.model.equilibrium_current(float(g)) for g in grid])
-            ok = np.isfinite(hold) & (hold > 0.0)
-            rising = np.logical_and.accumulate(ok & (np.diff(hold, prepend=-np.inf) > 0.0))
-            self._rest_tables[self.pattern] = (hold[rising], grid[rising])
-        hold, grid = self._rest_tables[self.pattern]
-        return float(np.interp(current, hold, grid, left=grid[0], right=grid[-1]))
 
     def _hold_current(self, theta: float) -> float:
         """The pattern current that holds ``theta`` (rad) statically, within [0, u_max], A."""

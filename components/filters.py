@@ -37,6 +37,7 @@ class CriticalLowPass:
         self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self.state: np.ndarray | None = None
         self.t_last: float | None = None
+        self._held = 0.0  # the input held since the last update
 
     def reset(self, value: float, rate: float = 0.0, t: float | None = None) -> None:
         """Start at ``value`` (rad) with derivative ``rate`` (rad/s) at time ``t`` (s)."""
@@ -76,5 +77,3 @@ class CriticalLowPass:
         self.t_last = t
         self._held = x
         return float(self.state[0]), float(self.state[1])
-
-    _held: float = 0.0

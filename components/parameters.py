@@ -525,8 +525,7 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
     ref_rate: float = parameter(
         math.radians(10.0),
         "rad/s",
-        "rate of the reference trajectory from the rest pitch of the present current to "
-        "theta_ref (0: a step)",
+        "rate of the reference trajectory from the pitch estimate at rest to theta_ref (0: a step)",
         "design: a ramp corner at rate v leaves a residual v / w_n <= 0.6 deg for w_n >= 18 "
         "rad/s, a quarter of the settling band (docs/calibration.md)",
         low=0.0,

@@ -55,14 +55,6 @@ def _mpc(**kw: float) -> MpcController:
     return c
 
 
-def test_rest_pitch_inverts_the_holding_current() -> None:
-    c = _mpc()
-    for deg in (5.0, 15.0, 25.0, 30.0):
-        i = c._hold_current(math.radians(deg))
-        assert math.degrees(c.rest_pitch(i)) == pytest.approx(deg, abs=0.05)
-    assert c.rest_pitch(0.3) == 0.0  # below lift-off: the lower stop
-
-
 def test_governor_waits_for_the_current_then_ramps_within_the_lead() -> None:
     """From 0 A the ramp waits ceil(i_lift / du_max) steps, then moves at ref_rate, but
     never more than ref_lead ahead of an estimate that stays on the stop."""

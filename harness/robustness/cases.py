@@ -11,14 +11,13 @@ from __future__ import annotations
 import math
 import tempfile
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from capsule_cosim.components.closed_loop import LoopConfig
-from capsule_cosim.harness.master import Exchange
+from capsule_cosim.harness.master import Exchange, to_fraction
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
 from capsule_cosim.harness.run.session import controller_settings
@@ -61,7 +60,7 @@ def run_case(
             result = run_loaded(
                 loaded,
                 "inprocess",
-                stop_time=Fraction(stop_time).limit_denominator(10**6),
+                stop_time=to_fraction(stop_time),
                 exchange=exchange,
             )
             ref, t0 = controller_settings(loaded)

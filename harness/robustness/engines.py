@@ -11,13 +11,13 @@ by the same rule (:func:`capsule_cosim.harness.run.metrics.settling_time`).
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from capsule_cosim.harness.bench.fmpy_ssp import simulate_with_fmpy
 from capsule_cosim.harness.bench.libcosim import run_libcosim
+from capsule_cosim.harness.master import to_fraction
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG, settling_time
 from capsule_cosim.harness.run.session import controller_settings
@@ -41,7 +41,7 @@ def pitch_record(archive: Path, engine: str, stop: float) -> tuple[np.ndarray, n
         result = run_loaded(
             loaded,
             "fmu",
-            stop_time=Fraction(stop).limit_denominator(10**6),
+            stop_time=to_fraction(stop),
             exchange=engine,  # type: ignore[arg-type]
         )
     finally:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from tqdm import tqdm
@@ -51,17 +51,3 @@ class SimTimeBar:
     def close(self) -> None:
         """End the bar's line."""
         self.bar.close()
-
-
-def time_progress(stop: float | None) -> Callable[[float], None] | None:
-    """A progress callback over ``[0, stop]`` s for one run (None when ``stop`` is unknown)."""
-    if stop is None:
-        return None
-    bar = SimTimeBar(["run"], stop)
-
-    def show(t: float) -> None:
-        bar.update("run", t)
-        if t >= bar.stop:
-            bar.close()
-
-    return show
