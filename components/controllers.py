@@ -29,6 +29,7 @@ from .parameters import (
     PlantParams,
     ScheduleParams,
 )
+from .qp import EqualityKkt
 
 CONTROLLER_INPUTS = (
     Port("theta_ref", "rad", "pitch reference theta_ref", math.radians(30.0), display_unit="deg"),
@@ -192,6 +193,16 @@ class MpcController(_ScheduledController):
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
         self._steps = np.arange(1, p.N_p + 1, dtype=float)
+        # The last discretisation and constraint values: with the QP linearised at the
+        # reference equilibrium, the delay and the step share one point, and a held
+        # reference repeats it from step to step (same inputs, same bits: reused).
+        self._zoh: dict[tuple[bytes, float, float, int], tuple[np.ndarray, ...]] = {}
+        self._ax: tuple[object, np.ndarray] = (None, np.zeros(0))
+        """(model key, constraint values) of the last model."""
+        self._osqp_key: object = None
+        self._kkt_key: object = None
+        self._prev_key: object = None
+        self.exact_solves = 0
         self._build_qp()
         self.reset()
 
@@ -278,8 +289,11 @@ class MpcController(_ScheduledController):
         self._b_row = np.array([self._slot[n][1] for n in self._b_pos], dtype=int)
         values = self._constraint_values(np.eye(3), np.zeros((3, 1)))
         csc.data = values
+        self.kkt = EqualityKkt(P, csc, N * nx)
         self._l = np.zeros(n_rows)
         self._u = np.zeros(n_rows)
+        self._l[N * nx : N * nx + N], self._u[N * nx : N * nx + N] = -p.u_max, p.u_max
+        self._l[N * nx + N :], self._u[N * nx + N :] = -p.du_max, p.du_max
         self._q = np.zeros(nz)
         self.solver = osqp.OSQP()
         self.solver.setup(
@@ -308,6 +322,19 @@ class MpcController(_ScheduledController):
         return vals[self._perm]
 
     # --- one control step ---------------------------------------------------------
+    def _discretize(
+        self, at: np.ndarray, u_lin: float, ts: float
+    ) -> tuple[tuple[bytes, float, float, int], tuple[np.ndarray, ...]]:
+        """(key, :func:`components.dynamics.discretize_affine` of the model); the last
+        step's discretisations (over the delay and over T_s) are reused."""
+        key = (at.tobytes(), u_lin, ts, id(self.model))
+        zoh = self._zoh.get(key)
+        if zoh is None:
+            if len(self._zoh) >= 2:
+                self._zoh.clear()
+            zoh = self._zoh[key] = discretize_affine(at, u_lin, ts, self.model, self.contact)
+        return key, zoh
+
     def _clip(self, x: np.ndarray) -> np.ndarray:
         """The model is defined on the table range: linearise at the clipped pitch."""
         tm = self.model.torque_map
@@ -368,8 +395,12 @@ class MpcController(_ScheduledController):
         N = self.params.N_p
         if self.waiting:
             return np.full(N, self.measured_current())
-        refs = np.broadcast_to(ref, (N,))
-        return np.array([self._hold_current(r) for r in refs]) + self.d_hat
+        refs = ref.tolist() if isinstance(ref, np.ndarray) else [float(ref)] * N
+        held: dict[float, float] = {}  # the ramp ends on the target: repeated values
+        for r in refs:
+            if r not in held:
+                held[r] = self._hold_current(r)
+        return np.array([held[r] for r in refs]) + self.d_hat
 
     def _observe_disturbance(self, theta: float, omega: float, current: float) -> None:
         """Update d, the current the model lacks to hold the measured pitch, A.
@@ -462,26 +493,25 @@ class MpcController(_ScheduledController):
         if p.delay_compensation and self.delay_s > 0:
             x0 = self._clip(x0)
             at = x0 if lin is None else lin
-            Ad, Bd, dd = discretize_affine(at, u_lin, self.delay_s, self.model, self.contact)
+            Ad, Bd, dd = self._discretize(at, u_lin, self.delay_s)[1]
             x0 = Ad @ x0 + Bd[:, 0] * (self.u_prev - self.d_hat) + dd
         x0 = self._clip(x0)
         at = x0 if lin is None else lin
-        A, B, d = discretize_affine(at, u_lin, self.ts, self.model, self.contact)
+        key, (A, B, d) = self._discretize(at, u_lin, self.ts)
         d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
-        Ax = self._constraint_values(A, B)
+        if key != self._ax[0]:
+            self._ax = (key, self._constraint_values(A, B))
+        same_model, self._prev_key = key == self._prev_key, key
         lo, hi = self._l, self._u
-        first = A @ x0 + d
-        lo[:nx] = hi[:nx] = first
-        for j in range(1, N):
-            lo[j * nx : (j + 1) * nx] = hi[j * nx : (j + 1) * nx] = d
-        base = N * nx
-        lo[base : base + N] = -p.u_max
-        hi[base : base + N] = p.u_max
-        base += N
-        lo[base : base + N] = -p.du_max
-        hi[base : base + N] = p.du_max
-        lo[base] += self.u_prev
-        hi[base] += self.u_prev
+        # Dynamics rows: x_1 = A x0 + d, then x_j+1 - A x_j - B u_j = d. The amplitude
+        # and slew bounds are constant (set up once) but for the first move's.
+        eq = lo[: N * nx].reshape(N, nx)
+        eq[0] = A @ x0 + d
+        eq[1:] = d
+        hi[: N * nx] = lo[: N * nx]
+        base = N * nx + N
+        lo[base] = self.u_prev - p.du_max
+        hi[base] = self.u_prev + p.du_max
         q = self._q
         q[:] = 0.0
         q[0 : N * nx : nx] = -2.0 * p.Q_theta * ref
@@ -491,7 +521,41 @@ class MpcController(_ScheduledController):
             # error d (offset-free against a torque map or gravity moment off by a factor).
             q[N * nx : N * nx + N] += -2.0 * p.R * self.input_target(ref)
         q[N * nx] += -2.0 * p.S * self.u_prev
-        self.solver.update(q=q, l=lo, u=hi, Ax=Ax)
+        if p.exact_unconstrained and same_model:
+            # A model held over two steps (a held reference) is factorised once; a
+            # re-linearised step goes to OSQP alone.
+            if key != self._kkt_key:
+                self.kkt.factor(self._ax[1])
+                self._kkt_key = key
+            z = self.kkt.solve(q, lo[: N * nx])
+            if self._within_bounds(z[N * nx :], lo, hi):
+                self.solves += 1
+                self.exact_solves += 1
+                self.last_status = "solved"
+                cmd = float(z[N * nx])
+                self.u_prev = cmd
+                return cmd
+        return self._solve_osqp(key, q, lo, hi)
+
+    def _within_bounds(self, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Do the inputs ``u`` (A) meet the amplitude and slew rows' bounds?"""
+        N = self.params.N_p
+        rows = np.empty(2 * N)  # [u_j, u_j - u_j-1]: the amplitude and slew rows
+        rows[:N] = u
+        rows[N:] = u
+        rows[N + 1 :] -= u[:-1]
+        base = 3 * N
+        return bool(np.all(rows >= lo[base:]) and np.all(rows <= hi[base:]))
+
+    def _solve_osqp(self, key: object, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        """The first input of OSQP's solution, A, or the previous command if it fails."""
+        p = self.params
+        N, nx = p.N_p, 3
+        if key == self._osqp_key:  # the same model: OSQP keeps its factorisation
+            self.solver.update(q=q, l=lo, u=hi)
+        else:
+            self.solver.update(q=q, l=lo, u=hi, Ax=self._ax[1])
+            self._osqp_key = key
         res = self.solver.solve(raise_error=False)
         self.solves += 1
         status = str(res.info.status)

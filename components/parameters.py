@@ -538,6 +538,15 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         low=0.0,
     )
     max_iter: int = parameter(4000, "1", "OSQP iteration limit", "solver setting", low=1)
+    exact_unconstrained: int = parameter(
+        1,
+        "1",
+        "1: while the model is unchanged, solve the equality-constrained QP exactly "
+        "(one KKT factorisation per model) and call OSQP only when a bound is violated",
+        "solver setting: the same optimum where no inequality is active",
+        low=0,
+        high=1,
+    )
 
 
 @dataclass(frozen=True)

@@ -70,8 +70,12 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
         for stat in ("median", "p99", "max"):
             assert isinstance(entry[stat], float) and entry[stat] > 0
         assert entry["median"] <= entry["p99"] <= entry["max"]
-        for part in ("prepare", "update", "solve"):
-            assert isinstance(entry[part]["median"], float) and entry[part]["median"] > 0
+        assert isinstance(entry["prepare"]["median"], float) and entry["prepare"]["median"] > 0
+        # Held-model steps are solved without OSQP: its calls are timed on the others.
+        assert 0.0 <= entry["exact_share"] < 1.0
+        for part in ("update", "solve"):
+            assert isinstance(entry[part]["max"], float) and entry[part]["max"] > 0
+        assert entry["osqp_steps"]["max"] > 0
         assert entry["solve"]["median"] < entry["max"]
     for key in ("rtf_fmu", "rtf_inprocess", "overhead_us_per_step"):
         assert isinstance(data[key], float) and math.isfinite(data[key]), key
@@ -167,7 +171,7 @@ def test_timed_mpc_commands_equal_the_plain_controller() -> None:
         b["controller"].u["theta_ref"] = cfg.theta_ref
     h = 1e-3
     commands: list[tuple[float, float]] = []
-    for k in range(1500):
+    for k in range(6000):  # past settling: held-model steps are solved exactly
         step_loop(plain, k * h, h)
         step_loop(timed, k * h, h)
         commands.append((plain["controller"].y["u1"], timed["controller"].y["u1"]))
@@ -175,9 +179,15 @@ def test_timed_mpc_commands_equal_the_plain_controller() -> None:
     assert plain["plant"].y["theta"] == timed["plant"].y["theta"]
     n = timed["controller"].solves
     assert n > 0 and len(samples.total) == len(samples.update) == len(samples.solve) == n
-    assert len(samples.iterations) == n and sum(samples.statuses.values()) == n
-    for total, update, solve in zip(samples.total, samples.update, samples.solve, strict=True):
-        assert update > 0 and solve > 0 and update + solve < total
+    n_osqp = n - timed["controller"].exact_solves
+    assert len(samples.iterations) == n_osqp and sum(samples.statuses.values()) == n_osqp
+    assert samples.exact.count(True) == timed["controller"].exact_solves > 0
+    for total, update, solve, exact in zip(
+        samples.total, samples.update, samples.solve, samples.exact, strict=True
+    ):
+        # A step solved exactly calls no OSQP; the others call both update and solve.
+        assert (update == 0 and solve == 0) if exact else (update > 0 and solve > 0)
+        assert update + solve < total
     assert all(p > 0 for p in samples.prepare())
 
 

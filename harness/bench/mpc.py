@@ -11,8 +11,11 @@ plain one: the same arithmetic as :func:`components.closed_loop.run_closed_loop`
 without its recording. Nothing outside the bench's own objects is modified.
 
 Per step the time splits into *prepare* (re-linearise with ``discretize_affine``,
-discretise over T_s, fill the QP's matrix values, bounds and linear cost: the step
-less the two solver calls), OSQP ``update`` and OSQP ``solve``.
+discretise over T_s, fill the QP's matrix values, bounds and linear cost, and on a
+step solved exactly the KKT solve: the step less the OSQP calls), OSQP ``update`` and
+OSQP ``solve``. A step whose model is unchanged and whose bounds are inactive is solved
+exactly without OSQP (``MpcParams.exact_unconstrained``); the share of such steps and
+the times of the OSQP steps alone are reported beside the whole distribution.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ class MpcSamples:
     solve: list[int] = dataclasses.field(default_factory=list)
     iterations: list[int] = dataclasses.field(default_factory=list)
     statuses: dict[str, int] = dataclasses.field(default_factory=dict)
+    exact: list[bool] = dataclasses.field(default_factory=list)
+    """Was the step solved exactly (no OSQP call)?"""
 
     def prepare(self) -> list[int]:
         """Each step less its OSQP update and solve, ns (linearisation and QP data)."""
@@ -118,11 +123,13 @@ class TimedMpc(MpcController):
         s = self.samples
         s.update.append(0)
         s.solve.append(0)
+        exact = self.exact_solves
         c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         r = super().compute(t)
         s.total.append(time.perf_counter_ns() - t0)
         s.cpu.append(time.thread_time_ns() - c0)
+        s.exact.append(self.exact_solves > exact)
         return r
 
 
@@ -167,7 +174,8 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
     -------
     dict
         ``{str(N_p): {median, p99, max, n, reps, rate_hz, median_per_rep, cpu_time,
-        prepare, update, solve, osqp_iterations, osqp_status}}``; times in ms.
+        prepare, update, solve, osqp_iterations, osqp_status, exact_share,
+        osqp_steps}}``; times in ms (``osqp_steps``: the steps OSQP solved).
 
     Raises
     ------
@@ -202,6 +210,8 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
                 "max": int(max(s.iterations)) if s.iterations else None,
             },
             osqp_status=dict(s.statuses),
+            exact_share=float(np.mean(s.exact)) if s.exact else None,
+            osqp_steps=stats_ms([t for t, e in zip(s.total, s.exact, strict=True) if not e]),
         )
         out[str(n_p)] = entry
     return out

@@ -9,10 +9,24 @@ import numpy as np
 
 GOALS = (
     # key, description, quantity, comparison, target, heading
-    ("mpc_median", "MPC step median, N_p = 20 (ms)", "mpc_median_ms", "<=", 0.5, 0.1),
-    ("mpc_p99", "MPC step p99, N_p = 20 (ms)", "mpc_p99_ms", "<=", 2.0, None),
+    (
+        "mpc_median",
+        "MPC step median, N_p = 20, thread CPU time (ms)",
+        "mpc_median_ms",
+        "<=",
+        0.1,
+        None,
+    ),
+    ("mpc_p99", "MPC step p99, N_p = 20, thread CPU time (ms)", "mpc_p99_ms", "<=", 0.3, None),
     ("rtf_fmu", "FMU backend real-time factor", "rtf_fmu", ">=", 10.0, 30.0),
-    ("overhead", "master overhead per component step (us)", "overhead_us_per_step", "<=", None, 2),
+    (
+        "overhead",
+        "master overhead per component step (us)",
+        "overhead_us_per_step",
+        "<=",
+        2.0,
+        None,
+    ),
     ("libcosim", "wall time / libcosim's", "libcosim_wall_ratio", "<", 1.0, 0.5),
 )
 """(key, description, measured quantity, comparison, goal, the value headed for)."""
@@ -44,8 +58,8 @@ def evaluate_goals(result: dict[str, Any]) -> list[dict[str, Any]]:
     """
     mpc20 = result["mpc_step_ms"].get("20", {})
     values = {
-        "mpc_median_ms": mpc20.get("median"),
-        "mpc_p99_ms": mpc20.get("p99"),
+        "mpc_median_ms": mpc20.get("cpu_time", {}).get("median"),
+        "mpc_p99_ms": mpc20.get("cpu_time", {}).get("p99"),
         "rtf_fmu": result.get("rtf_fmu"),
         "overhead_us_per_step": result.get("overhead_us_per_step"),
         "libcosim_wall_ratio": result.get("libcosim_wall_ratio"),
@@ -86,20 +100,27 @@ def _mpc_lines(result: dict[str, Any]) -> list[str]:
         f"## MPC step (prepare + update + solve), closed loop {result['mpc_case']} "
         f"for {_f(result['mpc_stop_time_s'], 0)} s",
         "",
-        "prepare = linearise, discretise and fill the QP (the step less OSQP update and solve).",
+        "prepare = linearise, discretise and fill the QP, and on an exactly solved step "
+        "the KKT solve (the step less the OSQP calls); exact = share of the steps solved "
+        "without OSQP (held model, no active bound); OSQP steps = the others.",
         "",
-        "| N_p | steps | median ms | p99 ms | max ms | CPU-time p99 / max ms "
-        "| prepare median | update median | solve median | OSQP iter median / max |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| N_p | steps | median ms | p99 ms | max ms | CPU-time median / p99 / max ms "
+        "| prepare median | update median | solve median | OSQP iter median / max "
+        "| exact | OSQP steps median / p99 ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n_p, e in result["mpc_step_ms"].items():
         it = e["osqp_iterations"]
         cpu = e.get("cpu_time", {})
+        osqp_steps = e.get("osqp_steps", {})
+        exact = e.get("exact_share")
         lines.append(
             f"| {n_p} | {e['n']} | {_f(e['median'])} | {_f(e['p99'])} | {_f(e['max'])} "
-            f"| {_f(cpu.get('p99'))} / {_f(cpu.get('max'))} "
+            f"| {_f(cpu.get('median'))} / {_f(cpu.get('p99'))} / {_f(cpu.get('max'))} "
             f"| {_f(e['prepare']['median'])} | {_f(e['update']['median'])} "
-            f"| {_f(e['solve']['median'])} | {_f(it['median'], 0)} / {it['max']} |"
+            f"| {_f(e['solve']['median'])} | {_f(it['median'], 0)} / {it['max']} "
+            f"| {'' if exact is None else f'{100 * exact:.0f} %'} "
+            f"| {_f(osqp_steps.get('median'))} / {_f(osqp_steps.get('p99'))} |"
         )
     return lines
 
