@@ -338,9 +338,15 @@ class TorqueMap:
         c0, c1, c2, c3 = currents
         cache: dict[int, tuple[float, float, float, float]] = {}
         locate = self._locate
+        knots, step = self._knots, self._uniform_step
+        knot0, last, lo, hi = knots[0], len(knots) - 2, self.theta_min, self.theta_max
 
         def moment(theta: float) -> float:
-            s, x = locate(theta)
+            if step and lo <= theta <= hi:  # the common case of _locate, inline
+                s = min(int((theta - knot0) / step), last)
+                x = theta - knots[s]
+            else:
+                s, x = locate(theta)
             poly = cache.get(s)
             if poly is None:
                 k0, k1, k2, k3 = coef[s]

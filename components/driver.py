@@ -7,6 +7,9 @@ import math
 from .base import Block, Port
 from .parameters import DriverParams
 
+_COMMANDS = ("u1", "u2", "u3", "u4")
+_CURRENTS = ("i1", "i2", "i3", "i4")
+
 
 class CurrentDriver(Block):
     """Four current channels.
@@ -41,13 +44,15 @@ class CurrentDriver(Block):
         p = self.params
         if p.model == 0:
             decay = math.exp(-h / p.tau_c)
-            for k in range(4):
-                ref = min(max(self.u[f"u{k + 1}"], -p.i_max), p.i_max)
-                self.i[k] = ref + (self.i[k] - ref) * decay
+            u, i, i_max = self.u, self.i, p.i_max
+            for k, name in enumerate(_COMMANDS):
+                ref = min(max(u[name], -i_max), i_max)
+                i[k] = ref + (i[k] - ref) * decay
         else:
             self._step_rl(h)
-        for k in range(4):
-            self.y[f"i{k + 1}"] = self.i[k]
+        y = self.y
+        for k, name in enumerate(_CURRENTS):
+            y[name] = self.i[k]
 
     def _step_rl(self, h: float) -> None:
         p = self.params

@@ -56,10 +56,7 @@ class Plant(Block):
         self.theta = min(max(p.theta0, p.theta_min), p.theta_max)
         self.omega = p.omega0
         self.acc = 0.0
-        self._publish((0.0, 0.0, 0.0, 0.0))
-
-    def _acc(self, theta: float, omega: float, cur: tuple[float, float, float, float]) -> float:
-        return self._acc_fn(self.model.torque_map.moment_function(cur))(theta, omega)
+        self._publish(self._acc_fn(self.model.torque_map.moment_function((0.0, 0.0, 0.0, 0.0))))
 
     def _acc_fn(self, moment: Callable[[float], float]) -> Callable[[float, float], float]:
         """theta'' (theta, omega) for the held currents, via :func:`pitch_acceleration`."""
@@ -73,13 +70,13 @@ class Plant(Block):
 
         return acc
 
-    def _resting(self, cur: tuple[float, float, float, float]) -> bool:
-        """True when at a stop, at rest, with the net moment pushing into the stop."""
+    def _resting(self, acc: Callable[[float, float], float]) -> bool:
+        """True when at a stop, at rest, with the net moment (``acc``) pushing into it."""
         p = self.params
         if self.omega != 0.0 or p.theta_min < self.theta < p.theta_max:
             return False
-        acc = self._acc(self.theta, 0.0, cur)
-        return contact_acceleration(self.theta, 0.0, acc, p.theta_min, p.theta_max) == 0.0
+        held = contact_acceleration(self.theta, 0.0, acc(self.theta, 0.0), p.theta_min, p.theta_max)
+        return held == 0.0
 
     def _step(self, t: float, h: float) -> None:
         u = self.u
@@ -89,7 +86,7 @@ class Plant(Block):
         dt = h / n
         acc = self._acc_fn(self.model.torque_map.moment_function(cur))
         for _ in range(n):
-            if self._resting(cur):
+            if self._resting(acc):
                 continue
             th, om = self.theta, self.omega
             k1v = acc(th, om)
@@ -107,11 +104,12 @@ class Plant(Block):
                 if abs(om) < _REST_SPEED:
                     om = 0.0
             self.theta, self.omega = th, om
-        self._publish(cur)
+        self._publish(acc)
 
-    def _publish(self, cur: tuple[float, float, float, float]) -> None:
+    def _publish(self, acc: Callable[[float, float], float]) -> None:
+        """Outputs at the present state, with theta'' from ``acc`` (the held currents)."""
         th, om = self.theta, self.omega
-        self.acc = 0.0 if self._resting(cur) else self._acc(th, om, cur)
+        self.acc = 0.0 if self._resting(acc) else acc(th, om)
         L = self.params.L
         y = self.y
         y["theta"] = th

@@ -26,12 +26,17 @@ RATES = (1000, 50, 30, 10, 1)
 
 
 class Mock(Slave):
-    """Records every (t, h) and its inputs; output ``y`` = number of steps taken."""
+    """Records every (t, h) and the inputs it steps on; output ``y`` = number of steps taken.
+
+    Like an FMU, it keeps its inputs until they are set again (the master sets only
+    changed ones)."""
 
     def __init__(self, name: str, n_inputs: int = 0) -> None:
         super().__init__(name)
         self.calls: list[tuple[float, float]] = []
         self.seen: list[list[float]] = []
+        self.inputs_held: list[float] = [0.0] * n_inputs
+        self.sets = 0
         self.count = 0.0
         self._vars = {"y": Variable("y", "output", "Real", 0.0)}
         for k in range(n_inputs):
@@ -45,9 +50,11 @@ class Mock(Slave):
         pass
 
     def set_inputs(self, values: Sequence[float]) -> None:
-        self.seen.append(list(values))
+        self.inputs_held = list(values)
+        self.sets += 1
 
     def do_step(self, t: float, h: float) -> None:
+        self.seen.append(self.inputs_held)
         self.calls.append((t, h))
         self.count += 1
 
@@ -135,6 +142,8 @@ def test_exchange_rule_slow_source_fast_consumer() -> None:
     assert seen_fast[49] == 2.0
     # the equal-step consumer sees src's output of the same point (Gauss-Seidel)
     assert [v[0] for v in same.seen] == [1.0, 2.0]
+    # inputs are set only when they change: the fast consumer's three values
+    assert fast.sets == 3 and len(fast.seen) == 50
 
 
 def test_observer_records_at_its_period() -> None:
@@ -165,3 +174,13 @@ def test_unrepresentable_time_is_refused() -> None:
         to_fraction("0.0031415926535897")
     with pytest.raises(ValueError, match="not finite"):
         to_fraction("inf")
+
+
+@pytest.mark.parametrize("periods", [(1, 20, 20, 100), (3, 7, 11), (5,), (2, 70000)])
+def test_replayed_schedule_equals_the_tick_by_tick_one(periods: tuple[int, ...]) -> None:
+    from capsule_cosim.harness.master.timebase import _points
+
+    for start, stop in ((0, 1000), (17, 2503)):
+        replayed = list(communication_points(periods, start, stop))
+        assert replayed == list(_points(periods, start, stop))
+        assert replayed[0] == (start, tuple(range(len(periods))))

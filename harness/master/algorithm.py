@@ -118,6 +118,9 @@ class MultiRateAlgorithm:
         self.prev_values: list[list[float]] = [list(v) for v in self.values]
         self.t_end: list[int] = [-(2**62)] * n
         """Tick that each slave's current outputs describe (its last step's end)."""
+        self.sent: list[list[float] | None] = [None] * n
+        """The inputs last set on each slave: equal ones are not set again (FMI inputs
+        keep their values until set)."""
         self.input_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.steps_taken = [0] * n
@@ -141,6 +144,7 @@ class MultiRateAlgorithm:
             if e.value is None:
                 raise ValueError(f"event set {e.variable} needs a value")
             s.set_value(var, e.value)
+            self.sent[i] = None  # the slave's inputs may no longer be what was sent
             return e.value
         if var in s.inputs:
             j = s.inputs.index(var)
@@ -183,7 +187,7 @@ class MultiRateAlgorithm:
         """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
         shortened to end at ``stop``); inputs by the module's rule and exchange order."""
         t = tb.seconds(tick)
-        values, prev, t_end = self.values, self.prev_values, self.t_end
+        values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
         jacobi = self.exchange == "jacobi"
         if jacobi:
             # Every value crossing a link at this instant crosses before anyone steps.
@@ -209,7 +213,9 @@ class MultiRateAlgorithm:
             if ov:
                 for j, v in ov.items():
                     vals[j] = v
-            s.set_inputs(vals)
+            if vals != sent[i]:
+                s.set_inputs(vals)
+                sent[i] = vals
             s.do_step(t, tb.seconds(h))
             out = s.get_outputs()
             oo = self.output_overrides[i]

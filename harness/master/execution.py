@@ -105,6 +105,8 @@ class Execution:
         )
         ei = 0
         count = 0
+        split: dict[tuple[int, ...], tuple[list[int], list[int]]] = {}
+        """due -> (slaves due, observers due): a schedule has few distinct due sets."""
         alg.set_start(start, periods)
         try:
             for tick, due in communication_points([*periods, *obs_periods], start, stop):
@@ -114,10 +116,12 @@ class Execution:
                         m.apply(self, t_exact)
                     ei += 1
                 self.time = tb.seconds(tick)
-                slaves_due = [i for i in due if i < n]
-                for i in due:
-                    if i >= n:
-                        self.observers[i - n].observe(self.time, alg, tick)
+                parts = split.get(due)
+                if parts is None:
+                    parts = split[due] = ([i for i in due if i < n], [i - n for i in due if i >= n])
+                slaves_due, observers_due = parts
+                for j in observers_due:
+                    self.observers[j].observe(self.time, alg, tick)
                 if self.halt is not None:
                     return
                 if slaves_due:

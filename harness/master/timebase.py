@@ -133,6 +133,10 @@ class TimeBase:
         return tick * self.base
 
 
+CYCLE_TICKS_LIMIT = 1 << 16
+"""Longest hyperperiod (ticks) whose schedule is tabulated once and replayed."""
+
+
 def communication_points(
     periods: Sequence[int], start: int, stop: int
 ) -> Iterator[tuple[int, tuple[int, ...]]]:
@@ -140,7 +144,9 @@ def communication_points(
 
     Participant i is due at ``start + k * periods[i]`` for k = 0, 1, ... while the tick is
     below ``stop``; several due at one tick are listed in index order (the execution
-    order). Computed from integers only, so it never drifts.
+    order). Computed from integers only, so it never drifts. The schedule repeats
+    every hyperperiod (the lcm of the periods): one hyperperiod is tabulated and
+    replayed when it is at most :data:`CYCLE_TICKS_LIMIT` ticks long.
 
     Parameters
     ----------
@@ -151,6 +157,23 @@ def communication_points(
     """
     if any(p <= 0 for p in periods):
         raise TimeError(f"periods must be positive ticks, got {list(periods)}")
+    hyper = math.lcm(*periods) if periods else 0
+    if not periods or hyper > CYCLE_TICKS_LIMIT:
+        yield from _points(periods, start, stop)
+        return
+    cycle = list(_points(periods, 0, hyper))
+    base = start
+    while True:
+        for offset, due in cycle:
+            t = base + offset
+            if t >= stop:
+                return
+            yield t, due
+        base += hyper
+
+
+def _points(periods: Sequence[int], start: int, stop: int) -> Iterator[tuple[int, tuple[int, ...]]]:
+    """:func:`communication_points` computed tick by tick."""
     nxt = [start] * len(periods)
     n = len(periods)
     while True:
