@@ -37,6 +37,7 @@ class Mock(Slave):
         self.seen: list[list[float]] = []
         self.inputs_held: list[float] = [0.0] * n_inputs
         self.sets = 0
+        self.gets = 0
         self.count = 0.0
         self._vars = {"y": Variable("y", "output", "Real", 0.0)}
         for k in range(n_inputs):
@@ -59,6 +60,7 @@ class Mock(Slave):
         self.count += 1
 
     def get_outputs(self) -> list[float]:
+        self.gets += 1
         return [self.count]
 
     def set_value(self, name: str, value: float) -> None:
@@ -184,3 +186,31 @@ def test_replayed_schedule_equals_the_tick_by_tick_one(periods: tuple[int, ...])
         replayed = list(communication_points(periods, start, stop))
         assert replayed == list(_points(periods, start, stop))
         assert replayed[0] == (start, tuple(range(len(periods))))
+
+
+def test_outputs_are_read_only_when_needed() -> None:
+    """A 1 ms source read by a 20 ms consumer is read once per consumer step; a source
+    read by a faster consumer is read after every step (its previous outputs may be
+    needed); outputs nobody reads are read only at set-up; an observer reads at its period."""
+    fast, slow, lone = Mock("fast"), Mock("slow", 1), Mock("lone")
+    ctl, drv = Mock("ctl"), Mock("drv", 1)
+    for m in (fast, lone, ctl):
+        m.bind([], ["y"])
+    slow.bind(["u0"], ["y"])
+    drv.bind(["u0"], ["y"])
+    alg = MultiRateAlgorithm(
+        [fast, slow, lone, ctl, drv],
+        [Fraction(1, 1000), Fraction(1, 50), Fraction(1, 1000), Fraction(1, 40), Fraction(1, 1000)],
+        [Link(0, 0, 1, 0), Link(3, 0, 4, 0)],
+    )
+    ex = Execution(alg)
+    obs = TimeSeriesObserver(["lone.y"], Fraction(1, 10))
+    obs.bind(alg)
+    ex.observers.append(obs)
+    ex.run(Fraction(1))
+    assert fast.calls and len(fast.calls) == 1000
+    assert fast.gets == 1 + 50  # set-up, then once per slow step
+    assert [v[0] for v in slow.seen[:3]] == [1.0, 21.0, 41.0]  # as read eagerly (Gauss-Seidel)
+    assert ctl.gets == 1 + 40  # feeds a faster consumer: read after every step
+    assert lone.gets == 1 + 10  # only the observer's 10 rows after t = 0
+    assert obs.arrays()["lone.y"].tolist() == [100.0 * k for k in range(11)]

@@ -101,6 +101,10 @@ def test_a_streaming_recorder_keeps_memory_flat(tmp_path: Path) -> None:
     class Values:
         values: ClassVar[list[list[float]]] = [[0.1 * (k + 1) for k in range(len(variables))]]
 
+        @staticmethod
+        def refresh(slaves: list[int]) -> None:
+            """The outputs are always read (the algorithm's lazy read)."""
+
     def peak(rows: int, streamed: bool) -> int:
         obs = TimeSeriesObserver(variables, Fraction(1, 1000), keep=not streamed)
         obs._index = [(0, k) for k in range(len(variables))]

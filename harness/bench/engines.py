@@ -126,6 +126,11 @@ class CallTimer:
     def __init__(self) -> None:
         self.ns = 0
         self.calls = 0
+        self.by_key: dict[str, list[int]] = {}
+        """``'slave call'`` -> [ns inside, calls]."""
+        self.raw_call_ns = 0.0
+        """One raw ctypes call of a trivial C function (libc ``labs``), ns: the floor of
+        any FMU call made through ctypes."""
         self.timer_ns = self.calibrate()
         self.outside_ns = self.calibrate_wrapper()
 
@@ -143,6 +148,7 @@ class CallTimer:
         labs.argtypes, labs.restype = [ctypes.c_long], ctypes.c_long
         probe = CallTimer.__new__(CallTimer)
         probe.ns, probe.calls = 0, 0
+        probe.by_key = {}
         wrapped = probe.wrap(labs)
         best_raw = best_wrapped = math.inf
         for _ in range(5):
@@ -154,6 +160,7 @@ class CallTimer:
             for _ in range(n):
                 wrapped(-3)
             best_wrapped = min(best_wrapped, time.perf_counter_ns() - t0)
+        self.raw_call_ns = best_raw / n
         return max(0.0, (best_wrapped - best_raw) / n - self.timer_ns)
 
     @staticmethod
@@ -166,18 +173,33 @@ class CallTimer:
             d[k] = pc() - t0
         return float(np.median(d))
 
-    def wrap(self, f: Callable[..., Any]) -> Callable[..., Any]:
-        """``f`` with its call time added to :attr:`ns`."""
+    def wrap(self, f: Callable[..., Any], key: str = "") -> Callable[..., Any]:
+        """``f`` with its call time added to :attr:`ns` and to ``by_key[key]``."""
         pc = time.perf_counter_ns
+        acc = self.by_key.setdefault(key, [0, 0])
 
         def timed(*args: Any) -> Any:
             t0 = pc()
             r = f(*args)
-            self.ns += pc() - t0
+            d = pc() - t0
+            self.ns += d
             self.calls += 1
+            acc[0] += d
+            acc[1] += 1
             return r
 
         return timed
+
+    def per_key_us(self) -> dict[str, dict[str, float]]:
+        """``{key: {us_per_call, calls, total_s}}``, the timer's own share removed."""
+        return {
+            k: {
+                "us_per_call": max(0.0, ns / n - self.timer_ns) * 1e-3 if n else 0.0,
+                "calls": n,
+                "total_s": max(0.0, ns - n * self.timer_ns) * 1e-9,
+            }
+            for k, (ns, n) in self.by_key.items()
+        }
 
     def inside_s(self) -> float:
         """Time inside the wrapped calls, s, less the timer's own share."""
@@ -194,9 +216,33 @@ def time_fmu_calls(slave: FmuSlave, timer: CallTimer) -> None:
     The calls are those a step makes: each bound group's ``fmi2Set*``/``fmi2Get*``
     (``_in_groups``, ``_out_groups``) and ``fmi2DoStep`` (``_fDoStep``).
     """
-    slave._in_groups = [dataclasses.replace(g, call=timer.wrap(g.call)) for g in slave._in_groups]
-    slave._out_groups = [dataclasses.replace(g, call=timer.wrap(g.call)) for g in slave._out_groups]
-    slave._fDoStep = timer.wrap(slave._fDoStep)
+    name = slave.name
+    slave._in_groups = [
+        dataclasses.replace(g, call=timer.wrap(g.call, f"{name} {g.name}"))
+        for g in slave._in_groups
+    ]
+    slave._out_groups = [
+        dataclasses.replace(g, call=timer.wrap(g.call, f"{name} {g.name}"))
+        for g in slave._out_groups
+    ]
+    slave._fDoStep = timer.wrap(slave._fDoStep, f"{name} fmi2DoStep")
+    slave.compile_calls()
+
+
+def empty_call_us(slave: FmuSlave, n: int = 20000) -> float:
+    """One ``fmi2GetReal`` of no variables on ``slave``, us (best of 3 runs of ``n``): the
+    floor of a call into that FMU (for a Python FMU, the crossing into its interpreter)."""
+    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+    get = slave.fmu.dll.fmi2GetReal
+    c, refs, values = slave._c, (fmi2ValueReference * 1)(), (fmi2Real * 1)()
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter_ns()
+        for _ in range(n):
+            get(c, refs, 0, values)
+        best = min(best, time.perf_counter_ns() - t0)
+    return best / n * 1e-3
 
 
 def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any], np.ndarray]:
@@ -236,6 +282,11 @@ def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any],
             ex.run(stop_f)
             wall = time.perf_counter() - t1
         cpu = time.process_time() - c1
+        empty = (
+            {s.name: empty_call_us(s) for s in alg.slaves if isinstance(s, FmuSlave)}
+            if timer is not None
+            else {}
+        )
         t2 = time.perf_counter()
         ex.terminate()
         teardown = time.perf_counter() - t2
@@ -257,6 +308,9 @@ def run_master(archive: Path, stop: float, engine: str) -> tuple[dict[str, Any],
         "total_component_steps": int(sum(steps.values())),
     }
     if timer is not None:
+        res["fmu_calls_by_slave"] = timer.per_key_us()
+        res["raw_ctypes_call_ns"] = timer.raw_call_ns
+        res["empty_fmu_call_us"] = empty
         res["fmu_call_s"] = timer.inside_s()
         res["fmu_calls"] = timer.calls
         res["timer_ns"] = timer.timer_ns

@@ -124,6 +124,18 @@ class MultiRateAlgorithm:
         self.input_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.steps_taken = [0] * n
+        self._seconds: dict[int, float] = {}
+        self.stale = [False] * n
+        """Outputs not yet read since the slave's last step: they are read (fmi2Get*)
+        when a consumer, an observer or an event first needs them, and not at all when
+        nobody does before the slave steps again."""
+        self.source_slaves = [sorted({a for a, _ in srcs}) for srcs in self.sources]
+        # Only a consumer with a shorter step than its source reads the source's
+        # previous outputs (rule 1): those must be read before the source steps again.
+        self.keeps_previous = [False] * n
+        for ln in self.links:
+            if self.steps[ln.dst] < self.steps[ln.src]:
+                self.keeps_previous[ln.src] = True
 
     def output_index(self, variable: str) -> tuple[int, int]:
         """(slave, output) indices of ``component.output``."""
@@ -140,6 +152,7 @@ class MultiRateAlgorithm:
         comp, _, var = e.variable.partition(".")
         i = self.names[comp]
         s = self.slaves[i]
+        self.refresh((i,))  # the outputs before the event, as a consumer would read them
         if e.action == "set":
             if e.value is None:
                 raise ValueError(f"event set {e.variable} needs a value")
@@ -166,7 +179,21 @@ class MultiRateAlgorithm:
 
     def _input_value(self, i: int, j: int) -> float:
         a, b = self.sources[i][j]
+        self.refresh((a,))
         return self.input_overrides[i].get(j, self.values[a][b])
+
+    def refresh(self, slaves: Sequence[int]) -> None:
+        """Read the outputs of those ``slaves`` whose last step's outputs are unread."""
+        stale = self.stale
+        for i in slaves:
+            if stale[i]:
+                out = self.slaves[i].get_outputs()
+                oo = self.output_overrides[i]
+                if oo:
+                    for j, v in oo.items():
+                        out[j] = v
+                self.values[i] = out
+                stale[i] = False
 
     def set_start(self, tick: int, periods: Sequence[int]) -> None:
         """Initial outputs describe the start tick; ``periods`` are the steps in ticks.
@@ -176,6 +203,8 @@ class MultiRateAlgorithm:
         """
         self.t_end = [tick] * len(self.slaves)
         self.start_tick = tick
+        self._seconds: dict[int, float] = {}
+        """Step length in ticks -> s (a run has one time base)."""
         self.held = [[self.values[a][b] for a, b in srcs] for srcs in self.sources]
         self.crossing = [
             [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
@@ -188,41 +217,53 @@ class MultiRateAlgorithm:
         shortened to end at ``stop``); inputs by the module's rule and exchange order."""
         t = tb.seconds(tick)
         values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
+        stale, refresh = self.stale, self.refresh
         jacobi = self.exchange == "jacobi"
         if jacobi:
             # Every value crossing a link at this instant crosses before anyone steps.
             since = tick - self.start_tick
             for i in due:
+                refresh(self.source_slaves[i])
                 held = self.held[i]
                 for j, ((a, b), every) in enumerate(
                     zip(self.sources[i], self.crossing[i], strict=True)
                 ):
                     if since % every == 0:
                         held[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
+        slaves, sources, source_slaves = self.slaves, self.sources, self.source_slaves
+        overrides, keeps_previous, taken = (
+            self.input_overrides,
+            self.keeps_previous,
+            self.steps_taken,
+        )
+        seconds = self._seconds
         for i in due:
-            s = self.slaves[i]
-            h = min(periods[i], stop - tick)
+            s = slaves[i]
+            h = periods[i]
+            if tick + h > stop:
+                h = stop - tick
             limit = tick + h
             if jacobi:
                 vals = list(self.held[i])
             else:
-                vals = [
-                    values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in self.sources[i]
-                ]
-            ov = self.input_overrides[i]
+                for a in source_slaves[i]:
+                    if stale[a]:
+                        refresh((a,))
+                vals = [values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in sources[i]]
+            ov = overrides[i]
             if ov:
                 for j, v in ov.items():
                     vals[j] = v
+            if stale[i] and keeps_previous[i]:
+                refresh((i,))  # they become the previous outputs a consumer may read
             if vals != sent[i]:
                 s.set_inputs(vals)
                 sent[i] = vals
-            s.do_step(t, tb.seconds(h))
-            out = s.get_outputs()
-            oo = self.output_overrides[i]
-            if oo:
-                for j, v in oo.items():
-                    out[j] = v
+            h_s = seconds.get(h)
+            if h_s is None:
+                h_s = seconds[h] = tb.seconds(h)
+            s.do_step(t, h_s)
             prev[i] = values[i]
-            values[i] = out
+            stale[i] = True
             t_end[i] = limit
-            self.steps_taken[i] += 1
+            taken[i] += 1

@@ -141,6 +141,7 @@ class TimeSeriesObserver(Observer):
         self._chunk_rows: list[list[float]] = []
         self._chunk_end = -float("inf")
         self._index: list[tuple[int, int]] = []
+        self._slaves: list[int] = []
         self.rows_seen = 0
         self.last_time: float | None = None
         """Time of the last recorded row, s (None before the first)."""
@@ -148,8 +149,10 @@ class TimeSeriesObserver(Observer):
     def bind(self, algorithm: MultiRateAlgorithm) -> None:
         """Resolve the variable names to (slave, output) indices."""
         self._index = [algorithm.output_index(v) for v in self.variables]
+        self._slaves = sorted({s for s, _ in self._index})
 
     def observe(self, t: float, algorithm: MultiRateAlgorithm, tick: int = 0) -> None:
+        algorithm.refresh(self._slaves)
         values = algorithm.values
         row = [values[s][o] for s, o in self._index]
         self.rows_seen += 1

@@ -393,9 +393,30 @@ class FmuSlave(Slave):
             not self._out_groups or self._out_groups[0].index == list(range(self._n_out))
         )
         self._fDoStep = lib.fmi2DoStep
+        self.compile_calls()
+
+    def compile_calls(self) -> None:
+        """Fix the arguments of the common case, every input (output) Real in bound
+        order: one call per exchange whose arguments are fixed but for the values (call
+        again after replacing a group's function)."""
+        g_in = self._in_groups[0] if self._in_all_real and len(self._in_groups) == 1 else None
+        self._real_in = (
+            None if g_in is None else (g_in.call, len(g_in.index), g_in.refs, g_in.values)
+        )
+        g_out = self._out_groups[0] if self._out_all_real and self._out_groups else None
+        self._real_out = (
+            None if g_out is None else (g_out.call, len(g_out.index), g_out.refs, g_out.values)
+        )
 
     def set_inputs(self, values: Sequence[float]) -> None:
         c = self._c
+        if self._real_in is not None:
+            call, n, refs, arr = self._real_in
+            arr[:] = values
+            status = call(c, refs, n, arr)
+            if status > 1:
+                raise self._status_error("fmi2SetReal", status)
+            return
         if self._in_all_real:
             for g in self._in_groups:
                 g.values[:] = values
@@ -428,6 +449,12 @@ class FmuSlave(Slave):
 
     def get_outputs(self) -> list[float]:
         c = self._c
+        if self._real_out is not None:
+            call, n, refs, arr = self._real_out
+            status = call(c, refs, n, arr)
+            if status > 1:
+                raise self._status_error("fmi2GetReal", status)
+            return arr[:]  # a new list of floats
         if self._out_all_real:
             if not self._out_groups:
                 return []
