@@ -31,6 +31,7 @@ TOP_KEYS = (
     "scenario",
     "engines",
     "peers",
+    "native",
     "goals",
 )
 

@@ -28,6 +28,22 @@ GOALS = (
         None,
     ),
     ("libcosim", "wall time / libcosim's", "libcosim_wall_ratio", "<", 1.0, 0.5),
+    (
+        "native_rtf",
+        "native physics FMU backend real-time factor",
+        "rtf_native_fmu",
+        ">=",
+        60.0,
+        None,
+    ),
+    (
+        "native_plant",
+        "native plant step, Python / native cost",
+        "native_plant_step_ratio",
+        ">=",
+        20.0,
+        None,
+    ),
 )
 """(key, description, measured quantity, comparison, goal, the value headed for)."""
 
@@ -54,15 +70,18 @@ def evaluate_goals(result: dict[str, Any]) -> list[dict[str, Any]]:
     ----------
     result : dict
         The benchmark result (``bench.json``) with ``mpc_step_ms``, ``rtf_fmu``,
-        ``overhead_us_per_step`` and ``libcosim_wall_ratio``.
+        ``overhead_us_per_step``, ``libcosim_wall_ratio`` and, if measured, ``native``.
     """
     mpc20 = result["mpc_step_ms"].get("20", {})
+    native = result.get("native") or {}
     values = {
         "mpc_median_ms": mpc20.get("cpu_time", {}).get("median"),
         "mpc_p99_ms": mpc20.get("cpu_time", {}).get("p99"),
         "rtf_fmu": result.get("rtf_fmu"),
         "overhead_us_per_step": result.get("overhead_us_per_step"),
         "libcosim_wall_ratio": result.get("libcosim_wall_ratio"),
+        "rtf_native_fmu": native.get("rtf_native_fmu"),
+        "native_plant_step_ratio": native.get("plant_step_ratio"),
     }
     out = []
     for key, desc, quantity, op, goal, heading in GOALS:
@@ -160,6 +179,48 @@ def _cosim_lines(result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _native_lines(native: dict[str, Any]) -> list[str]:
+    """The native-physics tables (:mod:`capsule_cosim.harness.bench.native`)."""
+    lines = ["## Native physics: C FMUs of the plant, drivers, IMU and camera", ""]
+    if native.get("skipped"):
+        return [*lines, f"Not measured: {native['skipped']}."]
+    lines += [f"Step cost, {native['step_method']}.", ""]
+    if native.get("step_error"):
+        lines.append(f"Step cost not measured: {native['step_error']}.")
+    else:
+        lines += ["| slot | Python FMU us | native FMU us | Python / native |", "|---|---|---|---|"]
+        for slot, e in native["step_us"].items():
+            lines.append(
+                f"| {slot} ({e['python_model']} / {e['native_model']}) | {_f(e['python_us'], 2)} "
+                f"| {_f(e['native_us'], 2)} | {_f(e['ratio'], 1)} |"
+            )
+        long = native["plant_long_step"]
+        lines.append(
+            f"| plant model alone: one {_f(long['step_s'], 0)} s step, per simulated ms "
+            f"| {_f(long['python_us_per_ms'], 2)} | {_f(long['native_us_per_ms'], 2)} "
+            f"| {_f(long['ratio'], 1)} |"
+        )
+    lines += [
+        "",
+        f"FMU backend, {_f(native['stop_time_s'], 0)} s simulated, median of the repetitions:",
+        "",
+        "| scenario | wall s | real-time factor | best / CPU-time RTF |",
+        "|---|---|---|---|",
+    ]
+    for engine, name in (
+        ("python_fmu", native["python_scenario"]),
+        ("native_fmu", native["scenario"]),
+    ):
+        s = native["engines"][engine]
+        wall = _f(s.get("wall_s")) if s.get("wall_s") is not None else f"n/a ({s.get('error')})"
+        lines.append(
+            f"| {name} | {wall} | {_f(s.get('rtf'), 1)} "
+            f"| {_f(s.get('rtf_best'), 1)} / {_f(s.get('rtf_cpu'), 1)} |"
+        )
+    lines += ["", f"Native / Python real-time factor: {_f(native['rtf_ratio'], 2)}."]
+    return lines
+
+
 def _goal_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         "## Goals",
@@ -179,7 +240,7 @@ def _goal_lines(result: dict[str, Any]) -> list[str]:
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, goals."""
+    """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, native, goals."""
     m = result["machine"]
     lines = [
         "# capsule-cosim bench",
@@ -195,6 +256,7 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         *_cosim_lines(result),
         "",
+        *([*_native_lines(result["native"]), ""] if result.get("native") else []),
         *_goal_lines(result),
     ]
     if result["quick"]:

@@ -16,6 +16,10 @@ Measured in one run on one machine, written to ``bench.json`` and ``bench.md``:
   OSP ``StepSizeHint``) and ``fmpy.ssp.simulate_ssp``: wall-time ratios (this
   master's FMU backend / the peer: below 1 means this master is faster) and the
   largest pitch difference from this master.
+* **Native physics** (:mod:`capsule_cosim.harness.bench.native`): the cost of one step
+  of each native (C) FMU against its Python twin, and the FMU-backend real-time factor
+  of the benchmarked paper scenario (default :data:`DEFAULT_SCENARIO`) with native
+  physics against the same scenario with the Python FMUs.
 
 Wall times are medians of the repetitions (:data:`FULL_REPS` by default; one with
 ``quick``, which also shortens the stop time to :data:`QUICK_STOP_S` so that it fits
@@ -37,6 +41,7 @@ from typing import Any
 from capsule_cosim.harness.bench.cosim import bench_cosim, resolve_archive, sha256
 from capsule_cosim.harness.bench.machine import load_average, machine_info
 from capsule_cosim.harness.bench.mpc import HORIZONS, bench_mpc, mpc_parameters
+from capsule_cosim.harness.bench.native import bench_native
 from capsule_cosim.harness.bench.report import evaluate_goals, json_default, markdown
 from capsule_cosim.harness.bench.sweep_scaling import bench_sweep_scaling
 from capsule_cosim.harness.master import UserError
@@ -73,6 +78,8 @@ class BenchConfig:
         Also profile the FMU-backend run (cProfile).
     sweep : bool
         Measure the sweep scaling on Dask (1 and 2 workers).
+    native : bool
+        Measure native physics against Python (needs a C compiler, else skipped).
     """
 
     out: Path = Path("bench")
@@ -83,6 +90,7 @@ class BenchConfig:
     peers: bool = True
     profile: bool = False
     sweep: bool = True
+    native: bool = True
 
     def repetitions(self) -> int:
         """Repetitions of each measurement."""
@@ -170,6 +178,11 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         if sha256(frozen) != scenario["archive_sha256"]:
             raise UserError(f"file {archive}: changed while the benchmark started; run again")
         result.update(bench_cosim(frozen, stop, reps, config.peers, config.profile, Path(tmp), out))
+    result["native"] = None
+    if config.native:
+        base = scenario["name"] if scenario["name"] in SCENARIO_NAMES else DEFAULT_SCENARIO
+        with tempfile.TemporaryDirectory(prefix="native-bench-") as tmp:
+            result["native"] = bench_native(base, stop, reps, config.quick, Path(tmp))
     result["sweep_scaling_2_workers"] = (
         bench_sweep_scaling(result["mpc_case"], config.quick) if config.sweep else None
     )

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-sweep", action="store_true", help="skip the sweep-scaling measurement on Dask"
     )
     parser.add_argument(
+        "--no-native", action="store_true", help="skip native physics against Python"
+    )
+    parser.add_argument(
         "--profile",
         action="store_true",
         help="also profile the FMU-backend run (cProfile) into OUT/profile_fmu.txt",
@@ -64,6 +67,7 @@ def main(args: argparse.Namespace) -> int:
         peers=not args.no_peers,
         profile=args.profile,
         sweep=not args.no_sweep,
+        native=not args.no_native,
     )
     print(markdown(run_bench(config)))
     return 0

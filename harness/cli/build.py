@@ -8,8 +8,9 @@ master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.works
 sources of the scenarios generated from code, the eight paper scenarios and the fault
 scenarios (after a recalibration of ``components/parameters.py``). ``--native`` (or
 naming a native FMU) also compiles the Python-free FMUs
-(:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones; with no C compiler
-it says so in one line and skips them. ``--component PATH.py:ClassName [--name NAME]``
+(:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones and, with ``--native``,
+packs the paper scenarios with native physics (``<name>_native.ssp``); with no C
+compiler it says so in one line and skips them. ``--component PATH.py:ClassName [--name NAME]``
 builds a user's Block into ``NAME.fmu`` instead (:mod:`capsule_cosim.harness.fmu.custom`;
 in ``--dest``, default the current folder).
 """
@@ -24,7 +25,7 @@ from capsule_cosim.harness.fmu.build import build_fmus
 from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.scenarios.resolve import generate_all_sources, pack_all
+from capsule_cosim.harness.scenarios.resolve import generate_all_sources, pack_all, pack_native
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
@@ -50,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--native",
         action="store_true",
-        help="also build the Python-free (C) FMUs of the plant, drivers, IMU and camera",
+        help="also build the Python-free (C) FMUs of the plant, drivers, IMU and camera "
+        "and pack the paper scenarios with them (<name>_native.ssp)",
     )
     parser.add_argument(
         "--component",
@@ -79,12 +81,14 @@ def main(args: argparse.Namespace) -> int:
     if python_names or not args.names:
         for name, path in build_fmus(fmu_dir, python_names or None, args.force).items():
             print(f"{name}: {path}")
+    native_built = False
     if args.native or native_names:
         native = build_native_fmus(fmu_dir, native_names or None, args.force)
         if native.skipped:
             print(native.skipped)
         for name, path in native.fmus.items():
             print(f"{name}: {path}")
+        native_built = args.native and not native.skipped
     if args.no_ssp:
         return 0
     if args.regenerate_sources:
@@ -93,6 +97,8 @@ def main(args: argparse.Namespace) -> int:
     archives = pack_all(scenario_dir, fmu_dir, archive_dir)
     if not archives:
         raise UserError(f"no scenario sources under {scenario_dir}")
+    if native_built:
+        archives += pack_native(fmu_dir, archive_dir)
     for a in archives:
         print(f"scenario: {a}")
     return 0

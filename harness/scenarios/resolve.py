@@ -8,6 +8,11 @@ folder or from the built FMUs. When the source folders differ from what the code
 generates (``components/parameters.py`` changed and the sources were not written out),
 the run uses sources generated into a private folder, so what runs is always what the
 code says. A path is used as given.
+
+A native-physics name (``<paper name>_native``, :mod:`.native`) resolves the same way,
+to an archive with the native FMUs, which are compiled first when missing or stale; it
+has no committed source folder (it is derived from its paper scenario), runs on the
+FMU backend only, and where no C compiler exists it stops with one line saying so.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from pathlib import Path
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
+from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import (
     LABVIEW_NAME,
@@ -35,18 +41,28 @@ from capsule_cosim.harness.scenarios.faults import (
     fault_scenario,
     generate_fault_sources,
 )
-from capsule_cosim.harness.ssp import SSD_NAME, Scenario, load_scenario, pack, source_files
+from capsule_cosim.harness.scenarios.native import NATIVE_NAMES, native_scenario
+from capsule_cosim.harness.ssp import (
+    SSD_NAME,
+    Scenario,
+    load_scenario,
+    pack,
+    source_files,
+    write_sources,
+)
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
-KNOWN_NAMES = (*SCENARIO_NAMES, LABVIEW_NAME, *FAULT_NAMES)
-"""The scenario names that resolve: the eight paper scenarios, the LabVIEW-bridged one
-and the fault scenarios."""
+KNOWN_NAMES = (*SCENARIO_NAMES, LABVIEW_NAME, *FAULT_NAMES, *NATIVE_NAMES)
+"""The scenario names that resolve: the eight paper scenarios, the LabVIEW-bridged one,
+the fault scenarios and the paper scenarios with native physics."""
 
 
 def generated_scenario(name: str) -> Scenario:
     """The scenario the code generates for ``name`` (one of :data:`KNOWN_NAMES`)."""
     if name == LABVIEW_NAME:
         return labview_scenario()
+    if name in NATIVE_NAMES:
+        return native_scenario(name)
     return fault_scenario(name) if name in FAULT_NAMES else paper_scenario(name)
 
 
@@ -166,7 +182,7 @@ def prepare_inputs(
     Parameters
     ----------
     backend : {'fmu', 'inprocess'}
-        'inprocess' runs the source folders and needs no FMU.
+        'inprocess' runs the source folders and needs no FMU (nor a native name).
     names : sequence of str, optional
         Scenario names of :data:`KNOWN_NAMES` (default: the eight paper scenarios).
     regenerate : bool
@@ -177,10 +193,17 @@ def prepare_inputs(
         Scenario sources, FMU folder and archive folder (default: the workspace's).
     """
     names = list(names or SCENARIO_NAMES)
+    native = [n for n in names if n in NATIVE_NAMES]
+    if native and backend != "fmu":
+        raise UserError(
+            f"scenario {native[0]}: native FMUs have no in-process implementation; "
+            "use --backend fmu"
+        )
     scenario_dir = scenario_dir or SCENARIO_SOURCES
     fmu_dir = fmu_dir or workspace.fmu_dir()
     archive_dir = archive_dir or workspace.archive_dir()
-    stale = stale_sources(scenario_dir, names)
+    committed = [n for n in names if n not in native]
+    stale = stale_sources(scenario_dir, committed) if committed else []
     inputs = Inputs({})
     run_dir = scenario_dir
     if stale and regenerate:
@@ -202,18 +225,23 @@ def prepare_inputs(
         inputs.sources = {n: run_dir / n for n in names}
         return inputs
     try:
+        if native:  # first: without a C compiler, stop before building anything
+            build_native(fmu_dir, native[0], log)
         before = {n: _mtime(fmu_dir / f"{n}.fmu") for n in SCRIPTS}
         build_fmus(fmu_dir)
         rebuilt = [n for n in SCRIPTS if _mtime(fmu_dir / f"{n}.fmu") != before[n]]
         if rebuilt:
             log(f"built FMUs: {', '.join(rebuilt)}")
-        outdated = [
-            n
-            for n in names
-            if not archive_is_current(run_dir / n, archive_dir / f"{n}.ssp", fmu_dir)
-        ]
-        for n in outdated:
-            pack_checked(run_dir / n, archive_dir / f"{n}.ssp", fmu_dir)
+        with tempfile.TemporaryDirectory(prefix="capsule-cosim-native-") as tmp:
+            folders = {n: run_dir / n for n in names}
+            folders.update(write_native_sources(native, Path(tmp)))
+            outdated = [
+                n
+                for n in names
+                if not archive_is_current(folders[n], archive_dir / f"{n}.ssp", fmu_dir)
+            ]
+            for n in outdated:
+                pack_checked(folders[n], archive_dir / f"{n}.ssp", fmu_dir)
         if outdated and inputs.tmp is None:
             log(f"packed {len(outdated)} scenario archive(s) into {archive_dir}")
     except BaseException:
@@ -221,6 +249,25 @@ def prepare_inputs(
         raise
     inputs.sources = {n: archive_dir / f"{n}.ssp" for n in names}
     return inputs
+
+
+def build_native(fmu_dir: Path, scenario: str, log: Callable[[str], None] = log_stderr) -> None:
+    """Build the native FMUs into ``fmu_dir`` (those whose sources changed) for ``scenario``.
+
+    Raises
+    ------
+    UserError
+        One line when they cannot be built here (no C compiler, an unsupported
+        platform) or the compiler fails.
+    """
+    before = {n: _mtime(fmu_dir / f"{n}.fmu") for n in NATIVE_MODELS}
+    done = build_native_fmus(fmu_dir)
+    if done.skipped is not None:
+        reason = done.skipped.split(": ", 1)[-1]
+        raise UserError(f"scenario {scenario}: its native FMUs cannot be built here: {reason}")
+    rebuilt = [n for n in NATIVE_MODELS if _mtime(fmu_dir / f"{n}.fmu") != before[n]]
+    if rebuilt:
+        log(f"built native FMUs: {', '.join(rebuilt)}")
 
 
 def _mtime(p: Path) -> float | None:
@@ -237,6 +284,28 @@ def pack_checked(source: Path, archive: Path, fmu_dir: Path) -> Path:
     pack(source, archive, fmu_dir)
     load_scenario(archive, backend="fmu").cleanup()
     return archive
+
+
+def write_native_sources(names: Sequence[str], dest: Path) -> dict[str, Path]:
+    """Write the sources of native-physics scenarios into ``dest/<name>/``; name -> folder.
+
+    They are derived from the paper scenarios (:mod:`.native`) and never committed: the
+    folders serve the archive check and the packing only.
+    """
+    folders = {n: Path(dest) / n for n in names}
+    for n, folder in folders.items():
+        write_sources(native_scenario(n), folder)
+    return folders
+
+
+def pack_native(fmu_dir: Path, archive_dir: Path) -> list[Path]:
+    """Pack ``archive_dir/<name>.ssp`` for every name of :data:`NATIVE_NAMES` and check it.
+
+    ``fmu_dir`` must hold the Python and the native FMUs.
+    """
+    with tempfile.TemporaryDirectory(prefix="capsule-cosim-native-") as tmp:
+        folders = write_native_sources(NATIVE_NAMES, Path(tmp))
+        return [pack_checked(f, archive_dir / f"{n}.ssp", fmu_dir) for n, f in folders.items()]
 
 
 def pack_all(scenario_dir: Path, fmu_dir: Path, archive_dir: Path) -> list[Path]:

@@ -13,17 +13,22 @@ sample is new, so a missing one is reported as such. Extra variables are allowed
 A Real variable without a declared unit (plain pythonfmu cannot declare one) is
 accepted with a note; a declared unit must be the slot's, by name (``rad``, ``rad/s``,
 ``m/s2``, ``A``: the names of ``docs/interface.md``).
+
+:func:`slot_component` finds the component filling a slot of a scenario and
+:func:`replaced_component` puts another component in its place (``capsule-cosim swap``
+and the native-physics scenarios both fill slots through it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from capsule_cosim.components.base import Port
 from capsule_cosim.components.registry import COMPONENTS, ComponentType
 from capsule_cosim.harness.master import UserError, read_fmu_variables
+from capsule_cosim.harness.ssp import ComponentSpec, Scenario
 
 SLOTS: tuple[str, ...] = tuple(dict.fromkeys(c.role for c in COMPONENTS.values()))
 """The slots, in the registry's order."""
@@ -250,3 +255,60 @@ def check_slot(fmu: Path | str, slot: str) -> SlotFit:
         extra=extra,
         parameters=params,
     )
+
+
+def slot_component(s: Scenario, slot: str, label: str) -> ComponentSpec:
+    """The component filling ``slot``: the one named so, else the one whose model has that role."""
+    named = [c for c in s.components if c.name == slot]
+    if named:
+        return named[0]
+    by_role = [
+        c for c in s.components if c.model in COMPONENTS and COMPONENTS[c.model].role == slot
+    ]
+    if len(by_role) == 1:
+        return by_role[0]
+    raise UserError(
+        f"file {label}: no component fills slot {slot} "
+        f"(components: {', '.join(c.name for c in s.components)})"
+    )
+
+
+def replaced_component(
+    s: Scenario, old: ComponentSpec, new: ComponentSpec
+) -> tuple[Scenario, list[str]]:
+    """``s`` with ``old`` replaced by ``new``; references to connectors ``new`` lacks dropped.
+
+    Returns
+    -------
+    (Scenario, list of str)
+        The new scenario, and one line per connector, connection, event and recorded
+        variable dropped with the old component.
+    """
+    kept = {k.name for k in new.connectors}
+    gone = {k.name for k in old.connectors} - kept
+    dropped = [f"connector {old.name}.{k}" for k in sorted(gone)]
+
+    def lost(full: str) -> bool:
+        comp, _, var = full.partition(".")
+        return comp == old.name and var in gone
+
+    connections = []
+    for link in s.connections:
+        ends = (
+            f"{link.start_element}.{link.start_connector}",
+            f"{link.end_element}.{link.end_connector}",
+        )
+        if any(lost(e) for e in ends):
+            dropped.append(f"connection {link}")
+        else:
+            connections.append(link)
+    events = tuple(e for e in s.events if not lost(e.variable))
+    dropped += [
+        f"event {e.action} {e.variable} at {float(e.time)} s" for e in s.events if lost(e.variable)
+    ]
+    recorded = tuple(v for v in s.recorded if not lost(v))
+    dropped += [f"recorded {v}" for v in s.recorded if lost(v)]
+    components = tuple(new if c is old else c for c in s.components)
+    return replace(
+        s, components=components, connections=tuple(connections), events=events, recorded=recorded
+    ), dropped

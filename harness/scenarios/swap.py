@@ -20,11 +20,15 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path, PurePosixPath
 
-from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.master import TimeError, UserError, to_fraction
 from capsule_cosim.harness.scenarios.resolve import log_stderr, pack_checked, resolve
-from capsule_cosim.harness.scenarios.slots import SlotFit, check_slot
-from capsule_cosim.harness.ssp import ComponentSpec, Scenario, load_scenario, write_sources
+from capsule_cosim.harness.scenarios.slots import (
+    SlotFit,
+    check_slot,
+    replaced_component,
+    slot_component,
+)
+from capsule_cosim.harness.ssp import load_scenario, write_sources
 
 
 @dataclass(frozen=True)
@@ -47,54 +51,6 @@ class Swapped:
     component: str
     fit: SlotFit
     dropped: tuple[str, ...]
-
-
-def slot_component(s: Scenario, slot: str, label: str) -> ComponentSpec:
-    """The component filling ``slot``: the one named so, else the one whose model has that role."""
-    named = [c for c in s.components if c.name == slot]
-    if named:
-        return named[0]
-    by_role = [
-        c for c in s.components if c.model in COMPONENTS and COMPONENTS[c.model].role == slot
-    ]
-    if len(by_role) == 1:
-        return by_role[0]
-    raise UserError(
-        f"file {label}: no component fills slot {slot} "
-        f"(components: {', '.join(c.name for c in s.components)})"
-    )
-
-
-def _replaced(s: Scenario, old: ComponentSpec, new: ComponentSpec) -> tuple[Scenario, list[str]]:
-    """``s`` with ``old`` replaced by ``new``; references to connectors ``new`` lacks dropped."""
-    kept = {k.name for k in new.connectors}
-    gone = {k.name for k in old.connectors} - kept
-    dropped = [f"connector {old.name}.{k}" for k in sorted(gone)]
-
-    def lost(full: str) -> bool:
-        comp, _, var = full.partition(".")
-        return comp == old.name and var in gone
-
-    connections = []
-    for link in s.connections:
-        ends = (
-            f"{link.start_element}.{link.start_connector}",
-            f"{link.end_element}.{link.end_connector}",
-        )
-        if any(lost(e) for e in ends):
-            dropped.append(f"connection {link}")
-        else:
-            connections.append(link)
-    events = tuple(e for e in s.events if not lost(e.variable))
-    dropped += [
-        f"event {e.action} {e.variable} at {float(e.time)} s" for e in s.events if lost(e.variable)
-    ]
-    recorded = tuple(v for v in s.recorded if not lost(v))
-    dropped += [f"recorded {v}" for v in s.recorded if lost(v)]
-    components = tuple(new if c is old else c for c in s.components)
-    return replace(
-        s, components=components, connections=tuple(connections), events=events, recorded=recorded
-    ), dropped
 
 
 def swap(
@@ -165,7 +121,7 @@ def swap(
             parameters=tuple((k, v) for k, v in fit.parameters if k not in given) + start_inputs,
             description=fit.description or fit.model,
         )
-        swapped, dropped = _replaced(s, old, new)
+        swapped, dropped = replaced_component(s, old, new)
         swapped = replace(
             swapped,
             name=out.stem,
