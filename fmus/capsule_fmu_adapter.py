@@ -29,6 +29,8 @@ a printf format. Every callback here therefore catches exceptions, logs them wit
 False, which pythonfmu reports as fmi2Discard; the instance stays able to terminate
 and be freed. A failed instance refuses further steps. ``KeyboardInterrupt`` and
 ``SystemExit`` are logged the same way, then propagate (fmi2Fatal, with their text).
+A dependency the importing interpreter lacks fails fmi2Instantiate with one line
+naming the module and what to set (:mod:`fmus.capsule_fmu_host`).
 
 Instances that come and go
 --------------------------
@@ -37,6 +39,8 @@ MRO list of each class it finds, adds ``resources`` to ``sys.path`` again and re
 a borrowed reference to the module dictionary: :class:`SlaveClass` and the slave undo
 each. Getters and setters reach a :class:`SlaveState`, which does not refer back to the
 slave, so a freed instance and its Block go at once, not at the next full collection.
+The loader library stays mapped, and in a C host the interpreter stops before the
+extension modules' static destructors run (:mod:`fmus.capsule_fmu_host`).
 """
 
 from __future__ import annotations
@@ -47,7 +51,6 @@ import dataclasses
 import hashlib
 import importlib
 import math
-import os
 import re
 import sys
 import threading
@@ -65,6 +68,17 @@ import pythonfmu
 from pythonfmu import DefaultExperiment, Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Integer, Real
+
+
+def _host_module() -> ModuleType:
+    """The process glue (:mod:`fmus.capsule_fmu_host`): from the source tree, or this FMU's copy."""
+    if __package__:
+        return importlib.import_module(".capsule_fmu_host", __package__)
+    here = Path(__file__).resolve().parent
+    return importlib.import_module(next(here.glob("capsule_fmu_host_*.py")).stem)
+
+
+_host = _host_module()
 
 BUNDLE_DIR = "capsule-cosim-bundle"
 """Folder of ``resources/`` holding the private ``components`` copy (not a module name)."""
@@ -167,38 +181,6 @@ def private_registry(bundle: Path) -> ModuleType:
             sys.modules.update(saved)
         _PRIVATE[key] = registry
         return registry
-
-
-def pin_library(resources: str | None, model: str) -> bool:
-    """Keep this FMU's loader library mapped until process exit (Linux).
-
-    Unloading pythonfmu's binary while Python runs (an importer's ``dlclose`` after
-    fmi2FreeInstance) aborted processes holding several FMUs ("corrupted double-linked
-    list"). Re-opening the already loaded library with ``RTLD_NOLOAD | RTLD_NODELETE``
-    turns every later ``dlclose`` of it into a no-op; nothing else changes.
-
-    Parameters
-    ----------
-    resources : str or None
-        The instance's resources folder.
-    model : str
-        Model identifier (the binary's file name).
-
-    Returns
-    -------
-    bool
-        True if the library was pinned.
-    """
-    if not sys.platform.startswith("linux") or not resources:
-        return False
-    lib = Path(resources).parent / "binaries" / "linux64" / f"{model}.so"
-    if not lib.is_file():
-        return False
-    try:
-        ctypes.CDLL(str(lib), mode=os.RTLD_NOLOAD | os.RTLD_NODELETE)
-    except OSError:
-        return False
-    return True
 
 
 def registry_module(resources: str | None) -> ModuleType:
@@ -350,8 +332,17 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             if self.resources and sys.path.count(self.resources) > 1:  # one per instance
                 first = sys.path.index(self.resources) + 1
                 sys.path[first:] = [p for p in sys.path[first:] if p != self.resources]
-            pin_library(self.resources, self.component)
-        self.registry = self.component_registry()
+            _host.pin_library(self.resources, self.component)
+        try:
+            self.registry = self.component_registry()
+        except ImportError as exc:
+            message = _host.missing_dependency(self.component, exc)
+            if message is None:
+                raise
+            _host.report(message)
+            raise ImportError(message) from None
+        finally:
+            _host.guard_exit()
         self.ctype = self.registry.COMPONENTS[self.component]
         block_cls = self.ctype.block
         self.sampled = block_cls.SAMPLE_RATE_ATTR is not None
@@ -448,6 +439,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             self._fail("initialization", exc)
             if not isinstance(exc, Exception):
                 raise
+        finally:
+            _host.guard_exit()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Advance the Block from ``current_time`` over ``step_size`` (s).
@@ -472,6 +465,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             if not isinstance(exc, Exception):
                 raise
             return False
+        finally:
+            _host.guard_exit()  # cheap unless this step imported modules (lazy imports)
         return True
 
     def terminate(self) -> None:

@@ -7,6 +7,7 @@ Archive layout (``<Model>.fmu``)::
     resources/slavemodule.txt                  "<script>_<fmu hash>"
     resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
     resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
+    resources/capsule_fmu_host_<bundle hash>.py      fmus/capsule_fmu_host.py (process glue)
     resources/capsule-cosim-bundle/components/...    the components package and its data
     resources/capsule-cosim-block/<file>.py    a user's Block (user components only), and
     resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
@@ -47,6 +48,8 @@ BUILDER_VERSION = "1"
 BUNDLE_DIR = "capsule-cosim-bundle"
 MANIFEST = "resources/capsule_cosim_build.json"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+GLUE = ("capsule_fmu_adapter", "capsule_fmu_host")
+"""Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
 
 SCRIPTS: dict[str, str] = {
     "CapsulePlant": "capsule_plant_fmu",
@@ -171,12 +174,12 @@ def source_hashes(source: FmuSource, source_root: Path = SOURCE_ROOT) -> dict[st
     Returns
     -------
     dict
-        ``bundle`` (adapter + components + pythonfmu, 12 hex), ``fmu`` (bundle + script
+        ``bundle`` (adapter and glue + components + pythonfmu, 12 hex), ``fmu`` (bundle + script
         + builder, 12 hex) and ``files`` (relative path -> sha256).
     """
     files: dict[str, str] = {}
-    adapter = source_root / "fmus" / "capsule_fmu_adapter.py"
-    files["fmus/capsule_fmu_adapter.py"] = _sha(adapter.read_bytes())
+    for glue in GLUE:
+        files[f"fmus/{glue}.py"] = _sha((source_root / "fmus" / f"{glue}.py").read_bytes())
     for f in _component_files(source_root, source.entries):
         files[f.relative_to(source_root).as_posix()] = _sha(f.read_bytes())
     py, bins = _pythonfmu_files()
@@ -203,9 +206,10 @@ def _stage(
     entries[f"resources/{module}.py"] = source.script_text
     for member, data in source.resources:
         entries[f"resources/{member}"] = data
-    entries[f"resources/capsule_fmu_adapter_{hashes['bundle']}.py"] = (
-        source_root / "fmus" / "capsule_fmu_adapter.py"
-    ).read_bytes()
+    for glue in GLUE:
+        entries[f"resources/{glue}_{hashes['bundle']}.py"] = (
+            source_root / "fmus" / f"{glue}.py"
+        ).read_bytes()
     for f in _component_files(source_root, source.entries):
         rel = f.relative_to(source_root).as_posix()
         entries[f"resources/{BUNDLE_DIR}/{rel}"] = f.read_bytes()
@@ -243,6 +247,7 @@ def _model_description(name: str, resources: Path, module: str) -> bytes:
             if added == module or added.startswith(
                 (
                     "capsule_fmu_adapter_",
+                    "capsule_fmu_host_",
                     "capsule_block_loader_",
                     "_capsule_components_",
                     "_capsule_block_",
@@ -383,6 +388,38 @@ def build_fmus(
 
 
 # --- interface contract ---------------------------------------------------------------
+HOST_REQUIREMENTS = """## Importing the Python FMUs in a host that is not Python
+
+The FMUs above run Python 3.11 code in the importer's process through pythonfmu's
+loader, `binaries/linux64/<Model>.so`. A Python host (FMPy, this project's master)
+needs nothing more. A C or C++ host needs:
+
+- libpython3.11 loaded before the FMU: linked into the host, or preloaded,
+  `LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`
+  (else dlopen fails with `undefined symbol: _Py_NoneStruct`);
+- `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp and
+  filterpy (the FMU stores the components and pythonfmu itself). Else
+  fmi2Instantiate returns NULL and writes one line on stderr, such as
+  `FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
+  site-packages holding numpy, scipy, osqp, filterpy`;
+- `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
+  loader forwards none otherwise.
+
+The first fmi2Instantiate starts the interpreter; it stops when the host process exits
+(`exit` or a return from `main`), before the static destructors of the Python extension
+modules, so the host may simply exit after fmi2FreeInstance, with its own exit code.
+The loader library stays mapped until then (`dlclose` does not unload it).
+`tests/test_c_host_python.py` runs each FMU in the C host `tests/c_host/host.c` in ten
+fresh processes, each of which must exit with code 0.
+
+Tools without an embedded Python can use the Python-free FMUs of the plant, the current
+drivers, the IMU and the camera instead: `capsule-cosim build --native` builds
+`CapsulePlantNative`, `CurrentDriverNative`, `ImuNative` and `CameraNative` (C, no
+Python in the process) with the same variables.
+"""
+"""The host-requirements section closing ``docs/interface.md``."""
+
+
 def interface_markdown() -> str:
     """The interface contract of every FMU as Markdown, generated from the registry.
 
@@ -451,7 +488,7 @@ def interface_markdown() -> str:
             ]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + HOST_REQUIREMENTS.splitlines() + [""])
 
 
 def write_interface_doc(path: Path = SOURCE_ROOT / "docs" / "interface.md") -> Path:

@@ -1,0 +1,194 @@
+"""What a Python FMU does for the process that loads it: library lifetime, exit, imports.
+
+The adapter (:mod:`fmus.capsule_fmu_adapter`) calls these from its slave; inside an
+FMU this module is stored beside it as ``resources/capsule_fmu_host_<hash>.py``. It
+imports nothing outside the standard library, so it works before the FMU's
+dependencies are found.
+
+The interpreter's shutdown in a host that is not Python
+-------------------------------------------------------
+In a C host, pythonfmu's loader library starts the interpreter on a worker thread of
+its own at the first fmi2Instantiate and stops it (``Py_Finalize`` on that thread)
+from the destructor of a static object, that is from the process's exit handlers.
+Exit handlers run in the reverse order of their registration, and the C++ extension
+modules the components import (scipy's ``_uarray``, for one) register the static
+destructors of the Python references they hold when they are loaded, after the
+loader library. They therefore run first, release those references without the
+interpreter lock, and the references are released a second time when ``Py_Finalize``
+frees the modules: the heap is corrupted and the process dies (SIGSEGV, or a glibc
+abort) after a successful fmi2FreeInstance. :func:`guard_exit` registers the loader's
+own teardown, ``finalizePythonInterpreter`` (the function its library destructor
+calls), as an exit handler once more each time modules were imported, so it runs
+before the destructors of everything loaded until then, as in the ``python`` program,
+which finalises before ``exit``. Later calls of it, including the loader's own, find
+the interpreter stopped and do nothing; where the host started the interpreter
+itself, the loader has nothing to stop and neither call does anything. A Python host
+(FMPy, this project's master) owns its interpreter, which pythonfmu then neither
+starts nor stops; nothing is registered there.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+import threading
+from pathlib import Path
+from types import ModuleType
+
+DEPENDENCIES = ("numpy", "scipy", "osqp", "filterpy")
+"""Modules the components import from the importing interpreter (not stored in the FMU)."""
+
+FINALIZER = "finalizePythonInterpreter"
+"""The exported function of pythonfmu's loader library that stops the interpreter."""
+
+EMBEDDED = not sys.orig_argv
+"""True when no Python command line started this interpreter (an FMU loader or an
+embedding host did)."""
+
+_STATE_NAME = "_capsule_fmu_host_state"
+"""``sys.modules`` key of the state shared by every FMU in the process (whatever its build)."""
+
+
+class ProcessState:
+    """Loader libraries of the FMUs in this process and what was registered for them.
+
+    Attributes
+    ----------
+    lock : threading.Lock
+        Guards the two others.
+    finalizers : dict
+        Loader library path -> address of its ``finalizePythonInterpreter``.
+    registered : tuple of int or None
+        (number of modules, number of libraries) at the last registration.
+    """
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.finalizers: dict[str, int] = {}
+        self.registered: tuple[int, int] | None = None
+
+
+def _shared_state() -> ProcessState:
+    """The one :class:`ProcessState` of the process (an FMU of another build may own it)."""
+    holder = sys.modules.get(_STATE_NAME)
+    if holder is None:
+        fresh = ModuleType(_STATE_NAME, "Loader libraries of the FMUs in this process.")
+        fresh.state = ProcessState()  # type: ignore[attr-defined]
+        holder = sys.modules.setdefault(_STATE_NAME, fresh)
+    state: ProcessState = getattr(holder, "state")  # noqa: B009 (set above, untyped)
+    return state
+
+
+def pin_library(resources: str | None, model: str) -> bool:
+    """Keep this FMU's loader library mapped until process exit (Linux).
+
+    Unloading pythonfmu's binary while Python runs (an importer's ``dlclose`` after
+    fmi2FreeInstance) aborted processes holding several FMUs ("corrupted double-linked
+    list"). Re-opening the already loaded library with ``RTLD_NOLOAD | RTLD_NODELETE``
+    turns every later ``dlclose`` of it into a no-op; nothing else changes. A pinned
+    library's teardown is remembered for :func:`guard_exit`.
+
+    Parameters
+    ----------
+    resources : str or None
+        The instance's resources folder.
+    model : str
+        Model identifier (the binary's file name).
+
+    Returns
+    -------
+    bool
+        True if the library was pinned.
+    """
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    lib = Path(resources).parent / "binaries" / "linux64" / f"{model}.so"
+    if not lib.is_file():
+        return False
+    try:
+        handle = ctypes.CDLL(str(lib), mode=os.RTLD_NOLOAD | os.RTLD_NODELETE)
+    except OSError:
+        return False
+    finalizer = getattr(handle, FINALIZER, None)
+    if finalizer is not None:
+        state = _shared_state()
+        with state.lock:
+            address = ctypes.cast(finalizer, ctypes.c_void_p).value
+            if address:
+                state.finalizers[str(lib)] = address
+    return True
+
+
+def guard_exit(force: bool = False) -> int:
+    """Register the teardown of every pinned loader library as an exit handler.
+
+    Does nothing in a Python host, off Linux, or when neither the modules nor the
+    libraries changed since the last registration (unless ``force``): a registration
+    covers exactly the extension modules loaded before it.
+
+    Parameters
+    ----------
+    force : bool
+        Register even if nothing changed.
+
+    Returns
+    -------
+    int
+        Number of handlers registered by this call.
+    """
+    if not EMBEDDED or not sys.platform.startswith("linux"):
+        return 0
+    state = _shared_state()
+    if not force and (len(sys.modules), len(state.finalizers)) == state.registered:
+        return 0
+    with state.lock:
+        mark = (len(sys.modules), len(state.finalizers))
+        if mark == state.registered and not force:
+            return 0
+        state.registered = mark
+        register = ctypes.CDLL(None).__cxa_atexit
+        register.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+        register.restype = ctypes.c_int
+        return sum(register(address, None, None) == 0 for address in state.finalizers.values())
+
+
+def missing_dependency(component: str, exc: ImportError) -> str | None:
+    """One line saying which module an FMU cannot import and what to set.
+
+    Parameters
+    ----------
+    component : str
+        Model identifier.
+    exc : ImportError
+        The failed import.
+
+    Returns
+    -------
+    str or None
+        The message; None if the module is one of the FMU's own (not the host's to
+        provide).
+    """
+    name = (exc.name or "").partition(".")[0]
+    if name.startswith(("components", "_capsule", "capsule", "pythonfmu")):
+        return None
+    needed = DEPENDENCIES if name in DEPENDENCIES or not name else (name, *DEPENDENCIES)
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    detail = (lines[0] if lines else type(exc).__name__)[:200]
+    what = f"cannot import {name} ({detail})" if name else f"an import fails ({detail})"
+    version = f"{sys.version_info.major}.{sys.version_info.minor}"
+    return (
+        f"FMU {component}: {what}; set PYTHONPATH to a Python {version} site-packages "
+        f"holding {', '.join(needed)}"
+    )
+
+
+def report(message: str) -> None:
+    """Write ``message`` as one line on the process's standard error.
+
+    pythonfmu's loader forwards nothing to the FMI logger unless the importer turned
+    logging on, so a fatal setup error is also written here.
+    """
+    if sys.stderr is not None:
+        sys.stderr.write(" ".join(message.split()) + "\n")
+        sys.stderr.flush()

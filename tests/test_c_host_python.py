@@ -1,0 +1,192 @@
+"""The Python FMUs in a C host, set up as docs/interface.md says: a clean exit, every time.
+
+The host (``tests/c_host/host.c``) preloads nothing itself: each run gets libpython3.11
+through ``LD_PRELOAD`` and this interpreter's site-packages through ``PYTHONPATH``,
+runs 2 s with a fixed input, frees the instance, closes the library and returns from
+``main``. Each FMU runs in ten fresh processes, two at a time.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import sysconfig
+import threading
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+from fmpy import extract, read_model_description
+from test_fmu_support import FmuRun, built_fmus
+
+from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, guard_exit, missing_dependency
+from capsule_cosim.harness.fmu.build import SCRIPTS
+from capsule_cosim.harness.fmu.native import FMI2_DIR, compiler
+from capsule_cosim.harness.link.peer import PeerServer, controller_handler
+
+HOST_SOURCE = Path(__file__).with_name("c_host") / "host.c"
+LIBPYTHON = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(
+    sysconfig.get_config_var("INSTSONAME")
+)
+SITE_PACKAGES = os.pathsep.join(
+    dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
+)
+H, STOP, RUNS = 1e-3, 2.0, 10
+
+needs_cc = pytest.mark.skipif(
+    compiler() is None, reason="no C compiler (cc) to build tests/c_host/host.c"
+)
+
+INPUTS: dict[str, dict[str, float]] = {
+    "CapsulePlant": {"i1": 0.6, "i3": 0.6},
+    "CurrentDriver": {"u1": 0.5, "u2": -2.0},
+    "Imu": {"omega": 0.1, "f_x": 1.0, "f_z": 9.5},
+    "Camera": {"theta": 0.3},
+    "Ekf": {"gyro": 0.05, "acc_x": 1.0, "acc_z": 9.5, "theta_cam": 0.3},
+    "CameraOnlyEstimator": {"gyro": 0.05, "acc_x": 1.0, "acc_z": 9.5, "theta_cam": 0.3},
+    "MpcController": {"theta_ref": 0.5, "theta_hat": 0.2},
+    "OnOffController": {"theta_ref": 0.5, "theta_hat": 0.2},
+    "LabviewLink": {"theta_ref": 0.5, "theta_hat": 0.2},
+}
+"""A fixed Real input per Python FMU (every FMU the build makes, see the first test)."""
+
+
+def host_env(pythonpath: str) -> dict[str, str]:
+    """This environment without Python or loader settings, then the documented two."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "LD_"))}
+    env.update(LD_PRELOAD=str(LIBPYTHON), PYTHONPATH=pythonpath, OPENBLAS_NUM_THREADS="1")
+    return env
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cc = compiler()
+    assert cc is not None
+    exe = tmp_path_factory.mktemp("host") / "host"
+    cmd = [*cc, "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{FMI2_DIR}"]
+    subprocess.run([*cmd, "-o", str(exe), str(HOST_SOURCE), "-ldl"], check=True)
+    return exe
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return built_fmus(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def peer() -> Iterator[int]:
+    """Port of a peer answering LabviewLink's estimates with the on-off controller."""
+    server = PeerServer("127.0.0.1", 0, controller_handler(COMPONENTS["OnOffController"].make))
+    thread = threading.Thread(target=server.serve, daemon=True)
+    thread.start()
+    yield server.address[1]
+    server.stop()
+    thread.join(timeout=10)
+
+
+def test_every_python_fmu_has_a_fixed_input() -> None:
+    assert set(INPUTS) == set(SCRIPTS)
+
+
+def test_libpython_to_preload_exists() -> None:
+    assert LIBPYTHON.is_file(), f"{LIBPYTHON}: this Python has no shared libpython"
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(INPUTS))
+def test_c_host_runs_and_exits_cleanly(
+    fmus: dict[str, Path], host: Path, peer: int, name: str, tmp_path: Path
+) -> None:
+    folder = Path(extract(str(fmus[name]), unzipdir=str(tmp_path / "fmu")))
+    md = read_model_description(str(folder))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    params: dict[str, float] = {"port": peer} if name == "LabviewLink" else {}
+    args = [str(host), str(folder), name, md.guid, str(STOP), str(H)]
+    for v in outs:
+        args += ["-o", str(v.valueReference)]
+    args += [a for p, value in params.items() for a in ("-i", f"{vr[p]}={value:.0f}")]
+    args += [f"{vr[p]}={value!r}" for p, value in INPUTS[name].items()]
+    env = host_env(SITE_PACKAGES)
+
+    def run(_: int) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        procs = list(pool.map(run, range(RUNS)))
+    codes = [p.returncode for p in procs]
+    failed = [p.stderr[-2000:] for p in procs if p.returncode != 0]
+    assert codes == [0] * RUNS, f"{name}: exit codes {codes}\n{failed[:1]}"
+    results = {p.stdout for p in procs}
+    assert len(results) == 1
+
+    # The numbers of fmpy driving the same FMU in this process, with the same input.
+    printed = dict(line.split() for line in results.pop().splitlines())
+    assert len(printed) == len(outs)
+    run_here = FmuRun(fmus[name], params=params)
+    try:
+        for port, value in INPUTS[name].items():
+            run_here.set(port, value)
+        for k in range(round(STOP / H)):
+            assert run_here.step(k * H, H) == 0
+        reference = run_here.outputs()
+    finally:
+        run_here.close()
+    for v in outs:
+        assert float(printed[str(v.valueReference)]) == reference[v.name], v.name
+
+
+@needs_cc
+def test_missing_dependency_fails_instantiate_with_one_line(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
+    md = read_model_description(str(folder))
+    proc = subprocess.run(
+        [str(host), str(folder), "Imu", md.guid, "0.1", str(H)],
+        env=host_env(""),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    lines = proc.stderr.splitlines()
+    assert lines[-1] == "host: fmi2Instantiate returned NULL"
+    found = [ln for ln in lines if ln.startswith("FMU Imu:")]
+    assert len(found) == 1, lines
+    version = f"{sys.version_info.major}.{sys.version_info.minor}"
+    match = re.fullmatch(
+        rf"FMU Imu: cannot import (\w+) \(No module named '\1'\); set PYTHONPATH to a "
+        rf"Python {re.escape(version)} site-packages holding {re.escape(', '.join(DEPENDENCIES))}",
+        found[0],
+    )
+    assert match is not None, found[0]
+    # The module named is indeed missing from the interpreter's own site-packages.
+    base = Path(sys.base_prefix) / "bin" / f"python{version}"
+    check = subprocess.run(
+        [str(base), "-c", f"import {match[1]}"], env=host_env(""), capture_output=True
+    )
+    assert match[1] in DEPENDENCIES and check.returncode != 0
+
+
+def test_missing_dependency_names_a_users_module_first() -> None:
+    exc = ModuleNotFoundError("No module named 'torch'", name="torch")
+    text = missing_dependency("MyBlock", exc)
+    assert text is not None
+    assert "cannot import torch" in text
+    assert text.endswith("holding torch, " + ", ".join(DEPENDENCIES))
+    own = ModuleNotFoundError("No module named 'components.x'", name="components.x")
+    assert missing_dependency("MyBlock", own) is None
+    broken = ImportError("\nnumpy is built for another Python\n\nsee the docs", name="numpy.core")
+    text = missing_dependency("Imu", broken)
+    assert text is not None and "\n" not in text
+    assert text.startswith("FMU Imu: cannot import numpy (numpy is built for another Python);")
+
+
+def test_exit_guard_does_nothing_in_a_python_host() -> None:
+    assert guard_exit(force=True) == 0
