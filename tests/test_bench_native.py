@@ -65,10 +65,18 @@ def test_quick_native_bench_shape(tmp_path: Path) -> None:
         assert e["native_model"] == NATIVE_SLOTS[slot]
         assert e["python_model"] == NATIVE_SLOTS[slot].removesuffix("Native")
         assert len(e["python_us_blocks"]) == len(e["native_us_blocks"]) == 1
-        for key in ("python_us", "native_us", "ratio"):
+        for key in ("python_us", "native_us", "ratio", "python_do_step_us", "native_do_step_us"):
             assert _positive(e[key]), (slot, key, e[key])
         assert e["ratio"] == pytest.approx(e["python_us"] / e["native_us"])
-    assert native["plant_step_ratio"] == native["step_us"]["plant"]["ratio"]
+        assert e["do_step_ratio"] == pytest.approx(e["python_do_step_us"] / e["native_do_step_us"])
+        # The step alone costs less than the step with its exchange calls.
+        assert e["native_do_step_us"] < e["native_us"]
+    host = native["c_host_do_step_us"]
+    assert set(host) == set(NATIVE_SLOTS)
+    for e in host.values():
+        assert _positive(e["python_us"]) and _positive(e["native_us"])
+        assert e["ratio"] == pytest.approx(e["python_us"] / e["native_us"])
+    assert native["plant_step_ratio"] == host["plant"]["ratio"]
     long = native["plant_long_step"]
     for key in ("python_us_per_ms", "native_us_per_ms", "ratio"):
         assert _positive(long[key]), key

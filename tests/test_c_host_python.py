@@ -8,11 +8,9 @@ runs 2 s with a fixed input, frees the instance, closes the library and returns 
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 import sys
-import sysconfig
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -25,16 +23,13 @@ from test_fmu_support import FmuRun, built_fmus
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, guard_exit, missing_dependency
 from capsule_cosim.harness.fmu.build import SCRIPTS
+from capsule_cosim.harness.fmu.hosts import libpython, python_host_env, site_packages
 from capsule_cosim.harness.fmu.native import FMI2_DIR, compiler
 from capsule_cosim.harness.link.peer import PeerServer, controller_handler
 
 HOST_SOURCE = Path(__file__).with_name("c_host") / "host.c"
-LIBPYTHON = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(
-    sysconfig.get_config_var("INSTSONAME")
-)
-SITE_PACKAGES = os.pathsep.join(
-    dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
-)
+LIBPYTHON = libpython()
+SITE_PACKAGES = site_packages()
 H, STOP, RUNS = 1e-3, 2.0, 10
 
 needs_cc = pytest.mark.skipif(
@@ -57,9 +52,7 @@ INPUTS: dict[str, dict[str, float]] = {
 
 def host_env(pythonpath: str) -> dict[str, str]:
     """This environment without Python or loader settings, then the documented two."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "LD_"))}
-    env.update(LD_PRELOAD=str(LIBPYTHON), PYTHONPATH=pythonpath, OPENBLAS_NUM_THREADS="1")
-    return env
+    return python_host_env(pythonpath)
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,8 @@
 
 Two measurements, the ``native`` section of ``bench.json``:
 
-* **Step cost** of each native FMU (plant, drivers, IMU, camera:
+* **Step cost** of each native FMU (its ``fmi2DoStep`` of 1 ms alone, and with the
+  exchange calls around it) (plant, drivers, IMU, camera:
   :mod:`capsule_cosim.harness.fmu.native`) and of its Python twin, both driven by the
   raw FMI calls the master makes per component step, through fmpy's ctypes bindings
   with preallocated arrays: ``fmi2SetReal`` of the inputs, ``fmi2DoStep`` and
@@ -13,6 +14,10 @@ Two measurements, the ``native`` section of ``bench.json``:
   the fixed cost of three calls from Python into C, so the plant's model cost alone
   is measured too: one ``fmi2DoStep`` of :data:`LONG_STEP_S` (the plant sub-steps
   inside it), per simulated millisecond.
+* **Step cost in a C host**: the bare ``fmi2DoStep`` (1 ms) of each FMU timed by a C
+  importer (``c/step_timer.c``, compiled here), with no Python between it and the FMU:
+  the FMU's own cost, the Python FMU's interpreter included. The plant's ratio of
+  these is the native plant step's saving (``plant_step_ratio``).
 * **Co-simulation speed**: the FMU-backend real-time factor of a paper scenario with
   native physics (``<name>_native``, :mod:`capsule_cosim.harness.scenarios.native`)
   and of the same scenario with the Python FMUs, each run by the co-simulation
@@ -52,7 +57,8 @@ from capsule_cosim.harness.bench.cosim import (
     sha256,
     summarize_engine,
 )
-from capsule_cosim.harness.fmu.native import NATIVE_MODELS, skip_reason
+from capsule_cosim.harness.fmu.hosts import native_host_env, python_host_env
+from capsule_cosim.harness.fmu.native import FMI2_DIR, NATIVE_MODELS, compiler, skip_reason
 from capsule_cosim.harness.scenarios.native import NATIVE_SLOTS, NATIVE_SUFFIX
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
@@ -154,6 +160,19 @@ class RawStepper:
         self.k = start + n
         return elapsed
 
+    def step_block(self, n: int, h: float = STEP_S) -> float:
+        """Wall time of ``n`` bare ``fmi2DoStep`` calls of ``h`` (inputs held), s."""
+        lib, c = self.fmu.dll, self.fmu.component
+        do_step = lib.fmi2DoStep
+        start = self.k
+        t0 = time.perf_counter_ns()
+        for k in range(start, start + n):
+            if do_step(c, k * h, h, 1):
+                raise RuntimeError(f"{self.model}: fmi2DoStep failed at t = {k * h} s")
+        elapsed = (time.perf_counter_ns() - t0) * 1e-9
+        self.k = start + n
+        return elapsed
+
     def long_block(self, n: int, h: float = LONG_STEP_S) -> float:
         """Wall time of ``n`` bare ``fmi2DoStep`` calls of ``h`` after the present time, s."""
         lib, c = self.fmu.dll, self.fmu.component
@@ -209,9 +228,11 @@ def measure_steps(config: Mapping[str, Any]) -> dict[str, Any]:
         for s in steppers.values():
             s.block(WARMUP_STEPS)
         us: dict[tuple[str, str], list[float]] = {key: [] for key in steppers}
+        step_us: dict[tuple[str, str], list[float]] = {key: [] for key in steppers}
         for _ in range(blocks):
             for key, s in steppers.items():
                 us[key].append(s.block(steps) / steps * 1e6)
+                step_us[key].append(s.step_block(steps) / steps * 1e6)
         long_us: dict[str, list[float]] = {"python": [], "native": []}
         n_long = int(config["long_steps"])
         for _ in range(blocks):
@@ -232,6 +253,9 @@ def measure_steps(config: Mapping[str, Any]) -> dict[str, Any]:
             "python_us_blocks": us[(slot, "python")],
             "native_us_blocks": us[(slot, "native")],
             "ratio": py / nat if py and nat else None,
+            "python_do_step_us": (py_s := _median(step_us[(slot, "python")])),
+            "native_do_step_us": (nat_s := _median(step_us[(slot, "native")])),
+            "do_step_ratio": py_s / nat_s if py_s and nat_s else None,
         }
     py_l, nat_l = _median(long_us["python"]), _median(long_us["native"])
     out["plant_long_step"] = {
@@ -273,6 +297,83 @@ def run_step_worker(config: dict[str, Any], prefix: Path) -> dict[str, Any]:
 
 def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b else None
+
+
+STEP_TIMER_SOURCE = Path(__file__).with_name("c") / "step_timer.c"
+"""A C importer that times bare fmi2DoStep calls (no Python between it and the FMU)."""
+C_HOST_TIMEOUT_S = 300.0
+
+
+def build_step_timer(dest: Path) -> Path:
+    """Compile :data:`STEP_TIMER_SOURCE` into ``dest`` with the system C compiler.
+
+    Raises
+    ------
+    RuntimeError
+        No C compiler, or the compilation failed (its last line of output).
+    """
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (cc) for the C-host step timer")
+    dest.mkdir(parents=True, exist_ok=True)
+    exe = dest / "step_timer"
+    cmd = [*cc, "-std=c99", "-O2", f"-I{FMI2_DIR}", "-o", str(exe), str(STEP_TIMER_SOURCE), "-ldl"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        errors = [ln for ln in (proc.stderr or proc.stdout).splitlines() if "error" in ln]
+        raise RuntimeError(f"compiling the step timer failed: {(errors or ['?'])[0].strip()}")
+    return exe
+
+
+def c_host_do_step_us(
+    timer: Path, fmu: Path, unzip: Path, inputs: Mapping[str, float], steps: int, blocks: int
+) -> float:
+    """Median over ``blocks`` of the mean fmi2DoStep (1 ms) of ``fmu`` in the C host, us.
+
+    A Python FMU gets the host environment of docs/interface.md (libpython preloaded,
+    site-packages on PYTHONPATH); a native one runs with no Python setting.
+
+    Raises
+    ------
+    RuntimeError
+        The host failed (its last line of stderr).
+    """
+    md = read_model_description(str(fmu))
+    model = str(md.coSimulation.modelIdentifier)
+    folder = extract(str(fmu), unzipdir=str(unzip))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    native = model in NATIVE_MODELS
+    env = native_host_env() if native else python_host_env()
+    args = [str(timer), folder, model, md.guid, repr(STEP_S), str(steps), str(blocks)]
+    args += [f"{vr[name]}={value!r}" for name, value in inputs.items()]
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=C_HOST_TIMEOUT_S)
+    lines = proc.stdout.split()
+    if proc.returncode != 0 or len(lines) != blocks:
+        tail = (proc.stderr or "").strip().splitlines()[-1:]
+        raise RuntimeError(f"{model} in the C host: status {proc.returncode} {' '.join(tail)}")
+    return float(statistics.median(float(x) for x in lines)) * 1e-3
+
+
+def measure_c_host(
+    pairs: Mapping[str, Mapping[str, str]], steps: int, blocks: int, work: Path
+) -> dict[str, dict[str, float | None]]:
+    """fmi2DoStep of each Python FMU and its native twin in the C host, us, and the ratio."""
+    timer = build_step_timer(work / "c_host")
+    out: dict[str, dict[str, float | None]] = {}
+    for slot, pair in pairs.items():
+        py, nat = (
+            c_host_do_step_us(
+                timer,
+                Path(pair[kind]),
+                work / "c_host" / f"{slot}_{kind}",
+                OPEN_LOOP_INPUTS[slot],
+                steps,
+                blocks,
+            )
+            for kind in ("python", "native")
+        )
+        out[slot] = {"python_us": py, "native_us": nat, "ratio": _ratio(py, nat)}
+    return out
 
 
 def bench_native(base: str, stop: float, reps: int, quick: bool, work: Path) -> dict[str, Any]:
@@ -344,7 +445,14 @@ def bench_native(base: str, stop: float, reps: int, quick: bool, work: Path) -> 
     else:
         out["plant_long_step"] = measured.pop("plant_long_step")
         out["step_us"] = measured
-        out["plant_step_ratio"] = measured["plant"]["ratio"]
+    print(f"bench: native step cost in a C host, {reps} x {steps} steps", file=sys.stderr)
+    try:
+        out["c_host_do_step_us"] = measure_c_host(pairs, steps, reps, work)
+        # The plant step is its fmi2DoStep as a C importer sees it: the FMU's own cost.
+        # From Python (step_us) each call also pays the same ctypes crossing for both.
+        out["plant_step_ratio"] = out["c_host_do_step_us"]["plant"]["ratio"]
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+        out["c_host_error"] = str(exc)
     print(f"bench: {base} with native physics, {reps} x {stop:g} s", file=sys.stderr, flush=True)
     runs: dict[str, list[dict[str, Any]]] = {e: [] for e in ENGINES}
     for rep in range(reps):

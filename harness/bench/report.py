@@ -38,7 +38,7 @@ GOALS = (
     ),
     (
         "native_plant",
-        "native plant step, Python / native cost",
+        "native plant step (fmi2DoStep, 1 ms, in a C host), Python / native cost",
         "native_plant_step_ratio",
         ">=",
         20.0,
@@ -188,12 +188,35 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
     if native.get("step_error"):
         lines.append(f"Step cost not measured: {native['step_error']}.")
     else:
-        lines += ["| slot | Python FMU us | native FMU us | Python / native |", "|---|---|---|---|"]
+        lines += [
+            "| slot | fmi2DoStep: Python FMU us | native FMU us | Python / native "
+            "| with exchange: Python FMU us | native FMU us | Python / native |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for slot, e in native["step_us"].items():
             lines.append(
-                f"| {slot} ({e['python_model']} / {e['native_model']}) | {_f(e['python_us'], 2)} "
+                f"| {slot} ({e['python_model']} / {e['native_model']}) "
+                f"| {_f(e.get('python_do_step_us'), 2)} | {_f(e.get('native_do_step_us'), 2)} "
+                f"| {_f(e.get('do_step_ratio'), 1)} | {_f(e['python_us'], 2)} "
                 f"| {_f(e['native_us'], 2)} | {_f(e['ratio'], 1)} |"
             )
+        host = native.get("c_host_do_step_us")
+        if host:
+            lines += [
+                "",
+                "fmi2DoStep (1 ms) timed in a C host (harness/bench/c/step_timer.c), no "
+                "Python between host and FMU:",
+                "",
+                "| slot | Python FMU us | native FMU us | Python / native |",
+                "|---|---|---|---|",
+            ]
+            for slot, e in host.items():
+                lines.append(
+                    f"| {slot} | {_f(e['python_us'], 2)} | {_f(e['native_us'], 3)} "
+                    f"| {_f(e['ratio'], 1)} |"
+                )
+        elif native.get("c_host_error"):
+            lines += ["", f"C host not measured: {native['c_host_error']}."]
         long = native["plant_long_step"]
         lines.append(
             f"| plant model alone: one {_f(long['step_s'], 0)} s step, per simulated ms "

@@ -1,0 +1,55 @@
+"""What a C host needs to load the FMUs: the process environment of each kind.
+
+A Python FMU runs this interpreter's Python in the host's process: the host needs
+libpython3.11 loaded before the FMU (:func:`libpython`, preloaded with ``LD_PRELOAD``)
+and a site-packages holding the components' dependencies on ``PYTHONPATH``
+(:func:`site_packages`), as docs/interface.md states. A native FMU needs neither, and
+runs with no Python setting at all.
+"""
+
+from __future__ import annotations
+
+import os
+import sysconfig
+from collections.abc import Mapping
+from pathlib import Path
+
+
+def libpython() -> Path:
+    """This interpreter's shared libpython (``LIBDIR/INSTSONAME``)."""
+    return Path(str(sysconfig.get_config_var("LIBDIR"))) / str(
+        sysconfig.get_config_var("INSTSONAME")
+    )
+
+
+def site_packages() -> str:
+    """This interpreter's site-packages folders, as a ``PYTHONPATH`` value."""
+    paths = sysconfig.get_paths()
+    return os.pathsep.join(dict.fromkeys(paths[k] for k in ("purelib", "platlib")))
+
+
+def native_host_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``base`` (default this environment) without any Python or loader setting."""
+    env = dict(os.environ if base is None else base)
+    return {k: v for k, v in env.items() if not k.startswith(("PYTHON", "LD_"))}
+
+
+def python_host_env(
+    pythonpath: str | None = None, base: Mapping[str, str] | None = None
+) -> dict[str, str]:
+    """:func:`native_host_env` plus the two documented settings of a Python FMU's host.
+
+    Parameters
+    ----------
+    pythonpath : str, optional
+        ``PYTHONPATH``; default :func:`site_packages`.
+    base : mapping, optional
+        The environment to start from; default this process's.
+    """
+    env = native_host_env(base)
+    env.update(
+        LD_PRELOAD=str(libpython()),
+        PYTHONPATH=site_packages() if pythonpath is None else pythonpath,
+        OPENBLAS_NUM_THREADS="1",
+    )
+    return env
