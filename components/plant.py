@@ -56,7 +56,7 @@ class Plant(Block):
         self.theta = min(max(p.theta0, p.theta_min), p.theta_max)
         self.omega = p.omega0
         self.acc = 0.0
-        self._publish(self._acc_fn(self.model.torque_map.moment_function((0.0, 0.0, 0.0, 0.0))))
+        self.publish((0.0, 0.0, 0.0, 0.0))
 
     def _acc_fn(self, moment: Callable[[float], float]) -> Callable[[float, float], float]:
         """theta'' (theta, omega) for the held currents, via :func:`pitch_acceleration`."""
@@ -105,6 +105,10 @@ class Plant(Block):
                     om = 0.0
             self.theta, self.omega = th, om
         self._publish(acc)
+
+    def publish(self, currents: tuple[float, float, float, float]) -> None:
+        """Outputs at the present state with the coil currents ``currents`` (A) flowing."""
+        self._publish(self._acc_fn(self.model.torque_map.moment_function(currents)))
 
     def _publish(self, acc: Callable[[float, float], float]) -> None:
         """Outputs at the present state, with theta'' from ``acc`` (the held currents)."""

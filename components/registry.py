@@ -7,42 +7,33 @@ backend, so a component has the same name, variables and parameters in both.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from .base import Block, Parameters
-from .controllers import MpcController, OnOffController
-from .driver import CurrentDriver
-from .estimators import CameraOnlyEstimator, Ekf
-from .labview import LabviewLink, LinkParams
-from .parameters import (
-    CameraOnlyParams,
-    CameraParams,
-    DriverParams,
-    EkfParams,
-    ImuParams,
-    MpcParams,
-    OnOffParams,
-    PlantParams,
-)
-from .plant import Plant
-from .sensors import Camera, Imu
+
+Loader = Callable[[], tuple[type[Block], type]]
+"""Imports a component's module on first use: (block class, parameter class)."""
 
 
 @dataclass(frozen=True)
 class ComponentType:
     """One kind of component.
 
+    The component's module is imported when its classes are first asked for, so an FMU
+    (or a process) that runs one component imports only that component's dependencies.
+
     Attributes
     ----------
     name : str
         FMU model name (modelIdentifier) and in-process type name.
-    block : type[Block]
-        The plain-Python class.
-    params : type
-        Its frozen parameter dataclass.
+    load : Loader
+        Returns the block class and its frozen parameter dataclass (:attr:`block`,
+        :attr:`params`).
     role : str
         Slot in the loop: plant, driver, imu, camera, estimator, controller.
     description : str
@@ -50,10 +41,19 @@ class ComponentType:
     """
 
     name: str
-    block: type[Block]
-    params: type
+    load: Loader
     role: str
     description: str
+
+    @property
+    def block(self) -> type[Block]:
+        """The plain-Python class."""
+        return self.load()[0]
+
+    @property
+    def params(self) -> type:
+        """Its frozen parameter dataclass."""
+        return self.load()[1]
 
     @classmethod
     def from_block(cls, block: Any, name: str, role: str = "") -> ComponentType:
@@ -87,7 +87,8 @@ class ComponentType:
         if not (dataclasses.is_dataclass(params) and params.__dataclass_params__.frozen):  # type: ignore[attr-defined]
             raise TypeError(f"{need}: {params.__name__} is not a frozen dataclass")
         doc = (block.__doc__ or "").strip().splitlines()
-        return cls(name, block, params, role, doc[0].strip() if doc else name)
+        classes = (block, params)
+        return cls(name, lambda: classes, role, doc[0].strip() if doc else name)
 
     def fmi_parameters(self) -> list[dataclasses.Field[Any]]:
         """Parameter fields exposed as FMI parameters (numeric, ``fmi`` metadata true)."""
@@ -117,45 +118,94 @@ class ComponentType:
         return self.block(p)  # type: ignore[call-arg]
 
 
+# One loader per module; the relative imports inside them are what an FMU bundles.
+@functools.cache
+def _plant() -> tuple[type[Block], type]:
+    from .parameters import PlantParams
+    from .plant import Plant
+
+    return Plant, PlantParams
+
+
+@functools.cache
+def _driver() -> tuple[type[Block], type]:
+    from .driver import CurrentDriver
+    from .parameters import DriverParams
+
+    return CurrentDriver, DriverParams
+
+
+@functools.cache
+def _imu() -> tuple[type[Block], type]:
+    from .parameters import ImuParams
+    from .sensors import Imu
+
+    return Imu, ImuParams
+
+
+@functools.cache
+def _camera() -> tuple[type[Block], type]:
+    from .parameters import CameraParams
+    from .sensors import Camera
+
+    return Camera, CameraParams
+
+
+@functools.cache
+def _ekf() -> tuple[type[Block], type]:
+    from .estimators import Ekf
+    from .parameters import EkfParams
+
+    return Ekf, EkfParams
+
+
+@functools.cache
+def _camera_only() -> tuple[type[Block], type]:
+    from .estimators import CameraOnlyEstimator
+    from .parameters import CameraOnlyParams
+
+    return CameraOnlyEstimator, CameraOnlyParams
+
+
+@functools.cache
+def _mpc() -> tuple[type[Block], type]:
+    from .controllers import MpcController
+    from .parameters import MpcParams
+
+    return MpcController, MpcParams
+
+
+@functools.cache
+def _onoff() -> tuple[type[Block], type]:
+    from .controllers import OnOffController
+    from .parameters import OnOffParams
+
+    return OnOffController, OnOffParams
+
+
+@functools.cache
+def _link() -> tuple[type[Block], type]:
+    from .labview import LabviewLink, LinkParams
+
+    return LabviewLink, LinkParams
+
+
 COMPONENTS: dict[str, ComponentType] = {
     c.name: c
     for c in (
+        ComponentType("CapsulePlant", _plant, "plant", "FEA-LUT capsule pitch dynamics"),
+        ComponentType("CurrentDriver", _driver, "driver", "four coil current drivers"),
+        ComponentType("Imu", _imu, "imu", "IMU gyro and accelerometer at the capsule centre"),
+        ComponentType("Camera", _camera, "camera", "camera pitch observation, sample-and-hold"),
+        ComponentType("Ekf", _ekf, "estimator", "EKF fusing IMU and camera on [theta, b_g]"),
+        ComponentType("CameraOnlyEstimator", _camera_only, "estimator", "camera-only estimator"),
+        ComponentType("MpcController", _mpc, "controller", "constrained LTV MPC on OSQP"),
         ComponentType(
-            "CapsulePlant", Plant, PlantParams, "plant", "FEA-LUT capsule pitch dynamics"
-        ),
-        ComponentType(
-            "CurrentDriver", CurrentDriver, DriverParams, "driver", "four coil current drivers"
-        ),
-        ComponentType(
-            "Imu", Imu, ImuParams, "imu", "IMU gyro and accelerometer at the capsule centre"
-        ),
-        ComponentType(
-            "Camera", Camera, CameraParams, "camera", "camera pitch observation, sample-and-hold"
-        ),
-        ComponentType(
-            "Ekf", Ekf, EkfParams, "estimator", "EKF fusing IMU and camera on [theta, b_g]"
-        ),
-        ComponentType(
-            "CameraOnlyEstimator",
-            CameraOnlyEstimator,
-            CameraOnlyParams,
-            "estimator",
-            "camera-only estimator",
-        ),
-        ComponentType(
-            "MpcController", MpcController, MpcParams, "controller", "constrained LTV MPC on OSQP"
-        ),
-        ComponentType(
-            "OnOffController",
-            OnOffController,
-            OnOffParams,
-            "controller",
-            "on-off baseline with pre-actuation",
+            "OnOffController", _onoff, "controller", "on-off baseline with pre-actuation"
         ),
         ComponentType(
             "LabviewLink",
-            LabviewLink,
-            LinkParams,
+            _link,
             "controller",
             "TCP/IP link to the LabVIEW MPC on PC 2 (paper II-D)",
         ),

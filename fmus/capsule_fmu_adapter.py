@@ -137,7 +137,7 @@ def escape_log(text: str) -> str:
     return text.replace("%", "%%")
 
 
-def private_registry(bundle: Path) -> ModuleType:
+def private_registry(bundle: Path, component: str | None = None) -> ModuleType:
     """Import the ``components`` package found in ``bundle`` under a private alias.
 
     The host's ``components`` modules (if any) are set aside during the import and put
@@ -149,6 +149,11 @@ def private_registry(bundle: Path) -> ModuleType:
     ----------
     bundle : Path
         Folder containing the ``components`` package.
+    component : str, optional
+        Registry name of the component the FMU runs: its modules are imported in the
+        same private import (the registry imports a component's modules on first use,
+        which outside this import would resolve to the host's ``components``). None
+        imports every component's (a user's Block may import any of them).
 
     Returns
     -------
@@ -172,6 +177,9 @@ def private_registry(bundle: Path) -> ModuleType:
         sys.path.insert(0, key)
         try:
             registry = importlib.import_module("components.registry")
+            for name, ctype in registry.COMPONENTS.items():
+                if component in (None, name):
+                    ctype.load()
         finally:
             sys.path.remove(key)
             fresh = {n: m for n, m in sys.modules.items() if ours(n)}
@@ -183,7 +191,7 @@ def private_registry(bundle: Path) -> ModuleType:
         return registry
 
 
-def registry_module(resources: str | None) -> ModuleType:
+def registry_module(resources: str | None, component: str | None = None) -> ModuleType:
     """The registry this adapter uses: the FMU's private copy, or the installed one.
 
     Parameters
@@ -197,7 +205,7 @@ def registry_module(resources: str | None) -> ModuleType:
         A ``components.registry`` module.
     """
     if not __package__ and resources and (Path(resources) / BUNDLE_DIR).is_dir():
-        return private_registry(Path(resources) / BUNDLE_DIR)
+        return private_registry(Path(resources) / BUNDLE_DIR, component)
     return importlib.import_module("capsule_cosim.components.registry")
 
 
@@ -362,7 +370,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
 
     def component_registry(self) -> ModuleType:
         """The registry holding :attr:`component` (a user component's script adds it)."""
-        return registry_module(self.resources)
+        return registry_module(self.resources, self.component)
 
     # --- registration ---------------------------------------------------------------
     def _register_parameter(self, f: dataclasses.Field[Any]) -> None:

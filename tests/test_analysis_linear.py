@@ -202,7 +202,7 @@ def _nonlinear_from_steady_state(
     steady = np.array([fb.theta_op, 0.0, fb.u_op])
     _set_controller(ctl, steady, fb.u_op, cfg.theta_ref, fb.d_op)  # type: ignore[arg-type]
     ctl.command = fb.u_op  # type: ignore[attr-defined]
-    plant._publish(tuple(drv.i))  # type: ignore[attr-defined]
+    plant.publish(tuple(drv.i))  # type: ignore[attr-defined]
     h = 1e-3
     n = round(stop / h)
     theta = np.empty(n + 1)

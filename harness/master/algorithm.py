@@ -125,6 +125,7 @@ class MultiRateAlgorithm:
         self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.steps_taken = [0] * n
         self._seconds: dict[int, float] = {}
+        """Step length in ticks -> s (reset with the time base, by :meth:`set_start`)."""
         self.stale = [False] * n
         """Outputs not yet read since the slave's last step: they are read (fmi2Get*)
         when a consumer, an observer or an event first needs them, and not at all when
@@ -203,8 +204,7 @@ class MultiRateAlgorithm:
         """
         self.t_end = [tick] * len(self.slaves)
         self.start_tick = tick
-        self._seconds: dict[int, float] = {}
-        """Step length in ticks -> s (a run has one time base)."""
+        self._seconds = {}  # step length in ticks -> s: a run has one time base
         self.held = [[self.values[a][b] for a, b in srcs] for srcs in self.sources]
         self.crossing = [
             [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
