@@ -138,10 +138,12 @@ def test_c_host_runs_and_exits_cleanly(
 def test_missing_dependency_fails_instantiate_with_one_line(
     fmus: dict[str, Path], host: Path, tmp_path: Path
 ) -> None:
-    folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
+    # The MPC imports osqp, which the base interpreter lacks (an FMU imports only its
+    # own component's dependencies: the IMU needs numpy alone).
+    folder = Path(extract(str(fmus["MpcController"]), unzipdir=str(tmp_path / "fmu")))
     md = read_model_description(str(folder))
     proc = subprocess.run(
-        [str(host), str(folder), "Imu", md.guid, "0.1", str(H)],
+        [str(host), str(folder), "MpcController", md.guid, "0.1", str(H)],
         env=host_env(""),
         capture_output=True,
         text=True,
@@ -150,12 +152,13 @@ def test_missing_dependency_fails_instantiate_with_one_line(
     assert proc.returncode == 1, proc.stderr[-2000:]
     lines = proc.stderr.splitlines()
     assert lines[-1] == "host: fmi2Instantiate returned NULL"
-    found = [ln for ln in lines if ln.startswith("FMU Imu:")]
+    found = [ln for ln in lines if ln.startswith("FMU MpcController:")]
     assert len(found) == 1, lines
     version = f"{sys.version_info.major}.{sys.version_info.minor}"
     match = re.fullmatch(
-        rf"FMU Imu: cannot import (\w+) \(No module named '\1'\); set PYTHONPATH to a "
-        rf"Python {re.escape(version)} site-packages holding {re.escape(', '.join(DEPENDENCIES))}",
+        rf"FMU MpcController: cannot import (\w+) \(No module named '\1'\); set PYTHONPATH "
+        rf"to a Python {re.escape(version)} site-packages holding "
+        rf"{re.escape(', '.join(DEPENDENCIES))}",
         found[0],
     )
     assert match is not None, found[0]

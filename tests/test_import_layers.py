@@ -9,6 +9,8 @@ Every ``import`` statement of every module is read (also those inside functions)
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -137,3 +139,20 @@ def test_no_module_is_over_600_lines() -> None:
         if (n := len(p.read_text().splitlines())) > 600
     ]
     assert long == []
+
+
+@pytest.mark.parametrize(
+    "component, absent",
+    [("Imu", ("osqp", "filterpy", "scipy")), ("CapsulePlant", ("osqp", "filterpy"))],
+)
+def test_a_component_imports_only_its_own_dependencies(component: str, absent: tuple) -> None:
+    """The registry imports a component's module on first use: an FMU of the IMU does
+    not pay for the MPC's solver or the EKF's library."""
+    code = (
+        "import sys\n"
+        "from capsule_cosim.components.registry import COMPONENTS\n"
+        f"COMPONENTS[{component!r}].make()\n"
+        f"print(' '.join(m for m in {absent!r} if m in sys.modules))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == ""
