@@ -88,8 +88,16 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
         else:
             assert _number_or_none(data["peers"][peer]["max_pitch_diff_deg"])
     assert {g["goal"] for g in data["goals"]} >= {"mpc_median", "rtf_fmu", "libcosim"}
+    timed = data["engines"]["master_fmu_timed"]
+    profile = timed["fmu_calls_by_slave"]
+    assert {k.split()[0] for k in profile} == set(timed["steps_per_component"])
+    assert profile["plant fmi2DoStep"]["calls"] == timed["steps_per_component"]["plant"]
+    assert sum(e["total_s"] for e in profile.values()) < timed["wall_s"]
+    assert 0 < timed["raw_ctypes_call_ns"] < 1e5
+    assert all(0 < v < 1e3 for v in timed["empty_fmu_call_us"].values())
     md = (out / "bench.md").read_text()
     assert "| N_p |" in md and "libcosim" in md and "fmpy.ssp" in md
+    assert "## Profile of the FMU backend" in md and "| plant | fmi2DoStep |" in md
 
 
 def test_max_pitch_diff() -> None:

@@ -156,6 +156,9 @@ COPIED_KEYS = (
     "note",
     "step_s",
     "exit_status",
+    "fmu_calls_by_slave",
+    "raw_ctypes_call_ns",
+    "empty_fmu_call_us",
 )
 """Keys of an engine's first successful run copied into its summary."""
 

@@ -179,6 +179,52 @@ def _cosim_lines(result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _profile_lines(result: dict[str, Any]) -> list[str]:
+    """Where the FMU backend's time goes: each slave's FMU calls, the master, the floors."""
+    timed = result["engines"].get("master_fmu_timed", {})
+    calls = timed.get("fmu_calls_by_slave")
+    if not calls:
+        return []
+    stop = result["scenario"]["stop_time_s"]
+    wall = timed.get("wall_s") or 0.0
+    lines = [
+        "## Profile of the FMU backend (the timed run)",
+        "",
+        f"Time inside each raw FMU call, per slave and call, over the {_f(stop, 0)} s run; "
+        "floors: an fmi2GetReal of no variable on the same FMU (the crossing into it) and "
+        "a raw ctypes call of a trivial C function.",
+        "",
+        "| slave | call | calls | us per call | s in all | share of the loop |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, e in sorted(calls.items(), key=lambda kv: -kv[1]["total_s"]):
+        slave, _, call = key.partition(" ")
+        share = e["total_s"] / wall if wall else None
+        lines.append(
+            f"| {slave} | {call} | {e['calls']} | {_f(e['us_per_call'], 2)} "
+            f"| {_f(e['total_s'], 3)} | {'' if share is None else f'{100 * share:.1f} %'} |"
+        )
+    ov = result.get("overhead", {})
+    steps = ov.get("component_steps") or 0
+    over = result.get("overhead_us_per_step")
+    if over is not None and steps and wall:
+        lines.append(
+            f"| master | loop outside the FMU calls | {steps} steps | {_f(over, 2)} "
+            f"| {_f(over * steps * 1e-6, 3)} | {100 * over * steps * 1e-6 / wall:.1f} % |"
+        )
+    empty = timed.get("empty_fmu_call_us") or {}
+    raw = timed.get("raw_ctypes_call_ns")
+    noop = ov.get("noop_slaves_us_per_step")
+    lines += [
+        "",
+        "Floors: empty FMU call "
+        + ", ".join(f"{k} {_f(v, 2)} us" for k, v in empty.items())
+        + f"; raw ctypes call {_f(raw, 0)} ns; the master loop with no-op slaves "
+        f"{_f(noop, 2)} us per component step.",
+    ]
+    return lines
+
+
 def _native_lines(native: dict[str, Any]) -> list[str]:
     """The native-physics tables (:mod:`capsule_cosim.harness.bench.native`)."""
     lines = ["## Native physics: C FMUs of the plant, drivers, IMU and camera", ""]
@@ -279,6 +325,7 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         *_cosim_lines(result),
         "",
+        *([*_profile_lines(result), ""] if _profile_lines(result) else []),
         *([*_native_lines(result["native"]), ""] if result.get("native") else []),
         *_goal_lines(result),
     ]
