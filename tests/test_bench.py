@@ -165,7 +165,7 @@ def test_unavailable_peer_is_null_with_reason() -> None:
     }
     result["goals"] = evaluate_goals(result)
     by_goal = {g["goal"]: g for g in result["goals"]}
-    assert by_goal["libcosim"]["met"] is None and by_goal["rtf_fmu"]["met"] is True
+    assert by_goal["libcosim"]["met"] is None and by_goal["rtf_fmu"]["met"] is False
     md = markdown(result)
     assert "n/a (ImportError: no libcosimpy)" in md
 

@@ -18,7 +18,7 @@ GOALS = (
         None,
     ),
     ("mpc_p99", "MPC step p99, N_p = 20, thread CPU time (ms)", "mpc_p99_ms", "<=", 0.3, None),
-    ("rtf_fmu", "FMU backend real-time factor", "rtf_fmu", ">=", 10.0, 30.0),
+    ("rtf_fmu", "FMU backend real-time factor", "rtf_fmu", ">=", 30.0, None),
     (
         "overhead",
         "master overhead per component step (us)",
@@ -246,6 +246,12 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
                 f"| {_f(e.get('do_step_ratio'), 1)} | {_f(e['python_us'], 2)} "
                 f"| {_f(e['native_us'], 2)} | {_f(e['ratio'], 1)} |"
             )
+        long = native["plant_long_step"]
+        lines.append(
+            f"| plant model alone: one {_f(long['step_s'], 0)} s fmi2DoStep, per simulated ms "
+            f"| {_f(long['python_us_per_ms'], 2)} | {_f(long['native_us_per_ms'], 2)} "
+            f"| {_f(long['ratio'], 1)} | | | |"
+        )
         host = native.get("c_host_do_step_us")
         if host:
             lines += [
@@ -263,12 +269,6 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
                 )
         elif native.get("c_host_error"):
             lines += ["", f"C host not measured: {native['c_host_error']}."]
-        long = native["plant_long_step"]
-        lines.append(
-            f"| plant model alone: one {_f(long['step_s'], 0)} s step, per simulated ms "
-            f"| {_f(long['python_us_per_ms'], 2)} | {_f(long['native_us_per_ms'], 2)} "
-            f"| {_f(long['ratio'], 1)} |"
-        )
     lines += [
         "",
         f"FMU backend, {_f(native['stop_time_s'], 0)} s simulated, median of the repetitions:",

@@ -188,13 +188,17 @@ class MultiRateAlgorithm:
         stale = self.stale
         for i in slaves:
             if stale[i]:
-                out = self.slaves[i].get_outputs()
-                oo = self.output_overrides[i]
-                if oo:
-                    for j, v in oo.items():
-                        out[j] = v
-                self.values[i] = out
-                stale[i] = False
+                self._read(i)
+
+    def _read(self, i: int) -> None:
+        """Read slave ``i``'s outputs (with the output overrides in force)."""
+        out = self.slaves[i].get_outputs()
+        oo = self.output_overrides[i]
+        if oo:
+            for j, v in oo.items():
+                out[j] = v
+        self.values[i] = out
+        self.stale[i] = False
 
     def set_start(self, tick: int, periods: Sequence[int]) -> None:
         """Initial outputs describe the start tick; ``periods`` are the steps in ticks.
@@ -217,7 +221,7 @@ class MultiRateAlgorithm:
         shortened to end at ``stop``); inputs by the module's rule and exchange order."""
         t = tb.seconds(tick)
         values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
-        stale, refresh = self.stale, self.refresh
+        stale, refresh, read = self.stale, self.refresh, self._read
         jacobi = self.exchange == "jacobi"
         if jacobi:
             # Every value crossing a link at this instant crosses before anyone steps.
@@ -248,14 +252,14 @@ class MultiRateAlgorithm:
             else:
                 for a in source_slaves[i]:
                     if stale[a]:
-                        refresh((a,))
+                        read(a)
                 vals = [values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in sources[i]]
             ov = overrides[i]
             if ov:
                 for j, v in ov.items():
                     vals[j] = v
             if stale[i] and keeps_previous[i]:
-                refresh((i,))  # they become the previous outputs a consumer may read
+                read(i)  # they become the previous outputs a consumer may read
             if vals != sent[i]:
                 s.set_inputs(vals)
                 sent[i] = vals
