@@ -13,7 +13,7 @@ Inside an FMU built by :func:`capsule_cosim.harness.fmu.build.build_fmus` this m
 sources) and the ``components`` package is stored under
 ``resources/capsule-cosim-bundle/`` (not importable by name from ``resources``). Each
 instance imports that private copy under the alias ``_capsule_components_<n>``
-(:func:`private_registry`), restoring whatever ``components`` the host had imported,
+(:func:`fmus.capsule_fmu_host.private_registry`), restoring whatever ``components`` the host had imported,
 so two FMUs (or the host) never share a copy by accident. The slave script of a
 user's Block (built by ``capsule-cosim build --component``) extends the registry its
 slave sees with that Block (:meth:`BlockSlave.component_registry`,
@@ -53,7 +53,6 @@ import importlib
 import math
 import re
 import sys
-import threading
 import uuid
 import weakref
 from abc import ABCMeta
@@ -80,8 +79,8 @@ def _host_module() -> ModuleType:
 
 _host = _host_module()
 
-BUNDLE_DIR = "capsule-cosim-bundle"
-"""Folder of ``resources/`` holding the private ``components`` copy (not a module name)."""
+BUNDLE_DIR = _host.BUNDLE_DIR
+registry_module = _host.registry_module
 
 AUTHOR = "capsule-cosim developers"
 LICENSE = "MIT"
@@ -116,10 +115,6 @@ without a BaseUnit, which FMI 2.0 allows.
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {"rad": ("deg", DEG_PER_RAD)}
 """unit -> (display unit, factor): display value = factor * value."""
 
-_LOAD_LOCK = threading.Lock()
-_PRIVATE: dict[str, ModuleType] = {}
-"""Bundle folder -> its privately imported ``components.registry``."""
-
 
 def escape_log(text: str) -> str:
     """Make ``text`` safe as the printf format pythonfmu passes to the FMI logger.
@@ -135,78 +130,6 @@ def escape_log(text: str) -> str:
         ``text`` with every ``%`` doubled, so the logger prints it literally.
     """
     return text.replace("%", "%%")
-
-
-def private_registry(bundle: Path, component: str | None = None) -> ModuleType:
-    """Import the ``components`` package found in ``bundle`` under a private alias.
-
-    The host's ``components`` modules (if any) are set aside during the import and put
-    back afterwards; the fresh modules are renamed ``_capsule_components_<n>.*`` in
-    ``sys.modules``. The result is cached per bundle folder, so every instance of an
-    FMU extracted to one folder shares one copy, and a re-extracted FMU gets a fresh one.
-
-    Parameters
-    ----------
-    bundle : Path
-        Folder containing the ``components`` package.
-    component : str, optional
-        Registry name of the component the FMU runs: its modules are imported in the
-        same private import (the registry imports a component's modules on first use,
-        which outside this import would resolve to the host's ``components``). None
-        imports every component's (a user's Block may import any of them).
-
-    Returns
-    -------
-    ModuleType
-        The private ``components.registry`` module.
-    """
-    key = str(bundle.resolve())
-    with _LOAD_LOCK:
-        if key in _PRIVATE:
-            return _PRIVATE[key]
-        alias = (
-            f"_capsule_components_{len(_PRIVATE)}_{hashlib.sha256(key.encode()).hexdigest()[:8]}"
-        )
-
-        def ours(name: str) -> bool:
-            return name == "components" or name.startswith("components.")
-
-        saved = {n: m for n, m in sys.modules.items() if ours(n)}
-        for n in saved:
-            del sys.modules[n]
-        sys.path.insert(0, key)
-        try:
-            registry = importlib.import_module("components.registry")
-            for name, ctype in registry.COMPONENTS.items():
-                if component in (None, name):
-                    ctype.load()
-        finally:
-            sys.path.remove(key)
-            fresh = {n: m for n, m in sys.modules.items() if ours(n)}
-            for n, m in fresh.items():
-                del sys.modules[n]
-                sys.modules[alias + n[len("components") :]] = m
-            sys.modules.update(saved)
-        _PRIVATE[key] = registry
-        return registry
-
-
-def registry_module(resources: str | None, component: str | None = None) -> ModuleType:
-    """The registry this adapter uses: the FMU's private copy, or the installed one.
-
-    Parameters
-    ----------
-    resources : str or None
-        The instance's resources folder (given by the FMU loader).
-
-    Returns
-    -------
-    ModuleType
-        A ``components.registry`` module.
-    """
-    if not __package__ and resources and (Path(resources) / BUNDLE_DIR).is_dir():
-        return private_registry(Path(resources) / BUNDLE_DIR, component)
-    return importlib.import_module("capsule_cosim.components.registry")
 
 
 _PYTHONFMU = tuple(int(n) for n in re.findall(r"\d+", pythonfmu.__version__)[:3])

@@ -3,7 +3,8 @@
 The adapter (:mod:`fmus.capsule_fmu_adapter`) calls these from its slave; inside an
 FMU this module is stored beside it as ``resources/capsule_fmu_host_<hash>.py``. It
 imports nothing outside the standard library, so it works before the FMU's
-dependencies are found.
+dependencies are found. It also imports the FMU's private copy of ``components``
+(:func:`private_registry`), so that two FMUs, or the host, never share one.
 
 The interpreter's shutdown in a host that is not Python
 -------------------------------------------------------
@@ -30,6 +31,8 @@ starts nor stops; nothing is registered there.
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import importlib
 import os
 import sys
 import threading
@@ -192,3 +195,83 @@ def report(message: str) -> None:
     if sys.stderr is not None:
         sys.stderr.write(" ".join(message.split()) + "\n")
         sys.stderr.flush()
+
+
+BUNDLE_DIR = "capsule-cosim-bundle"
+"""Folder of ``resources/`` holding the private ``components`` copy (not a module name)."""
+
+_LOAD_LOCK = threading.Lock()
+_PRIVATE: dict[str, ModuleType] = {}
+"""Bundle folder -> its privately imported ``components.registry``."""
+
+
+def private_registry(bundle: Path, component: str | None = None) -> ModuleType:
+    """Import the ``components`` package found in ``bundle`` under a private alias.
+
+    The host's ``components`` modules (if any) are set aside during the import and put
+    back afterwards; the fresh modules are renamed ``_capsule_components_<n>.*`` in
+    ``sys.modules``. The result is cached per bundle folder, so every instance of an
+    FMU extracted to one folder shares one copy, and a re-extracted FMU gets a fresh one.
+
+    Parameters
+    ----------
+    bundle : Path
+        Folder containing the ``components`` package.
+    component : str, optional
+        Registry name of the component the FMU runs: its modules are imported in the
+        same private import (the registry imports a component's modules on first use,
+        which outside this import would resolve to the host's ``components``). None
+        imports every component's (a user's Block may import any of them).
+
+    Returns
+    -------
+    ModuleType
+        The private ``components.registry`` module.
+    """
+    key = str(bundle.resolve())
+    with _LOAD_LOCK:
+        if key in _PRIVATE:
+            return _PRIVATE[key]
+        alias = (
+            f"_capsule_components_{len(_PRIVATE)}_{hashlib.sha256(key.encode()).hexdigest()[:8]}"
+        )
+
+        def ours(name: str) -> bool:
+            return name == "components" or name.startswith("components.")
+
+        saved = {n: m for n, m in sys.modules.items() if ours(n)}
+        for n in saved:
+            del sys.modules[n]
+        sys.path.insert(0, key)
+        try:
+            registry = importlib.import_module("components.registry")
+            for name, ctype in registry.COMPONENTS.items():
+                if component in (None, name):
+                    ctype.load()
+        finally:
+            sys.path.remove(key)
+            fresh = {n: m for n, m in sys.modules.items() if ours(n)}
+            for n, m in fresh.items():
+                del sys.modules[n]
+                sys.modules[alias + n[len("components") :]] = m
+            sys.modules.update(saved)
+        _PRIVATE[key] = registry
+        return registry
+
+
+def registry_module(resources: str | None, component: str | None = None) -> ModuleType:
+    """The registry this adapter uses: the FMU's private copy, or the installed one.
+
+    Parameters
+    ----------
+    resources : str or None
+        The instance's resources folder (given by the FMU loader).
+
+    Returns
+    -------
+    ModuleType
+        A ``components.registry`` module.
+    """
+    if not __package__ and resources and (Path(resources) / BUNDLE_DIR).is_dir():
+        return private_registry(Path(resources) / BUNDLE_DIR, component)
+    return importlib.import_module("capsule_cosim.components.registry")
