@@ -42,7 +42,7 @@ def import_block_module(path: Path, registry: ModuleType) -> ModuleType:
     """Import a user's Block module with ``capsule_cosim.components`` bound to ``registry``'s copy.
 
     Inside an FMU, ``from capsule_cosim.components.X import ...`` must reach the FMU's
-    private copy (the adapter's ``private_registry``), not what the host has installed,
+    private copy (``private_registry`` of the host module), not what the host has installed,
     so the Block and its parameters belong to the registry that builds them. During the
     import the private modules stand in ``sys.modules`` under their public names; the
     host's entries are put back afterwards, and modules the user's file imported first

@@ -15,7 +15,7 @@ Archive layout (``<Model>.fmu``)::
     resources/capsule_cosim_build.json         hashes of every source (rebuild check)
 
 Module names inside the FMU carry content hashes, and ``components`` is imported as
-a private alias per extracted FMU (:func:`fmus.capsule_fmu_adapter.private_registry`),
+a private alias per extracted FMU (:func:`fmus.capsule_fmu_host.private_registry`),
 so FMUs loaded together never pick up each other's (possibly different) copy.
 Same sources give a byte-identical archive (sorted entries, fixed timestamps and
 permissions, GUID derived from the content); an FMU is rebuilt only when the hash of
