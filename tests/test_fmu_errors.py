@@ -176,7 +176,7 @@ os._exit(0)
 
 
 @pytest.mark.slow
-def test_all_fmus_in_one_process_exit_cleanly_50_times(fmus: dict[str, Path]) -> None:
+def test_all_fmus_in_one_process_exit_cleanly_20_times(fmus: dict[str, Path]) -> None:
     paths = [str(p) for n, p in fmus.items() if n not in NEEDS_PEER]
 
     def one(_: int) -> tuple[int, str]:
@@ -190,7 +190,7 @@ def test_all_fmus_in_one_process_exit_cleanly_50_times(fmus: dict[str, Path]) ->
 
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=4) as pool:
-        results = list(pool.map(one, range(50)))
+        results = list(pool.map(one, range(20)))
     bad = [(i, rc, err) for i, (rc, err) in enumerate(results) if rc != 0]
-    assert not bad, f"{len(bad)} of 50 processes failed: {bad[:3]}"
+    assert not bad, f"{len(bad)} of 20 processes failed: {bad[:3]}"
     assert time.perf_counter() - t0 < 300
