@@ -65,7 +65,8 @@ def with_native_physics(s: Scenario, name: str) -> Scenario:
             description=f"{old.description} (native C FMU)",
         )
         s, dropped = replaced_component(s, old, new)
-        assert not dropped, dropped  # a native FMU has its twin's connectors
+        if dropped:  # a native FMU has its twin's connectors: nothing can be dropped
+            raise RuntimeError(f"{name}: {model} lacks connectors of {old.name}: {dropped}")
     return dataclasses.replace(
         s,
         name=name,
