@@ -164,10 +164,13 @@ class MpcController(_ScheduledController):
 
     subject to the dynamics, ``|u_j| <= u_max`` and ``|u_j - u_{j-1}| <= du_max``,
     with ``Delta u_{k+j} = u_{k+j} - u_{k+j-1}`` as in the paper, so ``u_{-1}`` is the
-    command in force and the first move is penalised too. The problem is set up once; each step updates
-    the constraint matrix values, bounds and linear cost and warm-starts OSQP. A
-    failed solve keeps the previous command (bounded, slew-feasible) and records
-    the status in :attr:`last_status`.
+    command in force and the first move is penalised too. The problem is set up once.
+    Each step first solves the equality-constrained problem exactly
+    (:class:`components.qp.EqualityKkt`, one factorisation per model); where that
+    solution meets every bound it is the QP's optimum (``exact_unconstrained``).
+    Otherwise OSQP solves the step, warm-started, its constraint matrix sent again
+    only when the model changed. A failed solve keeps the previous command (bounded,
+    slew-feasible) and records the status in :attr:`last_status`.
 
     Safe hold (:class:`components.faults.FallbackParams`): while ``var_theta`` exceeds
     ``fallback_var`` or ``age`` exceeds ``fallback_age_s``, the estimate is not fit for
@@ -201,7 +204,6 @@ class MpcController(_ScheduledController):
         """(model key, constraint values) of the last model."""
         self._osqp_key: object = None
         self._kkt_key: object = None
-        self._prev_key: object = None
         self.exact_solves = 0
         self._build_qp()
         self.reset()
@@ -501,7 +503,6 @@ class MpcController(_ScheduledController):
         d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
         if key != self._ax[0]:
             self._ax = (key, self._constraint_values(A, B))
-        same_model, self._prev_key = key == self._prev_key, key
         lo, hi = self._l, self._u
         # Dynamics rows: x_1 = A x0 + d, then x_j+1 - A x_j - B u_j = d. The amplitude
         # and slew bounds are constant (set up once) but for the first move's.
@@ -521,9 +522,8 @@ class MpcController(_ScheduledController):
             # error d (offset-free against a torque map or gravity moment off by a factor).
             q[N * nx : N * nx + N] += -2.0 * p.R * self.input_target(ref)
         q[N * nx] += -2.0 * p.S * self.u_prev
-        if p.exact_unconstrained and same_model:
-            # A model held over two steps (a held reference) is factorised once; a
-            # re-linearised step goes to OSQP alone.
+        if p.exact_unconstrained:
+            # One banded factorisation per model (a held reference keeps it).
             if key != self._kkt_key:
                 self.kkt.factor(self._ax[1])
                 self._kkt_key = key

@@ -541,8 +541,8 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
     exact_unconstrained: int = parameter(
         1,
         "1",
-        "1: while the model is unchanged, solve the equality-constrained QP exactly "
-        "(one KKT factorisation per model) and call OSQP only when a bound is violated",
+        "1: solve the equality-constrained QP exactly (one banded KKT factorisation per "
+        "model) and call OSQP only when that solution violates a bound",
         "solver setting: the same optimum where no inequality is active",
         low=0,
         high=1,

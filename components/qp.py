@@ -10,15 +10,19 @@ equality-constrained problem solves the KKT system::
 If that z also satisfies the other rows' bounds, it is the QP's optimum (the
 problem is convex and no inequality is active), exact to rounding where an
 iterative solver stops at its tolerance. The KKT matrix depends only on P and E,
-so it is factorised once per model (SuperLU, :func:`scipy.sparse.linalg.splu`) and
-each step costs one pair of triangular solves.
+so it is factorised once per model and each step costs one pair of triangular
+solves. Ordered by reverse Cuthill-McKee, the KKT matrix of an MPC (states, inputs
+and multipliers of one stage next to each other) is banded with a bandwidth of a few
+stages' size whatever the horizon, so the factorisation is LAPACK's banded LU with
+partial pivoting (``dgbtrf``, ``dgbtrs``): O(n b^2) for n unknowns and bandwidth b.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
+from scipy.linalg.lapack import dgbtrf, dgbtrs
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 
 class EqualityKkt:
@@ -51,9 +55,21 @@ class EqualityKkt:
         self._src_a = code[self._pos_a] - 1
         self._pos_p = np.flatnonzero(code < 0)
         self._p_values = P_full.data[-code[self._pos_p] - 1]
-        self._indices, self._indptr, self._shape = K.indices, K.indptr, K.shape
-        self._rhs = np.zeros(n + n_eq)
-        self._lu: object | None = None
+        # Banded storage of the reordered matrix: where each CSC entry of K goes.
+        size = n + n_eq
+        perm = reverse_cuthill_mckee(K.tocsr(), symmetric_mode=True)
+        where = np.empty(size, dtype=int)
+        where[perm] = np.arange(size)  # old index -> position in the reordered matrix
+        cols = np.repeat(np.arange(size), np.diff(K.indptr))
+        r, c = where[K.indices], where[cols]
+        self.bandwidth = int(np.max(np.abs(r - c)))
+        kl = ku = self.bandwidth
+        self._band_shape = (2 * kl + ku + 1, size)
+        self._band_index = (kl + ku + r - c) * size + c
+        self._perm = perm
+        self._size = size
+        self._rhs = np.zeros(size)
+        self._lu: tuple[np.ndarray, np.ndarray] | None = None
 
     def factor(self, a_values: np.ndarray) -> None:
         """Factorise the KKT matrix for the constraint values ``a_values`` (A's CSC order).
@@ -64,11 +80,16 @@ class EqualityKkt:
             The KKT matrix is singular (E without full row rank, or P not positive
             definite on E's null space).
         """
-        data = np.empty(len(self._indices))
-        data[self._pos_p] = self._p_values
-        data[self._pos_a] = a_values[self._src_a]
-        K = sp.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
-        self._lu = splu(K)
+        band = np.zeros(self._band_shape[0] * self._band_shape[1])
+        band[self._band_index[self._pos_p]] = self._p_values
+        band[self._band_index[self._pos_a]] = a_values[self._src_a]
+        b = self.bandwidth
+        lu, piv, info = dgbtrf(band.reshape(self._band_shape), b, b, overwrite_ab=1)
+        if info != 0:
+            raise RuntimeError(
+                f"EqualityKkt: the KKT matrix is singular (LAPACK dgbtrf info {info})"
+            )
+        self._lu = (lu, piv)
 
     def solve(self, q: np.ndarray, b: np.ndarray) -> np.ndarray:
         """The minimiser z (shape (n,)) of the equality-constrained QP for cost q and E z = b."""
@@ -77,4 +98,10 @@ class EqualityKkt:
         rhs = self._rhs
         rhs[: self.n] = -q
         rhs[self.n :] = b
-        return self._lu.solve(rhs)[: self.n]  # type: ignore[attr-defined]
+        lu, piv = self._lu
+        y, info = dgbtrs(lu, self.bandwidth, self.bandwidth, rhs[self._perm], piv)
+        if info != 0:
+            raise RuntimeError(f"EqualityKkt: LAPACK dgbtrs info {info}")
+        z = np.empty(self._size)
+        z[self._perm] = y
+        return z[: self.n]

@@ -84,8 +84,8 @@ def test_held_reference_is_solved_exactly_and_matches_osqp() -> None:
     for t in (1.0, 1.1, 1.2, 1.3):
         u_exact, u_osqp = exact.compute(t), iterative.compute(t)
         assert u_exact == pytest.approx(u_osqp, abs=1e-4)
-    # The first step of a model goes to OSQP; the held model is then solved exactly.
-    assert exact.exact_solves == 3 and exact.solves == 4
+    # No bound is active at rest: every step is solved exactly, the model factorised once.
+    assert exact.exact_solves == 4 and exact.solves == 4
     assert iterative.exact_solves == 0 and iterative.solves == 4
 
 
@@ -143,3 +143,13 @@ def test_exact_shortcut_keeps_the_loop_within_tolerance(strategy: str, maneuver:
     band = math.radians(SETTLING_BAND_DEG)
     times = [settling_time(r["time"], r["theta"], math.radians(30.0), band) for r in runs]
     assert times[0] is not None and times[0] == pytest.approx(times[1], abs=2e-3)
+
+
+def test_kkt_factorisation_is_banded_and_refuses_a_singular_matrix() -> None:
+    ctl = MpcController(MpcParams())
+    # Reordered, the KKT matrix of the horizon is banded: a few stages wide at N_p = 20.
+    n = ctl.kkt.n + ctl.kkt.n_eq
+    assert ctl.kkt.bandwidth < n // 8
+    with pytest.raises(RuntimeError, match="singular"):
+        values = ctl._constraint_values(np.eye(3), np.zeros((3, 1)))
+        ctl.kkt.factor(np.zeros_like(values))  # no constraint rows at all: E = 0
