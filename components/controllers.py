@@ -204,6 +204,7 @@ class MpcController(_ScheduledController):
         """(model key, constraint values) of the last model."""
         self._osqp_key: object = None
         self._kkt_key: object = None
+        self._kkt_singular: object = None
         self.exact_solves = 0
         self._build_qp()
         self.reset()
@@ -522,11 +523,15 @@ class MpcController(_ScheduledController):
             # error d (offset-free against a torque map or gravity moment off by a factor).
             q[N * nx : N * nx + N] += -2.0 * p.R * self.input_target(ref)
         q[N * nx] += -2.0 * p.S * self.u_prev
-        if p.exact_unconstrained:
-            # One banded factorisation per model (a held reference keeps it).
-            if key != self._kkt_key:
+        # One banded factorisation per model (a held reference keeps it). A singular
+        # KKT matrix (no input weight, R = S = 0) leaves the model to OSQP.
+        if p.exact_unconstrained and key not in (self._kkt_key, self._kkt_singular):
+            try:
                 self.kkt.factor(self._ax[1])
                 self._kkt_key = key
+            except RuntimeError:
+                self._kkt_key, self._kkt_singular = None, key
+        if p.exact_unconstrained and key == self._kkt_key:
             z = self.kkt.solve(q, lo[: N * nx])
             if self._within_bounds(z[N * nx :], lo, hi):
                 self.solves += 1

@@ -153,3 +153,13 @@ def test_kkt_factorisation_is_banded_and_refuses_a_singular_matrix() -> None:
     with pytest.raises(RuntimeError, match="singular"):
         values = ctl._constraint_values(np.eye(3), np.zeros((3, 1)))
         ctl.kkt.factor(np.zeros_like(values))  # no constraint rows at all: E = 0
+
+
+def test_a_singular_kkt_matrix_falls_back_to_osqp() -> None:
+    # No weight at all: any admissible input is optimal, the KKT matrix is singular.
+    ctl = MpcController(MpcParams(Q_theta=0.0, Q_omega=0.0, R=0.0, S=0.0))
+    ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(29.0), omega_hat=0.0)
+    u = [ctl.compute(1.0 + 0.1 * k) for k in range(3)]
+    assert ctl.exact_solves == 0 and ctl.solves == 3
+    assert ctl._kkt_singular is not None and ctl.last_status == "solved"
+    assert all(math.isfinite(v) and abs(v) <= ctl.params.u_max for v in u)
