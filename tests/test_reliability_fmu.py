@@ -36,7 +36,10 @@ def cycle():
     fmu.doStep(0.0, 1e-3)
     fmu.terminate()
     fmu.freeInstance()
-for _ in range(50):  # warm-up: caches, allocator pools, the private components copy
+# Warm-up: caches, the private components copy, and the allocator's heap, which grows
+# in steps of about 1 MB through the first few hundred cycles whatever the code (a
+# steady leak shows after it; measured after 50 cycles the step fell inside the window).
+for _ in range(500):
     cycle()
 before = rss()
 for _ in range(n):
