@@ -126,3 +126,20 @@ def test_noise_free_plant_and_driver_path_equals_python(tmp_path: Path) -> None:
     # The trajectory is not trivial: it falls from 90 deg and comes up to 30 deg.
     assert math.degrees(float(py["plant.theta"][-1])) == pytest.approx(30.0, abs=2.5)
     assert math.degrees(float(np.min(py["plant.theta"]))) < 10.0
+
+
+@pytest.mark.slow
+@needs_compiler
+def test_reproduce_with_native_physics_gives_the_papers_verdicts(tmp_path: Path) -> None:
+    from capsule_cosim.harness.paper.reproduce import reproduce
+
+    quiet = lambda _line: None  # noqa: E731
+    native = reproduce(tmp_path / "native", jobs=2, native=True, show_progress=False, log=quiet)
+    python = reproduce(
+        tmp_path / "python", backend="inprocess", jobs=2, show_progress=False, log=quiet
+    )
+    verdicts = [{c["id"]: c["passed"] for c in r.claims} for r in (native, python)]
+    assert verdicts[0] == verdicts[1]
+    assert set(native.runs) == set(SCENARIO_NAMES)  # reported under the paper's names
+    assert "Native physics" in (tmp_path / "native" / "README.md").read_text()
+    assert "Native physics" not in (tmp_path / "python" / "README.md").read_text()

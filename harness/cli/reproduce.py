@@ -1,6 +1,7 @@
 """``capsule-cosim reproduce``: the paper's eight scenarios, figures, table and claims.
 
-Builds what is missing or stale, runs the eight scenarios in parallel worker processes
+Builds what is missing or stale, runs the eight scenarios (``--native``: their
+native-physics variants, reported under the paper's names) in parallel worker processes
 and writes into the output folder (default ``report/``) ``index.html`` and
 ``README.md``, ``metrics.json``, ``claims.json``, ``timing.json`` and the PNG figures
 (:mod:`capsule_cosim.harness.paper.reproduce`, :mod:`capsule_cosim.harness.paper.document`);
@@ -36,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--stop-time", type=str, default=None, help="stop time, s (default: the scenarios', 20 s)"
     )
     parser.add_argument(
+        "--native",
+        action="store_true",
+        help="run the scenarios with native physics (C plant, drivers, IMU and camera)",
+    )
+    parser.add_argument(
         "--regenerate-sources",
         action="store_true",
         help="rewrite ssp_scenarios/<name>/ from components/parameters.py when they differ "
@@ -51,6 +57,7 @@ def main(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         stop_time=parse_stop_time(args.stop_time),
         regenerate=args.regenerate_sources,
+        native=args.native,
     )
     print(summary_text(done.metrics, done.claims))
     print(f"\nreport: {args.out / 'index.html'} (also README.md, metrics.json, claims.json)")

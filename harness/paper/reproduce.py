@@ -30,7 +30,8 @@ from capsule_cosim.harness.paper.document import Settings, write_report
 from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.progress import SimTimeBar
-from capsule_cosim.harness.scenarios.catalogue import STOP_TIME
+from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME
+from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
 from capsule_cosim.harness.scenarios.resolve import log_stderr, prepare_inputs
 
 
@@ -169,6 +170,7 @@ def reproduce(
     regenerate: bool = False,
     show_progress: bool | None = None,
     log: Callable[[str], None] = log_stderr,
+    native: bool = False,
 ) -> Reproduction:
     """Prepare, run the eight scenarios and write the report.
 
@@ -188,6 +190,9 @@ def reproduce(
         Draw a progress bar (default: when stderr is a terminal).
     log : callable
         Receives the lines about building (default: stderr).
+    native : bool
+        Run each paper scenario with native physics (``<name>_native``: the C plant,
+        drivers, IMU and camera); the report keeps the paper's names and says so.
 
     Returns
     -------
@@ -211,8 +216,10 @@ def reproduce(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
-    inputs = prepare_inputs(backend, regenerate=regenerate, log=log)
-    sources = inputs.sources
+    names = [f"{n}{NATIVE_SUFFIX}" for n in SCENARIO_NAMES] if native else None
+    inputs = prepare_inputs(backend, names, regenerate=regenerate, log=log)
+    # Native variants report under their paper names: the claims are the paper's.
+    sources = {n.removesuffix(NATIVE_SUFFIX): p for n, p in inputs.sources.items()}
     stop_f = float(stop_time if stop_time is not None else STOP_TIME)
     progress = sys.stderr.isatty() if show_progress is None else show_progress
     bar = SimTimeBar(list(sources), stop_f) if progress else None
@@ -227,6 +234,12 @@ def reproduce(
     first = next(iter(runs.values()))
     failed = [r for r in runs.values() if r.error is not None]
     notes = list(inputs.notes)
+    if native:
+        notes.append(
+            "Native physics: every scenario ran as its <name>_native variant, with the C "
+            "FMUs of the plant, drivers, IMU and camera (their sensor noise is the Python "
+            "sensors' in distribution, not in its draws)."
+        )
     if failed:
         notes.append(
             "Failed runs (metrics cover the time simulated before the failure): "
