@@ -51,10 +51,9 @@ class EqualityKkt:
         )[:n_eq]
         K = sp.bmat([[coded_p, coded_a.T], [coded_a, None]], format="csc")
         code = K.data.astype(int)
-        self._pos_a = np.flatnonzero(code > 0)
-        self._src_a = code[self._pos_a] - 1
-        self._pos_p = np.flatnonzero(code < 0)
-        self._p_values = P_full.data[-code[self._pos_p] - 1]
+        pos_a, pos_p = np.flatnonzero(code > 0), np.flatnonzero(code < 0)
+        self._src_a = code[pos_a] - 1
+        self._p_values = P_full.data[-code[pos_p] - 1]
         # Banded storage of the reordered matrix: where each CSC entry of K goes.
         size = n + n_eq
         perm = reverse_cuthill_mckee(K.tocsr(), symmetric_mode=True)
@@ -65,7 +64,8 @@ class EqualityKkt:
         self.bandwidth = int(np.max(np.abs(r - c)))
         kl = ku = self.bandwidth
         self._band_shape = (2 * kl + ku + 1, size)
-        self._band_index = (kl + ku + r - c) * size + c
+        band_index = (kl + ku + r - c) * size + c
+        self._band_p, self._band_a = band_index[pos_p], band_index[pos_a]
         self._perm = perm
         self._size = size
         self._rhs = np.zeros(size)
@@ -81,8 +81,8 @@ class EqualityKkt:
             definite on E's null space).
         """
         band = np.zeros(self._band_shape[0] * self._band_shape[1])
-        band[self._band_index[self._pos_p]] = self._p_values
-        band[self._band_index[self._pos_a]] = a_values[self._src_a]
+        band[self._band_p] = self._p_values
+        band[self._band_a] = a_values[self._src_a]
         b = self.bandwidth
         lu, piv, info = dgbtrf(band.reshape(self._band_shape), b, b, overwrite_ab=1)
         if info != 0:

@@ -23,8 +23,13 @@ from test_fmu_support import FmuRun, built_fmus
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, guard_exit, missing_dependency
 from capsule_cosim.harness.fmu.build import SCRIPTS
-from capsule_cosim.harness.fmu.hosts import libpython, python_host_env, site_packages
-from capsule_cosim.harness.fmu.native import FMI2_DIR, compiler
+from capsule_cosim.harness.fmu.hosts import (
+    compile_host,
+    libpython,
+    python_host_env,
+    site_packages,
+)
+from capsule_cosim.harness.fmu.native import compiler
 from capsule_cosim.harness.link.peer import PeerServer, controller_handler
 
 HOST_SOURCE = Path(__file__).with_name("c_host") / "host.c"
@@ -57,12 +62,8 @@ def host_env(pythonpath: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    cc = compiler()
-    assert cc is not None
     exe = tmp_path_factory.mktemp("host") / "host"
-    cmd = [*cc, "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{FMI2_DIR}"]
-    subprocess.run([*cmd, "-o", str(exe), str(HOST_SOURCE), "-ldl"], check=True)
-    return exe
+    return compile_host(HOST_SOURCE, exe, ("-O1", "-Wall", "-Wextra", "-Werror"))
 
 
 @pytest.fixture(scope="module")

@@ -22,8 +22,8 @@ from test_fmu_support import FmuRun
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.cli.main import main as cli_main
 from capsule_cosim.harness.fmu.build import build_fmus, stored_hash
+from capsule_cosim.harness.fmu.hosts import compile_host
 from capsule_cosim.harness.fmu.native import (
-    FMI2_DIR,
     NATIVE_MODELS,
     build_native_fmus,
     compiler,
@@ -387,12 +387,8 @@ def test_fmu_state_restores_everything(native: dict[str, Path], name: str) -> No
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    cc = compiler()
-    assert cc is not None
     exe = tmp_path_factory.mktemp("host") / "host"
-    cmd = [*cc, "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{FMI2_DIR}"]
-    subprocess.run([*cmd, "-o", str(exe), str(HOST_SOURCE), "-ldl"], check=True)
-    return exe
+    return compile_host(HOST_SOURCE, exe, ("-O1", "-Wall", "-Wextra", "-Werror"))
 
 
 HOST_INPUTS = {

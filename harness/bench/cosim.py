@@ -137,11 +137,13 @@ def max_pitch_diff_deg(
     return float(np.degrees(np.max(np.abs(diff))))
 
 
-def _median(xs: Sequence[float]) -> float | None:
+def median_of(xs: Sequence[float]) -> float | None:
+    """The median of ``xs``, None for no values."""
     return float(statistics.median(xs)) if xs else None
 
 
-def _ratio(a: float | None, b: float | None) -> float | None:
+def ratio_of(a: float | None, b: float | None) -> float | None:
+    """``a / b``, None when either is missing or ``b`` is 0."""
     return a / b if a is not None and b else None
 
 
@@ -184,11 +186,11 @@ def summarize_engine(runs: Sequence[dict[str, Any]], stop: float) -> dict[str, A
     if not ok:
         return {"wall_s": None, "error": errors[0] if errors else "not run"}
     walls = [float(r["wall_s"]) for r in ok]
-    wall = _median(walls)
+    wall = median_of(walls)
     out: dict[str, Any] = {
         "wall_s": wall,
         "wall_s_runs": walls,
-        "setup_s": _median([float(r.get("setup_s", 0.0)) for r in ok]),
+        "setup_s": median_of([float(r.get("setup_s", 0.0)) for r in ok]),
         "rtf": stop / wall if wall else None,
         "component_steps": ok[0].get("total_component_steps"),
         "reps": len(ok),
@@ -200,7 +202,7 @@ def summarize_engine(runs: Sequence[dict[str, Any]], stop: float) -> dict[str, A
     for key in ("total_s", "fmu_call_s", "cpu_s"):
         vals = [float(r[key]) for r in ok if key in r]
         if vals:
-            out[key] = _median(vals)
+            out[key] = median_of(vals)
             out[f"{key}_runs"] = vals
     if out.get("cpu_s"):
         out["rtf_cpu"] = stop / out["cpu_s"]
@@ -223,15 +225,15 @@ def _overhead(
     if timed and steps:
         # Same run: its wall time less the time inside the FMU calls and less the
         # wrappers' own cost outside their intervals (calibrated on a trivial C call).
-        overhead = _median(
+        overhead = median_of(
             [(r["wall_s"] - r["fmu_call_s"] - r.get("wrapper_s", 0.0)) / steps * 1e6 for r in timed]
         )
-        fmu_call_us = _median([r["fmu_call_s"] / steps * 1e6 for r in timed])
-        instr_cost = _median(
+        fmu_call_us = median_of([r["fmu_call_s"] / steps * 1e6 for r in timed])
+        instr_cost = median_of(
             [r["wrapper_outside_ns"] + r["timer_ns"] for r in timed if "wrapper_outside_ns" in r]
         )
         if fmu.get("wall_s"):
-            inside = _median([r["fmu_call_s"] for r in timed])
+            inside = median_of([r["fmu_call_s"] for r in timed])
             cross = (fmu["wall_s"] - (inside or 0.0)) / steps * 1e6
     noop = summary["master_noop"]
     noop_us = noop["wall_s"] / steps * 1e6 if noop.get("wall_s") and steps else None
@@ -276,12 +278,12 @@ def _peers(
         sp = summary[p]
         entry: dict[str, Any] = {
             "wall_s": sp.get("wall_s"),
-            "wall_ratio": _ratio(fmu.get("wall_s"), sp.get("wall_s")),
+            "wall_ratio": ratio_of(fmu.get("wall_s"), sp.get("wall_s")),
         }
         if sp.get("wall_s") is None:
             entry["reason"] = sp.get("error", "no successful run")
         if sp.get("setup_s") is not None and fmu.get("setup_s") is not None and sp.get("wall_s"):
-            entry["wall_plus_setup_ratio"] = _ratio(
+            entry["wall_plus_setup_ratio"] = ratio_of(
                 fmu["wall_s"] + fmu["setup_s"], sp["wall_s"] + sp["setup_s"]
             )
         tr = trajectories.get(p)

@@ -52,13 +52,15 @@ from fmpy.fmi2 import FMU2Slave, fmi2Integer, fmi2Real, fmi2ValueReference
 
 from capsule_cosim.harness.bench.cosim import (
     WORKER_TIMEOUT_S,
+    median_of,
+    ratio_of,
     resolve_archive,
     run_worker,
     sha256,
     summarize_engine,
 )
-from capsule_cosim.harness.fmu.hosts import native_host_env, python_host_env
-from capsule_cosim.harness.fmu.native import FMI2_DIR, NATIVE_MODELS, compiler, skip_reason
+from capsule_cosim.harness.fmu.hosts import compile_host, native_host_env, python_host_env
+from capsule_cosim.harness.fmu.native import NATIVE_MODELS, skip_reason
 from capsule_cosim.harness.scenarios.native import NATIVE_SLOTS, NATIVE_SUFFIX
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
@@ -198,10 +200,6 @@ def _arrays(ctype: Any, refs: list[int], values: list[float] | None = None) -> t
     return (fmi2ValueReference * n)(*refs), n, vals
 
 
-def _median(xs: list[float]) -> float | None:
-    return float(statistics.median(xs)) if xs else None
-
-
 def measure_steps(config: Mapping[str, Any]) -> dict[str, Any]:
     """Time every FMU pair of ``config`` (what the worker process does).
 
@@ -244,7 +242,7 @@ def measure_steps(config: Mapping[str, Any]) -> dict[str, Any]:
             s.close()
     out: dict[str, Any] = {}
     for slot in config["pairs"]:
-        py, nat = _median(us[(slot, "python")]), _median(us[(slot, "native")])
+        py, nat = median_of(us[(slot, "python")]), median_of(us[(slot, "native")])
         out[slot] = {
             "python_model": steppers[(slot, "python")].model,
             "native_model": steppers[(slot, "native")].model,
@@ -253,11 +251,11 @@ def measure_steps(config: Mapping[str, Any]) -> dict[str, Any]:
             "python_us_blocks": us[(slot, "python")],
             "native_us_blocks": us[(slot, "native")],
             "ratio": py / nat if py and nat else None,
-            "python_do_step_us": (py_s := _median(step_us[(slot, "python")])),
-            "native_do_step_us": (nat_s := _median(step_us[(slot, "native")])),
+            "python_do_step_us": (py_s := median_of(step_us[(slot, "python")])),
+            "native_do_step_us": (nat_s := median_of(step_us[(slot, "native")])),
             "do_step_ratio": py_s / nat_s if py_s and nat_s else None,
         }
-    py_l, nat_l = _median(long_us["python"]), _median(long_us["native"])
+    py_l, nat_l = median_of(long_us["python"]), median_of(long_us["native"])
     out["plant_long_step"] = {
         "step_s": LONG_STEP_S,
         "python_us_per_ms": py_l,
@@ -295,34 +293,14 @@ def run_step_worker(config: dict[str, Any], prefix: Path) -> dict[str, Any]:
     return result
 
 
-def _ratio(a: float | None, b: float | None) -> float | None:
-    return a / b if a is not None and b else None
-
-
 STEP_TIMER_SOURCE = Path(__file__).with_name("c") / "step_timer.c"
 """A C importer that times bare fmi2DoStep calls (no Python between it and the FMU)."""
 C_HOST_TIMEOUT_S = 300.0
 
 
 def build_step_timer(dest: Path) -> Path:
-    """Compile :data:`STEP_TIMER_SOURCE` into ``dest`` with the system C compiler.
-
-    Raises
-    ------
-    RuntimeError
-        No C compiler, or the compilation failed (its last line of output).
-    """
-    cc = compiler()
-    if cc is None:
-        raise RuntimeError("no C compiler (cc) for the C-host step timer")
-    dest.mkdir(parents=True, exist_ok=True)
-    exe = dest / "step_timer"
-    cmd = [*cc, "-std=c99", "-O2", f"-I{FMI2_DIR}", "-o", str(exe), str(STEP_TIMER_SOURCE), "-ldl"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        errors = [ln for ln in (proc.stderr or proc.stdout).splitlines() if "error" in ln]
-        raise RuntimeError(f"compiling the step timer failed: {(errors or ['?'])[0].strip()}")
-    return exe
+    """Compile :data:`STEP_TIMER_SOURCE` into ``dest`` (RuntimeError without a compiler)."""
+    return compile_host(STEP_TIMER_SOURCE, dest / "step_timer", ("-O2",))
 
 
 def c_host_do_step_us(
@@ -372,7 +350,7 @@ def measure_c_host(
             )
             for kind in ("python", "native")
         )
-        out[slot] = {"python_us": py, "native_us": nat, "ratio": _ratio(py, nat)}
+        out[slot] = {"python_us": py, "native_us": nat, "ratio": ratio_of(py, nat)}
     return out
 
 
@@ -465,7 +443,7 @@ def bench_native(base: str, stop: float, reps: int, quick: bool, work: Path) -> 
     out["engines"] = {e: summarize_engine(runs[e], stop) for e in ENGINES}
     out["rtf_python_fmu"] = out["engines"]["python_fmu"].get("rtf")
     out["rtf_native_fmu"] = out["engines"]["native_fmu"].get("rtf")
-    out["rtf_ratio"] = _ratio(out["rtf_native_fmu"], out["rtf_python_fmu"])
+    out["rtf_ratio"] = ratio_of(out["rtf_native_fmu"], out["rtf_python_fmu"])
     return out
 
 

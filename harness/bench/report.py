@@ -311,6 +311,8 @@ def _goal_lines(result: dict[str, Any]) -> list[str]:
 def markdown(result: dict[str, Any]) -> str:
     """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, native, goals."""
     m = result["machine"]
+    profile = _profile_lines(result)
+    profile = [*profile, ""] if profile else []
     lines = [
         "# capsule-cosim bench",
         "",
@@ -325,7 +327,7 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         *_cosim_lines(result),
         "",
-        *([*_profile_lines(result), ""] if _profile_lines(result) else []),
+        *profile,
         *([*_native_lines(result["native"]), ""] if result.get("native") else []),
         *_goal_lines(result),
     ]

@@ -4,15 +4,19 @@ A Python FMU runs this interpreter's Python in the host's process: the host need
 libpython3.11 loaded before the FMU (:func:`libpython`, preloaded with ``LD_PRELOAD``)
 and a site-packages holding the components' dependencies on ``PYTHONPATH``
 (:func:`site_packages`), as docs/interface.md states. A native FMU needs neither, and
-runs with no Python setting at all.
+runs with no Python setting at all. :func:`compile_host` builds a C host program
+against the vendored FMI 2.0 headers.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
 import sysconfig
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from capsule_cosim.harness.fmu.native import FMI2_DIR, compiler
 
 
 def libpython() -> Path:
@@ -53,3 +57,32 @@ def python_host_env(
         OPENBLAS_NUM_THREADS="1",
     )
     return env
+
+
+def compile_host(source: Path, exe: Path, flags: Sequence[str] = ("-O2",)) -> Path:
+    """Compile the C host ``source`` into ``exe`` with the system C compiler.
+
+    Parameters
+    ----------
+    source : Path
+        One C file including ``fmi2Functions.h`` (the vendored FMI 2.0 headers).
+    exe : Path
+        The program to write (its folder is created).
+    flags : sequence of str
+        Compiler flags beside ``-std=c99``, the header folder and ``-ldl``.
+
+    Raises
+    ------
+    RuntimeError
+        No C compiler, or the compilation failed (its first error line).
+    """
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError(f"no C compiler (cc) to build {source.name}")
+    exe.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [*cc, "-std=c99", *flags, f"-I{FMI2_DIR}", "-o", str(exe), str(source), "-ldl"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        errors = [ln for ln in (proc.stderr or proc.stdout).splitlines() if "error" in ln]
+        raise RuntimeError(f"compiling {source.name} failed: {(errors or ['?'])[0].strip()}")
+    return exe
