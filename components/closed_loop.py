@@ -10,16 +10,20 @@ their own exact clocks (``k / rate``). This is the reference the multi-rate mast
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .base import Block
-from .controllers import MpcController, OnOffController
+from .controllers import MpcController, OnOffController, controller_model
 from .driver import CurrentDriver
+from .dynamics import holding_pattern, pitch_mode_hz
 from .estimators import CameraOnlyEstimator, Ekf
 from .parameters import (
+    DIAGONAL,
+    VERTICAL,
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -52,10 +56,36 @@ class LoopConfig:
     theta_ref: float = math.radians(30.0)
 
 
-def paper_config(strategy: str, maneuver: str, **overrides: object) -> LoopConfig:
-    """The paper's case ``strategy`` x ``maneuver`` (IV-B) with default parameters."""
-    import dataclasses
+def operating_mode_hz(controller: MpcParams | OnOffParams, theta_ref: float) -> float:
+    """The pitch mode (Hz) at the target ``theta_ref`` (rad), held by the pattern the
+    controller chooses there, from the controller's copy of the model."""
+    diagonal = controller_model(controller, DIAGONAL, 0.0)
+    pattern = DIAGONAL
+    if isinstance(controller, MpcParams) and controller.pattern != 0:
+        limit = controller.reach_fraction * controller.u_max
+        pattern = (
+            VERTICAL if controller.pattern == 1 else holding_pattern(diagonal, theta_ref, limit)
+        )
+    model = diagonal if pattern == DIAGONAL else controller_model(controller, pattern, 0.0)
+    return pitch_mode_hz(model, theta_ref)
 
+
+def retarget(cfg: LoopConfig, theta_ref: float) -> LoopConfig:
+    """``cfg`` with the target ``theta_ref`` (rad) and the estimator's notch at the pitch
+    mode there (:func:`operating_mode_hz`); a notch switched off (0) stays off."""
+    est = cfg.estimator
+    if est.notch_hz > 0.0:
+        est = dataclasses.replace(est, notch_hz=operating_mode_hz(cfg.controller, theta_ref))
+    return dataclasses.replace(cfg, theta_ref=theta_ref, estimator=est)
+
+
+def paper_config(
+    strategy: str, maneuver: str, theta_ref: float | None = None, **overrides: object
+) -> LoopConfig:
+    """The paper's case ``strategy`` x ``maneuver`` (IV-B) with default parameters.
+
+    ``theta_ref`` (rad) replaces the paper's 30 deg target through :func:`retarget`.
+    """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; expected one of {STRATEGIES}")
     if maneuver not in MANEUVERS:
@@ -80,6 +110,8 @@ def paper_config(strategy: str, maneuver: str, **overrides: object) -> LoopConfi
         estimator=estimator,
         controller=controller,
     )
+    if theta_ref is not None:
+        cfg = retarget(cfg, theta_ref)
     return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
 
 

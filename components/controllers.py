@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from .actuation import TorqueMap, load_table
 from .base import Block, JitteredClock, Port, SampleClock
-from .dynamics import PitchModel, discretize_affine
+from .dynamics import PitchModel, discretize_affine, holding_pattern
 from .parameters import (
     DIAGONAL,
     VERTICAL,
@@ -438,9 +438,8 @@ class MpcController(_ScheduledController):
         """
         if len(self.models) == 1:
             return
-        diag = self.models[DIAGONAL].equilibrium_current(float(target))
-        ok = math.isfinite(diag) and 0.0 < diag <= self.params.reach_fraction * self.params.u_max
-        chosen = DIAGONAL if ok else VERTICAL
+        limit = self.params.reach_fraction * self.params.u_max
+        chosen = holding_pattern(self.models[DIAGONAL], float(target), limit)
         if chosen != self.pattern:
             self.pattern, self.model = chosen, self.models[chosen]
             self.ref_now = None  # a new trajectory, planned with the new pattern

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .actuation import TorqueMap, load_table
-from .parameters import DIAGONAL, G, PlantParams
+from .parameters import DIAGONAL, VERTICAL, G, PlantParams
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,30 @@ class PitchModel:
         if tau == 0.0:
             return math.inf
         return self.mgL * math.cos(theta0) / tau
+
+
+def pitch_stiffness(model: PitchModel, theta: float) -> float:
+    """Restoring stiffness ``K = -d/dtheta (alpha i0 tau_p - m g L cos)`` (N m/rad) at the
+    static equilibrium ``theta`` (rad), with the pattern current i0 that holds it."""
+    i0 = model.equilibrium_current(theta)
+    return -(i0 * model.pattern_dtau(theta) + model.mgL * math.sin(theta))
+
+
+def pitch_mode_hz(model: PitchModel, theta: float) -> float:
+    """Undamped pitch-mode frequency ``sqrt(K / I_p) / 2 pi`` (Hz) at the equilibrium
+    ``theta`` (rad); 0 where the equilibrium is statically unstable (K <= 0)."""
+    k = pitch_stiffness(model, theta)
+    return math.sqrt(k / model.I_p) / (2.0 * math.pi) if k > 0.0 else 0.0
+
+
+def holding_pattern(
+    diagonal: PitchModel, target: float, limit: float
+) -> tuple[float, float, float, float]:
+    """The excitation pattern that holds ``target`` (rad): the diagonal pair unless holding
+    it there needs more than ``limit`` (A), beyond the pair's reach; then the vertical
+    pattern (all four coils, paper II-D)."""
+    i0 = diagonal.equilibrium_current(target)
+    return DIAGONAL if math.isfinite(i0) and 0.0 < i0 <= limit else VERTICAL
 
 
 def pitch_acceleration(theta: float, omega: float, torque: float, p: PitchModel) -> float:

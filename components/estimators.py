@@ -15,7 +15,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from .base import TIME_EPS, Block, Port, SampleClock
-from .filters import CriticalLowPass
+from .filters import FeedbackFilter
 from .parameters import CameraOnlyParams, EkfParams, G
 
 ESTIMATOR_INPUTS = (
@@ -145,7 +145,7 @@ class Ekf(Block):
         self.camera_stale = False
         self.frames_gated = 0
         self.camera_excess, self.camera_excess_t = 0.0, 0.0
-        self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
+        self.feedback = FeedbackFilter.from_params(p)
         self._publish(0.0, None)
 
     def _step(self, t: float, h: float) -> None:
@@ -310,7 +310,7 @@ class CameraOnlyEstimator(Block):
         self.seen_frame = 0.0
         self.frame_t: float | None = None  # instant of the last new frame, s
         self.stale = False
-        self.feedback = CriticalLowPass(p.feedback_cutoff_hz)
+        self.feedback = FeedbackFilter.from_params(p)
         self.y.update(theta_hat=p.theta0, omega_hat=0.0, bias_hat=0.0, var_theta=p.sigma_cam**2)
 
     def _track_frames(self, instant: float) -> None:

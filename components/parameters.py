@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from .base import Parameters, parameter
 from .faults import CameraOnlyFaultParams, EkfFaultParams, FallbackParams, SensorFaultParams
+from .filters import FeedbackFilterParams
 from .geometry import CapsuleGeometry, CoilGeometry
 
 G = 9.81
@@ -235,7 +236,7 @@ class CameraParams(SensorFaultParams):
 
 
 @dataclass(frozen=True)
-class EkfParams(EkfFaultParams):
+class EkfParams(EkfFaultParams, FeedbackFilterParams):
     """EKF on [theta, b_g] (paper III-C), tolerant of stale sensors and camera outliers."""
 
     rate_hz: float = parameter(
@@ -308,18 +309,10 @@ class EkfParams(EkfFaultParams):
         low=0.0,
         low_open=True,
     )
-    feedback_cutoff_hz: float = parameter(
-        1.0,
-        "Hz",
-        "natural frequency of the critically damped low-pass on theta_hat, omega_hat (0: none)",
-        "design: a third of the slowest pitch mode on the 0-30 deg path (2.9 Hz at 15 deg), "
-        "so the mode reaches the controller attenuated >= 9x (docs/calibration.md)",
-        low=0.0,
-    )
 
 
 @dataclass(frozen=True)
-class CameraOnlyParams(CameraOnlyFaultParams):
+class CameraOnlyParams(CameraOnlyFaultParams, FeedbackFilterParams):
     """Camera-only estimator, the paper's cases B and C, detecting a stale camera."""
 
     rate_hz: float = parameter(
@@ -346,14 +339,6 @@ class CameraOnlyParams(CameraOnlyFaultParams):
         "s",
         "omega_hat = (held theta now - held theta one window ago) / window; 0: fit over frames",
         "paper IV-B: the MPC differences the latest measurement at its own update (10 Hz)",
-        low=0.0,
-    )
-    feedback_cutoff_hz: float = parameter(
-        1.0,
-        "Hz",
-        "natural frequency of the critically damped low-pass on theta_hat, omega_hat (0: none)",
-        "design: a third of the slowest pitch mode on the 0-30 deg path (2.9 Hz at 15 deg), "
-        "so the mode reaches the controller attenuated >= 9x (docs/calibration.md)",
         low=0.0,
     )
 

@@ -14,7 +14,7 @@ import pytest
 from capsule_cosim.components.closed_loop import LoopConfig, build_blocks, paper_config, step_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.dynamics import actuated_jacobian, actuated_rhs
-from capsule_cosim.components.filters import CriticalLowPass
+from capsule_cosim.components.filters import FeedbackFilter
 from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness import analysis as an
 from capsule_cosim.harness.master import TimeError
@@ -144,7 +144,7 @@ def test_mpc_gain_at_the_reference_equilibrium() -> None:
 def test_low_pass_step_matches_the_component() -> None:
     dt = 0.02
     A, b = an.low_pass_step(1.0, dt)
-    lp = CriticalLowPass(1.0)
+    lp = FeedbackFilter(1.0)
     lp.reset(0.1, -0.3, t=0.0)
     state, held = np.array([0.1, -0.3]), 0.1
     for k, x in enumerate((0.5, -0.2, 0.7, 0.0), start=1):

@@ -10,14 +10,14 @@ import pytest
 from capsule_cosim.components.base import JitteredClock
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.estimators import Ekf
-from capsule_cosim.components.filters import CriticalLowPass
+from capsule_cosim.components.filters import FeedbackFilter
 from capsule_cosim.components.parameters import EkfParams, G, MpcParams
 
 
 @pytest.mark.parametrize("dt", [0.02, 0.005, 1 / 30])
 def test_low_pass_step_response_is_the_closed_form(dt: float) -> None:
     """y = 1 - (1 + w t) e^-wt and y' = w^2 t e^-wt for a unit step, at any sample rate."""
-    f = CriticalLowPass(1.0)
+    f = FeedbackFilter(1.0)
     w = 2 * math.pi
     f.update(0.0, 0.0)
     f.update(1.0, 0.0)  # the step at t = 0, held from now on
@@ -30,7 +30,7 @@ def test_low_pass_step_response_is_the_closed_form(dt: float) -> None:
 
 def test_low_pass_attenuates_the_pitch_mode() -> None:
     """|H(j w)| = 1 / (1 + (f/fc)^2) for the critically damped pair: 5.3 Hz over 28x at 1 Hz."""
-    f = CriticalLowPass(1.0)
+    f = FeedbackFilter(1.0)
     dt, fm = 1 / 50, 5.3
     ys = [f.update(math.sin(2 * math.pi * fm * k * dt), k * dt)[0] for k in range(2000)]
     amp = (max(ys[1000:]) - min(ys[1000:])) / 2

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from capsule_cosim.components.closed_loop import operating_mode_hz
+from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
 from capsule_cosim.harness.ssp import load_scenario, write_sources
@@ -230,9 +232,12 @@ def test_generated_variant_is_the_paper_scenario_with_the_values(tmp_path: Path)
     assert generated_variant(NAME, ()) == base
     same = generated_variant(NAME, (("plant.alpha", 0.9), ("controller.theta_ref", 0.4)))
     write_sources(base, tmp_path / "base")
+    # a generated variant also moves what the target derives: the estimator's notch
+    notch = operating_mode_hz(MpcParams(), 0.4)
+    assert notch != base.component("estimator").parameter("notch_hz")
     overridden = override(
         load_scenario(tmp_path / "base", backend="inprocess"),
-        (("plant.alpha", 0.9), ("controller.theta_ref", 0.4)),
+        (("plant.alpha", 0.9), ("controller.theta_ref", 0.4), ("estimator.notch_hz", notch)),
     ).scenario
     assert same.components == overridden.components  # no step changes: both ways agree
     rate = base.component("controller").parameter("rate_hz")

@@ -108,6 +108,9 @@ def paper_case(strategy: str, **overrides: Any) -> LoopCase:
     strategy : str
         One of :data:`PAPER_CASES`.
     **overrides
-        :class:`LoopCase` fields to replace.
+        :class:`LoopCase` fields to replace; ``theta_ref`` retargets the loop
+        (:func:`components.closed_loop.retarget`).
     """
-    return replace(LoopCase.from_loop_config(paper_config(strategy, "0to30")), **overrides)
+    theta_ref = overrides.pop("theta_ref", None)  # the estimator's notch follows the target
+    cfg = paper_config(strategy, "0to30", theta_ref=theta_ref)
+    return replace(LoopCase.from_loop_config(cfg), **overrides)

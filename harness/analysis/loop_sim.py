@@ -6,8 +6,8 @@ loop's steady state: zero-order hold on the command, the computation delay, the
 camera's frame acquisition, sample-and-hold and latency, the IMU's BLE latency (its
 samples in flight are slots of the lifted state), the camera-only estimator's 50 Hz
 polling, the EKF with given Kalman gains and its rigid-body accelerometer model, the
-estimators' critically damped low-pass on the published theta_hat, omega_hat (its two
-states and its held input are slots, updated at the estimator's own instants), and the
+estimators' notch and critically damped low-pass on the published theta_hat, omega_hat
+(their states and the held input are slots, updated at the estimator's own instants), and the
 MPC's unconstrained gain with its input-disturbance estimate d as a state. Each
 signal is a row over the lifted state, so one period of steps gives the monodromy
 matrix.
@@ -33,6 +33,7 @@ from scipy.linalg import expm
 
 from capsule_cosim.components.base import SampleClock, deliver
 from capsule_cosim.components.dynamics import PitchModel, actuated_jacobian
+from capsule_cosim.components.filters import feedback_filter_step
 from capsule_cosim.components.parameters import EkfParams, G
 from capsule_cosim.harness.analysis.linearise import equilibrium
 from capsule_cosim.harness.analysis.loop_case import LoopCase
@@ -76,16 +77,16 @@ class MeasurementRecord:
     filtered: bool = False
 
 
-def low_pass_step(cutoff_hz: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(A (2, 2), b (2,)) of :class:`components.filters.CriticalLowPass` over ``dt`` (s).
+def low_pass_step(
+    cutoff_hz: float, dt: float, notch_hz: float = 0.0, notch_damping: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A (n, n), b (n,)) of :class:`components.filters.FeedbackFilter` over ``dt`` (s).
 
-    Exact zero-order-hold discretisation of ``y'' = w^2 (x - y) - 2 w y'`` with the
-    input x held: ``[y, y']+ = A [y, y'] + b x``.
+    :func:`components.filters.feedback_filter_step`: states ``[y, y']`` of the
+    low-pass, then ``[q, q']`` of the notch if there is one, with the input x held:
+    ``s+ = A s + b x``.
     """
-    w = 2.0 * math.pi * cutoff_hz
-    a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * w, w * w], [0.0, 0.0, 0.0]])
-    m = expm(a * dt)
-    return m[:2, :2].copy(), m[:2, 2].copy()
+    return feedback_filter_step(cutoff_hz, notch_hz, notch_damping, dt)
 
 
 class LinearLoopSim:
@@ -155,8 +156,14 @@ class LinearLoopSim:
         self.lever = float(est.lever_arm_m) if isinstance(est, EkfParams) else 0.0
         self.filtered = est.feedback_cutoff_hz > 0.0
         self.lp = (
-            low_pass_step(est.feedback_cutoff_hz, 1.0 / est.rate_hz) if self.filtered else None
+            low_pass_step(
+                est.feedback_cutoff_hz, 1.0 / est.rate_hz, est.notch_hz, est.notch_damping
+            )
+            if self.filtered
+            else None
         )
+        self.notched = self.filtered and est.notch_hz > 0.0
+        self.notch_w2 = (2.0 * math.pi * est.notch_hz) ** 2 if self.notched else 0.0
         self.lp_started = False
         self._lp_age = 0.0
         self._lp_held_age = 0.0
@@ -184,6 +191,7 @@ class LinearLoopSim:
         self.last_frame = 0
         self.theta_hat, self.omega_hat, self.bias_hat = z, z, z
         self.theta_pub, self.omega_pub, self.lp_held = z, z, z
+        self.notch_q, self.notch_dq = z, z  # the notch's states (with a notch)
         self.last_gyro: _Value | None = None
         self.samples: deque[tuple[float, _Value]] = deque(maxlen=getattr(est, "window", 2))
         # camera-only, velocity_window_s > 0: (poll instant, held theta_cam, frame > 0)
@@ -201,6 +209,8 @@ class LinearLoopSim:
             names.append("d_hat")
         if self.filtered:
             names.append("lp_held")
+        if self.notched:
+            names += ["notch_q", "notch_dq"]
         elif not self.is_ekf:
             names.append("omega_hat")  # held between frames, copied to omega_pub
         if self.is_ekf:  # the camera-only estimator reads neither the IMU nor a bias
@@ -350,15 +360,26 @@ class LinearLoopSim:
         """:meth:`components.filters.CriticalLowPass.update` at an estimator instant:
         integrate the input held since the last update, then hold ``x`` (``age``: how
         old its information is now, s, for the equivalent-delay records)."""
-        if not self.lp_started:  # the component starts the filter at its first input
+        if not self.lp_started:  # the component starts the filter at rest at its first input
             self.lp_started = True
             self.theta_pub = _Value(x.row)
             self.omega_pub = _Value(self.lin())
+            if self.notched:
+                self.notch_q = _Value(self.lin((1.0 / self.notch_w2, x)))
+                self.notch_dq = _Value(self.lin())
         else:
             A, b = self.lp  # type: ignore[misc]
-            y, dy, u = self.theta_pub, self.omega_pub, self.lp_held
-            self.theta_pub = _Value(self.lin((A[0, 0], y), (A[0, 1], dy), (b[0], u)))
-            self.omega_pub = _Value(self.lin((A[1, 0], y), (A[1, 1], dy), (b[1], u)))
+            states = [self.theta_pub, self.omega_pub]
+            if self.notched:
+                states += [self.notch_q, self.notch_dq]
+            u = self.lp_held
+            new = [
+                _Value(self.lin(*((A[r, c], v) for c, v in enumerate(states)), (b[r], u)))
+                for r in range(len(states))
+            ]
+            self.theta_pub, self.omega_pub = new[0], new[1]
+            if self.notched:
+                self.notch_q, self.notch_dq = new[2], new[3]
         self._lp_age = self._lp_held_age
         self.lp_held = _Value(x.row)
         self._lp_held_age = age

@@ -26,6 +26,7 @@ import control
 import numpy as np
 from scipy.linalg import expm
 
+from capsule_cosim.components.filters import feedback_filter_system
 from capsule_cosim.harness.analysis.lifted_loop import LiftedLoop, lifted_loop
 from capsule_cosim.harness.analysis.linearise import linear_plant
 from capsule_cosim.harness.analysis.loop_case import LoopCase
@@ -169,20 +170,24 @@ def sampled_delayed_output(
     return control.series(frac, _delay(n + 1, ts))
 
 
-def filtered_plant(plant: control.StateSpace, cutoff_hz: float) -> control.StateSpace:
-    """The plant with the estimator's low-pass on theta: outputs [y, y', i].
+def filtered_plant(
+    plant: control.StateSpace, cutoff_hz: float, notch_hz: float = 0.0, notch_damping: float = 0.5
+) -> control.StateSpace:
+    """The plant with the estimator's filter on theta: outputs [y, y', i].
 
-    ``y'' = w^2 (theta - y) - 2 w y'`` (:class:`components.filters.CriticalLowPass` in
-    continuous time), states [theta, omega, i, y, y'].
+    The filter is :func:`components.filters.feedback_filter_system` (the notch, if
+    any, and the critically damped low-pass in continuous time) driven by theta;
+    states [theta, omega, i, y, y'(, q, q')].
     """
-    w = 2.0 * math.pi * cutoff_hz
-    A = np.zeros((5, 5))
+    Af, bf = feedback_filter_system(cutoff_hz, notch_hz, notch_damping)
+    nf = Af.shape[0]
+    A = np.zeros((3 + nf, 3 + nf))
     A[:3, :3] = plant.A
-    A[3, 4] = 1.0
-    A[4, 0], A[4, 3], A[4, 4] = w * w, -w * w, -2.0 * w
-    B = np.zeros((5, 1))
+    A[3:, 3:] = Af
+    A[3:, 0] = bf
+    B = np.zeros((3 + nf, 1))
     B[:3, :] = plant.B
-    C = np.zeros((3, 5))
+    C = np.zeros((3, 3 + nf))
     C[0, 3] = C[1, 4] = C[2, 2] = 1.0
     return control.ss(A, B, C, np.zeros((3, 1)))
 
@@ -240,7 +245,8 @@ def loop_transfer(lifted: LiftedLoop) -> control.StateSpace:
     P = linear_plant(case.pitch_model(), fb.theta_op)
     d = equivalent_delays(lifted)
     if d.filtered:
-        Pf = filtered_plant(P, case.estimator.feedback_cutoff_hz)
+        est = case.estimator
+        Pf = filtered_plant(P, est.feedback_cutoff_hz, est.notch_hz, est.notch_damping)
         theta_path = sampled_delayed_output(Pf, ts, d.theta, 0)
         omega_path = sampled_delayed_output(Pf, ts, d.theta, 1)
     else:

@@ -126,9 +126,7 @@ def target_cases() -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
             for target in TARGETS_DEG:
-                cfg = dataclasses.replace(
-                    paper_config(strategy, maneuver), theta_ref=math.radians(target)
-                )
+                cfg = paper_config(strategy, maneuver, theta_ref=math.radians(target))
                 labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
                 yield Case("targets", labels, cfg)
 

@@ -33,7 +33,7 @@ from typing import Any
 
 from distributed import get_worker
 
-from capsule_cosim.components.closed_loop import paper_config
+from capsule_cosim.components.closed_loop import paper_config, retarget
 from capsule_cosim.harness.master import SlaveError, UserError
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
@@ -144,7 +144,7 @@ def generated_variant(name: str, values: Sequence[tuple[str, ParamValue]]) -> Sc
     for target, value in values:
         comp, _, var = target.partition(".")
         if comp == "controller" and var == "theta_ref":
-            cfg = dataclasses.replace(cfg, theta_ref=float(value))
+            cfg = retarget(cfg, float(value))
         else:
             changes.setdefault(comp, {})[var] = value
     for comp, fields in changes.items():
