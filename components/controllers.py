@@ -411,11 +411,16 @@ class MpcController(_ScheduledController):
         Off the stops and near rest, the plant holds ``theta`` with ``current``, so
         ``d -> current - i_eq(theta)`` with time constant ``disturbance_time_s``. Resting
         on the lower stop with ``current`` flowing proves only that lifting needs more,
-        ``d >= current - i_eq(theta_min)``. The model is then driven by ``u - d``.
+        ``d >= current - i_eq(theta_min)``. The pitch is on the stop, whatever its
+        estimate, while the current (less d) is below the lift-off current
+        ``i_eq(theta_min)``, the least that holds any pitch above the stop: an estimate
+        still off by more than ``contact_tol`` (the EKF's before its first frames) must
+        not read as a pitch held without current. The model is then driven by ``u - d``.
         """
         p = self.params
         tm = self.model.torque_map
-        if theta <= tm.theta_min + p.contact_tol:
+        lift_off = self._hold_current(tm.theta_min)
+        if theta <= tm.theta_min + p.contact_tol or current - self.d_hat < lift_off:
             self.d_hat = max(self.d_hat, current - self._hold_current(tm.theta_min))
         elif abs(omega) <= p.rest_rate:
             gain = min(self.ts / p.disturbance_time_s, 1.0)
