@@ -54,10 +54,10 @@ class PidParams(Parameters):
     """Gains, rate, schedule and limits of :class:`PidController`."""
 
     kp: float = parameter(
-        0.07, "A/rad", "proportional gain Kp", "design: MIGO, Ms <= 1.4 (pid_design.py)"
+        0.195, "A/rad", "proportional gain Kp", "design: MIGO, Ms <= 1.4 (pid_design.py)"
     )
     ki: float = parameter(
-        2.5, "A/(rad.s)", "integral gain Ki", "design: MIGO, Ms <= 1.4 (pid_design.py)", low=0.0
+        2.6, "A/(rad.s)", "integral gain Ki", "design: MIGO, Ms <= 1.4 (pid_design.py)", low=0.0
     )
     kd: float = parameter(
         0.0, "A.s/rad", "derivative gain Kd, on omega_hat", "design: 0 (pid_design.py)"

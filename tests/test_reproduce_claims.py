@@ -272,14 +272,23 @@ CAM5_SETTLES = (
     "pre-sampling low-pass leave the aliased 5 Hz residual below the band; the paper "
     "reports loss of regulation (its loop acted on the stale frames)"
 )
+FUSION_TIES = (
+    "the EKF with a 1 Hz camera settles within 0.2 s of camera 30 Hz (3.65 / 3.85 s "
+    "against 3.49 / 3.89 s): both estimates reach the MPC through the same notch and "
+    "1 Hz low-pass, and the accelerometer's gravity reference makes the fused pitch as "
+    "good as 30 Hz vision for that slow loop; the paper reports a 1-2 s fusion cost"
+)
+LARGER_CURRENT = (
+    "the fused loop's peak current is 0.769 / 0.775 A, 0.010 / 0.016 A above on-off's "
+    "0.759 A (the paper: no larger)"
+)
 DEVIATIONS = {
-    ("fusion_more_overshoot", "0to30"): (
-        "from 0 deg the fused loop overshoots less than 30 Hz vision (0.6 against 0.8 "
-        "deg); the paper reports slightly more with fusion"
-    ),
     ("mpc_cam5_does_not_settle", "0to30"): CAM5_SETTLES,
-    ("mpc_cam30_fastest", "0to30"): CAM5_SETTLES,
-    ("ordering_consistent", ""): CAM5_SETTLES,
+    ("mpc_cam30_fastest", "90to30"): FUSION_TIES,
+    ("fusion_costs_1to2s", "90to30"): FUSION_TIES,
+    ("no_larger_current", "0to30"): LARGER_CURRENT,
+    ("no_larger_current", "90to30"): LARGER_CURRENT,
+    ("ordering_consistent", ""): f"{CAM5_SETTLES}; and {FUSION_TIES}",
 }
 """Claims the calibrated model does not reproduce (docs/calibration.md, "Known
 deviations"), by (claim id, maneuver). Strict xfails: the test fails as soon as the
