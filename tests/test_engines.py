@@ -47,8 +47,8 @@ def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object])
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="known deviation: FMPy's simulate_ssp follows libcosim and this master "
-                "to 3 s, then lifts the capsule 1 s earlier and does not settle in 20 s; "
-                "libcosim and Jacobi agree exactly (5.72 s), Gauss-Seidel 5.02 s",
+                "up to control start, then departs from them on the EKF from 90 deg; "
+                "libcosim and this master's Jacobi order agree",
             ),
         ),
     ],
