@@ -17,13 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import Block
-from .controllers import MpcController, OnOffController, controller_model
+from .controllers import PATTERN_CHOICES, MpcController, OnOffController, controller_model
 from .driver import CurrentDriver
 from .dynamics import holding_pattern, pitch_mode_hz
 from .estimators import CameraOnlyEstimator, Ekf
 from .parameters import (
     DIAGONAL,
-    VERTICAL,
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -59,15 +58,15 @@ class LoopConfig:
 def operating_mode_hz(controller: MpcParams | OnOffParams, theta_ref: float) -> float:
     """The pitch mode (Hz) at the target ``theta_ref`` (rad), held by the pattern the
     controller chooses there, from the controller's copy of the model."""
-    diagonal = controller_model(controller, DIAGONAL, 0.0)
-    pattern = DIAGONAL
-    if isinstance(controller, MpcParams) and controller.pattern != 0:
-        limit = controller.reach_fraction * controller.u_max
-        pattern = (
-            VERTICAL if controller.pattern == 1 else holding_pattern(diagonal, theta_ref, limit)
-        )
-    model = diagonal if pattern == DIAGONAL else controller_model(controller, pattern, 0.0)
-    return pitch_mode_hz(model, theta_ref)
+    pattern = DIAGONAL  # the on-off controller's pair
+    if isinstance(controller, MpcParams):
+        choices = PATTERN_CHOICES[controller.pattern]
+        pattern = choices[0]
+        if len(choices) > 1:
+            limit = controller.reach_fraction * controller.u_max
+            diagonal = controller_model(controller, DIAGONAL, 0.0)
+            pattern = holding_pattern(diagonal, theta_ref, limit)
+    return pitch_mode_hz(controller_model(controller, pattern, 0.0), theta_ref)
 
 
 def retarget(cfg: LoopConfig, theta_ref: float) -> LoopConfig:

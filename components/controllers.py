@@ -44,6 +44,10 @@ MPC_HEALTH_INPUTS = (
 )
 """The estimate's health, on which the MPC falls back to a safe hold."""
 
+PATTERN_CHOICES = {0: (DIAGONAL,), 1: (VERTICAL,), 2: (DIAGONAL, VERTICAL)}
+"""``MpcParams.pattern`` -> the excitation patterns the MPC may use (the first at start;
+with two, :meth:`MpcController.choose_pattern` picks by the target)."""
+
 
 def controller_model(
     params: MpcParams | OnOffParams, pattern: tuple[float, ...], tau_c: float
@@ -188,7 +192,7 @@ class MpcController(_ScheduledController):
         super().__init__()
         self.params = params or MpcParams()
         p = self.params
-        patterns = {0: (DIAGONAL,), 1: (VERTICAL,), 2: (DIAGONAL, VERTICAL)}[p.pattern]
+        patterns = PATTERN_CHOICES[p.pattern]
         self.models = {pat: controller_model(p, pat, p.tau_c) for pat in patterns}
         self.pattern = patterns[0]
         self.model = self.models[self.pattern]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -35,6 +36,42 @@ def test_low_pass_attenuates_the_pitch_mode() -> None:
     ys = [f.update(math.sin(2 * math.pi * fm * k * dt), k * dt)[0] for k in range(2000)]
     amp = (max(ys[1000:]) - min(ys[1000:])) / 2
     assert amp == pytest.approx(1 / (1 + fm**2), rel=0.1)
+
+
+def _steady_amplitude(f: FeedbackFilter, freq: float, dt: float = 1 / 50) -> float:
+    ys = [f.update(math.sin(2 * math.pi * freq * k * dt), k * dt)[0] for k in range(4000)]
+    return (max(ys[2000:]) - min(ys[2000:])) / 2
+
+
+def test_notch_removes_its_centre_and_passes_the_slow_loop() -> None:
+    """|H| = |w_n^2 - w^2| / |w_n^2 - w^2 + 2j zeta_n w_n w| times the low-pass's
+    1 / (1 + (f/fc)^2): nothing at the centre, and unit gain at rest."""
+    fn, zn = 2.4, 0.5
+    for freq in (fn, 1.2, 4.8):
+        notch = abs(fn**2 - freq**2) / abs(complex(fn**2 - freq**2, 2 * zn * fn * freq))
+        expected = notch / (1 + freq**2)
+        assert _steady_amplitude(FeedbackFilter(1.0, fn, zn), freq) == pytest.approx(
+            expected, rel=0.05, abs=2e-3
+        )
+    f = FeedbackFilter(1.0, fn, zn)
+    f.reset(0.3, 0.0, 0.0)  # at rest under a held input, the state stays put
+    assert f.update(0.3, 0.0) == (0.3, 0.0)
+    assert f.update(0.3, 1.0) == pytest.approx((0.3, 0.0), abs=1e-12)
+
+
+def test_notch_default_is_the_pitch_mode_at_the_paper_target() -> None:
+    """FeedbackFilterParams.notch_hz is pitch_mode_hz at 30 deg on the diagonal pair, and
+    retarget moves it to the mode of the new target."""
+    from capsule_cosim.components.closed_loop import operating_mode_hz, paper_config, retarget
+
+    assert EkfParams().notch_hz == pytest.approx(
+        operating_mode_hz(MpcParams(), math.radians(30.0)), abs=5e-3
+    )
+    cfg = retarget(paper_config("mpc_cam30", "0to30"), math.radians(10.0))
+    assert cfg.estimator.notch_hz == pytest.approx(2.363, abs=1e-3)  # 14.8 rad/s at 10 deg
+    off = paper_config("mpc_cam30", "0to30")
+    off = dataclasses.replace(off, estimator=dataclasses.replace(off.estimator, notch_hz=0.0))
+    assert retarget(off, math.radians(10.0)).estimator.notch_hz == 0.0
 
 
 def test_jittered_periods_are_uniform_in_the_band_and_seeded() -> None:

@@ -33,7 +33,7 @@ from scipy.linalg import expm
 
 from capsule_cosim.components.base import SampleClock, deliver
 from capsule_cosim.components.dynamics import PitchModel, actuated_jacobian
-from capsule_cosim.components.filters import feedback_filter_step
+from capsule_cosim.components.filters import feedback_filter_rest, feedback_filter_step
 from capsule_cosim.components.parameters import EkfParams, G
 from capsule_cosim.harness.analysis.linearise import equilibrium
 from capsule_cosim.harness.analysis.loop_case import LoopCase
@@ -163,7 +163,8 @@ class LinearLoopSim:
             else None
         )
         self.notched = self.filtered and est.notch_hz > 0.0
-        self.notch_w2 = (2.0 * math.pi * est.notch_hz) ** 2 if self.notched else 0.0
+        # the filter's state at rest per unit of held input (the component's reset)
+        self.lp_rest = feedback_filter_rest(1.0, 0.0, est.notch_hz if self.notched else 0.0)
         self.lp_started = False
         self._lp_age = 0.0
         self._lp_held_age = 0.0
@@ -362,11 +363,7 @@ class LinearLoopSim:
         old its information is now, s, for the equivalent-delay records)."""
         if not self.lp_started:  # the component starts the filter at rest at its first input
             self.lp_started = True
-            self.theta_pub = _Value(x.row)
-            self.omega_pub = _Value(self.lin())
-            if self.notched:
-                self.notch_q = _Value(self.lin((1.0 / self.notch_w2, x)))
-                self.notch_dq = _Value(self.lin())
+            new = [_Value(self.lin((float(c), x))) for c in self.lp_rest]
         else:
             A, b = self.lp  # type: ignore[misc]
             states = [self.theta_pub, self.omega_pub]
@@ -377,9 +374,9 @@ class LinearLoopSim:
                 _Value(self.lin(*((A[r, c], v) for c, v in enumerate(states)), (b[r], u)))
                 for r in range(len(states))
             ]
-            self.theta_pub, self.omega_pub = new[0], new[1]
-            if self.notched:
-                self.notch_q, self.notch_dq = new[2], new[3]
+        self.theta_pub, self.omega_pub = new[0], new[1]
+        if self.notched:
+            self.notch_q, self.notch_dq = new[2], new[3]
         self._lp_age = self._lp_held_age
         self.lp_held = _Value(x.row)
         self._lp_held_age = age
