@@ -55,17 +55,24 @@ class LoopConfig:
     theta_ref: float = math.radians(30.0)
 
 
+def operating_pattern(
+    controller: MpcParams | OnOffParams, theta_ref: float
+) -> tuple[float, float, float, float]:
+    """The excitation pattern the controller holds the target ``theta_ref`` (rad) with."""
+    if not isinstance(controller, MpcParams):
+        return DIAGONAL  # the on-off controller's pair
+    choices = PATTERN_CHOICES[controller.pattern]
+    if len(choices) == 1:
+        first = choices[0]
+        return (first[0], first[1], first[2], first[3])
+    limit = controller.reach_fraction * controller.u_max
+    return holding_pattern(controller_model(controller, DIAGONAL, 0.0), theta_ref, limit)
+
+
 def operating_mode_hz(controller: MpcParams | OnOffParams, theta_ref: float) -> float:
     """The pitch mode (Hz) at the target ``theta_ref`` (rad), held by the pattern the
     controller chooses there, from the controller's copy of the model."""
-    pattern = DIAGONAL  # the on-off controller's pair
-    if isinstance(controller, MpcParams):
-        choices = PATTERN_CHOICES[controller.pattern]
-        pattern = choices[0]
-        if len(choices) > 1:
-            limit = controller.reach_fraction * controller.u_max
-            diagonal = controller_model(controller, DIAGONAL, 0.0)
-            pattern = holding_pattern(diagonal, theta_ref, limit)
+    pattern = operating_pattern(controller, theta_ref)
     return pitch_mode_hz(controller_model(controller, pattern, 0.0), theta_ref)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 import osqp
@@ -45,8 +46,9 @@ MPC_HEALTH_INPUTS = (
 """The estimate's health, on which the MPC falls back to a safe hold."""
 
 PATTERN_CHOICES = {0: (DIAGONAL,), 1: (VERTICAL,), 2: (DIAGONAL, VERTICAL)}
-"""``MpcParams.pattern`` -> the excitation patterns the MPC may use (the first at start;
-with two, :meth:`MpcController.choose_pattern` picks by the target)."""
+"""``MpcParams.pattern`` -> the excitation patterns the MPC starts with and may reach
+(with two, :meth:`MpcController.choose_pattern` blends from the first towards the
+second as the planned pitch requires)."""
 
 
 def controller_model(
@@ -196,6 +198,7 @@ class MpcController(_ScheduledController):
         self.models = {pat: controller_model(p, pat, p.tau_c) for pat in patterns}
         self.pattern = patterns[0]
         self.model = self.models[self.pattern]
+        self.blended = len(patterns) > 1
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
@@ -203,7 +206,7 @@ class MpcController(_ScheduledController):
         # The last discretisation and constraint values: with the QP linearised at the
         # reference equilibrium, the delay and the step share one point, and a held
         # reference repeats it from step to step (same inputs, same bits: reused).
-        self._zoh: dict[tuple[bytes, float, float, int], tuple[np.ndarray, ...]] = {}
+        self._zoh: dict[tuple[bytes, float, float, tuple[float, ...]], tuple[np.ndarray, ...]] = {}
         self._ax: tuple[object, np.ndarray] = (None, np.zeros(0))
         """(model key, constraint values) of the last model."""
         self._osqp_key: object = None
@@ -218,6 +221,8 @@ class MpcController(_ScheduledController):
         p = self.params
         self._init_schedule(p.rate_hz, p.delay_s, p.jitter_s)
         self.u_prev = 0.0
+        first = PATTERN_CHOICES[p.pattern][0]
+        self.pattern, self.model = first, self.models[first]
         self.ref_now: float | None = None
         self.ref_t = 0.0
         self.ref_wait = 0.0
@@ -331,10 +336,10 @@ class MpcController(_ScheduledController):
     # --- one control step ---------------------------------------------------------
     def _discretize(
         self, at: np.ndarray, u_lin: float, ts: float
-    ) -> tuple[tuple[bytes, float, float, int], tuple[np.ndarray, ...]]:
+    ) -> tuple[tuple[bytes, float, float, tuple[float, ...]], tuple[np.ndarray, ...]]:
         """(key, :func:`components.dynamics.discretize_affine` of the model); the last
         step's discretisations (over the delay and over T_s) are reused."""
-        key = (at.tobytes(), u_lin, ts, id(self.model))
+        key = (at.tobytes(), u_lin, ts, self.model.pattern)
         zoh = self._zoh.get(key)
         if zoh is None:
             if len(self._zoh) >= 2:
@@ -438,20 +443,22 @@ class MpcController(_ScheduledController):
             return self.params.u_max
         return min(max(i0, 0.0), self.params.u_max)
 
-    def choose_pattern(self, target: float) -> None:
-        """With ``pattern = 2``, the diagonal pair unless ``target`` (rad) is beyond its reach.
-
-        Beyond its reach means that holding ``target`` would need more than
-        ``reach_fraction`` of ``u_max`` on the diagonal pair; the vertical pattern
-        (all four coils, paper II-D) takes over there.
+    def choose_pattern(self, pitch: float) -> None:
+        """With ``pattern = 2``, the pattern that holds ``pitch`` (rad) within
+        ``reach_fraction`` of ``u_max`` (:func:`components.dynamics.holding_pattern`):
+        the diagonal pair within its reach, beyond it the pair with the least share of
+        coils 2 and 4. Called with the planned pitch, so the pattern follows the
+        trajectory continuously.
         """
-        if len(self.models) == 1:
+        if not self.blended:
             return
-        limit = self.params.reach_fraction * self.params.u_max
-        chosen = holding_pattern(self.models[DIAGONAL], float(target), limit)
+        diagonal = self.models[DIAGONAL]
+        tm = diagonal.torque_map
+        pitch = min(max(float(pitch), tm.theta_min), tm.theta_max)
+        chosen = holding_pattern(diagonal, pitch, self.params.reach_fraction * self.params.u_max)
         if chosen != self.pattern:
-            self.pattern, self.model = chosen, self.models[chosen]
-            self.ref_now = None  # a new trajectory, planned with the new pattern
+            self.pattern = chosen
+            self.model = diagonal if chosen == DIAGONAL else replace(diagonal, pattern=chosen)
 
     def estimate_unfit(self, t: float) -> bool:
         """Hold at ``t`` (s)? True from a limit's crossing until ``recover_s`` of health."""
@@ -487,7 +494,11 @@ class MpcController(_ScheduledController):
         if self.estimate_unfit(t):
             return self.hold(t)
         N, nx = p.N_p, 3
-        self.choose_pattern(self.u["theta_ref"])
+        # The pattern holds the pitch planned now. Before the first plan, which starts at
+        # the estimate: the estimate, but no higher than the target (a pitch still
+        # falling from above is caught with the target's pattern).
+        planned = min(self.u["theta_hat"], self.u["theta_ref"])
+        self.choose_pattern(planned if self.ref_now is None else self.ref_now)
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))

@@ -114,11 +114,25 @@ def pitch_mode_hz(model: PitchModel, theta: float) -> float:
 def holding_pattern(
     diagonal: PitchModel, target: float, limit: float
 ) -> tuple[float, float, float, float]:
-    """The excitation pattern that holds ``target`` (rad): the diagonal pair unless holding
-    it there needs more than ``limit`` (A), beyond the pair's reach; then the vertical
-    pattern (all four coils, paper II-D)."""
-    i0 = diagonal.equilibrium_current(target)
-    return DIAGONAL if math.isfinite(i0) and 0.0 < i0 <= limit else VERTICAL
+    """The excitation pattern that holds ``target`` (rad) with at most ``limit`` (A).
+
+    The diagonal pair (coils 1 and 3) within its reach; beyond it, the pair with the
+    least share lambda of coils 2 and 4, ``p = (1, lambda, 1, lambda)``, that holds
+    ``target`` at ``limit``: ``alpha (tau_13 + lambda tau_24) limit = m g L cos(theta)``.
+    lambda grows continuously from 0 at the pair's reach, so a trajectory passing the
+    reach changes the moment per ampere smoothly; lambda = 1 is the paper's vertical
+    pattern (all four coils, II-D), whose holding current alone is too flat to regulate
+    (0.194-0.310 A over 0-60 deg).
+    """
+    t = diagonal.torque_map.tau_per_amp(target)
+    t13, t24 = t[0] + t[2], t[1] + t[3]
+    need = diagonal.mgL * math.cos(target) / (diagonal.alpha * limit)  # N m/A
+    if t13 >= need:
+        return DIAGONAL
+    if t24 <= 0.0:
+        return VERTICAL
+    share = min((need - t13) / t24, 1.0)
+    return (1.0, share, 1.0, share)
 
 
 def pitch_acceleration(theta: float, omega: float, torque: float, p: PitchModel) -> float:

@@ -455,8 +455,8 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
     pattern: int = parameter(
         2,
         "1",
-        "0: diagonal pair; 1: vertical (all four); 2: the diagonal pair unless the target is "
-        "beyond its reach",
+        "0: diagonal pair; 1: vertical (all four); 2: the diagonal pair, with the least "
+        "share of coils 2 and 4 that holds the planned pitch beyond its reach",
         "paper II-D: the two excitation modes",
         low=0,
         high=2,
@@ -464,7 +464,7 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
     reach_fraction: float = parameter(
         0.9,
         "1",
-        "largest holding current on the diagonal pair, as a fraction of u_max, for pattern 2",
+        "largest holding current of the pattern, as a fraction of u_max, for pattern 2",
         "design: leaves 10 % of the current range for regulation",
         low=0.0,
         low_open=True,

@@ -144,3 +144,29 @@ def test_ekf_gates_an_outlier_and_accepts_a_persistent_innovation() -> None:
         ekf.do_step(t, 0.02)
         t += 0.02
     assert ekf.y["theta_hat"] > math.radians(10.0)  # it persisted, so it counts
+
+
+def test_holding_pattern_blends_continuously_beyond_the_pairs_reach() -> None:
+    """Within reach the diagonal pair; beyond it (1, s, 1, s) holds the target at exactly
+    the limit, with s growing from 0 at the reach; s = 1 is the vertical pattern."""
+    from capsule_cosim.components.dynamics import PitchModel, holding_pattern
+    from capsule_cosim.components.parameters import DIAGONAL, PlantParams
+
+    diag = PitchModel.from_params(PlantParams())
+    limit = 0.9
+    assert holding_pattern(diag, math.radians(30.0), limit) == DIAGONAL
+    shares = []
+    for deg in (35.0, 40.0, 50.0):
+        p = holding_pattern(diag, math.radians(deg), limit)
+        assert p[0] == p[2] == 1.0 and p[1] == p[3] and 0.0 < p[1] < 1.0
+        blended = dataclasses.replace(diag, pattern=p)
+        assert blended.equilibrium_current(math.radians(deg)) == pytest.approx(limit, rel=1e-9)
+        shares.append(p[1])
+    assert shares == sorted(shares)
+    # the reach: where the pair alone needs the limit; just beyond it the share is small
+    reach = next(
+        d / 100
+        for d in range(3000, 4000)
+        if diag.equilibrium_current(math.radians(d / 100)) > limit
+    )
+    assert holding_pattern(diag, math.radians(reach + 0.05), limit)[1] < 0.005

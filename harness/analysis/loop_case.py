@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from capsule_cosim.components.closed_loop import LoopConfig, paper_config
+from capsule_cosim.components.closed_loop import LoopConfig, operating_pattern, paper_config
 from capsule_cosim.components.dynamics import PitchModel
 from capsule_cosim.components.parameters import (
     CameraOnlyParams,
@@ -80,8 +80,13 @@ class LoopCase:
         return pattern_mode(self.mpc.pattern)
 
     def pitch_model(self) -> PitchModel:
-        """The plant's :class:`PitchModel` (its parameters, driver and pattern)."""
-        return plant_model(self.mode, self.plant, self.driver)
+        """The plant's :class:`PitchModel` (its parameters, driver and pattern); with
+        ``pattern = 2``, the pattern the controller holds theta_ref with
+        (:func:`components.closed_loop.operating_pattern`)."""
+        model = plant_model(self.mode, self.plant, self.driver)
+        if self.mpc.pattern != 2:
+            return model
+        return replace(model, pattern=operating_pattern(self.mpc, self.theta_ref))
 
     @classmethod
     def from_loop_config(cls, cfg: LoopConfig, step: float = COMM_STEP_S) -> LoopCase:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from capsule_cosim.components.closed_loop import operating_pattern
 from capsule_cosim.components.controllers import controller_model
 from capsule_cosim.components.dynamics import PitchModel, discretize_affine
 from capsule_cosim.components.parameters import PATTERNS, MpcParams
@@ -229,9 +230,11 @@ class MpcFeedback:
     K_lti: np.ndarray
 
 
-def _controller_pitch_model(mpc: MpcParams) -> PitchModel:
-    pattern = PATTERNS[pattern_mode(mpc.pattern)]
-    return controller_model(mpc, pattern, mpc.tau_c)
+def _controller_pitch_model(mpc: MpcParams, theta_ref: float) -> PitchModel:
+    """The controller's model with the pattern it holds ``theta_ref`` (rad) with."""
+    if mpc.pattern == 2:
+        return controller_model(mpc, operating_pattern(mpc, theta_ref), mpc.tau_c)
+    return controller_model(mpc, PATTERNS[pattern_mode(mpc.pattern)], mpc.tau_c)
 
 
 def _steady_disturbance(mpc: MpcParams, model: PitchModel, theta: float, current: float) -> float:
@@ -255,7 +258,7 @@ def mpc_fixed_point(
     is offset-free (theta* = theta_ref) even when the controller's model differs from
     the plant; without them the ``R u^2`` term leaves an offset.
     """
-    model = model or _controller_pitch_model(mpc)
+    model = model or _controller_pitch_model(mpc, theta_ref)
     plant = plant or model
 
     def g(th: float) -> float:
@@ -290,7 +293,7 @@ def mpc_ltv_gain(
     :func:`mpc_gain`; re-linearising at the measured state (``ref_rate = 0``) it differs
     from it by the model's curvature times the offset of the expansion point.
     """
-    model = model or _controller_pitch_model(mpc)
+    model = model or _controller_pitch_model(mpc, theta_ref)
     x_hat = np.asarray(x_hat, dtype=float)
 
     def u0(x: np.ndarray, up: float, d: float) -> float:
@@ -316,7 +319,7 @@ def mpc_gain(mpc: MpcParams, theta_ref: float, model: PitchModel | None = None) 
     (the last term with the input target), where (A_e, B_e) predict over the
     computation delay (identity and 0 without delay compensation).
     """
-    model = model or _controller_pitch_model(mpc)
+    model = model or _controller_pitch_model(mpc, theta_ref)
     ts, delay = mpc_period(mpc)
     u_r = hold_current(model, theta_ref, mpc.u_max)
     x0 = np.array([theta_ref, 0.0, u_r])
@@ -367,7 +370,7 @@ def mpc_feedback(mpc: MpcParams, theta_ref: float, plant: PitchModel | None = No
 
 
 def _mpc_feedback(mpc: MpcParams, theta_ref: float, plant: PitchModel | None) -> MpcFeedback:
-    model = _controller_pitch_model(mpc)
+    model = _controller_pitch_model(mpc, theta_ref)
     ts, delay = mpc_period(mpc)
     th = mpc_fixed_point(mpc, theta_ref, model, plant)
     x, u = equilibrium(plant or model, th)
