@@ -1,7 +1,7 @@
 """``capsule-cosim robustness [--out DIR] [--only NAME ...] [--jobs N]``: the robustness sweeps.
 
-Writes one CSV per sweep and ``summary.md`` with the verdict of each
-(:mod:`capsule_cosim.harness.robustness`).
+Writes one CSV per sweep and ``summary.md`` with the verdict of every sweep whose
+table is in the folder (:mod:`capsule_cosim.harness.robustness`).
 """
 
 from __future__ import annotations
@@ -30,11 +30,16 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--jobs {args.jobs}: must be at least 1")
     if args.out.exists() and not args.out.is_dir():
         raise UserError(f"--out {args.out}: exists and is not a folder")
-    lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
     for name in args.only or list(SWEEPS):
-        path = run_sweep(name, args.out, args.jobs)
-        ok, text = VERDICTS[name](path)
-        lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
+        ok, text = VERDICTS[name](run_sweep(name, args.out, args.jobs))
         print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)
+    # the summary judges every sweep's table in the folder, so a partial re-run keeps
+    # the verdicts of the sweeps it did not repeat
+    lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
+    for name in SWEEPS:
+        path = args.out / f"{name}.csv"
+        if path.is_file():
+            ok, text = VERDICTS[name](path)
+            lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     return 0
