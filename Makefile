@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast install lint typecheck build clean
+.PHONY: demo test test-fast test-fea install lint typecheck build clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,8 +29,14 @@ build: $(STAMP)
 	$(BIN)/capsule-cosim build
 
 # Two workers, one per core; a test file stays on one worker (its module fixtures run once).
+# The FE solver's checks (minutes of NGSolve) have their own lane, test-fea.
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not fea"
+
+# The FE solver's checks: the coarse FE table against the committed one, air cores
+# against Biot-Savart (about 1.5 min on 2 cores).
+test-fea: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m fea
 
 # The tests not marked slow: under a minute.
 test-fast: $(STAMP)

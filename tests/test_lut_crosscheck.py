@@ -28,6 +28,7 @@ TOL_IRON = 0.12
 
 
 @pytest.mark.slow
+@pytest.mark.fea
 def test_air_core_fe_matches_biot_savart() -> None:
     coils = CoilGeometry(core_relative_permeability=1.0)
     th = np.radians([0.0, 30.0, 60.0, 90.0])

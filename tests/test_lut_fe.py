@@ -24,7 +24,7 @@ TOL_FORCE = 0.03
 
 
 # Every test here uses the coarse FE solve (about a minute).
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.fea]
 
 
 @pytest.fixture(scope="module")
