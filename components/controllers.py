@@ -494,11 +494,12 @@ class MpcController(_ScheduledController):
         if self.estimate_unfit(t):
             return self.hold(t)
         N, nx = p.N_p, 3
-        # The pattern holds the pitch planned now. Before the first plan, which starts at
-        # the estimate: the estimate, but no higher than the target (a pitch still
-        # falling from above is caught with the target's pattern).
-        planned = min(self.u["theta_hat"], self.u["theta_ref"])
-        self.choose_pattern(planned if self.ref_now is None else self.ref_now)
+        # The pattern holds the pitch planned now (before the first plan, which starts at
+        # the estimate: the estimate), but no higher than the target: a plan from above
+        # runs through pitches no pattern holds stably (saddles above about 55 deg), so
+        # it is flown with the target's pattern.
+        planned = self.u["theta_hat"] if self.ref_now is None else self.ref_now
+        self.choose_pattern(min(planned, self.u["theta_ref"]))
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))

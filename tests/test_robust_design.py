@@ -10,6 +10,7 @@ import pytest
 
 from capsule_cosim.components.base import JitteredClock
 from capsule_cosim.components.controllers import MpcController
+from capsule_cosim.components.dynamics import holding_pattern
 from capsule_cosim.components.estimators import Ekf
 from capsule_cosim.components.filters import FeedbackFilter
 from capsule_cosim.components.parameters import EkfParams, G, MpcParams
@@ -170,3 +171,22 @@ def test_holding_pattern_blends_continuously_beyond_the_pairs_reach() -> None:
         if diag.equilibrium_current(math.radians(d / 100)) > limit
     )
     assert holding_pattern(diag, math.radians(reach + 0.05), limit)[1] < 0.005
+
+
+def test_the_mpc_flies_a_plan_from_above_the_target_with_the_targets_pattern() -> None:
+    """An estimate at rest at 89 deg starts the plan there; the pattern is the target's
+    (the pair for 30 deg), not the blend that would hold 89 deg (a saddle); for a target
+    beyond the pair's reach, the blend that holds the target."""
+    from capsule_cosim.components.parameters import DIAGONAL
+
+    c = _mpc()
+    c.u.update(theta_hat=math.radians(89.0))
+    c.compute(1.0)
+    assert c.ref_now == pytest.approx(math.radians(89.0))
+    assert c.pattern == DIAGONAL
+    high = _mpc()
+    high.u.update(theta_ref=math.radians(40.0), theta_hat=math.radians(89.0))
+    high.compute(1.0)
+    limit = high.params.reach_fraction * high.params.u_max
+    assert high.pattern == holding_pattern(high.models[DIAGONAL], math.radians(40.0), limit)
+    assert 0.0 < high.pattern[1] < 1.0
