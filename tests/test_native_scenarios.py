@@ -22,6 +22,7 @@ from fmpy.util import read_csv
 from capsule_cosim.harness.cli.main import main as cli_main
 from capsule_cosim.harness.fmu.native import skip_reason
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.paper.reproduce import Reproduction
 from capsule_cosim.harness.run.session import RecordedRun, record_run
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.scenarios.native import NATIVE_SLOTS
@@ -130,14 +131,14 @@ def test_noise_free_plant_and_driver_path_equals_python(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @needs_compiler
-def test_reproduce_with_native_physics_gives_the_papers_verdicts(tmp_path: Path) -> None:
+def test_reproduce_with_native_physics_gives_the_papers_verdicts(
+    tmp_path: Path, paper_reproduction: Reproduction
+) -> None:
     from capsule_cosim.harness.paper.reproduce import reproduce
 
     quiet = lambda _line: None  # noqa: E731
     native = reproduce(tmp_path / "native", jobs=2, native=True, show_progress=False, log=quiet)
-    python = reproduce(
-        tmp_path / "python", backend="inprocess", jobs=2, show_progress=False, log=quiet
-    )
+    python = paper_reproduction  # the in-process reproduction of the session
     # claims decided by margins smaller than the native/Python noise difference (the
     # fusion-cost tie and the peak-current margin, docs/calibration.md) are left out
     ties = {
@@ -154,4 +155,4 @@ def test_reproduce_with_native_physics_gives_the_papers_verdicts(tmp_path: Path)
     assert verdicts[0] == verdicts[1]
     assert set(native.runs) == set(SCENARIO_NAMES)  # reported under the paper's names
     assert "Native physics" in (tmp_path / "native" / "README.md").read_text()
-    assert "Native physics" not in (tmp_path / "python" / "README.md").read_text()
+    assert "Native physics" not in (python.out / "README.md").read_text()
