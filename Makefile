@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-fea install lint typecheck build clean
+.PHONY: demo test test-fast test-fea test-memcheck install lint typecheck build clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,16 +31,20 @@ build: $(STAMP)
 # Two workers, one per core; a test file stays on one worker (its module fixtures run once).
 # The FE solver's checks (minutes of NGSolve) have their own lane, test-fea.
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not fea"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not fea and not memcheck"
 
 # The FE solver's checks: the coarse FE table against the committed one, air cores
 # against Biot-Savart (about 1.5 min on 2 cores).
 test-fea: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m fea
 
+# A Python host's exit after a Python FMU under valgrind (about 30 s; needs valgrind).
+test-memcheck: $(STAMP)
+	$(BIN)/python -m pytest -q -m memcheck
+
 # The tests not marked slow: under a minute.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not fea and not memcheck"
 
 demo: $(STAMP)
 	$(BIN)/capsule-cosim reproduce --out report

@@ -23,9 +23,19 @@ calls), as an exit handler once more each time modules were imported, so it runs
 before the destructors of everything loaded until then, as in the ``python`` program,
 which finalises before ``exit``. Later calls of it, including the loader's own, find
 the interpreter stopped and do nothing; where the host started the interpreter
-itself, the loader has nothing to stop and neither call does anything. A Python host
-(FMPy, this project's master) owns its interpreter, which pythonfmu then neither
-starts nor stops; nothing is registered there.
+itself, the loader has nothing to stop and neither call does anything.
+
+The loader's own teardown, in any host
+--------------------------------------
+The loader keeps its interpreter state in a static ``std::shared_ptr``, whose
+destructor runs among the exit handlers, and resets the same pointer once more from
+its library destructor (``_dl_fini``, after the exit handlers). That second reset
+releases the control block the first one already freed: a write into freed heap,
+which aborts the process at exit now and then ("corrupted double-linked list") even
+in a Python host (FMPy, this project's master), where pythonfmu neither starts nor
+stops the interpreter. A teardown run before the static destructor leaves the
+pointer empty, and both later resets do nothing; so in a Python host
+:func:`guard_exit` registers it once for each pinned library.
 """
 
 from __future__ import annotations
@@ -64,12 +74,15 @@ class ProcessState:
         Loader library path -> address of its ``finalizePythonInterpreter``.
     registered : tuple of int or None
         (number of modules, number of libraries) at the last registration.
+    once : set of str
+        Loader libraries whose teardown is registered (in a Python host, once each).
     """
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.finalizers: dict[str, int] = {}
         self.registered: tuple[int, int] | None = None
+        self.once: set[str] = set()
 
 
 def _shared_state() -> ProcessState:
@@ -123,12 +136,21 @@ def pin_library(resources: str | None, model: str) -> bool:
     return True
 
 
+def _at_exit(address: int) -> bool:
+    """Register the C function at ``address`` (no argument) as an exit handler."""
+    register = ctypes.CDLL(None).__cxa_atexit
+    register.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+    register.restype = ctypes.c_int
+    return register(address, None, None) == 0
+
+
 def guard_exit(force: bool = False) -> int:
     """Register the teardown of every pinned loader library as an exit handler.
 
-    Does nothing in a Python host, off Linux, or when neither the modules nor the
-    libraries changed since the last registration (unless ``force``): a registration
-    covers exactly the extension modules loaded before it.
+    In a host that is not Python, again whenever the modules or the libraries changed
+    since the last registration (or ``force``): a registration covers exactly the
+    extension modules loaded before it. In a Python host, once for each library, which
+    is all its static pointer needs. Nothing off Linux.
 
     Parameters
     ----------
@@ -140,9 +162,15 @@ def guard_exit(force: bool = False) -> int:
     int
         Number of handlers registered by this call.
     """
-    if not EMBEDDED or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return 0
     state = _shared_state()
+    once: set[str] = state.__dict__.setdefault("once", set())  # a state of another build
+    if not EMBEDDED:
+        with state.lock:
+            fresh = {lib: a for lib, a in state.finalizers.items() if lib not in once}
+            once.update(fresh)
+            return sum(_at_exit(address) for address in fresh.values())
     if not force and (len(sys.modules), len(state.finalizers)) == state.registered:
         return 0
     with state.lock:
@@ -150,10 +178,8 @@ def guard_exit(force: bool = False) -> int:
         if mark == state.registered and not force:
             return 0
         state.registered = mark
-        register = ctypes.CDLL(None).__cxa_atexit
-        register.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
-        register.restype = ctypes.c_int
-        return sum(register(address, None, None) == 0 for address in state.finalizers.values())
+        once.update(state.finalizers)
+        return sum(_at_exit(address) for address in state.finalizers.values())
 
 
 def missing_dependency(component: str, exc: ImportError) -> str | None:

@@ -21,7 +21,7 @@ from fmpy import extract, read_model_description
 from test_fmu_support import FmuRun, built_fmus
 
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, guard_exit, missing_dependency
+from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, missing_dependency
 from capsule_cosim.harness.fmu.build import SCRIPTS
 from capsule_cosim.harness.fmu.hosts import (
     compile_host,
@@ -185,5 +185,23 @@ def test_missing_dependency_names_a_users_module_first() -> None:
     assert text.startswith("FMU Imu: cannot import numpy (numpy is built for another Python);")
 
 
-def test_exit_guard_does_nothing_in_a_python_host() -> None:
-    assert guard_exit(force=True) == 0
+ONCE_PER_LIBRARY = """
+import ctypes
+from capsule_cosim.fmus import capsule_fmu_host as host
+state = host._shared_state()
+harmless = ctypes.cast(ctypes.CDLL(None).getpid, ctypes.c_void_p).value
+state.finalizers["a.so"] = harmless
+counts = [host.guard_exit(), host.guard_exit(), host.guard_exit(force=True)]
+state.finalizers["b.so"] = harmless
+counts.append(host.guard_exit())
+print(*counts)
+"""
+
+
+def test_exit_guard_registers_each_library_once_in_a_python_host() -> None:
+    # A Python host needs the loader's teardown before its static destructor, once.
+    run = subprocess.run(
+        [sys.executable, "-c", ONCE_PER_LIBRARY], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["1", "0", "0", "1"]

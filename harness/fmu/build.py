@@ -407,7 +407,8 @@ needs nothing more. A C or C++ host needs:
 
 The first fmi2Instantiate starts the interpreter; it stops when the host process exits
 (`exit` or a return from `main`), before the static destructors of the Python extension
-modules, so the host may simply exit after fmi2FreeInstance, with its own exit code.
+modules and of the loader itself, so the host may simply exit after fmi2FreeInstance,
+with its own exit code. A Python host (FMPy) exits cleanly the same way.
 The loader library stays mapped until then (`dlclose` does not unload it).
 `tests/test_c_host_python.py` runs each FMU in the C host `tests/c_host/host.c` in ten
 fresh processes, each of which must exit with code 0.
