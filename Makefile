@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-fea test-memcheck install lint typecheck build clean
+.PHONY: demo test test-fast test-fea test-long install lint typecheck build clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,22 +29,25 @@ build: $(STAMP)
 	$(BIN)/capsule-cosim build
 
 # Two workers, one per core; a test file stays on one worker (its module fixtures run once).
-# The FE solver's checks (minutes of NGSolve) have their own lane, test-fea.
+# The FE solver's checks (minutes of NGSolve) and the whole-system checks have their own
+# lanes, test-fea and test-long.
 test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not fea and not memcheck"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not fea and not long"
 
 # The FE solver's checks: the coarse FE table against the committed one, air cores
 # against Biot-Savart (about 1.5 min on 2 cores).
 test-fea: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m fea
 
-# A Python host's exit after a Python FMU under valgrind (about 30 s; needs valgrind).
-test-memcheck: $(STAMP)
-	$(BIN)/python -m pytest -q -m memcheck
+# The whole-system checks of tens of seconds each: other engines (libcosim, FMPy), the
+# C hosts, the wheel, the bench shapes, the analysis against simulation, a Python host's
+# exit under valgrind (about 4 min on 2 cores).
+test-long: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m long
 
 # The tests not marked slow: under a minute.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not fea and not memcheck"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 demo: $(STAMP)
 	$(BIN)/capsule-cosim reproduce --out report

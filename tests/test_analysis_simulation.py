@@ -170,6 +170,7 @@ def _verdicts(cell: tuple[str, float, float]) -> tuple[bool, float, bool, float 
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_predicted_settling_verdict_agrees_with_the_simulation() -> None:
     cells = sampled_cells()
     assert len(cells) >= 20
@@ -250,6 +251,7 @@ MARGIN_COLUMNS = (
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_analyze_command_writes_the_margins(tmp_path: Path) -> None:
     out = tmp_path / "analysis"
     args = ["analyze", "--out", str(out), "--step-deg", "45", "--mpc-rates", "10"]

@@ -41,6 +41,7 @@ def _number_or_none(x: object) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_bench_quick_shape(tmp_path: Path) -> None:
     out = tmp_path / "bench"
     proc = subprocess.run(

@@ -55,6 +55,7 @@ def result_with(native: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
 def test_quick_native_bench_shape(tmp_path: Path) -> None:
     native = bench_native(SCENARIO, 2.0, 1, True, tmp_path / "work")

@@ -92,6 +92,7 @@ def test_libpython_to_preload_exists() -> None:
 
 @needs_cc
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.parametrize("name", sorted(INPUTS))
 def test_c_host_runs_and_exits_cleanly(
     fmus: dict[str, Path], host: Path, peer: int, name: str, tmp_path: Path

@@ -17,7 +17,7 @@ from capsule_cosim.harness.scenarios.resolve import resolve
 
 pytest.importorskip("libcosimpy")
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.long]
 STOP_S = 20.0
 CONTROL_START_S = 1.0
 

@@ -4,7 +4,7 @@ heap from the FMU's loader library.
 pythonfmu's loader resets its static interpreter pointer a second time from its library
 destructor, after the pointer's own destructor freed the control block; the FMU registers
 the loader's teardown to run first (``fmus/capsule_fmu_host.py``). The run is slow under
-memcheck (about 20 s), so it has its own lane: ``make test-memcheck``.
+memcheck (about 20 s), so it runs in ``make test-long``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import pytest
 from capsule_cosim.harness.fmu.build import build_fmus
 
 pytestmark = [
-    pytest.mark.memcheck,
+    pytest.mark.slow,
+    pytest.mark.long,
     pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed"),
 ]
 

@@ -15,6 +15,7 @@ from capsule_cosim.harness.bench.sweep_scaling import (
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_sweep_scaling_entry() -> None:
     d = bench_sweep_scaling("mpc_cam30_0to30", quick=True, cells=4)
     assert (d["cells"], d["stop_time_s"]) == (4, QUICK_STOP_S)
