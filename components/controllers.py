@@ -192,7 +192,8 @@ class MpcController(_ScheduledController):
 
     def __init__(self, params: MpcParams | None = None) -> None:
         super().__init__()
-        self.params = params or MpcParams()
+        self.design = params or MpcParams()  # as given; params: per step of 1/rate_hz
+        self.params = self.design.per_step()
         p = self.params
         patterns = PATTERN_CHOICES[p.pattern]
         self.models = {pat: controller_model(p, pat, p.tau_c) for pat in patterns}

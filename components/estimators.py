@@ -66,6 +66,17 @@ def accel_jacobian(
     return np.array([[G * math.cos(th), 2.0 * lever * omega], [-G * math.sin(th), 0.0]])
 
 
+def mahalanobis2_2d(nu0: float, nu1: float, S: np.ndarray) -> float:
+    """``nu' S^-1 nu`` for a 2-vector and a symmetric positive definite 2x2 ``S``.
+
+    The closed form of the 2x2 inverse (``S`` from ``H P H' + R`` is symmetric by
+    construction; its mean off-diagonal is used), which spares a LAPACK call per sample.
+    """
+    a, d = float(S[0, 0]), float(S[1, 1])
+    b = 0.5 * (float(S[0, 1]) + float(S[1, 0]))
+    return (d * nu0 * nu0 - 2.0 * b * nu0 * nu1 + a * nu1 * nu1) / (a * d - b * b)
+
+
 def camera_model(x: np.ndarray) -> np.ndarray:
     """h_c(x) = theta, rad, shape (1, 1)."""
     return x[:1, :]
@@ -194,8 +205,10 @@ class Ekf(Block):
                 omega_dot = (gyro - self.last_gyro) * p.rate_hz / gap
         self.last_gyro, self.last_gyro_t = gyro, instant
         args = (gyro, omega_dot, p.lever_arm_m)
-        if self._consistent(z_acc, accel_jacobian(f.x, *args), accel_model(f.x, *args)):
-            f.update(z_acc, accel_jacobian, accel_model, R=self.R_acc, args=args, hx_args=args)
+        H, hx = accel_jacobian(f.x, *args), accel_model(f.x, *args)
+        if self._consistent(z_acc, H, hx):
+            # filterpy evaluates both at the same prior f.x: hand it the values just made.
+            f.update(z_acc, lambda _x: H, lambda _x: hx, R=self.R_acc)
         # Holding the sampled rate over dt integrates it with an error of about half
         # the rate change per sample: large through an impact, nil at rest. Only the
         # change beyond what the gyro noise explains counts.
@@ -227,7 +240,7 @@ class Ekf(Block):
             return True
         nu = z - hx
         S = H @ self.filter.P @ H.T + self.R_acc
-        if float((nu.T @ np.linalg.solve(S, nu)).item()) <= gate:
+        if mahalanobis2_2d(float(nu[0, 0]), float(nu[1, 0]), S) <= gate:
             self.gated = 0
             return True
         # An outlier is brief; an innovation that persists is the estimate that is wrong

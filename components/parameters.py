@@ -11,7 +11,7 @@ All values are SI: m, kg, s, rad, A, V, ohm, H.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from .base import Parameters, parameter
 from .faults import CameraOnlyFaultParams, EkfFaultParams, FallbackParams, SensorFaultParams
@@ -410,27 +410,47 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         "computation delay from sampling to command; negative: one period",
         "paper III-C: the QP takes one period",
     )
-    N_p: int = parameter(20, "1", "prediction horizon", "calibrated", low=1, high=200)
+    design_period_s: float = parameter(
+        0.1,
+        "s",
+        "period T_d at which N_p, Q_theta, Q_omega, R, S and du_max are stated; at the "
+        "period T_s = 1/rate_hz they are rescaled (see per_step); 0: per step at any rate",
+        "design: the paper's 10 Hz (docs/calibration.md)",
+        low=0.0,
+    )
+    N_p: int = parameter(20, "1", "prediction horizon, steps of T_d", "calibrated", low=1, high=200)
     Q_theta: float = parameter(
-        10.0, "1/rad2", "pitch error weight", "design (docs/calibration.md)", low=0.0
+        10.0,
+        "1/rad2",
+        "pitch error weight per step of T_d",
+        "design (docs/calibration.md)",
+        low=0.0,
     )
     Q_omega: float = parameter(
-        0.1, "s2/rad2", "pitch rate weight", "calibrated (docs/calibration.md)", low=0.0
+        0.1,
+        "s2/rad2",
+        "pitch rate weight per step of T_d",
+        "calibrated (docs/calibration.md)",
+        low=0.0,
     )
     R: float = parameter(
         10.0,
         "1/A2",
-        "input weight on u - i_eq(theta_r) (input_target = 1) or on u",
+        "input weight per step of T_d on u - i_eq(theta_r) (input_target = 1) or on u",
         "design (docs/calibration.md)",
         low=0.0,
     )
     S: float = parameter(
-        1200.0, "1/A2", "input-variation weight", "calibrated (docs/calibration.md)", low=0.0
+        1200.0,
+        "1/A2",
+        "input-variation weight per step of T_d",
+        "calibrated (docs/calibration.md)",
+        low=0.0,
     )
     du_max: float = parameter(
         0.05,
         "A",
-        "slew limit per control step |u_k - u_k-1|",
+        "slew limit per step of T_d |u_k - u_k-1| (du_max / T_d = 0.5 A/s)",
         "calibrated (NI 9505 slew, paper III-B)",
         low=0.0,
         low_open=True,
@@ -532,6 +552,34 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         low=0,
         high=1,
     )
+
+    def per_step(self) -> MpcParams:
+        """The same design stated per step of T_s = 1/rate_hz (``design_period_s`` 0).
+
+        With k = T_s / T_d the horizon keeps its length in seconds (``N_p / k`` steps,
+        rounded), the cost keeps its weight per second (``Q_theta``, ``Q_omega`` and
+        ``R`` times k: each step stands for k times the time; ``S`` divided by k: a
+        change ``du`` over T_s is the rate ``du / T_s``) and the slew limit its rate in
+        A/s (``du_max`` times k), so the loop is one design at any rate, as the paper's
+        controller ran at 6-10 Hz. At T_s = T_d the values are returned as they are.
+        """
+        td = self.design_period_s
+        if td <= 0.0:
+            return self
+        ts = 1.0 / self.rate_hz
+        if ts == td:
+            return replace(self, design_period_s=0.0)
+        k = ts / td
+        return replace(
+            self,
+            design_period_s=0.0,
+            N_p=max(1, round(self.N_p / k)),
+            Q_theta=self.Q_theta * k,
+            Q_omega=self.Q_omega * k,
+            R=self.R * k,
+            S=self.S / k,
+            du_max=self.du_max * k,
+        )
 
 
 @dataclass(frozen=True)

@@ -315,7 +315,11 @@ def test_settling_prediction_from_decay_rate_and_initial_deviation() -> None:
 
 
 def test_an_unstable_loop_is_predicted_never_to_settle() -> None:
-    case = an.map_case("camera_only", 20.0, 1.0)
+    # camera-only at 20 Hz MPC on the 1 Hz camera with its weights taken per 50 ms step,
+    # not rescaled from 0.1 s (half the weight on the command's rate of change): unstable
+    cell = an.map_case("camera_only", 20.0, 1.0)
+    case = dataclasses.replace(cell, mpc=dataclasses.replace(cell.mpc, design_period_s=0.0))
+    assert an.lifted_loop(cell).stable
     assert not an.lifted_loop(case).stable
     pred = an.predict_settling(case)
     assert pred.settling_time == math.inf and not pred.settles_within(20.0, 1.0)

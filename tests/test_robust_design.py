@@ -190,3 +190,38 @@ def test_the_mpc_flies_a_plan_from_above_the_target_with_the_targets_pattern() -
     limit = high.params.reach_fraction * high.params.u_max
     assert high.pattern == holding_pattern(high.models[DIAGONAL], math.radians(40.0), limit)
     assert 0.0 < high.pattern[1] < 1.0
+
+
+def test_mpc_design_is_stated_per_design_period_and_rescaled_to_the_rate() -> None:
+    """At T_s = T_d the values stand; at k = T_s / T_d the horizon in seconds, the weight
+    per second and the slew rate in A/s are kept."""
+    base = MpcParams()
+    same = base.per_step()
+    assert same.design_period_s == 0.0
+    assert dataclasses.replace(same, design_period_s=base.design_period_s) == base
+    slow = dataclasses.replace(base, rate_hz=5.0).per_step()  # k = 2
+    assert slow.N_p == 10 and slow.N_p / 5.0 == base.N_p * base.design_period_s
+    assert slow.Q_theta == pytest.approx(2 * base.Q_theta)
+    assert slow.Q_omega == pytest.approx(2 * base.Q_omega)
+    weights = (slow.R, slow.S)
+    assert weights == pytest.approx((2 * base.R, base.S / 2))
+    assert slow.du_max * 5.0 == pytest.approx(base.du_max / base.design_period_s)  # 0.5 A/s
+    assert slow.per_step() == slow  # idempotent
+    literal = dataclasses.replace(base, rate_hz=5.0, design_period_s=0.0)
+    assert literal.per_step() == literal
+
+
+@pytest.mark.parametrize("rate_hz", [6.0, 8.0, 10.0, 20.0])
+def test_mpc_slews_at_one_rate_in_amperes_per_second(rate_hz: float) -> None:
+    """Slewing to the holding current (an unfit estimate), the command moves by
+    du_max T_s / T_d per step: 0.5 A/s at every rate."""
+    p = MpcParams(rate_hz=rate_hz, ref_rate=0.0, disturbance_time_s=0.0)
+    c = MpcController(p)
+    c.u.update(theta_hat=math.radians(30.0), omega_hat=0.0, var_theta=2 * p.fallback_var)
+    hold = c._hold_current(math.radians(30.0))
+    c.u_prev = hold + 0.4
+    ts = 1.0 / rate_hz
+    cmds = [c.compute(k * ts) for k in range(4)]
+    slew = p.du_max / p.design_period_s
+    assert np.diff(cmds) == pytest.approx([-slew * ts] * 3, rel=1e-9)
+    assert c.params.N_p == round(p.N_p * p.design_period_s * rate_hz)

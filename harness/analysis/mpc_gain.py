@@ -81,7 +81,12 @@ class CondensedQp:
 
 
 def condensed_qp(Ad: np.ndarray, Bd: np.ndarray, dd: np.ndarray, mpc: MpcParams) -> CondensedQp:
-    """Condense the MPC's QP for ``x_{j+1} = Ad x_j + Bd u_j + dd`` (paper III-B)."""
+    """Condense the MPC's QP for ``x_{j+1} = Ad x_j + Bd u_j + dd`` (paper III-B).
+
+    The weights and horizon are the controller's per step of its period
+    (:meth:`MpcParams.per_step`).
+    """
+    mpc = mpc.per_step()
     N = mpc.N_p
     Phi = np.zeros((3 * N, 3))
     Gamma = np.zeros((3 * N, N))
@@ -319,6 +324,7 @@ def mpc_gain(mpc: MpcParams, theta_ref: float, model: PitchModel | None = None) 
     (the last term with the input target), where (A_e, B_e) predict over the
     computation delay (identity and 0 without delay compensation).
     """
+    mpc = mpc.per_step()
     model = model or _controller_pitch_model(mpc, theta_ref)
     ts, delay = mpc_period(mpc)
     u_r = hold_current(model, theta_ref, mpc.u_max)

@@ -34,6 +34,8 @@ CAMERA_SEEDS = (2, 7, 11, 13, 17)
 SEED_PAIRS = tuple((imu, cam) for imu, cam in zip(range(1, 21), range(101, 121), strict=True))
 TARGETS_DEG = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
 SUBSTEPS_S = (1e-3, 5e-4, 2.5e-4, 1e-4)
+MPC_RATES_HZ = (6.0, 7.0, 8.0, 9.0, 10.0)
+"""The paper's MPC rates (6-10 Hz, QP 100-150 ms), each held fixed over the trial."""
 CLOSED_LOOP = ("mpc_cam30", "mpc_ekf_cam1")
 
 
@@ -107,6 +109,15 @@ def jitter_cases() -> Iterator[Case]:
                 yield Case("jitter", {**labels, "jitter_seed": seed}, cfg)
 
 
+def mpc_rate_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for rate in MPC_RATES_HZ:
+                cfg = _with(paper_config(strategy, maneuver), "controller", rate_hz=rate)
+                labels = {"strategy": strategy, "maneuver": maneuver, "mpc_hz": rate}
+                yield Case("mpc_rate", labels, cfg)
+
+
 def camera_rate_cases() -> Iterator[Case]:
     for rate in CAMERA_RATES_HZ:
         for seed in CAMERA_SEEDS:
@@ -136,6 +147,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "substep": substep_cases,
     "latency": latency_cases,
     "jitter": jitter_cases,
+    "mpc_rate": mpc_rate_cases,
     "camera_rate": camera_rate_cases,
     "seeds": seed_cases,
     "targets": target_cases,

@@ -100,6 +100,10 @@ def jitter(path: Path) -> tuple[bool, str]:
     return _band_sweep(path, "jitter_seed")
 
 
+def mpc_rate(path: Path) -> tuple[bool, str]:
+    return _band_sweep(path, "mpc_hz")
+
+
 def camera_rate(path: Path) -> tuple[bool, str]:
     settled: dict[float, list[bool]] = defaultdict(list)
     for r in _rows(path):
@@ -148,6 +152,7 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "substep": substep,
     "latency": latency,
     "jitter": jitter,
+    "mpc_rate": mpc_rate,
     "camera_rate": camera_rate,
     "seeds": seeds,
     "targets": targets,
