@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import Block
-from .controllers import PATTERN_CHOICES, MpcController, OnOffController, controller_model
+from .controllers import PATTERN_CHOICES, MpcController, OnOffController
 from .driver import CurrentDriver
 from .dynamics import holding_pattern, pitch_mode_hz
 from .estimators import CameraOnlyEstimator, Ekf
@@ -33,6 +33,7 @@ from .parameters import (
     PlantParams,
 )
 from .plant import Plant
+from .schedule import controller_model
 from .sensors import Camera, Imu
 
 STRATEGIES = ("onoff", "mpc_cam30", "mpc_cam5", "mpc_ekf_cam1")

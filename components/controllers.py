@@ -1,44 +1,27 @@
 """Pitch controllers for the controller slot: the MPC (paper III-B) and the on-off baseline.
 
-Both have the same interface: inputs ``theta_ref, theta_hat, omega_hat, i1..i4``;
-outputs ``u1..u4`` (coil current commands, A). Both follow the same schedule
-(paper IV-B): zero command, then the open-loop pre-actuation of the diagonal pair
-during ``[control_start_s - preact_duration_s, control_start_s)``, then control.
-The schedule is evaluated at each communication point, so it is exact to the
-communication step whatever the controller's own rate.
+Both have the interface and follow the schedule of :mod:`components.schedule`.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import replace
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .actuation import TorqueMap, load_table
-from .base import Block, JitteredClock, Port, SampleClock
-from .dynamics import PitchModel, discretize_affine, holding_pattern
-from .parameters import (
-    DIAGONAL,
-    VERTICAL,
-    DriverParams,
-    MpcParams,
-    OnOffParams,
-    PlantParams,
-    ScheduleParams,
-)
+from .base import Port
+from .dynamics import discretize_affine, holding_pattern
+from .parameters import DIAGONAL, VERTICAL, DriverParams, MpcParams, OnOffParams
 from .qp import EqualityKkt
-
-CONTROLLER_INPUTS = (
-    Port("theta_ref", "rad", "pitch reference theta_ref", math.radians(30.0), display_unit="deg"),
-    Port("theta_hat", "rad", "pitch estimate", display_unit="deg"),
-    Port("omega_hat", "rad/s", "pitch-rate estimate"),
-    *(Port(f"i{k}", "A", f"measured current of coil {k}") for k in range(1, 5)),
+from .schedule import (
+    CONTROLLER_INPUTS,
+    ScheduledController,
+    controller_model,
 )
-CONTROLLER_OUTPUTS = tuple(Port(f"u{k}", "A", f"current command of coil {k}") for k in range(1, 5))
+
 MPC_HEALTH_INPUTS = (
     Port("var_theta", "rad2", "variance of the pitch estimate (unconnected: 0)"),
     Port("age", "s", "age of the estimate's data (unconnected: 0)"),
@@ -51,83 +34,7 @@ PATTERN_CHOICES = {0: (DIAGONAL,), 1: (VERTICAL,), 2: (DIAGONAL, VERTICAL)}
 second as the planned pitch requires)."""
 
 
-def controller_model(
-    params: MpcParams | OnOffParams, pattern: tuple[float, ...], tau_c: float
-) -> PitchModel:
-    """The controller's copy of the pitch model (its own alpha, c_theta, table).
-
-    ``tau_c`` (s) is the current loop's time constant the model assumes; the on-off
-    logic uses only the static moment balance, where it does not enter.
-    """
-    plant = PlantParams(alpha=params.alpha, c_theta=params.c_theta, table_path=params.table_path)
-    return PitchModel.from_params(
-        plant,
-        pattern=(pattern[0], pattern[1], pattern[2], pattern[3]),
-        tau_c=tau_c,
-        torque_map=TorqueMap(load_table(params.table_path or None)),
-    )
-
-
-class _ScheduledController(Block):
-    """Pre-actuation, control start and a computation delay, shared by both controllers."""
-
-    INPUTS = CONTROLLER_INPUTS
-    OUTPUTS = CONTROLLER_OUTPUTS
-    SAMPLE_RATE_ATTR = "rate_hz"
-
-    params: ScheduleParams
-    pattern: tuple[float, float, float, float]
-
-    def _init_schedule(self, rate_hz: float, delay_s: float, jitter_s: float = 0.0) -> None:
-        p = self.params
-        self.clock = (
-            JitteredClock(rate_hz, jitter_s, getattr(p, "jitter_seed", 0), p.control_start_s)
-            if jitter_s > 0.0
-            else SampleClock(rate_hz, phase_s=p.control_start_s)
-        )
-        self.one_period = delay_s < 0.0
-        delay_s = 1.0 / rate_hz if self.one_period else delay_s
-        self.delay_s = delay_s
-        self.pending: deque[tuple[float, float]] = deque()
-        self.command = 0.0
-        self.set_pattern_output(0.0, DIAGONAL)
-
-    def set_pattern_output(self, value: float, pattern: tuple[float, ...]) -> None:
-        """Write ``u_k = p_k * value``."""
-        for k in range(4):
-            self.y[f"u{k + 1}"] = pattern[k] * value
-
-    def measured_current(self) -> float:
-        """Pattern current i = (p . i_vec) / (p . p), A."""
-        p = self.pattern
-        num = sum(p[k] * self.u[f"i{k + 1}"] for k in range(4))
-        return num / sum(pk * pk for pk in p)
-
-    def _step(self, t: float, h: float) -> None:
-        p = self.params
-        for instant in self.clock.due(t, h):
-            # A one-period computation delay publishes at the next sample instant.
-            if self.one_period and isinstance(self.clock, JitteredClock):
-                ready = self.clock.instant(self.clock.k + 1)
-            else:
-                ready = instant + self.delay_s
-            self.pending.append((ready, self.compute(instant)))
-        end = t + h
-        while self.pending and self.pending[0][0] <= end + 1e-9:
-            self.command = self.pending.popleft()[1]
-        if end < p.control_start_s - p.preact_duration_s - 1e-9:
-            self.set_pattern_output(0.0, DIAGONAL)
-        elif end < p.control_start_s - 1e-9:
-            self.set_pattern_output(p.preact_current, DIAGONAL)
-        else:
-            self.set_pattern_output(self.command, self.pattern)
-
-    def compute(self, t: float) -> float:
-        """Pattern current command from the inputs sampled at ``t``."""
-        raise NotImplementedError
-
-
-class OnOffController(_ScheduledController):
+class OnOffController(ScheduledController):
     """On-off baseline (paper IV-B, case A): a fixed current on the diagonal pair.
 
     The current is ``params.current`` or, when that is negative, the static
@@ -156,7 +63,7 @@ class OnOffController(_ScheduledController):
         return min(max(i0, 0.0), 1.0) if math.isfinite(i0) else 1.0
 
 
-class MpcController(_ScheduledController):
+class MpcController(ScheduledController):
     """Constrained linear-time-varying MPC (paper III-B) on OSQP.
 
     State ``x = [theta, omega, i]`` (i: the pattern current measured from the

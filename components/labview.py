@@ -23,7 +23,6 @@ from collections import deque
 from dataclasses import dataclass
 
 from .base import TIME_EPS, Block, Parameters, Port, SampleClock, parameter
-from .controllers import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from .link import (
     BYE,
     COMMAND,
@@ -46,6 +45,7 @@ from .link import (
     encode_values,
     handshake,
 )
+from .schedule import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 
 LOCKSTEP, FREE_RUNNING = 0, 1
 """Values of :attr:`LinkParams.mode`."""

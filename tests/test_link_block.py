@@ -21,7 +21,6 @@ from test_link_support import (
 )
 
 from capsule_cosim.components.base import Block
-from capsule_cosim.components.controllers import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from capsule_cosim.components.labview import FREE_RUNNING, LabviewLink, LinkParams
 from capsule_cosim.components.link import (
     BYE,
@@ -34,6 +33,7 @@ from capsule_cosim.components.link import (
     encode_values,
 )
 from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.components.schedule import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from capsule_cosim.harness.link import (
     ControllerSession,
     PeerServer,

@@ -26,9 +26,9 @@ import numpy as np
 from scipy.optimize import brentq
 
 from capsule_cosim.components.closed_loop import operating_pattern
-from capsule_cosim.components.controllers import controller_model
 from capsule_cosim.components.dynamics import PitchModel, discretize_affine
 from capsule_cosim.components.parameters import PATTERNS, MpcParams
+from capsule_cosim.components.schedule import controller_model
 from capsule_cosim.harness.analysis.linearise import equilibrium, pattern_mode
 
 
