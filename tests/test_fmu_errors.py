@@ -176,6 +176,7 @@ os._exit(0)
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_all_fmus_in_one_process_exit_cleanly_20_times(fmus: dict[str, Path]) -> None:
     paths = [str(p) for n, p in fmus.items() if n not in NEEDS_PEER]
 

@@ -91,6 +91,7 @@ def test_no_compiler_is_one_line_and_exit_2(
 
 @needs_compiler
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.parametrize("name", ["mpc_cam30_0to30", "mpc_ekf_cam1_0to30"])
 def test_same_settling_verdict_as_python_over_the_trial(name: str, tmp_path: Path) -> None:
     py = run(name, tmp_path / "python")
@@ -130,6 +131,7 @@ def test_noise_free_plant_and_driver_path_equals_python(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @needs_compiler
 def test_reproduce_with_native_physics_gives_the_papers_verdicts(
     tmp_path: Path, paper_reproduction: Reproduction
