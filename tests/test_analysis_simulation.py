@@ -129,12 +129,15 @@ def test_lifted_model_predicts_the_decay_of_the_residual_oscillation(
 
 def sampled_cells(seed: int = 0) -> list[tuple[str, float, float]]:
     """(estimator, MPC rate Hz, camera rate Hz): per estimator, two seeded pairings of
-    every MPC rate with every camera rate (each rate twice), plus the paper's cases."""
+    every MPC rate with every camera rate (each rate twice), plus the paper's cases and
+    the one cell of these rates the stability map predicts unsettled (camera-only,
+    6 Hz MPC, 1 Hz camera: docs/analysis.md), so both verdicts are sampled."""
     rng = np.random.default_rng(seed)
     cells: list[tuple[str, float, float]] = [
         ("camera_only", 10.0, 30.0),
         ("camera_only", 10.0, 5.0),
         ("ekf", 10.0, 1.0),
+        ("camera_only", 6.0, 1.0),
     ]
     for est in STRATEGY:
         for _ in range(2):
@@ -179,6 +182,7 @@ def test_predicted_settling_verdict_agrees_with_the_simulation() -> None:
     assert {c[2] for c in cells} == set(CAMERA_RATES)
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
         results = list(pool.map(_verdicts, cells))
+    assert {p for p, _, _, _ in results} == {True, False}  # both verdicts predicted
     agree = [p == s for p, _, s, _ in results]
     lines = [
         f"{est:12s} MPC {fm:5.1f} Hz camera {fc:5.1f} Hz: predicted "
