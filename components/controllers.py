@@ -99,8 +99,7 @@ class MpcController(ScheduledController):
 
     def __init__(self, params: MpcParams | None = None) -> None:
         super().__init__()
-        self.design = params or MpcParams()  # as given; params: per step of 1/rate_hz
-        self.params = self.design.per_step()
+        self.params = (params or MpcParams()).per_step()  # per step of 1/rate_hz
         p = self.params
         patterns = PATTERN_CHOICES[p.pattern]
         self.models = {pat: controller_model(p, pat, p.tau_c) for pat in patterns}
@@ -338,7 +337,7 @@ class MpcController(ScheduledController):
         tm = self.model.torque_map
         lift_off = self._hold_current(tm.theta_min)
         if theta <= tm.theta_min + p.contact_tol or current - self.d_hat < lift_off:
-            self.d_hat = max(self.d_hat, current - self._hold_current(tm.theta_min))
+            self.d_hat = max(self.d_hat, current - lift_off)
         elif abs(omega) <= p.rest_rate:
             gain = min(self.ts / p.disturbance_time_s, 1.0)
             self.d_hat += gain * (current - self._hold_current(theta) - self.d_hat)

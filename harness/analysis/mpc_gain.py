@@ -27,9 +27,9 @@ from scipy.optimize import brentq
 
 from capsule_cosim.components.closed_loop import operating_pattern
 from capsule_cosim.components.dynamics import PitchModel, discretize_affine
-from capsule_cosim.components.parameters import PATTERNS, MpcParams
+from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.components.schedule import controller_model
-from capsule_cosim.harness.analysis.linearise import equilibrium, pattern_mode
+from capsule_cosim.harness.analysis.linearise import equilibrium
 
 
 @dataclass(frozen=True)
@@ -237,9 +237,7 @@ class MpcFeedback:
 
 def _controller_pitch_model(mpc: MpcParams, theta_ref: float) -> PitchModel:
     """The controller's model with the pattern it holds ``theta_ref`` (rad) with."""
-    if mpc.pattern == 2:
-        return controller_model(mpc, operating_pattern(mpc, theta_ref), mpc.tau_c)
-    return controller_model(mpc, PATTERNS[pattern_mode(mpc.pattern)], mpc.tau_c)
+    return controller_model(mpc, operating_pattern(mpc, theta_ref), mpc.tau_c)
 
 
 def _steady_disturbance(mpc: MpcParams, model: PitchModel, theta: float, current: float) -> float:
