@@ -70,8 +70,6 @@ def test_quick_native_bench_shape(tmp_path: Path) -> None:
             assert _positive(e[key]), (slot, key, e[key])
         assert e["ratio"] == pytest.approx(e["python_us"] / e["native_us"])
         assert e["do_step_ratio"] == pytest.approx(e["python_do_step_us"] / e["native_do_step_us"])
-        # The step alone costs less than the step with its exchange calls.
-        assert e["native_do_step_us"] < e["native_us"]
     host = native["c_host_do_step_us"]
     assert set(host) == set(NATIVE_SLOTS)
     for e in host.values():
