@@ -170,10 +170,15 @@ class SlaveState:
     __slots__ = ("block", "owner", "params", "u", "y")
 
     def __init__(self, owner: BlockSlave) -> None:
-        self.owner, self.block = weakref.ref(owner), None
+        self.owner = weakref.ref(owner)
+        self.block: Any = None
         self.params: dict[str, Any] = {}
         self.u: dict[str, float] = {}
         self.y: dict[str, float] = {}
+
+
+_UNPLANNED = object()
+"""A list of value references not yet looked at by :meth:`BlockSlave._plan`."""
 
 
 def _get(state: SlaveState, field: str, name: str) -> Any:
@@ -284,6 +289,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self.failed: str | None = None
         self._u = {p.name: float(p.start) for p in block_cls.INPUTS}
         self._y = {p.name: float(p.start) for p in block_cls.OUTPUTS}
+        self._plans: tuple[dict[tuple[int, ...], Any], ...] = ({}, {}, {}, {})
+        """Exchange plans of get_real, set_real, get_integer, set_integer (:meth:`_plan`)."""
         for f in self.param_fields:
             self._register_parameter(f)
         for p in block_cls.INPUTS:
@@ -350,6 +357,69 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         disp = p.display_unit or DISPLAY_UNITS.get(unit, (None, 1.0))[0]
         self.info.append(VarInfo(name, cls.__name__, unit, causality.name, disp))
 
+    # --- exchange -------------------------------------------------------------------
+    # An importer exchanges the same value references at every step. pythonfmu's
+    # getters and setters look up and type-check each variable and call its accessor;
+    # here a list of value references that are all outputs (for a get) or all inputs
+    # (for a set) of the one type is resolved once to the port names, and the values
+    # then move between the Block's dictionaries and the lists in one pass, converted
+    # as pythonfmu converts them. Anything else (parameters, a mixed or wrong list)
+    # takes pythonfmu's own path, with its checks and errors.
+    _KINDS = (
+        (Real, Fmi2Causality.output),
+        (Real, Fmi2Causality.input),
+        (Integer, Fmi2Causality.output),
+        (Integer, Fmi2Causality.input),
+    )
+
+    def _plan(self, which: int, key: tuple[int, ...]) -> tuple[str, ...] | None:
+        """The port names of ``key`` if all are of exchange kind ``which``; else None."""
+        var_type, causality = self._KINDS[which]
+        found = [self.vars.get(vr) for vr in key]
+        names = None
+        if all(type(v) is var_type and v.causality == causality for v in found):
+            names = tuple(v.name for v in found)
+        self._plans[which][key] = names
+        return names
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        key = tuple(vrs)
+        names = self._plans[0].get(key, _UNPLANNED)
+        if names is _UNPLANNED:
+            names = self._plan(0, key)
+        if names is None:
+            return super().get_real(vrs)
+        return list(map(float, map(self._state.y.__getitem__, names)))
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        key = tuple(vrs)
+        names = self._plans[1].get(key, _UNPLANNED)
+        if names is _UNPLANNED:
+            names = self._plan(1, key)
+        if names is None:
+            super().set_real(vrs, values)
+        else:
+            self._state.u.update(zip(names, map(float, values), strict=True))
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        key = tuple(vrs)
+        names = self._plans[2].get(key, _UNPLANNED)
+        if names is _UNPLANNED:
+            names = self._plan(2, key)
+        if names is None:
+            return super().get_integer(vrs)
+        return list(map(int, map(self._state.y.__getitem__, names)))
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        key = tuple(vrs)
+        names = self._plans[3].get(key, _UNPLANNED)
+        if names is _UNPLANNED:
+            names = self._plan(3, key)
+        if names is None:
+            super().set_integer(vrs, values)
+        else:
+            self._state.u.update(zip(names, map(float, values), strict=True))
+
     # --- FMI callbacks ----------------------------------------------------------------
     def _fail(self, where: str, exc: BaseException) -> None:
         self.failed = f"{where}: {type(exc).__name__}: {exc}"
@@ -388,9 +458,9 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             )
             return False
         try:
-            if self.block is None:
+            if self._state.block is None:
                 self._make_block()
-            self.block.do_step(current_time, step_size)
+            self._state.block.do_step(current_time, step_size)
         except BaseException as exc:
             self._fail(f"do_step at t = {current_time!r} s", exc)
             if not isinstance(exc, Exception):

@@ -167,6 +167,10 @@ def guard_exit(force: bool = False) -> int:
     state = _shared_state()
     once: set[str] = state.__dict__.setdefault("once", set())  # a state of another build
     if not EMBEDDED:
+        # Called after every step: without a new library (``once`` only ever holds
+        # keys of ``finalizers``) there is nothing to do, and no lock to take.
+        if len(once) == len(state.finalizers):
+            return 0
         with state.lock:
             fresh = {lib: a for lib, a in state.finalizers.items() if lib not in once}
             once.update(fresh)
