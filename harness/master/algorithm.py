@@ -213,42 +213,90 @@ class MultiRateAlgorithm:
         self.crossing = [
             [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
         ]
+        self._plan = [
+            (s, *self._single_source(i), self.keeps_previous[i]) for i, s in enumerate(self.slaves)
+        ]
+        """Per slave: (slave, single source or -1, its outputs' slice, keeps previous)."""
+        self._state = (
+            self.values,
+            self.prev_values,
+            self.t_end,
+            self.sent,
+            self.stale,
+            self.input_overrides,
+            self.steps_taken,
+            self.sources,
+            self.source_slaves,
+            self.held,
+            self._seconds,
+        )
+
+    def _single_source(self, i: int) -> tuple[int, int, int]:
+        """(a, b0, b1) when slave ``i``'s inputs are outputs ``b0 .. b1 - 1`` of slave ``a``
+        in order, so that they are one slice of its outputs; else (-1, 0, 0)."""
+        srcs = self.sources[i]
+        if not srcs:
+            return -1, 0, 0
+        a, b0 = srcs[0]
+        if srcs != [(a, b0 + j) for j in range(len(srcs))]:
+            return -1, 0, 0
+        return a, b0, b0 + len(srcs)
 
     def step(
-        self, tb: TimeBase, tick: int, due: Sequence[int], periods: Sequence[int], stop: int
+        self,
+        tb: TimeBase,
+        tick: int,
+        due: Sequence[int],
+        periods: Sequence[int],
+        stop: int,
+        t: float | None = None,
     ) -> None:
         """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
-        shortened to end at ``stop``); inputs by the module's rule and exchange order."""
-        t = tb.seconds(tick)
-        values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
-        stale, refresh, read = self.stale, self.refresh, self._read
+        shortened to end at ``stop``); inputs by the module's rule and exchange order.
+        ``t`` is the tick's time in s, if the caller has it."""
+        if t is None:
+            t = tb.seconds(tick)
+        (
+            values,
+            prev,
+            t_end,
+            sent,
+            stale,
+            overrides,
+            taken,
+            sources,
+            source_slaves,
+            held,
+            seconds,
+        ) = self._state
+        read = self._read
         jacobi = self.exchange == "jacobi"
         if jacobi:
             # Every value crossing a link at this instant crosses before anyone steps.
             since = tick - self.start_tick
             for i in due:
-                refresh(self.source_slaves[i])
-                held = self.held[i]
+                self.refresh(source_slaves[i])
+                row = held[i]
                 for j, ((a, b), every) in enumerate(
-                    zip(self.sources[i], self.crossing[i], strict=True)
+                    zip(sources[i], self.crossing[i], strict=True)
                 ):
                     if since % every == 0:
-                        held[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
-        slaves, sources, source_slaves = self.slaves, self.sources, self.source_slaves
-        overrides, keeps_previous, taken = (
-            self.input_overrides,
-            self.keeps_previous,
-            self.steps_taken,
-        )
-        seconds = self._seconds
+                        row[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
+        plan = self._plan
         for i in due:
-            s = slaves[i]
+            s, a, b0, b1, keeps_previous = plan[i]
             h = periods[i]
-            if tick + h > stop:
-                h = stop - tick
             limit = tick + h
+            if limit > stop:
+                h = stop - tick
+                limit = stop
             if jacobi:
-                vals = list(self.held[i])
+                vals = list(held[i])
+            elif a >= 0:
+                # One source, read as one slice of its outputs (a new list).
+                if stale[a]:
+                    read(a)
+                vals = (values[a] if t_end[a] <= limit else prev[a])[b0:b1]
             else:
                 for a in source_slaves[i]:
                     if stale[a]:
@@ -258,7 +306,7 @@ class MultiRateAlgorithm:
             if ov:
                 for j, v in ov.items():
                     vals[j] = v
-            if stale[i] and keeps_previous[i]:
+            if keeps_previous and stale[i]:
                 read(i)  # they become the previous outputs a consumer may read
             if vals != sent[i]:
                 s.set_inputs(vals)

@@ -104,28 +104,32 @@ class Execution:
             key=lambda x: x[0],
         )
         ei = 0
+        never = stop + 1
+        next_event = event_ticks[0][0] if event_ticks else never
         count = 0
         split: dict[tuple[int, ...], tuple[list[int], list[int]]] = {}
         """due -> (slaves due, observers due): a schedule has few distinct due sets."""
         alg.set_start(start, periods)
         try:
             for tick, due in communication_points([*periods, *obs_periods], start, stop):
-                while ei < len(event_ticks) and event_ticks[ei][0] <= tick:
-                    _, m, t_exact = event_ticks[ei]
-                    if event_ticks[ei][0] >= start:
-                        m.apply(self, t_exact)
-                    ei += 1
-                self.time = tb.seconds(tick)
+                if next_event <= tick:
+                    while ei < len(event_ticks) and event_ticks[ei][0] <= tick:
+                        _, m, t_exact = event_ticks[ei]
+                        if event_ticks[ei][0] >= start:
+                            m.apply(self, t_exact)
+                        ei += 1
+                    next_event = event_ticks[ei][0] if ei < len(event_ticks) else never
+                self.time = t = tb.seconds(tick)
                 parts = split.get(due)
                 if parts is None:
                     parts = split[due] = ([i for i in due if i < n], [i - n for i in due if i >= n])
                 slaves_due, observers_due = parts
                 for j in observers_due:
-                    self.observers[j].observe(self.time, alg, tick)
+                    self.observers[j].observe(t, alg, tick)
                 if self.halt is not None:
                     return
                 if slaves_due:
-                    alg.step(tb, tick, slaves_due, periods, stop)
+                    alg.step(tb, tick, slaves_due, periods, stop, t)
                 count += 1
                 if progress is not None and count % progress_every == 0:
                     progress(self.time)
