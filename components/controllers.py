@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from .base import Port
 from .dynamics import discretize_affine, holding_pattern
 from .parameters import DIAGONAL, VERTICAL, DriverParams, MpcParams, OnOffParams
-from .qp import EqualityKkt
+from .qp import EqualityKkt, InputQp
 from .schedule import (
     CONTROLLER_INPUTS,
     ScheduledController,
@@ -64,7 +64,7 @@ class OnOffController(ScheduledController):
 
 
 class MpcController(ScheduledController):
-    """Constrained linear-time-varying MPC (paper III-B) on OSQP.
+    """Constrained linear-time-varying MPC (paper III-B), solved exactly, OSQP as fallback.
 
     State ``x = [theta, omega, i]`` (i: the pattern current measured from the
     drivers), input ``u_cmd``. Each step, the model :func:`components.dynamics.actuated_rhs`
@@ -80,9 +80,12 @@ class MpcController(ScheduledController):
     command in force and the first move is penalised too. The problem is set up once.
     Each step first solves the equality-constrained problem exactly
     (:class:`components.qp.EqualityKkt`, one factorisation per model); where that
-    solution meets every bound it is the QP's optimum (``exact_unconstrained``).
-    Otherwise OSQP solves the step, warm-started, its constraint matrix sent again
-    only when the model changed. A failed solve keeps the previous command (bounded,
+    solution meets every bound it is the QP's optimum. Otherwise a bound is active
+    and the QP over the inputs (:class:`components.qp.InputQp`, condensed once per
+    model) is solved exactly by DAQP's dual active-set method, warm-started from the
+    last active set (``exact_solve`` 2); OSQP solves a step DAQP fails on (or every
+    step, ``exact_solve`` 0), warm-started, its constraint matrix sent again only
+    when the model changed. A failed solve keeps the previous command (bounded,
     slew-feasible) and records the status in :attr:`last_status`.
 
     Safe hold (:class:`components.faults.FallbackParams`): while ``var_theta`` exceeds
@@ -115,11 +118,15 @@ class MpcController(ScheduledController):
         # reference repeats it from step to step (same inputs, same bits: reused).
         self._zoh: dict[tuple[bytes, float, float, tuple[float, ...]], tuple[np.ndarray, ...]] = {}
         self._ax: tuple[object, np.ndarray] = (None, np.zeros(0))
-        """(model key, constraint values) of the last model."""
+        """(model key, constraint values) of the last model sent to OSQP or the KKT."""
+        self._model_now: tuple[object, np.ndarray, np.ndarray] = (None, np.eye(3), np.zeros((3, 1)))
+        """(key, A_k, B_k) of the present step's model."""
         self._osqp_key: object = None
         self._kkt_key: object = None
         self._kkt_singular: object = None
         self.exact_solves = 0
+        self.active_set_solves = 0
+        """Of the exact solves, those with an active bound (by DAQP)."""
         self._build_qp()
         self.reset()
 
@@ -209,6 +216,11 @@ class MpcController(ScheduledController):
         values = self._constraint_values(np.eye(3), np.zeros((3, 1)))
         csc.data = values
         self.kkt = EqualityKkt(P, csc, N * nx)
+        self.cost_upper, self.constraints = P, csc
+        """The sparse QP's cost (upper triangle) and constraint structure (values of the
+        model last sent to OSQP: :meth:`_constraint_values` gives a model's)."""
+        slew = np.eye(N) - np.eye(N, k=-1)  # the slew rows: u_0, then u_j - u_j-1
+        self.input_qp = InputQp(P, nx, slew)
         self._l = np.zeros(n_rows)
         self._u = np.zeros(n_rows)
         self._l[N * nx : N * nx + N], self._u[N * nx : N * nx + N] = -p.u_max, p.u_max
@@ -429,8 +441,7 @@ class MpcController(ScheduledController):
         at = x0 if lin is None else lin
         key, (A, B, d) = self._discretize(at, u_lin, self.ts)
         d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
-        if key != self._ax[0]:
-            self._ax = (key, self._constraint_values(A, B))
+        self._model_now = (key, A, B)
         lo, hi = self._l, self._u
         # Dynamics rows: x_1 = A x0 + d, then x_j+1 - A x_j - B u_j = d. The amplitude
         # and slew bounds are constant (set up once) but for the first move's.
@@ -452,22 +463,42 @@ class MpcController(ScheduledController):
         q[N * nx] += -2.0 * p.S * self.u_prev
         # One banded factorisation per model (a held reference keeps it). A singular
         # KKT matrix (no input weight, R = S = 0) leaves the model to OSQP.
-        if p.exact_unconstrained and key not in (self._kkt_key, self._kkt_singular):
+        if p.exact_solve and key not in (self._kkt_key, self._kkt_singular):
             try:
-                self.kkt.factor(self._ax[1])
+                self.kkt.factor(self._constraint_matrix())
                 self._kkt_key = key
             except RuntimeError:
                 self._kkt_key, self._kkt_singular = None, key
-        if p.exact_unconstrained and key == self._kkt_key:
+        if p.exact_solve and key == self._kkt_key:
             z = self.kkt.solve(q, lo[: N * nx])
             if self._within_bounds(z[N * nx :], lo, hi):
-                self.solves += 1
-                self.exact_solves += 1
-                self.last_status = "solved"
-                cmd = float(z[N * nx])
-                self.u_prev = cmd
-                return cmd
+                return self._exact(float(z[N * nx]))
+        if p.exact_solve == 2:
+            # A bound is active: the QP over the inputs, condensed once per model, by a
+            # dual active-set method warm-started from the last active set.
+            if key != self.input_qp.key:
+                self.input_qp.set_model(key, A, B)
+            u, _ = self.input_qp.solve(x0, d, q, lo[N * nx :], hi[N * nx :])
+            if u is not None:
+                self.active_set_solves += 1
+                low, high = max(float(lo[base]), -p.u_max), min(float(hi[base]), p.u_max)
+                return self._exact(min(max(float(u[0]), low), high))
         return self._solve_osqp(key, q, lo, hi)
+
+    def _constraint_matrix(self) -> np.ndarray:
+        """The constraint-matrix values (CSC order) of the present model, made once per model."""
+        key, A, B = self._model_now
+        if key != self._ax[0]:
+            self._ax = (key, self._constraint_values(A, B))
+        return self._ax[1]
+
+    def _exact(self, cmd: float) -> float:
+        """Record an exactly solved step and command its first input ``cmd``, A."""
+        self.solves += 1
+        self.exact_solves += 1
+        self.last_status = "solved"
+        self.u_prev = cmd
+        return cmd
 
     def _within_bounds(self, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
         """Do the inputs ``u`` (A) meet the amplitude and slew rows' bounds?"""
@@ -486,7 +517,7 @@ class MpcController(ScheduledController):
         if key == self._osqp_key:  # the same model: OSQP keeps its factorisation
             self.solver.update(q=q, l=lo, u=hi)
         else:
-            self.solver.update(q=q, l=lo, u=hi, Ax=self._ax[1])
+            self.solver.update(q=q, l=lo, u=hi, Ax=self._constraint_matrix())
             self._osqp_key = key
         res = self.solver.solve(raise_error=False)
         self.solves += 1

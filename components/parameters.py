@@ -543,14 +543,14 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         low=0.0,
     )
     max_iter: int = parameter(4000, "1", "OSQP iteration limit", "solver setting", low=1)
-    exact_unconstrained: int = parameter(
-        1,
+    exact_solve: int = parameter(
+        2,
         "1",
-        "1: solve the equality-constrained QP exactly (one banded KKT factorisation per "
-        "model) and call OSQP only when that solution violates a bound",
-        "solver setting: the same optimum where no inequality is active",
+        "0: OSQP solves each step; 1: the equality-constrained QP exactly (banded KKT), OSQP "
+        "where that violates a bound; 2: such a step exactly by DAQP (OSQP if DAQP fails)",
+        "solver setting: the same optimum, exact to rounding where OSQP stops at 1e-5",
         low=0,
-        high=1,
+        high=2,
     )
 
     def per_step(self) -> MpcParams:

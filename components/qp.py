@@ -1,4 +1,10 @@
-"""The equality-constrained part of a sparse QP, solved exactly by one LU of its KKT matrix.
+"""Exact solvers of the MPC's QP: its equality-constrained part, and the QP over its inputs.
+
+:class:`EqualityKkt` solves the equality-constrained part of the sparse QP;
+:class:`InputQp` eliminates the states and solves the QP with its bounds by DAQP.
+
+The equality-constrained part of a sparse QP, solved exactly by one LU of its KKT matrix
+-----------------------------------------------------------------------------------------
 
 For the QP ``min 1/2 z'Pz + q'z`` subject to ``E z = b`` (the first ``n_eq`` rows of
 the constraint matrix) and bounds on the other rows, the minimiser of the
@@ -15,10 +21,22 @@ solves. Ordered by reverse Cuthill-McKee, the KKT matrix of an MPC (states, inpu
 and multipliers of one stage next to each other) is banded with a bandwidth of a few
 stages' size whatever the horizon, so the factorisation is LAPACK's banded LU with
 partial pivoting (``dgbtrf``, ``dgbtrs``): O(n b^2) for n unknowns and bandwidth b.
+
+The QP over the inputs
+----------------------
+With the dynamics ``x_{j+1} = A x_j + B u_j + d`` from ``x_0`` eliminated, the stacked
+states are ``X = Phi x_0 + Psi d + Gamma u``, and a cost ``1/2 X' P_x X + q_x' X +
+1/2 u' P_u u + q_u' u`` (no cross terms between states and inputs) becomes
+``1/2 u' H u + f' u`` with ``H = Gamma' P_x Gamma + P_u`` and ``f = Gamma' (P_x X_free
++ q_x) + q_u``, ``X_free = Phi x_0 + Psi d``. Over N_p inputs with their amplitude
+bounds and slew rows this is a small dense QP, which a dual active-set method solves
+exactly, warm-started from the last active set (DAQP, Arnstrom, Bemporad and Axehill,
+IEEE TAC 67(8), 2022).
 """
 
 from __future__ import annotations
 
+import daqp
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgbtrf, dgbtrs
@@ -105,3 +123,105 @@ class EqualityKkt:
         z = np.empty(self._size)
         z[self._perm] = y
         return z[: self.n]
+
+
+class InputQp:
+    """The sparse MPC QP with its states eliminated, on one DAQP workspace.
+
+    Parameters
+    ----------
+    P_upper : scipy.sparse.csc_matrix
+        Upper triangle of the sparse QP's cost over ``z = [x_1..x_N, u_0..u_N-1]``,
+        shape (N nx + N, N nx + N); no state-input cross terms.
+    n_x : int
+        States per stage, nx.
+    D : numpy.ndarray
+        The rows bounded besides the inputs' own bounds, over u, shape (m, N) (the
+        slew rows ``u_0`` and ``u_j - u_j-1``).
+    """
+
+    def __init__(self, P_upper: sp.csc_matrix, n_x: int, D: np.ndarray) -> None:
+        P = (P_upper + P_upper.T - sp.diags(P_upper.diagonal())).toarray()
+        N = D.shape[1]
+        n_s = N * n_x
+        if P.shape != (n_s + N, n_s + N) or np.any(P[:n_s, n_s:]):
+            raise ValueError("InputQp: the cost must be over [states, inputs] without cross terms")
+        self.N, self.n_x, self._n_s = N, n_x, n_s
+        self._px = np.diag(P[:n_s, :n_s]).copy()
+        if np.any(P[:n_s, :n_s] != np.diag(self._px)):
+            raise ValueError("InputQp: the state cost must be diagonal")
+        self._Pu = P[n_s:, n_s:]
+        lag = np.subtract.outer(np.arange(N), np.arange(N))  # j - col
+        self._lag, self._causal = np.maximum(lag, 0), (lag >= 0)[:, :, None]
+        self._D = np.ascontiguousarray(D, dtype=float)
+        self._solver = daqp.Model()
+        self._ready = self._h_new = False
+        self.key: object = None
+        self.iterations = 0
+        """DAQP's iterations in the last solve."""
+        self.singular = False
+        """H is not positive definite (no input weight): :meth:`solve` declines (flag 0)."""
+
+    def set_model(self, key: object, A: np.ndarray, B: np.ndarray) -> None:
+        """Condense for the model ``(A, B)`` (nx x nx, nx x 1) named ``key``."""
+        N, nx = self.N, self.n_x
+        # A^j, j = 0..N, by doubling: with A^0..A^(n-1) known, A^(n-1) A^k for k = 1..n-1.
+        stacked = np.empty((N + 1, nx, nx))
+        stacked[0], stacked[1] = np.eye(nx), A
+        n = 2
+        while n <= N:
+            m = min(n - 1, N + 1 - n)
+            stacked[n : n + m] = stacked[n - 1] @ stacked[1 : m + 1]
+            n += m
+        self._Phi = stacked[1:].reshape(N * nx, nx)
+        self._Psi = np.cumsum(stacked[:-1], axis=0).reshape(N * nx, nx)
+        AB = stacked[:-1] @ B[:, 0]  # A^m B, m = 0..N-1, shape (N, nx)
+        blocks = np.where(self._causal, AB[self._lag], 0.0)  # (j, col, s): A^(j-col) B
+        G = self._Gamma = np.ascontiguousarray(blocks.transpose(0, 2, 1).reshape(N * nx, N))
+        self._H = G.T @ (self._px[:, None] * G) + self._Pu
+        self._h_new = True
+        self.key = key
+        try:  # DAQP needs H positive definite (it is with a positive input weight)
+            np.linalg.cholesky(self._H)
+            self.singular = False
+        except np.linalg.LinAlgError:
+            self.singular = True
+
+    def solve(
+        self, x0: np.ndarray, d: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray | None, int]:
+        """The optimal inputs and DAQP's exit flag (1: optimal; else None inputs, and
+        flag 0 for a singular H).
+
+        Parameters
+        ----------
+        x0, d : numpy.ndarray
+            Initial state and the model's affine term, shape (nx,).
+        q : numpy.ndarray
+            The sparse QP's linear cost over z, shape (N nx + N,).
+        lo, hi : numpy.ndarray
+            Bounds of the inputs then of the rows D, shape (N + m,).
+        """
+        if self.singular:
+            return None, 0
+        n_s = self._n_s
+        free = self._Phi @ x0 + self._Psi @ d
+        # The workspace may refer to the arrays it was given: keep them alive.
+        self._data = f, up, low = (
+            self._Gamma.T @ (self._px * free + q[:n_s]) + q[n_s:],
+            np.array(hi, dtype=float),
+            np.array(lo, dtype=float),
+        )
+        if not self._ready:
+            self._solver.setup(self._H, f, self._D, up, low)
+            self._ready = True
+        elif self._h_new:
+            self._solver.update(H=self._H, f=f, bupper=up, blower=low)
+        else:
+            self._solver.update(f=f, bupper=up, blower=low)
+        self._h_new = False
+        u, _, flag, info = self._solver.solve()
+        self.iterations = int(info.get("iterations", -1))
+        if flag != 1 or not np.all(np.isfinite(u)):
+            return None, int(flag)
+        return np.asarray(u, dtype=float), 1

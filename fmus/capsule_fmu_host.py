@@ -49,7 +49,7 @@ import threading
 from pathlib import Path
 from types import ModuleType
 
-DEPENDENCIES = ("numpy", "scipy", "osqp", "filterpy")
+DEPENDENCIES = ("numpy", "scipy", "osqp", "daqp", "filterpy")
 """Modules the components import from the importing interpreter (not stored in the FMU)."""
 
 FINALIZER = "finalizePythonInterpreter"

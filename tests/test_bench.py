@@ -5,6 +5,7 @@ The test checks the shape of ``bench.json`` and ``bench.md``, not the times.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -73,12 +74,11 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
             assert isinstance(entry[stat], float) and entry[stat] > 0
         assert entry["median"] <= entry["p99"] <= entry["max"]
         assert isinstance(entry["prepare"]["median"], float) and entry["prepare"]["median"] > 0
-        # Held-model steps are solved without OSQP: its calls are timed on the others.
-        assert 0.0 <= entry["exact_share"] < 1.0
-        for part in ("update", "solve"):
-            assert isinstance(entry[part]["max"], float) and entry[part]["max"] > 0
-        assert entry["osqp_steps"]["max"] > 0
-        assert entry["solve"]["median"] < entry["max"]
+        # Every step is solved without OSQP, those of the lift-off (the slew bound
+        # active) by DAQP: no OSQP call is timed.
+        assert entry["exact_share"] == 1.0 and 0.0 < entry["active_set_share"] < 0.5
+        assert entry["update"]["max"] == entry["solve"]["max"] == 0.0
+        assert entry["osqp_steps"]["max"] is None and entry["osqp_iterations"]["max"] is None
     for key in ("rtf_fmu", "rtf_inprocess", "overhead_us_per_step"):
         assert isinstance(data[key], float) and math.isfinite(data[key]), key
     for peer in ("libcosim", "fmpy_ssp"):
@@ -171,9 +171,12 @@ def test_unavailable_peer_is_null_with_reason() -> None:
     assert "n/a (ImportError: no libcosimpy)" in md
 
 
-def test_timed_mpc_commands_equal_the_plain_controller() -> None:
+@pytest.mark.parametrize("exact_solve", [2, 0])
+def test_timed_mpc_commands_equal_the_plain_controller(exact_solve: int) -> None:
     """The instrument times the controller without changing what it computes."""
     cfg = paper_config("mpc_ekf_cam1", "0to30")
+    ctl = dataclasses.replace(cfg.controller, exact_solve=exact_solve)
+    cfg = dataclasses.replace(cfg, controller=ctl)
     plain, timed = build_blocks(cfg), build_blocks(cfg)
     samples = MpcSamples()
     timed["controller"] = TimedMpc(cfg.controller, samples)
@@ -191,7 +194,11 @@ def test_timed_mpc_commands_equal_the_plain_controller() -> None:
     assert n > 0 and len(samples.total) == len(samples.update) == len(samples.solve) == n
     n_osqp = n - timed["controller"].exact_solves
     assert len(samples.iterations) == n_osqp and sum(samples.statuses.values()) == n_osqp
-    assert samples.exact.count(True) == timed["controller"].exact_solves > 0
+    assert samples.exact.count(True) == timed["controller"].exact_solves
+    assert samples.active_set.count(True) == timed["controller"].active_set_solves
+    # Exactly (with the lift-off's active slew bound by DAQP), or all by OSQP.
+    assert n_osqp == (0 if exact_solve else n)
+    assert (samples.active_set.count(True) > 0) == bool(exact_solve)
     for total, update, solve, exact in zip(
         samples.total, samples.update, samples.solve, samples.exact, strict=True
     ):

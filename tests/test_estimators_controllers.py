@@ -204,7 +204,7 @@ def test_mpc_respects_amplitude_and_slew_limits_in_closed_loop() -> None:
 
 
 def test_mpc_failed_solve_returns_bounded_command_and_status() -> None:
-    ctl = MpcController(MpcParams(max_iter=1))
+    ctl = MpcController(MpcParams(max_iter=1, exact_solve=0))  # OSQP alone, stopped at once
     ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(10.0), omega_hat=2.0)
     u = ctl.compute(1.0)
     assert ctl.last_status != "solved"

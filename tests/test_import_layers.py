@@ -143,7 +143,10 @@ def test_no_module_is_over_600_lines() -> None:
 
 @pytest.mark.parametrize(
     "component, absent",
-    [("Imu", ("osqp", "filterpy", "scipy")), ("CapsulePlant", ("osqp", "filterpy"))],
+    [
+        ("Imu", ("osqp", "daqp", "filterpy", "scipy")),
+        ("CapsulePlant", ("osqp", "daqp", "filterpy")),
+    ],
 )
 def test_a_component_imports_only_its_own_dependencies(component: str, absent: tuple) -> None:
     """The registry imports a component's module on first use: an FMU of the IMU does

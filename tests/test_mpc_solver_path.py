@@ -1,10 +1,10 @@
-"""The MPC's solver path: the exact equality-constrained solve, OSQP, and their agreement.
+"""The MPC's solver path: the exact solves, OSQP, and their agreement.
 
 The controller solves a step exactly through one KKT factorisation of its model when no
-amplitude or slew bound is active (components/qp.py), and calls OSQP otherwise; it
-re-sends OSQP's constraint matrix only when the model changed. These tests hold the
-shortcut to the same optimum as OSQP, and the closed loop, with either saving, to a
-stated tolerance.
+amplitude or slew bound is active, and by DAQP on the QP over its inputs when one is
+(components/qp.py); OSQP solves what neither does. It re-sends OSQP's constraint
+matrix only when the model changed. These tests hold the exact paths to the QP's
+optimum and to OSQP's, and the closed loop, with each saving, to a stated tolerance.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.parameters import MpcParams
-from capsule_cosim.components.qp import EqualityKkt
+from capsule_cosim.components.qp import EqualityKkt, InputQp
 
 LOOP_TOLERANCE_DEG = 0.01
 """Largest pitch difference allowed between the shortcut and OSQP-only loops, deg: the
@@ -70,7 +70,7 @@ def test_kkt_refuses_to_solve_before_it_is_factorised() -> None:
 
 
 def settled_controller(exact: int) -> MpcController:
-    ctl = MpcController(MpcParams(exact_unconstrained=exact))
+    ctl = MpcController(MpcParams(exact_solve=exact))
     ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(30.0), omega_hat=0.0)
     i_eq = ctl._hold_current(math.radians(30.0))
     for k in (1, 2, 3, 4):
@@ -87,6 +87,119 @@ def test_held_reference_is_solved_exactly_and_matches_osqp() -> None:
     # No bound is active at rest: every step is solved exactly, the model factorised once.
     assert exact.exact_solves == 4 and exact.solves == 4
     assert iterative.exact_solves == 0 and iterative.solves == 4
+
+
+def mpc_qp(ctl: MpcController, A: np.ndarray, B: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+    """The controller's sparse QP (upper P, full constraint matrix) for the model (A, B)."""
+    A_csc = ctl.constraints.copy()
+    A_csc.data = ctl._constraint_values(A, B)
+    return ctl.cost_upper, A_csc
+
+
+STABLE_MODEL = (
+    np.array([[0.98, 0.095, 0.004], [-0.35, 0.90, 0.08], [0.0, 0.0, 0.036]]),
+    np.array([[0.0005], [0.012], [0.964]]),
+)
+"""A discretised pitch model of the kind the MPC builds (lightly damped mode, fast current)."""
+
+
+def test_condensed_states_equal_the_simulated_prediction() -> None:
+    ctl = MpcController(MpcParams())
+    qp = ctl.input_qp
+    A, B = STABLE_MODEL
+    qp.set_model("m", A, B)
+    rng = np.random.default_rng(5)
+    x0, d, u = rng.normal(size=3), rng.normal(size=3), rng.normal(size=qp.N)
+    x, stacked = x0, []
+    for j in range(qp.N):
+        x = A @ x + B[:, 0] * u[j] + d
+        stacked.append(x)
+    X = qp._Phi @ x0 + qp._Psi @ d + qp._Gamma @ u
+    assert np.allclose(X, np.concatenate(stacked), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_input_qp_equals_osqp_on_the_sparse_qp_with_active_bounds(seed: int) -> None:
+    ctl = MpcController(MpcParams())
+    p, N, nx = ctl.params, ctl.params.N_p, 3
+    A, B = STABLE_MODEL
+    rng = np.random.default_rng(seed)
+    x0, d = np.array([0.3, 0.0, 0.2]) + 0.1 * rng.normal(size=3), 0.01 * rng.normal(size=3)
+    q = np.zeros(N * nx + N)
+    q[0 : N * nx : nx] = -2.0 * p.Q_theta * (0.5 + 0.2 * rng.random())  # far off: bounds bind
+    q[N * nx] = -2.0 * p.S * 0.2
+    lo, hi = ctl._l.copy(), ctl._u.copy()
+    eq = lo[: N * nx].reshape(N, nx)
+    eq[0], eq[1:] = A @ x0 + d, d
+    hi[: N * nx] = lo[: N * nx]
+    lo[N * nx + N], hi[N * nx + N] = 0.2 - p.du_max, 0.2 + p.du_max
+    ctl.input_qp.set_model("m", A, B)
+    u, flag = ctl.input_qp.solve(x0, d, q, lo[N * nx :], hi[N * nx :])
+    assert flag == 1 and u is not None
+    P_upper, A_csc = mpc_qp(ctl, A, B)
+    solver = osqp.OSQP()
+    solver.setup(
+        P_upper,
+        q,
+        A_csc,
+        lo,
+        hi,
+        verbose=False,
+        eps_abs=1e-10,
+        eps_rel=1e-10,
+        polishing=True,
+        max_iter=200000,
+    )
+    res = solver.solve(raise_error=True)
+    assert np.allclose(u, res.x[N * nx :], atol=1e-6)
+    rows = np.concatenate([u, np.diff(u, prepend=0.0)])
+    rows[N] = u[0]
+    active = (rows >= hi[N * nx :] - 1e-9) | (rows <= lo[N * nx :] + 1e-9)
+    assert active.any()  # the case tests what it claims: a bound binds
+
+
+def test_input_qp_declines_a_singular_cost() -> None:
+    ctl = MpcController(MpcParams(Q_theta=0.0, Q_omega=0.0, R=0.0, S=0.0))
+    ctl.input_qp.set_model("m", *STABLE_MODEL)
+    N = ctl.params.N_p
+    u, flag = ctl.input_qp.solve(
+        np.zeros(3), np.zeros(3), np.zeros(4 * N), -np.ones(2 * N), np.ones(2 * N)
+    )
+    assert ctl.input_qp.singular and u is None and flag == 0
+
+
+def test_input_qp_refuses_a_cost_with_state_input_terms() -> None:
+    P = sp.triu(sp.csc_matrix(np.ones((8, 8)) + 8 * np.eye(8)), format="csc")
+    with pytest.raises(ValueError, match="cross terms"):
+        InputQp(P, 3, np.eye(2))
+
+
+def test_a_violated_bound_is_solved_exactly_by_daqp_as_osqp_solves_it() -> None:
+    exact, iterative = settled_controller(2), settled_controller(0)
+    calls = []
+    exact.solver = type(
+        "Spy",
+        (),
+        {"update": lambda *a, **k: calls.append(1), "solve": lambda *a, **k: calls.append(1)},
+    )()
+    for t, pitch in ((1.0, 30.0), (1.1, 10.0), (1.2, 12.0), (1.3, 50.0)):
+        for c in (exact, iterative):
+            c.u["theta_hat"] = math.radians(pitch)
+        u_exact, u_osqp = exact.compute(t), iterative.compute(t)
+        assert type(u_exact) is float and u_exact == pytest.approx(u_osqp, abs=2e-5)
+    assert exact.active_set_solves == 3 and exact.exact_solves == 4 and calls == []
+    assert exact.last_status == "solved"
+
+
+def test_a_failed_daqp_solve_falls_back_to_osqp() -> None:
+    ctl = settled_controller(2)
+    ctl.compute(1.0)
+    ctl.input_qp._solver.settings = {"iter_limit": 0}  # DAQP gives up at once
+    ctl.u["theta_hat"] = math.radians(10.0)
+    solves = ctl.solves
+    u = ctl.compute(1.1)
+    assert ctl.active_set_solves == 0 and ctl.exact_solves == 1 and ctl.solves == solves + 1
+    assert abs(u - ctl.u_prev) <= ctl.params.du_max + 1e-12 and ctl.last_status == "solved"
 
 
 def test_a_violated_bound_falls_back_to_osqp() -> None:
@@ -115,7 +228,7 @@ def test_skipping_unchanged_constraint_matrix_keeps_the_loop_within_tolerance() 
     from capsule_cosim.components import closed_loop
 
     cfg = paper_config("mpc_ekf_cam1", "0to30")
-    ctl = dataclasses.replace(cfg.controller, exact_unconstrained=0)
+    ctl = dataclasses.replace(cfg.controller, exact_solve=0)
     cfg = dataclasses.replace(cfg, controller=ctl)
     skipping = run_closed_loop(cfg, 8.0)
     saved = closed_loop.MpcController
@@ -134,15 +247,17 @@ def test_exact_shortcut_keeps_the_loop_within_tolerance(strategy: str, maneuver:
     from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG, settling_time
 
     runs = []
-    for exact in (1, 0):
+    for exact in (0, 1, 2):  # OSQP alone; the KKT then OSQP; the KKT then DAQP
         cfg = paper_config(strategy, maneuver)
-        ctl = dataclasses.replace(cfg.controller, exact_unconstrained=exact)
+        ctl = dataclasses.replace(cfg.controller, exact_solve=exact)
         runs.append(run_closed_loop(dataclasses.replace(cfg, controller=ctl), 20.0))
-    diff = np.max(np.abs(runs[0]["theta"] - runs[1]["theta"]))
-    assert math.degrees(diff) <= LOOP_TOLERANCE_DEG
     band = math.radians(SETTLING_BAND_DEG)
     times = [settling_time(r["time"], r["theta"], math.radians(30.0), band) for r in runs]
-    assert times[0] is not None and times[0] == pytest.approx(times[1], abs=2e-3)
+    assert times[0] is not None
+    for run, t_settle in zip(runs[1:], times[1:], strict=True):
+        diff = np.max(np.abs(run["theta"] - runs[0]["theta"]))
+        assert math.degrees(diff) <= LOOP_TOLERANCE_DEG
+        assert t_settle == pytest.approx(times[0], abs=2e-3)
 
 
 def test_kkt_factorisation_is_banded_and_refuses_a_singular_matrix() -> None:

@@ -12,10 +12,12 @@ without its recording. Nothing outside the bench's own objects is modified.
 
 Per step the time splits into *prepare* (re-linearise with ``discretize_affine``,
 discretise over T_s, fill the QP's matrix values, bounds and linear cost, and on a
-step solved exactly the KKT solve: the step less the OSQP calls), OSQP ``update`` and
-OSQP ``solve``. A step whose model is unchanged and whose bounds are inactive is solved
-exactly without OSQP (``MpcParams.exact_unconstrained``); the share of such steps and
-the times of the OSQP steps alone are reported beside the whole distribution.
+step solved exactly the KKT or DAQP solve: the step less the OSQP calls), OSQP
+``update`` and OSQP ``solve``. A step is solved exactly without OSQP
+(``MpcParams.exact_solve``): by the KKT solve where no bound is active, by DAQP on
+the QP over the inputs where one is. The share of exact steps, the share of those
+with an active bound, and the times of any OSQP steps are reported beside the whole
+distribution.
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ class MpcSamples:
     statuses: dict[str, int] = dataclasses.field(default_factory=dict)
     exact: list[bool] = dataclasses.field(default_factory=list)
     """Was the step solved exactly (no OSQP call)?"""
+    active_set: list[bool] = dataclasses.field(default_factory=list)
+    """Was it solved exactly with an active bound (by DAQP)?"""
 
     def prepare(self) -> list[int]:
         """Each step less its OSQP update and solve, ns (linearisation and QP data)."""
@@ -123,13 +127,14 @@ class TimedMpc(MpcController):
         s = self.samples
         s.update.append(0)
         s.solve.append(0)
-        exact = self.exact_solves
+        exact, active = self.exact_solves, self.active_set_solves
         c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         r = super().compute(t)
         s.total.append(time.perf_counter_ns() - t0)
         s.cpu.append(time.thread_time_ns() - c0)
         s.exact.append(self.exact_solves > exact)
+        s.active_set.append(self.active_set_solves > active)
         return r
 
 
@@ -174,7 +179,7 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
     -------
     dict
         ``{str(N_p): {median, p99, max, n, reps, rate_hz, median_per_rep, cpu_time,
-        prepare, update, solve, osqp_iterations, osqp_status, exact_share,
+        prepare, update, solve, osqp_iterations, osqp_status, exact_share, active_set_share,
         osqp_steps}}``; times in ms (``osqp_steps``: the steps OSQP solved).
 
     Raises
@@ -211,6 +216,7 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
             },
             osqp_status=dict(s.statuses),
             exact_share=float(np.mean(s.exact)) if s.exact else None,
+            active_set_share=float(np.mean(s.active_set)) if s.active_set else None,
             osqp_steps=stats_ms([t for t, e in zip(s.total, s.exact, strict=True) if not e]),
         )
         out[str(n_p)] = entry

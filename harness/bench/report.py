@@ -120,25 +120,28 @@ def _mpc_lines(result: dict[str, Any]) -> list[str]:
         f"for {_f(result['mpc_stop_time_s'], 0)} s",
         "",
         "prepare = linearise, discretise and fill the QP, and on an exactly solved step "
-        "the KKT solve (the step less the OSQP calls); exact = share of the steps solved "
-        "without OSQP (held model, no active bound); OSQP steps = the others.",
+        "the KKT or DAQP solve (the step less the OSQP calls); exact = share of the steps "
+        "solved without OSQP (with an active bound: by DAQP); OSQP steps = the others.",
         "",
         "| N_p | steps | median ms | p99 ms | max ms | CPU-time median / p99 / max ms "
         "| prepare median | update median | solve median | OSQP iter median / max "
-        "| exact | OSQP steps median / p99 ms |",
+        "| exact (active bound) | OSQP steps median / p99 ms |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n_p, e in result["mpc_step_ms"].items():
         it = e["osqp_iterations"]
         cpu = e.get("cpu_time", {})
         osqp_steps = e.get("osqp_steps", {})
-        exact = e.get("exact_share")
+        exact, active = e.get("exact_share"), e.get("active_set_share")
+        share = "" if exact is None else f"{100 * exact:.0f} %"
+        if exact is not None and active is not None:
+            share += f" ({100 * active:.0f} %)"
         lines.append(
             f"| {n_p} | {e['n']} | {_f(e['median'])} | {_f(e['p99'])} | {_f(e['max'])} "
             f"| {_f(cpu.get('median'))} / {_f(cpu.get('p99'))} / {_f(cpu.get('max'))} "
             f"| {_f(e['prepare']['median'])} | {_f(e['update']['median'])} "
-            f"| {_f(e['solve']['median'])} | {_f(it['median'], 0)} / {it['max']} "
-            f"| {'' if exact is None else f'{100 * exact:.0f} %'} "
+            f"| {_f(e['solve']['median'])} | {_f(it['median'], 0)} / {_f(it['max'], 0)} "
+            f"| {share} "
             f"| {_f(osqp_steps.get('median'))} / {_f(osqp_steps.get('p99'))} |"
         )
     return lines

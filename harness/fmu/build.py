@@ -397,11 +397,11 @@ needs nothing more. A C or C++ host needs:
 - libpython3.11 loaded before the FMU: linked into the host, or preloaded,
   `LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`
   (else dlopen fails with `undefined symbol: _Py_NoneStruct`);
-- `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp and
-  filterpy (the FMU stores the components and pythonfmu itself). Else
+- `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
+  and filterpy (the FMU stores the components and pythonfmu itself). Else
   fmi2Instantiate returns NULL and writes one line on stderr, such as
   `FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
-  site-packages holding numpy, scipy, osqp, filterpy`;
+  site-packages holding numpy, scipy, osqp, daqp, filterpy`;
 - `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
   loader forwards none otherwise.
 

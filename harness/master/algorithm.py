@@ -277,9 +277,7 @@ class MultiRateAlgorithm:
             for i in due:
                 self.refresh(source_slaves[i])
                 row = held[i]
-                for j, ((a, b), every) in enumerate(
-                    zip(sources[i], self.crossing[i], strict=True)
-                ):
+                for j, ((a, b), every) in enumerate(zip(sources[i], self.crossing[i], strict=True)):
                     if since % every == 0:
                         row[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
         plan = self._plan
