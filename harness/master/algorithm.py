@@ -124,8 +124,6 @@ class MultiRateAlgorithm:
         self.input_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.steps_taken = [0] * n
-        self._seconds: dict[int, float] = {}
-        """Step length in ticks -> s (reset with the time base, by :meth:`set_start`)."""
         self.stale = [False] * n
         """Outputs not yet read since the slave's last step: they are read (fmi2Get*)
         when a consumer, an observer or an event first needs them, and not at all when
@@ -208,15 +206,18 @@ class MultiRateAlgorithm:
         """
         self.t_end = [tick] * len(self.slaves)
         self.start_tick = tick
-        self._seconds = {}  # step length in ticks -> s: a run has one time base
         self.held = [[self.values[a][b] for a, b in srcs] for srcs in self.sources]
         self.crossing = [
             [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
         ]
         self._plan = [
-            (s, *self._single_source(i), self.keeps_previous[i]) for i, s in enumerate(self.slaves)
+            (s, *self._single_source(i), self.keeps_previous[i], periods[i])
+            for i, s in enumerate(self.slaves)
         ]
-        """Per slave: (slave, single source or -1, its outputs' slice, keeps previous)."""
+        """Per slave: (slave, single source or -1, its outputs' slice, keeps previous, step
+        in ticks)."""
+        self._period_s: list[float | None] = [None] * len(self.slaves)
+        """Per slave: its step in s, once known (the time base comes with the first step)."""
         self._state = (
             self.values,
             self.prev_values,
@@ -228,7 +229,7 @@ class MultiRateAlgorithm:
             self.sources,
             self.source_slaves,
             self.held,
-            self._seconds,
+            self._period_s,
         )
 
     def _single_source(self, i: int) -> tuple[int, int, int]:
@@ -253,7 +254,8 @@ class MultiRateAlgorithm:
     ) -> None:
         """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
         shortened to end at ``stop``); inputs by the module's rule and exchange order.
-        ``t`` is the tick's time in s, if the caller has it."""
+        ``periods`` are those given to :meth:`set_start`; ``t`` is the tick's time in s,
+        if the caller has it."""
         if t is None:
             t = tb.seconds(tick)
         (
@@ -267,7 +269,7 @@ class MultiRateAlgorithm:
             sources,
             source_slaves,
             held,
-            seconds,
+            period_s,
         ) = self._state
         read = self._read
         jacobi = self.exchange == "jacobi"
@@ -282,12 +284,15 @@ class MultiRateAlgorithm:
                         row[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
         plan = self._plan
         for i in due:
-            s, a, b0, b1, keeps_previous = plan[i]
-            h = periods[i]
+            s, a, b0, b1, keeps_previous, h = plan[i]
             limit = tick + h
-            if limit > stop:
-                h = stop - tick
+            if limit > stop:  # the last step, shortened to end at the stop
+                h_s = tb.seconds(stop - tick)
                 limit = stop
+            else:
+                h_s = period_s[i]
+                if h_s is None:
+                    h_s = period_s[i] = tb.seconds(h)
             if jacobi:
                 vals = list(held[i])
             elif a >= 0:
@@ -309,9 +314,6 @@ class MultiRateAlgorithm:
             if vals != sent[i]:
                 s.set_inputs(vals)
                 sent[i] = vals
-            h_s = seconds.get(h)
-            if h_s is None:
-                h_s = seconds[h] = tb.seconds(h)
             s.do_step(t, h_s)
             prev[i] = values[i]
             stale[i] = True

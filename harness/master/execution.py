@@ -103,6 +103,7 @@ class Execution:
             ),
             key=lambda x: x[0],
         )
+        num, den = tb.base.numerator, tb.base.denominator
         ei = 0
         never = stop + 1
         next_event = event_ticks[0][0] if event_ticks else never
@@ -119,7 +120,7 @@ class Execution:
                             m.apply(self, t_exact)
                         ei += 1
                     next_event = event_ticks[ei][0] if ei < len(event_ticks) else never
-                self.time = t = tb.seconds(tick)
+                self.time = t = tick * num / den  # tb.seconds(tick), inline
                 parts = split.get(due)
                 if parts is None:
                     parts = split[due] = ([i for i in due if i < n], [i - n for i in due if i >= n])

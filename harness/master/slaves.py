@@ -441,9 +441,9 @@ class FmuSlave(Slave):
 
     def do_step(self, t: float, h: float) -> None:
         self._t = t
-        self.beat += 1
+        beat = self.beat = self.beat + 1
         status = self._fDoStep(self._c, t, h, 1)
-        self.beat += 1
+        self.beat = beat + 1
         if status > 1:
             raise self._status_error("fmi2DoStep", status)
 
