@@ -256,6 +256,8 @@ class Block(ABC):
 
     def check_inputs(self, t: float) -> None:
         """Raise ValueError if an input is NaN or infinite, naming it and the time."""
+        if math.isfinite(sum(self.u.values())):
+            return  # every input finite (a NaN or an infinity makes the sum non-finite)
         for name, value in self.u.items():
             if not math.isfinite(value):
                 raise ValueError(

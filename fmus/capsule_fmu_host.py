@@ -87,13 +87,21 @@ class ProcessState:
 
 def _shared_state() -> ProcessState:
     """The one :class:`ProcessState` of the process (an FMU of another build may own it)."""
-    holder = sys.modules.get(_STATE_NAME)
-    if holder is None:
-        fresh = ModuleType(_STATE_NAME, "Loader libraries of the FMUs in this process.")
-        fresh.state = ProcessState()  # type: ignore[attr-defined]
-        holder = sys.modules.setdefault(_STATE_NAME, fresh)
-    state: ProcessState = getattr(holder, "state")  # noqa: B009 (set above, untyped)
-    return state
+    global _STATE
+    if _STATE is None:
+        holder = sys.modules.get(_STATE_NAME)
+        if holder is None:
+            fresh = ModuleType(_STATE_NAME, "Loader libraries of the FMUs in this process.")
+            fresh.state = ProcessState()  # type: ignore[attr-defined]
+            holder = sys.modules.setdefault(_STATE_NAME, fresh)
+        _STATE = getattr(holder, "state")  # noqa: B009 (set above, untyped)
+        _STATE.__dict__.setdefault("once", set())  # a state of another build may lack it
+    return _STATE
+
+
+_STATE: ProcessState | None = None
+"""The process's state, once found: it lives as long as the process."""
+LINUX = sys.platform.startswith("linux")
 
 
 def pin_library(resources: str | None, model: str) -> bool:
@@ -162,10 +170,10 @@ def guard_exit(force: bool = False) -> int:
     int
         Number of handlers registered by this call.
     """
-    if not sys.platform.startswith("linux"):
+    if not LINUX:
         return 0
     state = _shared_state()
-    once: set[str] = state.__dict__.setdefault("once", set())  # a state of another build
+    once = state.once
     if not EMBEDDED:
         # Called after every step: without a new library (``once`` only ever holds
         # keys of ``finalizers``) there is nothing to do, and no lock to take.
