@@ -85,8 +85,10 @@ class Plant(Block):
         n = max(1, math.ceil(h / p.substep_s - 1e-9))
         dt = h / n
         acc = self._acc_fn(self.model.torque_map.moment_function(cur))
+        lo, hi = p.theta_min, p.theta_max
         for _ in range(n):
-            if self._resting(acc):
+            # Resting needs the pitch on a stop at rest (the test inline, its moment rarely).
+            if self.omega == 0.0 and not lo < self.theta < hi and self._resting(acc):
                 continue
             th, om = self.theta, self.omega
             k1v = acc(th, om)
@@ -98,8 +100,8 @@ class Plant(Block):
             k4v = acc(th + dt * k3x, k4x)
             th += dt / 6.0 * (om + 2 * k2x + 2 * k3x + k4x)
             om += dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
-            if th < p.theta_min or th > p.theta_max:
-                th = p.theta_min if th < p.theta_min else p.theta_max
+            if th < lo or th > hi:
+                th = lo if th < lo else hi
                 om = -p.restitution * om
                 if abs(om) < _REST_SPEED:
                     om = 0.0
