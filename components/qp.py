@@ -125,6 +125,33 @@ class EqualityKkt:
         return z[: self.n]
 
 
+def condense(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The stacked prediction of ``x_{j+1} = A x_j + B u_j + d`` over N steps.
+
+    Returns (Phi, Psi, Gamma), shapes (N nx, nx), (N nx, nx), (N nx, N), with
+    ``[x_1; ..; x_N] = Phi x_0 + Psi d + Gamma [u_0; ..; u_N-1]``: block j of Phi is
+    ``A^(j+1)``, of Psi ``sum_{k<=j} A^k``, and block (j, m) of Gamma ``A^(j-m) B``
+    (zero for m > j).
+    """
+    nx = A.shape[0]
+    # A^j, j = 0..N, by doubling: with A^0..A^(n-1) known, A^(n-1) A^k for k = 1..n-1.
+    stacked = np.empty((N + 1, nx, nx))
+    stacked[0] = np.eye(nx)
+    if N:
+        stacked[1] = A
+    n = 2
+    while n <= N:
+        m = min(n - 1, N + 1 - n)
+        stacked[n : n + m] = stacked[n - 1] @ stacked[1 : m + 1]
+        n += m
+    Phi = stacked[1:].reshape(N * nx, nx)
+    Psi = np.cumsum(stacked[:-1], axis=0).reshape(N * nx, nx)
+    AB = stacked[:-1] @ B[:, 0]  # A^m B, m = 0..N-1, shape (N, nx)
+    lag = np.subtract.outer(np.arange(N), np.arange(N))  # j - m
+    blocks = np.where((lag >= 0)[:, :, None], AB[np.maximum(lag, 0)], 0.0)  # (j, m, state)
+    return Phi, Psi, np.ascontiguousarray(blocks.transpose(0, 2, 1).reshape(N * nx, N))
+
+
 class InputQp:
     """The sparse MPC QP with its states eliminated, on one DAQP workspace.
 
@@ -151,8 +178,6 @@ class InputQp:
         if np.any(P[:n_s, :n_s] != np.diag(self._px)):
             raise ValueError("InputQp: the state cost must be diagonal")
         self._Pu = P[n_s:, n_s:]
-        lag = np.subtract.outer(np.arange(N), np.arange(N))  # j - col
-        self._lag, self._causal = np.maximum(lag, 0), (lag >= 0)[:, :, None]
         self._D = np.ascontiguousarray(D, dtype=float)
         self._solver = daqp.Model()
         self._ready = self._h_new = False
@@ -164,20 +189,8 @@ class InputQp:
 
     def set_model(self, key: object, A: np.ndarray, B: np.ndarray) -> None:
         """Condense for the model ``(A, B)`` (nx x nx, nx x 1) named ``key``."""
-        N, nx = self.N, self.n_x
-        # A^j, j = 0..N, by doubling: with A^0..A^(n-1) known, A^(n-1) A^k for k = 1..n-1.
-        stacked = np.empty((N + 1, nx, nx))
-        stacked[0], stacked[1] = np.eye(nx), A
-        n = 2
-        while n <= N:
-            m = min(n - 1, N + 1 - n)
-            stacked[n : n + m] = stacked[n - 1] @ stacked[1 : m + 1]
-            n += m
-        self._Phi = stacked[1:].reshape(N * nx, nx)
-        self._Psi = np.cumsum(stacked[:-1], axis=0).reshape(N * nx, nx)
-        AB = stacked[:-1] @ B[:, 0]  # A^m B, m = 0..N-1, shape (N, nx)
-        blocks = np.where(self._causal, AB[self._lag], 0.0)  # (j, col, s): A^(j-col) B
-        G = self._Gamma = np.ascontiguousarray(blocks.transpose(0, 2, 1).reshape(N * nx, N))
+        self._Phi, self._Psi, G = condense(A, B, self.N)
+        self._Gamma = G
         self._H = G.T @ (self._px[:, None] * G) + self._Pu
         self._h_new = True
         self.key = key

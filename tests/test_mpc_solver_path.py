@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.parameters import MpcParams
-from capsule_cosim.components.qp import EqualityKkt, InputQp
+from capsule_cosim.components.qp import EqualityKkt, InputQp, condense
 
 LOOP_TOLERANCE_DEG = 0.01
 """Largest pitch difference allowed between the shortcut and OSQP-only loops, deg: the
@@ -103,18 +103,17 @@ STABLE_MODEL = (
 """A discretised pitch model of the kind the MPC builds (lightly damped mode, fast current)."""
 
 
-def test_condensed_states_equal_the_simulated_prediction() -> None:
-    ctl = MpcController(MpcParams())
-    qp = ctl.input_qp
+@pytest.mark.parametrize("horizon", [1, 2, 3, 4, 7, 20, 33])
+def test_condensed_states_equal_the_simulated_prediction(horizon: int) -> None:
     A, B = STABLE_MODEL
-    qp.set_model("m", A, B)
-    rng = np.random.default_rng(5)
-    x0, d, u = rng.normal(size=3), rng.normal(size=3), rng.normal(size=qp.N)
+    Phi, Psi, Gamma = condense(A, B, horizon)
+    rng = np.random.default_rng(horizon)
+    x0, d, u = rng.normal(size=3), rng.normal(size=3), rng.normal(size=horizon)
     x, stacked = x0, []
-    for j in range(qp.N):
+    for j in range(horizon):
         x = A @ x + B[:, 0] * u[j] + d
         stacked.append(x)
-    X = qp._Phi @ x0 + qp._Psi @ d + qp._Gamma @ u
+    X = Phi @ x0 + Psi @ d + Gamma @ u
     assert np.allclose(X, np.concatenate(stacked), rtol=0, atol=1e-12)
 
 

@@ -28,6 +28,7 @@ from scipy.optimize import brentq
 from capsule_cosim.components.closed_loop import operating_pattern
 from capsule_cosim.components.dynamics import PitchModel, discretize_affine
 from capsule_cosim.components.parameters import MpcParams
+from capsule_cosim.components.qp import condense
 from capsule_cosim.components.schedule import controller_model
 from capsule_cosim.harness.analysis.linearise import equilibrium
 
@@ -88,22 +89,8 @@ def condensed_qp(Ad: np.ndarray, Bd: np.ndarray, dd: np.ndarray, mpc: MpcParams)
     """
     mpc = mpc.per_step()
     N = mpc.N_p
-    Phi = np.zeros((3 * N, 3))
-    Gamma = np.zeros((3 * N, N))
-    c = np.zeros(3 * N)
-    AB = [Bd[:, 0]]  # A^m B, m = 0..N-1
-    for _ in range(N - 1):
-        AB.append(Ad @ AB[-1])
-    Ak = np.eye(3)
-    ck = np.zeros(3)
-    for j in range(N):
-        # x_{j+1} = A^{j+1} x0 + sum_col A^{j-col} B u_col + c_{j+1}
-        for col in range(j + 1):
-            Gamma[3 * j : 3 * j + 3, col] = AB[j - col]
-        Ak = Ad @ Ak
-        ck = Ad @ ck + dd
-        Phi[3 * j : 3 * j + 3] = Ak
-        c[3 * j : 3 * j + 3] = ck
+    Phi, Psi, Gamma = condense(Ad, Bd, N)  # the controller's own prediction (components.qp)
+    c = Psi @ dd
     Qbar = np.kron(np.eye(N), np.diag([mpc.Q_theta, mpc.Q_omega, 0.0]))
     # slew-weight rows j = 0..Np-2: u_j - u_{j-1}, with u_{-1} = u_prev
     D = np.zeros((max(N - 1, 0), N))
