@@ -382,39 +382,33 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self._plans[which][key] = names
         return names
 
-    def get_real(self, vrs: list[int]) -> list[float]:
+    def _names(self, which: int, vrs: list[int]) -> tuple[str, ...] | None:
+        """The planned port names of ``vrs`` for exchange kind ``which`` (None: not planned)."""
         key = tuple(vrs)
-        names = self._plans[0].get(key, _UNPLANNED)
-        if names is _UNPLANNED:
-            names = self._plan(0, key)
+        names = self._plans[which].get(key, _UNPLANNED)
+        return self._plan(which, key) if names is _UNPLANNED else names
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        names = self._names(0, vrs)
         if names is None:
             return super().get_real(vrs)
         return list(map(float, map(self._state.y.__getitem__, names)))
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        key = tuple(vrs)
-        names = self._plans[1].get(key, _UNPLANNED)
-        if names is _UNPLANNED:
-            names = self._plan(1, key)
+        names = self._names(1, vrs)
         if names is None:
             super().set_real(vrs, values)
         else:
             self._state.u.update(zip(names, map(float, values), strict=True))
 
     def get_integer(self, vrs: list[int]) -> list[int]:
-        key = tuple(vrs)
-        names = self._plans[2].get(key, _UNPLANNED)
-        if names is _UNPLANNED:
-            names = self._plan(2, key)
+        names = self._names(2, vrs)
         if names is None:
             return super().get_integer(vrs)
         return list(map(int, map(self._state.y.__getitem__, names)))
 
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
-        key = tuple(vrs)
-        names = self._plans[3].get(key, _UNPLANNED)
-        if names is _UNPLANNED:
-            names = self._plan(3, key)
+        names = self._names(3, vrs)
         if names is None:
             super().set_integer(vrs, values)
         else:

@@ -16,16 +16,10 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality
 from pythonfmu.variables import Integer, Real
 
-SCRIPTS = {
-    "CapsulePlant": "capsule_plant_fmu",
-    "CurrentDriver": "capsule_driver_fmu",
-    "Imu": "capsule_imu_fmu",
-    "Camera": "capsule_camera_fmu",
-    "Ekf": "capsule_ekf_fmu",
-    "CameraOnlyEstimator": "capsule_camera_only_fmu",
-    "OnOffController": "capsule_onoff_fmu",
-    "MpcController": "capsule_mpc_fmu",
-}
+from capsule_cosim.harness.fmu.build import SCRIPTS
+
+MODELS = sorted(m for m in SCRIPTS if m != "LabviewLink")
+"""Every slave class that steps on its own (the link needs its peer)."""
 
 
 def slave(model: str) -> Fmi2Slave:
@@ -40,7 +34,7 @@ def refs(s: Fmi2Slave, var_type: type, causality: Fmi2Causality) -> list[int]:
     return [vr for vr, v in s.vars.items() if type(v) is var_type and v.causality == causality]
 
 
-@pytest.mark.parametrize("model", sorted(SCRIPTS))
+@pytest.mark.parametrize("model", MODELS)
 def test_gets_and_sets_equal_pythonfmus_after_steps(model: str) -> None:
     s = slave(model)
     ins_real = refs(s, Real, Fmi2Causality.input)
