@@ -256,8 +256,6 @@ class Block(ABC):
 
     def check_inputs(self, t: float) -> None:
         """Raise ValueError if an input is NaN or infinite, naming it and the time."""
-        if math.isfinite(sum(self.u.values())):
-            return  # every input finite (a NaN or an infinity makes the sum non-finite)
         for name, value in self.u.items():
             if not math.isfinite(value):
                 raise ValueError(
@@ -266,9 +264,12 @@ class Block(ABC):
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from ``t`` to ``t + h`` (s) with the inputs held; outputs then at ``t + h``."""
-        if not (math.isfinite(t) and math.isfinite(h) and h > 0):
-            raise ValueError(f"{type(self).__name__}: invalid step t = {t!r} s, h = {h!r} s")
-        self.check_inputs(t)
+        # One sum in the common case: a NaN or an infinity among t, h and the inputs
+        # makes it non-finite (so may finite values that overflow: then checked one by one).
+        if not (h > 0 and math.isfinite(t + h + sum(self.u.values()))):
+            if not (math.isfinite(t) and math.isfinite(h) and h > 0):
+                raise ValueError(f"{type(self).__name__}: invalid step t = {t!r} s, h = {h!r} s")
+            self.check_inputs(t)
         self._step(t, h)
 
     @abstractmethod

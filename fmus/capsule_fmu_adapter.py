@@ -80,6 +80,10 @@ def _host_module() -> ModuleType:
 _host = _host_module()
 
 BUNDLE_DIR = _host.BUNDLE_DIR
+_GUARD_EACH_STEP = _host.EMBEDDED
+"""In a host that is not Python, a step that imports an extension module must renew the
+exit guard (:func:`fmus.capsule_fmu_host.guard_exit`); a Python host needs it only for
+each new loader library, which comes with an instance, not with a step."""
 registry_module = _host.registry_module
 
 AUTHOR = "capsule-cosim developers"
@@ -461,7 +465,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
                 raise
             return False
         finally:
-            _host.guard_exit()  # cheap unless this step imported modules (lazy imports)
+            if _GUARD_EACH_STEP:
+                _host.guard_exit()  # cheap unless this step imported modules (lazy imports)
         return True
 
     def terminate(self) -> None:

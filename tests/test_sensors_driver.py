@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -182,3 +183,32 @@ def test_sampled_blocks_give_the_same_samples_at_any_communication_step() -> Non
 def test_bad_sensor_parameters_are_refused(factory, needle: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=needle):
         factory()
+
+
+@pytest.mark.parametrize(
+    "t, h, value, message",
+    [
+        (0.0, 1e-3, math.nan, "input u2 = nan at t = 0.000000 s is not finite"),
+        (0.5, 1e-3, -math.inf, "input u2 = -inf at t = 0.500000 s is not finite"),
+        (math.nan, 1e-3, 0.1, "invalid step t = nan s"),
+        (0.0, math.inf, 0.1, "invalid step t = 0.0 s, h = inf s"),
+        (0.0, 0.0, 0.1, "invalid step t = 0.0 s, h = 0.0 s"),
+        (0.0, -1e-3, 0.1, "invalid step"),
+    ],
+)
+def test_a_block_refuses_a_bad_step_or_input_by_name(
+    t: float, h: float, value: float, message: str
+) -> None:
+    driver = CurrentDriver()
+    driver.u["u2"] = value
+    with pytest.raises(ValueError, match=re.escape(message)):
+        driver.do_step(t, h)
+
+
+def test_finite_inputs_whose_sum_overflows_are_accepted() -> None:
+    driver = CurrentDriver()
+    driver.u.update(u1=1e308, u2=1e308, u3=-1e308, u4=1e308)  # the sum is inf, each finite
+    driver.do_step(0.0, 1e-3)
+    assert driver.y["i1"] == pytest.approx(
+        driver.params.i_max * (1.0 - math.exp(-1e-3 / driver.params.tau_c))
+    )
