@@ -199,7 +199,7 @@ COMPONENTS: dict[str, ComponentType] = {
         ComponentType("Camera", _camera, "camera", "camera pitch observation, sample-and-hold"),
         ComponentType("Ekf", _ekf, "estimator", "EKF fusing IMU and camera on [theta, b_g]"),
         ComponentType("CameraOnlyEstimator", _camera_only, "estimator", "camera-only estimator"),
-        ComponentType("MpcController", _mpc, "controller", "constrained LTV MPC on OSQP"),
+        ComponentType("MpcController", _mpc, "controller", "constrained LTV MPC, exact QP solves"),
         ComponentType(
             "OnOffController", _onoff, "controller", "on-off baseline with pre-actuation"
         ),
