@@ -157,6 +157,10 @@ class SampleClock:
         """Time of sample k, s."""
         return self.phase_s + k / self.rate_hz
 
+    def pending(self, t: float, h: float) -> bool:
+        """Would :meth:`due` yield an instant for the step ``[t, t + h)``?"""
+        return self.instant(self.k) < t + h - TIME_EPS
+
     def due(self, t: float, h: float) -> Iterator[float]:
         """Yield the sample instants in ``[t, t + h)`` not yet taken, advancing the clock.
 
@@ -220,8 +224,13 @@ def deliver(pipeline: deque[tuple[float, V]], t: float) -> Iterator[V]:
     delivery instant does not depend on the sensor's step size; a value due inside a
     step waits for the next point, never reaching a consumer before it is due.
     """
-    while pipeline and pipeline[0][0] <= t + TIME_EPS:
+    while delivery_due(pipeline, t):
         yield pipeline.popleft()[1]
+
+
+def delivery_due(pipeline: deque[tuple[float, V]], t: float) -> bool:
+    """Is a value in flight due at or before ``t`` (would :func:`deliver` yield one)?"""
+    return bool(pipeline) and pipeline[0][0] <= t + TIME_EPS
 
 
 class Block(ABC):

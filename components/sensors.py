@@ -7,7 +7,7 @@ from collections import deque
 
 import numpy as np
 
-from .base import Block, Port, SampleClock, deliver
+from .base import Block, Port, SampleClock, deliver, delivery_due
 from .faults import FaultInjector
 from .parameters import CameraParams, G, ImuParams
 
@@ -124,6 +124,18 @@ class Camera(Block):
         self.y.update(theta_cam=0.0, frame=0.0)
 
     def _step(self, t: float, h: float) -> None:
+        # Stepped every millisecond, the camera mostly has nothing to acquire, hold or
+        # publish: each is looked at only when due.
+        if self.frame_clock.pending(t, h) or self.hold_clock.pending(t, h):
+            self._sample(t, h)
+        if delivery_due(self.pipeline, t):
+            for value in deliver(self.pipeline, t):
+                self.published += 1
+                self.y["theta_cam"] = value
+                self.y["frame"] = float(self.published)
+
+    def _sample(self, t: float, h: float) -> None:
+        """Acquire and hold at the instants due in ``[t, t + h)``, in time order."""
         p = self.params
         # Merge acquisition and hold instants in time order within [t, t + h).
         frames = list(self.frame_clock.due(t, h))
@@ -141,10 +153,6 @@ class Camera(Block):
         while fi < len(frames):
             self._acquire(frames[fi])
             fi += 1
-        for value in deliver(self.pipeline, t):
-            self.published += 1
-            self.y["theta_cam"] = value
-            self.y["frame"] = float(self.published)
 
     def _acquire(self, instant: float) -> None:
         """Take a frame at ``instant`` (s): the pitch plus its noise (and a burst's)."""

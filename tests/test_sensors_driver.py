@@ -212,3 +212,31 @@ def test_finite_inputs_whose_sum_overflows_are_accepted() -> None:
     assert driver.y["i1"] == pytest.approx(
         driver.params.i_max * (1.0 - math.exp(-1e-3 / driver.params.tau_c))
     )
+
+
+@pytest.mark.parametrize("rate", [1.0, 7.5, 30.0, 1000.0])
+def test_a_clock_is_pending_exactly_when_it_has_instants_due(rate: float) -> None:
+    from capsule_cosim.components.base import SampleClock
+
+    clock, rng, t = SampleClock(rate), np.random.default_rng(int(rate)), 0.0
+    seen = 0
+    for _ in range(400):
+        h = float(rng.choice([1e-3, 0.02, 0.1, 1.0 / rate]))
+        pending = clock.pending(t, h)
+        due = list(clock.due(t, h))
+        assert pending == bool(due)
+        seen += len(due)
+        t += h
+    assert seen > 0
+
+
+def test_delivery_is_due_exactly_when_deliver_yields() -> None:
+    from collections import deque
+
+    from capsule_cosim.components.base import deliver, delivery_due
+
+    pipeline = deque([(0.010, "a"), (0.033, "b")])
+    assert not delivery_due(deque(), 1.0)
+    for t, expected in ((0.005, []), (0.010, ["a"]), (0.020, []), (0.040, ["b"])):
+        assert delivery_due(pipeline, t) == bool(expected)
+        assert list(deliver(pipeline, t)) == expected
