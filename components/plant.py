@@ -115,8 +115,10 @@ class Plant(Block):
     def _publish(self, acc: Callable[[float, float], float]) -> None:
         """Outputs at the present state, with theta'' from ``acc`` (the held currents)."""
         th, om = self.theta, self.omega
-        self.acc = 0.0 if self._resting(acc) else acc(th, om)
-        L = self.params.L
+        p = self.params
+        on_stop = om == 0.0 and not p.theta_min < th < p.theta_max  # as _resting's own test
+        self.acc = 0.0 if on_stop and self._resting(acc) else acc(th, om)
+        L = p.L
         y = self.y
         y["theta"] = th
         y["omega"] = om
