@@ -277,3 +277,25 @@ def test_a_singular_kkt_matrix_falls_back_to_osqp() -> None:
     assert ctl.exact_solves == 0 and ctl.solves == 3
     assert ctl._kkt_singular is not None and ctl.last_status == "solved"
     assert all(math.isfinite(v) and abs(v) <= ctl.params.u_max for v in u)
+
+
+def test_input_qp_after_a_new_model_equals_a_fresh_one() -> None:
+    """A workspace updated with a new model (H, f, bounds) solves as one set up for it."""
+    ctl, fresh = MpcController(MpcParams()), MpcController(MpcParams())
+    p, N, nx = ctl.params, ctl.params.N_p, 3
+    A1, B1 = STABLE_MODEL
+    A2, B2 = 0.97 * A1, 1.3 * B1
+    x0, d = np.array([0.35, 0.1, 0.25]), np.array([0.0, 0.002, 0.0])
+    q = np.zeros(N * nx + N)
+    q[0 : N * nx : nx] = -2.0 * p.Q_theta * 0.6
+    lo, hi = ctl._l[N * nx :].copy(), ctl._u[N * nx :].copy()
+    lo[N], hi[N] = 0.25 - p.du_max, 0.25 + p.du_max
+    ctl.input_qp.set_model("1", A1, B1)
+    first, _ = ctl.input_qp.solve(x0, d, q, lo, hi)
+    ctl.input_qp.set_model("2", A2, B2)
+    updated, flag = ctl.input_qp.solve(x0, d, q, lo, hi)
+    fresh.input_qp.set_model("2", A2, B2)
+    direct, _ = fresh.input_qp.solve(x0, d, q, lo, hi)
+    assert flag == 1 and first is not None and updated is not None and direct is not None
+    assert np.allclose(updated, direct, rtol=0, atol=1e-9)
+    assert not np.allclose(first, updated, atol=1e-6)  # the two models do differ
