@@ -119,8 +119,6 @@ class MpcController(ScheduledController):
         self._zoh: dict[tuple[bytes, float, float, tuple[float, ...]], tuple[np.ndarray, ...]] = {}
         self._ax: tuple[object, np.ndarray] = (None, np.zeros(0))
         """(model key, constraint values) of the last model sent to OSQP or the KKT."""
-        self._model_now: tuple[object, np.ndarray, np.ndarray] = (None, np.eye(3), np.zeros((3, 1)))
-        """(key, A_k, B_k) of the present step's model."""
         self._osqp_key: object = None
         self._kkt_key: object = None
         self._kkt_singular: object = None
@@ -441,7 +439,6 @@ class MpcController(ScheduledController):
         at = x0 if lin is None else lin
         key, (A, B, d) = self._discretize(at, u_lin, self.ts)
         d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
-        self._model_now = (key, A, B)
         lo, hi = self._l, self._u
         # Dynamics rows: x_1 = A x0 + d, then x_j+1 - A x_j - B u_j = d. The amplitude
         # and slew bounds are constant (set up once) but for the first move's.
@@ -465,7 +462,7 @@ class MpcController(ScheduledController):
         # KKT matrix (no input weight, R = S = 0) leaves the model to OSQP.
         if p.exact_solve and key not in (self._kkt_key, self._kkt_singular):
             try:
-                self.kkt.factor(self._constraint_matrix())
+                self.kkt.factor(self._constraint_matrix(key, A, B))
                 self._kkt_key = key
             except RuntimeError:
                 self._kkt_key, self._kkt_singular = None, key
@@ -481,16 +478,22 @@ class MpcController(ScheduledController):
             u, _ = self.input_qp.solve(x0, d, q, lo[N * nx :], hi[N * nx :])
             if u is not None:
                 self.active_set_solves += 1
-                low, high = max(float(lo[base]), -p.u_max), min(float(hi[base]), p.u_max)
-                return self._exact(min(max(float(u[0]), low), high))
-        return self._solve_osqp(key, q, lo, hi)
+                return self._exact(self._admissible(float(u[0])))
+        return self._solve_osqp(key, A, B, q, lo, hi)
 
-    def _constraint_matrix(self) -> np.ndarray:
-        """The constraint-matrix values (CSC order) of the present model, made once per model."""
-        key, A, B = self._model_now
+    def _constraint_matrix(self, key: object, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The constraint-matrix values (CSC order) of the model (A_k, B_k) called ``key``,
+        made once per model."""
         if key != self._ax[0]:
             self._ax = (key, self._constraint_values(A, B))
         return self._ax[1]
+
+    def _admissible(self, u0: float) -> float:
+        """The first input ``u0`` (A) within the amplitude and then the slew bound (a
+        solver stops within its tolerance of them)."""
+        p = self.params
+        cmd = min(max(u0, -p.u_max), p.u_max)
+        return min(max(cmd, self.u_prev - p.du_max), self.u_prev + p.du_max)
 
     def _exact(self, cmd: float) -> float:
         """Record an exactly solved step and command its first input ``cmd``, A."""
@@ -510,14 +513,22 @@ class MpcController(ScheduledController):
         base = 3 * N
         return bool(np.all(rows >= lo[base:]) and np.all(rows <= hi[base:]))
 
-    def _solve_osqp(self, key: object, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    def _solve_osqp(
+        self,
+        key: object,
+        A: np.ndarray,
+        B: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> float:
         """The first input of OSQP's solution, A, or the previous command if it fails."""
         p = self.params
         N, nx = p.N_p, 3
         if key == self._osqp_key:  # the same model: OSQP keeps its factorisation
             self.solver.update(q=q, l=lo, u=hi)
         else:
-            self.solver.update(q=q, l=lo, u=hi, Ax=self._constraint_matrix())
+            self.solver.update(q=q, l=lo, u=hi, Ax=self._constraint_matrix(key, A, B))
             self._osqp_key = key
         res = self.solver.solve(raise_error=False)
         self.solves += 1
@@ -528,8 +539,7 @@ class MpcController(ScheduledController):
             and res.x is not None
             and np.all(np.isfinite(res.x))
         ):
-            cmd = float(np.clip(res.x[N * nx], -p.u_max, p.u_max))
-            cmd = min(max(cmd, self.u_prev - p.du_max), self.u_prev + p.du_max)
+            cmd = self._admissible(float(res.x[N * nx]))
         else:
             self.failures += 1
             cmd = min(max(self.u_prev, -p.u_max), p.u_max)

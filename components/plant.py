@@ -70,11 +70,10 @@ class Plant(Block):
 
         return acc
 
-    def _resting(self, acc: Callable[[float, float], float]) -> bool:
-        """True when at a stop, at rest, with the net moment (``acc``) pushing into it."""
+    def _pressed(self, acc: Callable[[float, float], float]) -> bool:
+        """At a stop and at rest (the caller's test, cheap and inline on the hot path):
+        True when the net moment (``acc``) pushes into the stop, which then holds it."""
         p = self.params
-        if self.omega != 0.0 or p.theta_min < self.theta < p.theta_max:
-            return False
         held = contact_acceleration(self.theta, 0.0, acc(self.theta, 0.0), p.theta_min, p.theta_max)
         return held == 0.0
 
@@ -87,8 +86,8 @@ class Plant(Block):
         acc = self._acc_fn(self.model.torque_map.moment_function(cur))
         lo, hi = p.theta_min, p.theta_max
         for _ in range(n):
-            # Resting needs the pitch on a stop at rest (the test inline, its moment rarely).
-            if self.omega == 0.0 and not lo < self.theta < hi and self._resting(acc):
+            # Resting: on a stop at rest, pressed into it.
+            if self.omega == 0.0 and not lo < self.theta < hi and self._pressed(acc):
                 continue
             th, om = self.theta, self.omega
             k1v = acc(th, om)
@@ -116,8 +115,8 @@ class Plant(Block):
         """Outputs at the present state, with theta'' from ``acc`` (the held currents)."""
         th, om = self.theta, self.omega
         p = self.params
-        on_stop = om == 0.0 and not p.theta_min < th < p.theta_max  # as _resting's own test
-        self.acc = 0.0 if on_stop and self._resting(acc) else acc(th, om)
+        resting = om == 0.0 and not p.theta_min < th < p.theta_max and self._pressed(acc)
+        self.acc = 0.0 if resting else acc(th, om)
         L = p.L
         y = self.y
         y["theta"] = th

@@ -182,8 +182,6 @@ class InputQp:
         self._solver = daqp.Model()
         self._ready = self._h_new = False
         self.key: object = None
-        self.iterations = 0
-        """DAQP's iterations in the last solve."""
         self.singular = False
         """H is not positive definite (no input weight): :meth:`solve` declines (flag 0)."""
 
@@ -233,8 +231,7 @@ class InputQp:
         else:
             self._solver.update(f=f, bupper=up, blower=low)
         self._h_new = False
-        u, _, flag, info = self._solver.solve()
-        self.iterations = int(info.get("iterations", -1))
+        u, _, flag, _ = self._solver.solve()
         if flag != 1 or not np.all(np.isfinite(u)):
             return None, int(flag)
         return np.asarray(u, dtype=float), 1

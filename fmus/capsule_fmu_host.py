@@ -55,6 +55,7 @@ DEPENDENCIES = ("numpy", "scipy", "osqp", "daqp", "filterpy")
 FINALIZER = "finalizePythonInterpreter"
 """The exported function of pythonfmu's loader library that stops the interpreter."""
 
+LINUX = sys.platform.startswith("linux")
 EMBEDDED = not sys.orig_argv
 """True when no Python command line started this interpreter (an FMU loader or an
 embedding host did)."""
@@ -101,7 +102,6 @@ def _shared_state() -> ProcessState:
 
 _STATE: ProcessState | None = None
 """The process's state, once found: it lives as long as the process."""
-LINUX = sys.platform.startswith("linux")
 
 
 def pin_library(resources: str | None, model: str) -> bool:
@@ -125,7 +125,7 @@ def pin_library(resources: str | None, model: str) -> bool:
     bool
         True if the library was pinned.
     """
-    if not sys.platform.startswith("linux") or not resources:
+    if not LINUX or not resources:
         return False
     lib = Path(resources).parent / "binaries" / "linux64" / f"{model}.so"
     if not lib.is_file():

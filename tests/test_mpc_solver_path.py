@@ -215,9 +215,17 @@ def test_a_violated_bound_falls_back_to_osqp() -> None:
 class ResendingMpc(MpcController):
     """Re-sends the constraint matrix to OSQP on every step."""
 
-    def _solve_osqp(self, key: object, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    def _solve_osqp(
+        self,
+        key: object,
+        A: np.ndarray,
+        B: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> float:
         self._osqp_key = None
-        return super()._solve_osqp(key, q, lo, hi)
+        return super()._solve_osqp(key, A, B, q, lo, hi)
 
 
 @pytest.mark.slow

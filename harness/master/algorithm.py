@@ -248,13 +248,12 @@ class MultiRateAlgorithm:
         tb: TimeBase,
         tick: int,
         due: Sequence[int],
-        periods: Sequence[int],
         stop: int,
         t: float | None = None,
     ) -> None:
         """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
         shortened to end at ``stop``); inputs by the module's rule and exchange order.
-        ``periods`` are those given to :meth:`set_start`; ``t`` is the tick's time in s,
+        The periods are those given to :meth:`set_start`; ``t`` is the tick's time in s,
         if the caller has it."""
         if t is None:
             t = tb.seconds(tick)

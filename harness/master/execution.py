@@ -103,7 +103,6 @@ class Execution:
             ),
             key=lambda x: x[0],
         )
-        num, den = tb.base.numerator, tb.base.denominator
         ei = 0
         never = stop + 1
         next_event = event_ticks[0][0] if event_ticks else never
@@ -120,7 +119,7 @@ class Execution:
                             m.apply(self, t_exact)
                         ei += 1
                     next_event = event_ticks[ei][0] if ei < len(event_ticks) else never
-                self.time = t = tick * num / den  # tb.seconds(tick), inline
+                self.time = t = tb.seconds(tick)
                 parts = split.get(due)
                 if parts is None:
                     parts = split[due] = ([i for i in due if i < n], [i - n for i in due if i >= n])
@@ -130,7 +129,7 @@ class Execution:
                 if self.halt is not None:
                     return
                 if slaves_due:
-                    alg.step(tb, tick, slaves_due, periods, stop, t)
+                    alg.step(tb, tick, slaves_due, stop, t)
                 count += 1
                 if progress is not None and count % progress_every == 0:
                     progress(self.time)
