@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import osqp
@@ -215,17 +216,9 @@ def test_a_violated_bound_falls_back_to_osqp() -> None:
 class ResendingMpc(MpcController):
     """Re-sends the constraint matrix to OSQP on every step."""
 
-    def _solve_osqp(
-        self,
-        key: object,
-        A: np.ndarray,
-        B: np.ndarray,
-        q: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> float:
-        self._osqp_key = None
-        return super()._solve_osqp(key, A, B, q, lo, hi)
+    def _solve_osqp(self, *args: Any) -> float:
+        self._osqp_key = None  # as if the model had changed
+        return super()._solve_osqp(*args)
 
 
 @pytest.mark.slow
