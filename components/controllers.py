@@ -52,8 +52,9 @@ class OnOffController(ScheduledController):
         self.reset()
 
     def reset(self) -> None:
-        """Back to before control start."""
-        self._init_schedule(self.params.rate_hz, 0.0)
+        """Back to before control start. The command is published one period after its
+        sample, whatever the communication step (the switching logic's cycle)."""
+        self._init_schedule(self.params.rate_hz, -1.0)
 
     def compute(self, t: float) -> float:
         p = self.params
@@ -283,7 +284,9 @@ class MpcController(ScheduledController):
           until the slew limit lets the current reach the one that holds it there;
         * it then moves towards ``theta_ref`` at ``ref_rate``, never more than
           ``ref_lead`` ahead of the estimate (a pitch still held on its stop by a
-          current too weak to lift it does not let the reference run away).
+          current too weak to lift it does not let the reference run away);
+        * an estimate more than ``replan`` off the trajectory (a fall the estimate
+          showed late, a knock) voids it, and a new one is planned from the next rest.
 
         Over the horizon, at the instants the predicted states describe
         (``t + delay + j T_s``), the ramp is extrapolated at ``ref_rate``. Called once
@@ -295,6 +298,8 @@ class MpcController(ScheduledController):
             return target
         tm = self.model.torque_map
         theta = min(max(self.u["theta_hat"], tm.theta_min), tm.theta_max)
+        if self.ref_now is not None and 0.0 < p.replan < abs(theta - self.ref_now):
+            self.ref_now = None  # the pitch has left the plan (a fall, a knock)
         if self.ref_now is None:
             if abs(self.u["omega_hat"]) > p.rest_rate:
                 self.waiting = True
@@ -314,6 +319,16 @@ class MpcController(ScheduledController):
         lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts * self._steps
         reach = p.ref_rate * np.maximum(lead - max(self.ref_wait - t, 0.0), 0.0)
         return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
+
+    def _planned_ahead(self, target: float) -> float:
+        """The reference trajectory one delay and one step past its present point (the
+        instant the model is linearised at), no further than ``target``, rad."""
+        p = self.params
+        lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts
+        assert self.ref_now is not None
+        if target >= self.ref_now:
+            return min(self.ref_now + p.ref_rate * lead, target)
+        return max(self.ref_now - p.ref_rate * lead, target)
 
     def input_target(self, ref: np.ndarray | float) -> np.ndarray:
         """The current the input weight R pulls u_j towards over the horizon, A.
@@ -411,12 +426,14 @@ class MpcController(ScheduledController):
         if self.estimate_unfit(t):
             return self.hold(t)
         N, nx = p.N_p, 3
-        # The pattern holds the pitch planned now (before the first plan, which starts at
-        # the estimate: the estimate), but no higher than the target: a plan from above
-        # runs through pitches no pattern holds stably (saddles above about 55 deg), so
-        # it is flown with the target's pattern.
-        planned = self.u["theta_hat"] if self.ref_now is None else self.ref_now
-        self.choose_pattern(min(planned, self.u["theta_ref"]))
+        # The pattern holds the pitch planned for the first predicted instant, where the
+        # model is linearised (before the first plan, which starts at the estimate: the
+        # estimate), but no higher than the target: a plan from above runs through
+        # pitches no pattern holds stably (saddles above about 55 deg), so it is flown
+        # with the target's pattern. One pattern per step: d is observed in its current.
+        target = self.u["theta_ref"]
+        planned = self.u["theta_hat"] if self.ref_now is None else self._planned_ahead(target)
+        self.choose_pattern(min(planned, target))
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))

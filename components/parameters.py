@@ -17,6 +17,7 @@ from .base import Parameters, parameter
 from .faults import CameraOnlyFaultParams, EkfFaultParams, FallbackParams, SensorFaultParams
 from .filters import FeedbackFilterParams
 from .geometry import CapsuleGeometry, CoilGeometry
+from .governor import ReferenceParams
 
 G = 9.81
 """Gravitational acceleration, m/s^2."""
@@ -393,7 +394,7 @@ class ModelKnowledge(Parameters):
 
 
 @dataclass(frozen=True)
-class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
+class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams):
     """Constrained linear-time-varying MPC (paper III-B), with a safe hold on a bad estimate."""
 
     rate_hz: float = parameter(
@@ -498,13 +499,6 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         low=0,
         high=1,
     )
-    ref_lead: float = parameter(
-        math.radians(2.0),
-        "rad",
-        "largest lead of the reference over the pitch estimate (0: unbounded)",
-        "design: a lift-off snap bounded by the lead stays within the settling band",
-        low=0.0,
-    )
     disturbance_time_s: float = parameter(
         1.0,
         "s",
@@ -527,14 +521,6 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams):
         low=0.0,
     )
     jitter_seed: int = parameter(3, "1", "seed of the control-period jitter", "scenario", low=0)
-    ref_rate: float = parameter(
-        math.radians(10.0),
-        "rad/s",
-        "rate of the reference trajectory from the pitch estimate at rest to theta_ref (0: a step)",
-        "design: a ramp corner at rate v leaves a residual v / w_n <= 0.6 deg for w_n >= 18 "
-        "rad/s, a quarter of the settling band (docs/calibration.md)",
-        low=0.0,
-    )
     contact_tol: float = parameter(
         math.radians(1.0),
         "rad",

@@ -14,27 +14,36 @@ _REST_SPEED = 1e-3
 
 
 class Plant(Block):
-    """Capsule pitch dynamics driven by four coil currents.
+    """Capsule pitch dynamics driven by four coil currents, with hard stops.
 
-    ``I_p theta'' = alpha sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'``
-    (:func:`components.dynamics.pitch_rhs`), integrated by fixed-step RK4 with sub-step
-    ``substep_s`` and the currents held over the communication step.
-
-    Contact law at the hard stops theta_min (lying on the surface) and theta_max
-    (upright): unilateral. At a stop with the net moment pushing into it, the capsule
-    rests (theta' = 0) and the stop carries the moment; it leaves when the net moment
-    pulls it away. Reaching a stop while moving is an impact with restitution e:
-    ``theta' -> -e theta'``; a rebound slower than 1e-3 rad/s ends in rest.
-
+    The equations, the contact law at the stops and the outputs are :attr:`CONTRACT`,
+    the text a plant swapped in from another tool must match (``docs/interface.md``).
     Derivation of I_p and L: see :class:`components.geometry.CapsuleGeometry`
     (``L = 13 mm``, ``I_p = I_G + m L^2 = 1.97e-6 kg m^2``).
-
-    Outputs: theta (rad), omega (rad/s) and the specific force at the capsule centre
-    G = L e(theta) in body axes. With ``a_G = L (theta'' n - theta'^2 e)`` and
-    ``f = a_G - g_vec``: ``f_x = g sin(theta) - L theta'^2`` along the body axis,
-    ``f_z = g cos(theta) + L theta''`` normal to it (paper III-C, gravity projection
-    plus a_lin).
     """
+
+    CONTRACT = """\
+**Dynamics.** `I_p theta'' = alpha sum_k i_k tau_k(theta) - m g L cos(theta) - c_theta theta'`
+(`components.dynamics.pitch_rhs`), tau_k the FE table's per-ampere moment (not-a-knot
+cubic spline over 0..90 deg), integrated by classical RK4 with `n = ceil(h / substep_s)`
+equal sub-steps per communication step h and the currents held over the step.
+
+**Contact law at theta_min (lying) and theta_max (upright)**, applied per sub-step:
+1. at a stop with theta' = 0 and the net moment at rest pushing into it, the capsule
+   rests: the sub-step is skipped (the stop carries the moment); it leaves when the
+   net moment pulls it away;
+2. after the RK4 update, a pitch beyond a stop is clamped to it and the rate reversed
+   with restitution e: `theta' -> -e theta'` (an impact);
+3. a rebound slower than `max(1e-3 rad/s, a dt / 2)` ends in rest (theta' = 0), where
+   a is the net angular acceleration into the stop at rest there and dt the sub-step:
+   a rebound too slow to leave the stop within a sub-step (the bounces' finite end).
+
+**Outputs**, at the end of the step: theta, omega = theta', and the specific force at
+the capsule centre G = L e(theta) in body axes, `f_x = g sin(theta) - L theta'^2`
+along the body axis and `f_z = g cos(theta) + L theta''` normal to it, with theta'' the
+net acceleration at the output state (0 when resting on a stop).
+"""
+    """The plant's equations, contact law and outputs (Markdown), for ``docs/interface.md``."""
 
     INPUTS = tuple(Port(f"i{k}", "A", f"current of coil {k}") for k in range(1, 5))
     OUTPUTS = (
@@ -77,6 +86,15 @@ class Plant(Block):
         held = contact_acceleration(self.theta, 0.0, acc(self.theta, 0.0), p.theta_min, p.theta_max)
         return held == 0.0
 
+    def _rest_speed(self, acc: Callable[[float, float], float], stop: float, dt: float) -> float:
+        """The rebound speed (rad/s) below which an impact at ``stop`` (rad) ends in rest:
+        1e-3 rad/s, or the speed that the net moment pushing into the stop (``acc``)
+        takes back within half a sub-step ``dt`` (s), so that the rebound would not lift
+        the capsule off the stop within the sub-step (the finite end of the bounces)."""
+        a = acc(stop, 0.0)
+        into = -a if stop == self.params.theta_min else a
+        return max(_REST_SPEED, 0.5 * dt * into)
+
     def _step(self, t: float, h: float) -> None:
         u = self.u
         cur = (u["i1"], u["i2"], u["i3"], u["i4"])
@@ -102,7 +120,7 @@ class Plant(Block):
             if th < lo or th > hi:
                 th = lo if th < lo else hi
                 om = -p.restitution * om
-                if abs(om) < _REST_SPEED:
+                if abs(om) < self._rest_speed(acc, th, dt):
                     om = 0.0
             self.theta, self.omega = th, om
         self._publish(acc)

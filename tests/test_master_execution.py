@@ -80,3 +80,41 @@ def test_failing_step_stops_with_component_and_time(tmp_path: Path) -> None:
     assert "theta_hat" in str(r.error) and "not finite" in str(r.error)
     assert csv.read_text().count("\n") == 1 + r.data["time"].size
     assert r.data["time"][-1] == pytest.approx(0.5)
+
+
+def _with(cfg, part: str, **changes):  # type: ignore[no-untyped-def]
+    return dataclasses.replace(cfg, **{part: dataclasses.replace(getattr(cfg, part), **changes)})
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        ("onoff", "90to30", None, {}),
+        ("mpc_cam30", "0to30", "controller", {"rate_hz": 6.0}),
+        ("mpc_ekf_cam1", "90to30", "controller", {"rate_hz": 8.0}),
+        ("mpc_cam30", "90to30", "controller", {"jitter_s": 0.05, "jitter_seed": 5}),
+        ("mpc_ekf_cam1", "0to30", "imu", {"rate_hz": 40.0}),
+    ],
+    ids=["onoff", "mpc-6Hz", "mpc-8Hz", "mpc-jitter", "imu-40Hz"],
+)
+def test_scenario_steps_reproduce_the_reference_loop_at_any_rate(case) -> None:  # type: ignore[no-untyped-def]
+    """Whatever the rates (periods off the millisecond grid, a jittered period, an IMU
+    slower than the estimator), the scenario's steps give the 1 ms reference loop bit
+    for bit under Gauss-Seidel exchange."""
+    from capsule_cosim.harness.scenarios.catalogue import scenario_from_config
+
+    strategy, maneuver, part, changes = case
+    cfg = paper_config(strategy, maneuver)
+    if part is not None:
+        cfg = _with(cfg, part, **changes)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="cosim-test-") as tmp:
+        write_sources(scenario_from_config("case", cfg, "case"), Path(tmp) / "case")
+        loaded = load_scenario(Path(tmp) / "case", backend="inprocess")
+        r = run_loaded(loaded, "inprocess", stop_time=Fraction(3))
+        loaded.cleanup()
+    ref = run_closed_loop(cfg, stop_time=3.0)
+    assert r.error is None
+    assert np.array_equal(r.data["plant.theta"], ref["theta"])
+    assert np.array_equal(r.data["estimator.theta_hat"], ref["theta_hat"])

@@ -71,7 +71,9 @@ def test_kkt_refuses_to_solve_before_it_is_factorised() -> None:
 
 
 def settled_controller(exact: int) -> MpcController:
-    ctl = MpcController(MpcParams(exact_solve=exact))
+    # replan 0: the plan is kept when the steps below move the estimate far off it (to
+    # make a bound active)
+    ctl = MpcController(MpcParams(exact_solve=exact, replan=0.0))
     ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(30.0), omega_hat=0.0)
     i_eq = ctl._hold_current(math.radians(30.0))
     for k in (1, 2, 3, 4):

@@ -225,3 +225,48 @@ def test_mpc_slews_at_one_rate_in_amperes_per_second(rate_hz: float) -> None:
     slew = p.du_max / p.design_period_s
     assert np.diff(cmds) == pytest.approx([-slew * ts] * 3, rel=1e-9)
     assert c.params.N_p == round(p.N_p * p.design_period_s * rate_hz)
+
+
+def _fall_shown_late(replan_deg: float) -> MpcController:
+    """An MPC whose plan starts at rest at 90 deg and whose estimate then falls past 60 deg."""
+    c = _mpc(replan=math.radians(replan_deg))
+    c.u.update(theta_hat=math.radians(90.0), omega_hat=0.0)
+    c.reference(1.0)
+    assert c.ref_now == pytest.approx(math.radians(90.0))
+    c.u.update(theta_hat=math.radians(60.0), omega_hat=-3.0)
+    c.reference(1.1)
+    return c
+
+
+def test_an_estimate_far_off_the_plan_voids_it() -> None:
+    """The plan made at 90 deg is void once the estimate is 30 deg off it: the present
+    current is held while the pitch moves, and the next plan starts at the estimate at
+    rest."""
+    c = _fall_shown_late(10.0)
+    assert c.ref_now is None and c.waiting
+    c.u.update(theta_hat=math.radians(2.0), omega_hat=0.0)
+    c.reference(1.2)
+    assert c.ref_now == pytest.approx(math.radians(2.0)) and not c.waiting
+
+
+def test_without_replan_the_plan_is_kept() -> None:
+    c = _fall_shown_late(0.0)
+    assert c.ref_now is not None and c.ref_now > math.radians(85.0) and not c.waiting
+
+
+def test_the_pattern_holds_the_linearisation_point_past_the_pairs_reach() -> None:
+    """With the plan just below the pair's reach, the model is linearised one delay and one
+    step ahead, past it: the pattern is the blend that holds that point, so that the model
+    is consistent there (with the pair it would need more than u_max)."""
+    from capsule_cosim.components.parameters import DIAGONAL
+
+    c = _mpc()
+    target = math.radians(45.0)
+    c.u.update(theta_ref=target, theta_hat=math.radians(33.0), omega_hat=0.0)
+    c.compute(1.0)  # plans from 33 deg at rest
+    c.ref_now, c.ref_wait = math.radians(33.0), 0.0
+    ahead = min(c.ref_now + c.params.ref_rate * (c.delay_s + c.ts), target)
+    c.compute(1.1)
+    limit = c.params.reach_fraction * c.params.u_max
+    assert c.pattern == holding_pattern(c.models[DIAGONAL], ahead, limit)
+    assert c.pattern != DIAGONAL

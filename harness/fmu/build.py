@@ -489,6 +489,9 @@ def interface_markdown() -> str:
             ]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
+        contract = getattr(block, "CONTRACT", "")
+        if contract:
+            lines += [*contract.splitlines(), ""]
     return "\n".join(lines + HOST_REQUIREMENTS.splitlines() + [""])
 
 

@@ -34,17 +34,17 @@ remembers, per slave, those outputs and the ones before them.
    own period gives the same samples as stepping it every millisecond.
 4. **A controller's computation delay.** The controller samples its inputs at its
    instants ``t_k`` and publishes the command ``delay`` later (``MpcParams.delay_s``,
-   configurable; negative means one controller period); the on-off logic publishes at
-   the end of its communication step (one 10 ms period). The controller's
-   communication step divides its period, its delay and the schedule instants
-   (pre-actuation start, control start), so a command reaches the drivers at the
-   publication instant; the paper scenarios use the gcd of them (25 ms for the MPC
-   with pre-actuation).
+   configurable; negative means one controller period); the on-off logic publishes one
+   period (10 ms) after its sample. The controller's communication step divides its
+   period, its delay and the schedule instants (pre-actuation start, control start),
+   so a command reaches the drivers at the publication instant; the paper scenarios
+   use the gcd of them (50 ms for the MPC with pre-actuation).
 
 With Gauss-Seidel exchange and every step at 1 ms this reproduces the in-process reference loop
-(``components.closed_loop.run_closed_loop``) exactly; the paper scenarios with the
-IMU and estimator at 20 ms and the MPC at 25 or 125 ms give the same trajectory
-bit for bit (tests/test_master_execution.py).
+(``components.closed_loop.run_closed_loop``) exactly; the scenarios' own steps
+(:mod:`capsule_cosim.harness.scenarios.catalogue`: the IMU and estimator at 20 ms, the
+MPC at 50 or 100 ms, any component whose instants are not whole milliseconds at 1 ms)
+give the same trajectory bit for bit (tests/test_master_execution.py).
 """
 
 from __future__ import annotations

@@ -16,9 +16,21 @@ Communication steps (OSP ``StepSizeHint``):
   ``k / rate``, and by the Gauss-Seidel rule the estimator at ``t`` uses the IMU
   sample of ``t``;
 * controller: the gcd of its period, the control start and the pre-actuation start
-  (25 ms for the 8 Hz MPC with starts at 0.85 s and 1 s; 10 ms for the 100 Hz
+  (50 ms for the 10 Hz MPC with starts at 0.85 s and 1 s; 10 ms for the 100 Hz
   on-off logic), so the pre-actuation window [0.85, 1.0) s and the one-period
   computation delay fall exactly on its communication points.
+
+A sampled component whose instants are not whole milliseconds (a 6 Hz MPC, a
+jittered control period) steps at the base step and keeps its own exact clock inside
+a step. A sensor or estimator, whose outputs are held from its samples, steps at the
+gcd of its step and its consumer's where the consumer would otherwise not read its
+latest sample: under Gauss-Seidel exchange a consumer with a shorter step reads it
+one source step late (the source's output describes the end of its step), and under
+Jacobi exchange (libcosim's rule) a value crosses a link only at the multiples of the
+lcm of its two ends' steps (a 20 ms estimator read by an 8 Hz MPC at 125 ms would
+cross every 500 ms). So every scenario runs as the in-process reference loop, with
+every component stepped each millisecond, under Gauss-Seidel exchange, and with one
+step of lag per link under Jacobi exchange.
 """
 
 from __future__ import annotations
@@ -106,8 +118,19 @@ def _param_values(model: str, params: Any) -> list[tuple[str, float | int]]:
     return out
 
 
+def schedule_step(instants: list[Fraction]) -> Fraction:
+    """The largest step dividing every instant a sampled component acts at (s), when it
+    is a whole number of base steps; else the base step, within which the component
+    keeps its own exact clock."""
+    g = gcd(instants)
+    return g if g % BASE_STEP == 0 else BASE_STEP
+
+
 def controller_step(params: Any) -> Fraction:
-    """gcd of the controller period, its delay, the control start and the pre-actuation start, s."""
+    """gcd of the controller period, its delay, the control start and the pre-actuation
+    start (:func:`schedule_step`), s; the base step for a jittered period."""
+    if getattr(params, "jitter_s", 0.0) > 0.0:
+        return BASE_STEP  # its instants are drawn at run time
     parts = [rate_to_period(params.rate_hz)]
     delay = getattr(params, "delay_s", 0.0)
     if delay > 0:
@@ -115,7 +138,60 @@ def controller_step(params: Any) -> Fraction:
     start = to_fraction(params.control_start_s)
     pre = start - to_fraction(params.preact_duration_s)
     parts += [t for t in (start, pre) if t > 0]
-    return gcd(parts)
+    return schedule_step(parts)
+
+
+HELD_FROM_SAMPLE = ("imu", "camera", "estimator")
+"""Roles whose outputs change at their sampling instants, the starts of their steps (a
+controller's change at its publication instants, the ends of its steps)."""
+
+
+def sampling_instants(role: str, params: Any) -> list[Fraction]:
+    """What every instant a sampled component reads its inputs at is a multiple of, s:
+    its period, and for a controller also its control start (its clock's phase); the
+    base step for a jittered controller, whose instants are drawn at run time."""
+    if getattr(params, "jitter_s", 0.0) > 0.0:
+        return [BASE_STEP]
+    period = rate_to_period(params.rate_hz)
+    if role == "controller":
+        return [period, to_fraction(params.control_start_s)]
+    return [period]
+
+
+def fresh_source_step(source: Fraction, consumer: Fraction, instants: list[Fraction]) -> Fraction:
+    """The step of a source held from its samples (s), reduced to its gcd with its
+    ``consumer``'s step unless every sampling instant of the consumer (multiples of
+    ``instants``) reads the source's latest sample: under Gauss-Seidel exchange the
+    source's step must not outlast the consumer's (its output describes the end of its
+    step), under Jacobi exchange the lcm of the two steps, at whose multiples the value
+    crosses the link, must divide the instants."""
+    cross = source * consumer / gcd([source, consumer])
+    if source <= consumer and all(t % cross == 0 for t in instants):
+        return source
+    return gcd([source, consumer])
+
+
+def communication_steps(roles: dict[str, Any]) -> dict[str, Fraction]:
+    """The communication step of each role of the loop (s); see the module docstring."""
+    steps: dict[str, Fraction] = {}
+    for role, params in roles.items():
+        if role in ("plant", "driver", "camera"):
+            steps[role] = BASE_STEP
+        elif role == "controller":
+            steps[role] = controller_step(params)
+        else:
+            steps[role] = schedule_step([rate_to_period(params.rate_hz)])
+    changed = True
+    while changed:  # steps only shrink, to whole base steps: this ends
+        changed = False
+        for src, _, dst, _ in CONNECTIONS:
+            if src not in HELD_FROM_SAMPLE or dst in ("plant", "driver"):
+                continue
+            instants = sampling_instants(dst, roles[dst])
+            new = fresh_source_step(steps[src], steps[dst], instants)
+            if new != steps[src]:
+                steps[src], changed = new, True
+    return steps
 
 
 def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenario:
@@ -130,6 +206,7 @@ def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenar
     }
     used_in = {(d, v) for _, _, d, v in CONNECTIONS}
     used_out = {(s, v) for s, v, _, _ in CONNECTIONS}
+    steps = communication_steps(roles)
     comps = []
     for role, params in roles.items():
         model = _model_of(role, params)
@@ -146,12 +223,7 @@ def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenar
         values = _param_values(model, params)
         if role == "controller":
             values.append(("theta_ref", float(cfg.theta_ref)))
-        if role in ("plant", "driver") or role == "camera":
-            step = BASE_STEP
-        elif role == "controller":
-            step = controller_step(params)
-        else:
-            step = rate_to_period(params.rate_hz)
+        step = steps[role]
         comps.append(
             ComponentSpec(
                 name=role,

@@ -8,8 +8,9 @@
  * currents held over the communication step; tau_k(theta) is the not-a-knot cubic
  * spline of the committed FE table (spline.c, power basis per grid interval); the
  * unilateral contact law at theta_min and theta_max (rest when the net moment pushes
- * into the stop, impact with restitution e, a rebound slower than 1e-3 rad/s ends in
- * rest). Outputs: theta, omega and the specific force at the capsule centre,
+ * into the stop, impact with restitution e, a rebound slower than
+ * max(1e-3 rad/s, a dt / 2) ends in rest, a the net acceleration into the stop).
+ * Outputs: theta, omega and the specific force at the capsule centre,
  * f_x = g sin(theta) - L theta'^2, f_z = g cos(theta) + L theta''.
  */
 #include <math.h>
@@ -133,6 +134,15 @@ int model_init(Instance *inst) {
     return 0;
 }
 
+/* The rebound speed below which an impact at stop ends in rest: REST_SPEED, or the
+ * speed the net moment pushing into the stop takes back within half a sub-step dt. */
+static double rest_speed(Instance *inst, double stop, double dt, const double cur[4]) {
+    double a = acceleration(inst, stop, 0.0, cur);
+    double into = stop == inst->v[VR_theta_min] ? -a : a;
+    double slow = 0.5 * dt * into;
+    return slow > REST_SPEED ? slow : REST_SPEED;
+}
+
 int model_step(Instance *inst, double t, double h) {
     ModelState *s = inst->state;
     double cur[4], dt, lo = inst->v[VR_theta_min], hi = inst->v[VR_theta_max];
@@ -161,7 +171,7 @@ int model_step(Instance *inst, double t, double h) {
         if (th < lo || th > hi) {
             th = th < lo ? lo : hi;
             om = -e * om;
-            if (fabs(om) < REST_SPEED) om = 0.0;
+            if (fabs(om) < rest_speed(inst, th, dt, cur)) om = 0.0;
         }
         s->theta = th;
         s->omega = om;

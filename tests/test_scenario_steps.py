@@ -1,0 +1,91 @@
+"""The scenarios' communication steps: whole base steps, and every sample fresh under
+either exchange order (libcosim's Jacobi rule crosses a link at the lcm of its steps)."""
+
+from __future__ import annotations
+
+import dataclasses
+from fractions import Fraction
+from typing import Any
+
+import pytest
+
+from capsule_cosim.components.closed_loop import LoopConfig, paper_config
+from capsule_cosim.harness.scenarios.catalogue import (
+    BASE_STEP,
+    CONNECTIONS,
+    HELD_FROM_SAMPLE,
+    fresh_source_step,
+    sampling_instants,
+    scenario_from_config,
+)
+
+MS = Fraction(1, 1000)
+
+
+def _with(cfg: LoopConfig, part: str, **changes: Any) -> LoopConfig:
+    return dataclasses.replace(cfg, **{part: dataclasses.replace(getattr(cfg, part), **changes)})
+
+
+def _steps(cfg: LoopConfig) -> dict[str, Fraction]:
+    return {c.name: c.step for c in scenario_from_config("s", cfg, "s").components}
+
+
+def test_paper_steps() -> None:
+    assert _steps(paper_config("mpc_cam30", "0to30")) == {
+        "imu": 20 * MS,
+        "camera": MS,
+        "estimator": 20 * MS,
+        "controller": 100 * MS,
+        "driver": MS,
+        "plant": MS,
+    }
+    # 50 ms: the pre-actuation starts at 0.85 s; the 20 ms estimate crosses every
+    # 100 ms under Jacobi exchange, at each MPC instant
+    assert _steps(paper_config("mpc_ekf_cam1", "90to30"))["controller"] == 50 * MS
+    assert _steps(paper_config("mpc_ekf_cam1", "90to30"))["estimator"] == 20 * MS
+    # the 100 Hz on-off logic reads a 50 Hz estimate: the estimate steps with it
+    steps = _steps(paper_config("onoff", "0to30"))
+    assert steps["controller"] == steps["estimator"] == steps["imu"] == 10 * MS
+
+
+@pytest.mark.parametrize(
+    ("part", "changes", "expected"),
+    [
+        ("controller", {"rate_hz": 6.0}, {"controller": MS, "estimator": MS, "imu": MS}),
+        ("controller", {"rate_hz": 7.0}, {"controller": MS, "estimator": MS, "imu": MS}),
+        ("controller", {"rate_hz": 8.0}, {"controller": 125 * MS, "estimator": 5 * MS}),
+        ("controller", {"jitter_s": 0.05}, {"controller": MS, "estimator": MS, "imu": MS}),
+        ("imu", {"rate_hz": 60.0}, {"imu": MS}),
+        ("imu", {"rate_hz": 40.0}, {"imu": 5 * MS, "estimator": 20 * MS}),
+    ],
+)
+def test_steps_follow_the_rates(
+    part: str, changes: dict[str, Any], expected: dict[str, Fraction]
+) -> None:
+    steps = _steps(_with(paper_config("mpc_ekf_cam1", "0to30"), part, **changes))
+    assert {k: steps[k] for k in expected} == expected
+
+
+@pytest.mark.parametrize("rate", [5.0, 6.0, 7.5, 8.0, 9.0, 12.5, 20.0, 25.0])
+@pytest.mark.parametrize("maneuver", ["0to30", "90to30"])
+def test_every_link_reaches_every_sample(rate: float, maneuver: str) -> None:
+    """No link from a sensor or estimator leaves a consumer's sample without its source's
+    latest value, and every step is a whole number of base steps."""
+    cfg = _with(paper_config("mpc_ekf_cam1", maneuver), "controller", rate_hz=rate)
+    steps = _steps(cfg)
+    roles = {"imu": cfg.imu, "estimator": cfg.estimator, "controller": cfg.controller}
+    assert all(s % BASE_STEP == 0 for s in steps.values())
+    for src, _, dst, _ in CONNECTIONS:
+        if src in HELD_FROM_SAMPLE and dst in roles:
+            instants = sampling_instants(dst, roles[dst])
+            reduced = fresh_source_step(steps[src], steps[dst], instants)
+            assert reduced == steps[src] or steps[src] == BASE_STEP
+
+
+def test_fresh_source_step_rule() -> None:
+    # a 20 ms estimate for a 125 ms MPC: crossing every 500 ms -> 5 ms
+    assert fresh_source_step(20 * MS, 125 * MS, [125 * MS, Fraction(1)]) == 5 * MS
+    # for a 100 ms MPC at multiples of 100 ms: kept
+    assert fresh_source_step(20 * MS, 100 * MS, [100 * MS, Fraction(1)]) == 20 * MS
+    # a source outlasting its consumer's step is read a step late under Gauss-Seidel
+    assert fresh_source_step(20 * MS, 10 * MS, [100 * MS]) == 10 * MS
