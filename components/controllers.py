@@ -13,7 +13,7 @@ import osqp
 import scipy.sparse as sp
 
 from .base import Port
-from .dynamics import discretize_affine, holding_pattern
+from .dynamics import discretize_affine, holding_pattern, holding_reach
 from .parameters import DIAGONAL, VERTICAL, DriverParams, MpcParams, OnOffParams
 from .qp import EqualityKkt, InputQp
 from .schedule import (
@@ -49,6 +49,7 @@ class OnOffController(ScheduledController):
         self.params = params or OnOffParams()
         self.pattern = DIAGONAL
         self.model = controller_model(self.params, DIAGONAL, DriverParams().tau_c)
+        self.reach = (self.model.torque_map.theta_min, holding_reach(self.model, 1.0, False))
         self.reset()
 
     def reset(self) -> None:
@@ -60,6 +61,7 @@ class OnOffController(ScheduledController):
         p = self.params
         if p.current >= 0.0:
             return p.current
+        self.check_target(t, self.reach, 1.0)
         i0 = self.model.equilibrium_current(self.u["theta_ref"])
         return min(max(i0, 0.0), 1.0) if math.isfinite(i0) else 1.0
 
@@ -110,6 +112,14 @@ class MpcController(ScheduledController):
         self.pattern = patterns[0]
         self.model = self.models[self.pattern]
         self.blended = len(patterns) > 1
+        self.limit = p.reach_fraction * p.u_max if self.blended else p.u_max
+        """The largest holding current of a pattern, A."""
+        tm = self.model.torque_map
+        self.reach = (
+            tm.theta_min,
+            holding_reach(self.models[patterns[0]], self.limit, self.blended),
+        )
+        """The targets the patterns hold stably within ``limit``, rad."""
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
@@ -423,6 +433,7 @@ class MpcController(ScheduledController):
 
     def compute(self, t: float) -> float:
         p = self.params
+        self.check_target(t, self.reach, self.limit)
         if self.estimate_unfit(t):
             return self.hold(t)
         N, nx = p.N_p, 3

@@ -16,7 +16,7 @@ pattern p (coil currents ``i_k = p_k i``), the control-oriented state is
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import expm
@@ -133,6 +133,26 @@ def holding_pattern(
         return VERTICAL
     share = min((need - t13) / t24, 1.0)
     return (1.0, share, 1.0, share)
+
+
+def holding_reach(model: PitchModel, limit: float, blended: bool) -> float:
+    """The highest pitch (rad) up to which every pitch from the lower stop is a stable
+    static equilibrium (``K > 0``) with a current in ``[0, limit]`` (A): with the pattern
+    of ``model``, or, ``blended``, with :func:`holding_pattern` (``model`` the diagonal
+    pair's). Scanned on a 0.1 deg grid from the lower stop; the lower stop itself when
+    even it is not held."""
+    tm = model.torque_map
+    lo, hi = tm.theta_min, tm.theta_max
+    n = max(1, math.ceil(math.degrees(hi - lo) / 0.1))
+    reach = lo
+    for k in range(n + 1):
+        theta = lo + (hi - lo) * k / n
+        m = replace(model, pattern=holding_pattern(model, theta, limit)) if blended else model
+        i0 = m.equilibrium_current(theta)
+        if not (0.0 <= i0 <= limit * (1.0 + 1e-9) and pitch_stiffness(m, theta) > 0.0):
+            break
+        reach = theta
+    return reach
 
 
 def pitch_acceleration(theta: float, omega: float, torque: float, p: PitchModel) -> float:

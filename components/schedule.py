@@ -69,6 +69,19 @@ class ScheduledController(Block):
         self.command = 0.0
         self.set_pattern_output(0.0, DIAGONAL)
 
+    def check_target(self, t: float, reach: tuple[float, float], limit: float) -> None:
+        """Raise ValueError, naming the input, the time and the bounds, if ``theta_ref``
+        is outside ``reach`` (rad): the pitches the controller's patterns hold stably
+        with at most ``limit`` (A)."""
+        ref = self.u["theta_ref"]
+        if not reach[0] - 1e-12 <= ref <= reach[1] + 1e-12:
+            raise ValueError(
+                f"{type(self).__name__}: input theta_ref = {math.degrees(ref):.2f} deg at "
+                f"t = {t:.6f} s is beyond the coils' reach: its patterns hold a pitch stably "
+                f"within {limit:.2f} A only from {math.degrees(reach[0]):.1f} to "
+                f"{math.degrees(reach[1]):.1f} deg"
+            )
+
     def set_pattern_output(self, value: float, pattern: tuple[float, ...]) -> None:
         """Write ``u_k = p_k * value``."""
         for k in range(4):

@@ -270,3 +270,40 @@ def test_the_pattern_holds_the_linearisation_point_past_the_pairs_reach() -> Non
     limit = c.params.reach_fraction * c.params.u_max
     assert c.pattern == holding_pattern(c.models[DIAGONAL], ahead, limit)
     assert c.pattern != DIAGONAL
+
+
+def test_holding_reach_is_where_the_current_or_the_stiffness_runs_out() -> None:
+    """The pair at 1 A holds up to its equilibrium at 1 A (the current runs out); the
+    blend at 0.9 A up to where the stiffness K changes sign (a saddle beyond)."""
+    import dataclasses
+
+    from capsule_cosim.components.dynamics import holding_reach, pitch_stiffness
+    from capsule_cosim.components.parameters import DIAGONAL
+
+    c = _mpc()
+    pair = c.models[DIAGONAL]
+    reach = holding_reach(pair, 1.0, False)
+    step = math.radians(0.1)
+    assert pair.equilibrium_current(reach) <= 1.0 < pair.equilibrium_current(reach + step)
+    blend = holding_reach(pair, 0.9, True)
+    beyond = blend + step
+    m = dataclasses.replace(pair, pattern=holding_pattern(pair, beyond, 0.9))
+    assert (
+        pitch_stiffness(m, beyond)
+        <= 0.0
+        < pitch_stiffness(
+            dataclasses.replace(pair, pattern=holding_pattern(pair, blend, 0.9)), blend
+        )
+    )
+    assert reach < blend < math.radians(90.0)
+
+
+def test_a_target_beyond_the_reach_stops_with_one_line() -> None:
+    c = _mpc()
+    c.u["theta_ref"] = c.reach[1] + math.radians(1.0)
+    with pytest.raises(
+        ValueError, match=r"theta_ref = .* deg at t = 1\.5.* beyond the coils' reach"
+    ):
+        c.compute(1.5)
+    c.u["theta_ref"] = c.reach[1]
+    assert math.isfinite(c.compute(1.6))

@@ -7,7 +7,9 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``exchange``: the eight paper scenarios under Gauss-Seidel and Jacobi exchange;
 * ``substep``: the plant's RK4 sub-step 1, 0.5, 0.25, 0.1 ms;
 * ``latency``: a camera latency of 33 ms (one frame), both exchange orders;
-* ``jitter``: the MPC period drawn uniformly in 100-150 ms (the paper's loop time);
+* ``jitter``: the MPC period drawn uniformly in 100-150 ms (the paper's loop time),
+  both exchange orders;
+* ``mpc_rate``: the paper's MPC rates 6-10 Hz, each held over the trial, both orders;
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF.
@@ -37,6 +39,7 @@ SUBSTEPS_S = (1e-3, 5e-4, 2.5e-4, 1e-4)
 MPC_RATES_HZ = (6.0, 7.0, 8.0, 9.0, 10.0)
 """The paper's MPC rates (6-10 Hz, QP 100-150 ms), each held fixed over the trial."""
 CLOSED_LOOP = ("mpc_cam30", "mpc_ekf_cam1")
+EXCHANGES = ("gauss-seidel", "jacobi")
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,7 @@ def _paper_cases() -> Iterator[tuple[str, str, LoopConfig]]:
 
 def exchange_cases() -> Iterator[Case]:
     for strategy, maneuver, cfg in _paper_cases():
-        for exchange in ("gauss-seidel", "jacobi"):
+        for exchange in EXCHANGES:
             labels = {"strategy": strategy, "maneuver": maneuver, "exchange": exchange}
             yield Case("exchange", labels, cfg, exchange)
 
@@ -92,7 +95,7 @@ def substep_cases() -> Iterator[Case]:
 def latency_cases() -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
-            for exchange in ("gauss-seidel", "jacobi"):
+            for exchange in EXCHANGES:
                 cfg = _with(paper_config(strategy, maneuver), "camera", latency_s=0.033)
                 labels = {"strategy": strategy, "maneuver": maneuver, "exchange": exchange}
                 yield Case("latency", {**labels, "camera_latency_s": 0.033}, cfg, exchange)
@@ -106,7 +109,13 @@ def jitter_cases() -> Iterator[Case]:
                     paper_config(strategy, maneuver), "controller", jitter_s=0.05, jitter_seed=seed
                 )
                 labels = {"strategy": strategy, "maneuver": maneuver, "period_s": "0.10-0.15"}
-                yield Case("jitter", {**labels, "jitter_seed": seed}, cfg)
+                for exchange in EXCHANGES:
+                    yield Case(
+                        "jitter",
+                        {**labels, "jitter_seed": seed, "exchange": exchange},
+                        cfg,
+                        exchange,
+                    )
 
 
 def mpc_rate_cases() -> Iterator[Case]:
@@ -114,8 +123,9 @@ def mpc_rate_cases() -> Iterator[Case]:
         for maneuver in MANEUVERS:
             for rate in MPC_RATES_HZ:
                 cfg = _with(paper_config(strategy, maneuver), "controller", rate_hz=rate)
-                labels = {"strategy": strategy, "maneuver": maneuver, "mpc_hz": rate}
-                yield Case("mpc_rate", labels, cfg)
+                for exchange in EXCHANGES:
+                    labels = {"strategy": strategy, "maneuver": maneuver, "mpc_hz": rate}
+                    yield Case("mpc_rate", {**labels, "exchange": exchange}, cfg, exchange)
 
 
 def camera_rate_cases() -> Iterator[Case]:

@@ -84,10 +84,11 @@ def substep(path: Path) -> tuple[bool, str]:
     return ok, text
 
 
-def _band_sweep(path: Path, key: str) -> tuple[bool, str]:
+def _band_sweep(path: Path, *keys: str) -> tuple[bool, str]:
+    """The bands of each group of cases with the same values of ``keys``."""
     groups: dict[str, dict[tuple[str, str], float | None]] = defaultdict(dict)
     for r in _rows(path):
-        groups[r[key]][(r["strategy"], r["maneuver"])] = _ts(r)
+        groups[", ".join(r[k] for k in keys)][(r["strategy"], r["maneuver"])] = _ts(r)
     bad = [f"[{g}] {b}" for g, times in groups.items() for b in _bands(times)]
     return not bad, f"band failures: {bad or 'none'}"
 
@@ -97,11 +98,11 @@ def latency(path: Path) -> tuple[bool, str]:
 
 
 def jitter(path: Path) -> tuple[bool, str]:
-    return _band_sweep(path, "jitter_seed")
+    return _band_sweep(path, "jitter_seed", "exchange")
 
 
 def mpc_rate(path: Path) -> tuple[bool, str]:
-    return _band_sweep(path, "mpc_hz")
+    return _band_sweep(path, "mpc_hz", "exchange")
 
 
 def camera_rate(path: Path) -> tuple[bool, str]:
