@@ -193,6 +193,16 @@ class ImuParams(SensorFaultParams):
         "datasheet: 230 ug/sqrt(Hz) over a 25 Hz bandwidth",
         low=0.0,
     )
+    acc_offset_x: float = parameter(
+        0.0,
+        "m/s2",
+        "accelerometer zero-g offset along the body axis",
+        "datasheet: ICM-20948 initial tolerance +-25 mg component-level, +-50 mg "
+        "board-level (DS-000189 Table 2); 0: a part calibrated at rest",
+    )
+    acc_offset_z: float = parameter(
+        0.0, "m/s2", "accelerometer zero-g offset normal to the body axis", "= acc_offset_x"
+    )
     latency_s: float = parameter(
         0.02,
         "s",

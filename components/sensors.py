@@ -18,9 +18,11 @@ class Imu(Block):
     At each sample instant ``t_k = k / rate_hz`` (paper III-C)::
 
         y_g = omega + b_g + n_g,          b_g(t_k+1) = b_g(t_k) + sigma_w sqrt(dt) w_k
-        [a_x, a_z] = [f_x, f_z] + n_a     (gravity projection + a_lin from the plant)
+        [a_x, a_z] = [f_x, f_z] + [o_x, o_z] + n_a   (gravity projection + a_lin, offsets)
 
-    n_g, n_a and w_k are independent standard normals scaled by their standard
+    o_x, o_z are the accelerometer's zero-g offsets (``acc_offset_x``, ``acc_offset_z``),
+    which the paper's EKF on [theta, b_g] does not estimate. n_g, n_a and w_k are
+    independent standard normals scaled by their standard
     deviations, drawn from a PCG64 generator seeded by ``seed``. Sample ``k`` appears
     on the outputs at ``t_k + latency_s`` (the BLE link of paper II-C), at the first
     communication point at or after that instant, and holds until the next; ``sample``
@@ -68,8 +70,8 @@ class Imu(Block):
             n = self.rng.standard_normal(4)
             sample = (
                 self.u["omega"] + self.bias + p.gyro_noise * float(n[0]),
-                self.u["f_x"] + p.acc_noise * float(n[1]),
-                self.u["f_z"] + p.acc_noise * float(n[2]),
+                self.u["f_x"] + p.acc_offset_x + p.acc_noise * float(n[1]),
+                self.u["f_z"] + p.acc_offset_z + p.acc_noise * float(n[2]),
             )
             self.bias += p.gyro_bias_walk * math.sqrt(dt) * float(n[3])
             if self.faults.lost(instant):

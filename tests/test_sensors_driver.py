@@ -69,6 +69,25 @@ def test_imu_at_rest_reads_gravity_projection() -> None:
     assert np.std(ax) == pytest.approx(ImuParams().acc_noise, rel=0.05)
 
 
+def test_imu_zero_g_offsets_add_to_each_axis_and_nothing_else() -> None:
+    """With the offsets (50 mg, -25 mg) every accelerometer sample is the offset-free
+    sample of the same seed plus the offset; the gyro is unchanged."""
+    theta = math.radians(30.0)
+    plain, offset = (
+        Imu(ImuParams(seed=3)),
+        Imu(ImuParams(seed=3, acc_offset_x=0.4905, acc_offset_z=-0.24525)),
+    )
+    for imu in (plain, offset):
+        imu.u.update(omega=0.1, f_x=G * math.sin(theta), f_z=G * math.cos(theta))
+    for k in range(200):
+        plain.do_step(k * 0.02, 0.02)
+        offset.do_step(k * 0.02, 0.02)
+        assert offset.y["gyro"] == plain.y["gyro"]
+        if plain.y["sample"] > 0:
+            assert offset.y["acc_x"] - plain.y["acc_x"] == pytest.approx(0.4905, abs=1e-12)
+            assert offset.y["acc_z"] - plain.y["acc_z"] == pytest.approx(-0.24525, abs=1e-12)
+
+
 @pytest.mark.parametrize("latency", [0.0, 0.02, 0.013, 0.045])
 def test_imu_delivers_each_sample_after_its_latency(latency: float) -> None:
     """Sample k (taken at k/50 s, gyro = omega(k/50)) is delivered by the step that

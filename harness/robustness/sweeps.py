@@ -12,7 +12,9 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``mpc_rate``: the paper's MPC rates 6-10 Hz, each held over the trial, both orders;
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
-* ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF.
+* ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
+* ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
+  board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold.
 """
 
 from __future__ import annotations
@@ -152,6 +154,31 @@ def target_cases() -> Iterator[Case]:
                 yield Case("targets", labels, cfg)
 
 
+ACC_OFFSETS_MG = (-50.0, -25.0, 0.0, 25.0, 50.0)
+"""Accelerometer zero-g offsets per axis, mg: the ICM-20948's board-level tolerance."""
+MG = 9.81e-3
+"""m/s2 per mg."""
+
+
+def acc_offset_cases() -> Iterator[Case]:
+    for maneuver in MANEUVERS:
+        yield Case(
+            "acc_offset",
+            {"strategy": "mpc_cam30", "maneuver": maneuver, "offset_x_mg": "", "offset_z_mg": ""},
+            paper_config("mpc_cam30", maneuver),
+        )
+        for ox in ACC_OFFSETS_MG:
+            for oz in ACC_OFFSETS_MG:
+                cfg = _with(
+                    paper_config("mpc_ekf_cam1", maneuver),
+                    "imu",
+                    acc_offset_x=ox * MG,
+                    acc_offset_z=oz * MG,
+                )
+                labels = {"strategy": "mpc_ekf_cam1", "maneuver": maneuver}
+                yield Case("acc_offset", {**labels, "offset_x_mg": ox, "offset_z_mg": oz}, cfg)
+
+
 SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "exchange": exchange_cases,
     "substep": substep_cases,
@@ -161,6 +188,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "camera_rate": camera_rate_cases,
     "seeds": seed_cases,
     "targets": target_cases,
+    "acc_offset": acc_offset_cases,
 }
 """Sweep name -> its cases."""
 

@@ -148,6 +148,27 @@ def targets(path: Path) -> tuple[bool, str]:
     return not missed, f"{n - len(missed)}/{n} settle; not settled: {missed or 'none'}"
 
 
+def acc_offset(path: Path) -> tuple[bool, str]:
+    """The fusion cost (EKF minus camera 30 Hz) over the accelerometer offsets."""
+    rows = _rows(path)
+    ref = {r["maneuver"]: _ts(r) for r in rows if r["strategy"] == "mpc_cam30"}
+    lo, hi = FUSION_COST_BAND_S
+    parts, ok = [], True
+    for maneuver in sorted(ref):
+        ekf = [r for r in rows if r["strategy"] == "mpc_ekf_cam1" and r["maneuver"] == maneuver]
+        base = ref[maneuver]
+        costs = [None if _ts(r) is None or base is None else _ts(r) - base for r in ekf]  # type: ignore[operator]
+        known = [c for c in costs if c is not None]
+        inside = sum(1 for c in known if lo <= c <= hi)
+        ok = ok and inside == len(costs)
+        span = f"{min(known):.2f} to {max(known):.2f} s" if known else "none"
+        parts.append(
+            f"{maneuver}: fusion cost {span}, within {lo:g}-{hi:g} s in {inside}/{len(costs)}, "
+            f"not settled {len(costs) - len(known)}"
+        )
+    return ok, "; ".join(parts)
+
+
 VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "exchange": exchange,
     "substep": substep,
@@ -157,4 +178,5 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "camera_rate": camera_rate,
     "seeds": seeds,
     "targets": targets,
+    "acc_offset": acc_offset,
 }

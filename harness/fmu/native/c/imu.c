@@ -2,7 +2,7 @@
  *
  * The same sampling as components/sensors.py (Imu): at each instant t_k = k / rate_hz
  *   y_g = omega + b_g + n_g,        b_g(t_k+1) = b_g(t_k) + sigma_w sqrt(dt) w_k
- *   [a_x, a_z] = [f_x, f_z] + n_a
+ *   [a_x, a_z] = [f_x, f_z] + [o_x, o_z] + n_a   (o: the zero-g offsets acc_offset_x, _z)
  * with n_g, n_a, w_k independent standard normals times their standard deviations
  * (four per sample, from the generator seeded by `seed`). Sample k appears on the
  * outputs at the first communication point at or after t_k + latency_s and holds
@@ -79,8 +79,8 @@ int model_step(Instance *inst, double t, double h) {
         int k;
         for (k = 0; k < 4; k++) n[k] = rng_normal(&s->rng);
         sample[0] = inst->v[VR_omega] + s->bias + inst->v[VR_gyro_noise] * n[0];
-        sample[1] = inst->v[VR_f_x] + inst->v[VR_acc_noise] * n[1];
-        sample[2] = inst->v[VR_f_z] + inst->v[VR_acc_noise] * n[2];
+        sample[1] = inst->v[VR_f_x] + inst->v[VR_acc_offset_x] + inst->v[VR_acc_noise] * n[1];
+        sample[2] = inst->v[VR_f_z] + inst->v[VR_acc_offset_z] + inst->v[VR_acc_noise] * n[2];
         if (pipeline_push(&s->pipeline, instant + inst->v[VR_latency_s], sample) != 0) {
             fmu_log(inst, fmi2Error, "%s: out of memory at t = %.6f s", MODEL_IDENTIFIER, t);
             return 1;
