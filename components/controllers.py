@@ -112,17 +112,13 @@ class MpcController(ScheduledController):
         self.pattern = patterns[0]
         self.model = self.models[self.pattern]
         self.blended = len(patterns) > 1
-        self.limit = p.reach_fraction * p.u_max if self.blended else p.u_max
-        """The largest holding current of a pattern, A."""
-        tm = self.model.torque_map
-        self.reach = (
-            tm.theta_min,
-            holding_reach(self.models[patterns[0]], self.limit, self.blended),
-        )
-        """The targets the patterns hold stably within ``limit``, rad."""
         self.ts = 1.0 / p.rate_hz
         tm = self.model.torque_map
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
+        self.limit = p.reach_fraction * p.u_max if self.blended else p.u_max
+        """The largest holding current of a pattern, A."""
+        self.reach = (tm.theta_min, holding_reach(self.model, self.limit, self.blended))
+        """The targets the patterns hold stably within ``limit``, rad."""
         self._steps = np.arange(1, p.N_p + 1, dtype=float)
         # The last discretisation and constraint values: with the QP linearised at the
         # reference equilibrium, the delay and the step share one point, and a held
@@ -330,15 +326,15 @@ class MpcController(ScheduledController):
         reach = p.ref_rate * np.maximum(lead - max(self.ref_wait - t, 0.0), 0.0)
         return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
 
-    def _planned_ahead(self, target: float) -> float:
-        """The reference trajectory one delay and one step past its present point (the
-        instant the model is linearised at), no further than ``target``, rad."""
+    def _planned_ahead(self, ref_now: float, target: float) -> float:
+        """The reference trajectory one delay and one step past its present point
+        ``ref_now`` (the instant the model is linearised at), no further than ``target``,
+        rad."""
         p = self.params
         lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts
-        assert self.ref_now is not None
-        if target >= self.ref_now:
-            return min(self.ref_now + p.ref_rate * lead, target)
-        return max(self.ref_now - p.ref_rate * lead, target)
+        if target >= ref_now:
+            return min(ref_now + p.ref_rate * lead, target)
+        return max(ref_now - p.ref_rate * lead, target)
 
     def input_target(self, ref: np.ndarray | float) -> np.ndarray:
         """The current the input weight R pulls u_j towards over the horizon, A.
@@ -440,10 +436,11 @@ class MpcController(ScheduledController):
         # The pattern holds the pitch planned for the first predicted instant, where the
         # model is linearised (before the first plan, which starts at the estimate: the
         # estimate), but no higher than the target: a plan from above runs through
-        # pitches no pattern holds stably (saddles above about 55 deg), so it is flown
-        # with the target's pattern. One pattern per step: d is observed in its current.
+        # pitches no pattern holds stably (saddles above the reach), so it is flown with
+        # the target's pattern. One pattern per step: d is observed in its current.
         target = self.u["theta_ref"]
-        planned = self.u["theta_hat"] if self.ref_now is None else self._planned_ahead(target)
+        ref_now = self.ref_now
+        planned = self.u["theta_hat"] if ref_now is None else self._planned_ahead(ref_now, target)
         self.choose_pattern(min(planned, target))
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:

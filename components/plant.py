@@ -34,9 +34,11 @@ equal sub-steps per communication step h and the currents held over the step.
    net moment pulls it away;
 2. after the RK4 update, a pitch beyond a stop is clamped to it and the rate reversed
    with restitution e: `theta' -> -e theta'` (an impact);
-3. a rebound slower than `max(1e-3 rad/s, a dt / 2)` ends in rest (theta' = 0), where
-   a is the net angular acceleration into the stop at rest there and dt the sub-step:
-   a rebound too slow to leave the stop within a sub-step (the bounces' finite end).
+3. a rebound slower than `max(1e-3 rad/s, e / (1 - e) a dt)` ends in rest (theta' = 0),
+   where a is the net angular acceleration into the stop at rest there and dt the
+   sub-step (1e-3 rad/s alone for e >= 1): the clamp adds up to `a dt` of impact speed
+   to a flight, so slower rebounds would repeat at that speed instead of dying out as
+   the continuous bounces do in a finite time.
 
 **Outputs**, at the end of the step: theta, omega = theta', and the specific force at
 the capsule centre G = L e(theta) in body axes, `f_x = g sin(theta) - L theta'^2`
@@ -88,12 +90,17 @@ net acceleration at the output state (0 when resting on a stop).
 
     def _rest_speed(self, acc: Callable[[float, float], float], stop: float, dt: float) -> float:
         """The rebound speed (rad/s) below which an impact at ``stop`` (rad) ends in rest:
-        1e-3 rad/s, or the speed that the net moment pushing into the stop (``acc``)
-        takes back within half a sub-step ``dt`` (s), so that the rebound would not lift
-        the capsule off the stop within the sub-step (the finite end of the bounces)."""
+        1e-3 rad/s, or ``e / (1 - e) a dt`` with ``a`` the net acceleration into the stop
+        at rest there (``acc``) and ``dt`` the sub-step (s). Clamped at the end of a
+        sub-step, a flight gains up to ``a dt`` of impact speed, so rebounds below that
+        speed repeat instead of dying out; the continuous bounces end in a finite time,
+        and this ends them where the sub-step can no longer resolve them."""
+        e = self.params.restitution
+        if e >= 1.0:
+            return _REST_SPEED  # elastic: the bounces do not die out
         a = acc(stop, 0.0)
         into = -a if stop == self.params.theta_min else a
-        return max(_REST_SPEED, 0.5 * dt * into)
+        return max(_REST_SPEED, e / (1.0 - e) * into * dt)
 
     def _step(self, t: float, h: float) -> None:
         u = self.u

@@ -113,6 +113,24 @@ def test_impact_at_the_stop_uses_the_restitution() -> None:
     assert traj[hit, 1] == pytest.approx(0.5 * speed_in, rel=0.05)
 
 
+@pytest.mark.parametrize("restitution", [0.2, 0.5, 0.8])
+@pytest.mark.parametrize("substep", [5e-4, 2.5e-4, 1e-4])
+def test_the_bounces_end_in_rest_at_any_sub_step(substep: float, restitution: float) -> None:
+    """Dropped onto the surface with no current, the capsule bounces and comes to rest:
+    theta' exactly 0 and f_z = g, instead of the clamp's chatter (0.08 rad/s at 0.25 ms
+    with e = 0.5), which the gyro and the accelerometer would report."""
+    p = PlantParams(theta0=math.radians(20.0), restitution=restitution, substep_s=substep)
+    plant = Plant(p)
+    traj = run_plant(plant, (0.0, 0.0, 0.0, 0.0), 1.0, h=1e-3)
+    assert np.any(traj[:, 1] > 0.0)  # it bounced
+    assert plant.y["omega"] == 0.0 and plant.y["theta"] == p.theta_min
+    assert plant.y["f_z"] == G and plant.y["f_x"] == 0.0
+    a = -plant.model.mgL / plant.model.I_p  # the net acceleration into the stop at rest
+    assert plant._rest_speed(lambda _th, _om: a, p.theta_min, substep) == pytest.approx(
+        max(1e-3, restitution / (1 - restitution) * -a * substep)
+    )
+
+
 def test_specific_force_is_gravity_projection_at_rest() -> None:
     plant = Plant(PlantParams(theta0=math.pi / 2))
     run_plant(plant, (0.0, 0.0, 0.0, 0.0), 0.01)

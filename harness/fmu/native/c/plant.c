@@ -9,7 +9,7 @@
  * spline of the committed FE table (spline.c, power basis per grid interval); the
  * unilateral contact law at theta_min and theta_max (rest when the net moment pushes
  * into the stop, impact with restitution e, a rebound slower than
- * max(1e-3 rad/s, a dt / 2) ends in rest, a the net acceleration into the stop).
+ * max(1e-3 rad/s, e / (1 - e) a dt) ends in rest, a the net acceleration into the stop).
  * Outputs: theta, omega and the specific force at the capsule centre,
  * f_x = g sin(theta) - L theta'^2, f_z = g cos(theta) + L theta''.
  */
@@ -134,12 +134,15 @@ int model_init(Instance *inst) {
     return 0;
 }
 
-/* The rebound speed below which an impact at stop ends in rest: REST_SPEED, or the
- * speed the net moment pushing into the stop takes back within half a sub-step dt. */
+/* The rebound speed below which an impact at stop ends in rest: REST_SPEED, or
+ * e / (1 - e) a dt with a the net acceleration into the stop at rest (Plant._rest_speed:
+ * the clamp adds up to a dt of impact speed, so slower rebounds would repeat). */
 static double rest_speed(Instance *inst, double stop, double dt, const double cur[4]) {
-    double a = acceleration(inst, stop, 0.0, cur);
-    double into = stop == inst->v[VR_theta_min] ? -a : a;
-    double slow = 0.5 * dt * into;
+    double e = inst->v[VR_restitution], a, into, slow;
+    if (e >= 1.0) return REST_SPEED;
+    a = acceleration(inst, stop, 0.0, cur);
+    into = stop == inst->v[VR_theta_min] ? -a : a;
+    slow = e / (1.0 - e) * into * dt;
     return slow > REST_SPEED ? slow : REST_SPEED;
 }
 
