@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -89,3 +90,41 @@ def test_fresh_source_step_rule() -> None:
     assert fresh_source_step(20 * MS, 100 * MS, [100 * MS, Fraction(1)]) == 20 * MS
     # a source outlasting its consumer's step is read a step late under Gauss-Seidel
     assert fresh_source_step(20 * MS, 10 * MS, [100 * MS]) == 10 * MS
+
+
+def test_the_steps_of_every_generated_scenario_are_rederived_unchanged() -> None:
+    from capsule_cosim.harness.scenarios.catalogue import (
+        SCENARIO_NAMES,
+        paper_scenario,
+        rederive_steps,
+    )
+
+    for name in SCENARIO_NAMES:
+        s = paper_scenario(name)
+        assert rederive_steps(s) == s, name
+
+
+def test_a_rate_given_for_a_run_moves_the_steps_and_runs_as_the_reference(
+    tmp_path: Path,
+) -> None:
+    """``--param controller.rate_hz=6`` on a 10 Hz archive: the controller, estimator and
+    IMU step at 1 ms, and the run is the 1 ms reference loop at 6 Hz bit for bit."""
+    import numpy as np
+
+    from capsule_cosim.components.closed_loop import run_closed_loop
+    from capsule_cosim.harness.run.assemble import run_loaded
+    from capsule_cosim.harness.run.overrides import apply_overrides
+    from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+    from capsule_cosim.harness.ssp import load_scenario, write_sources
+
+    write_sources(paper_scenario("mpc_cam30_0to30"), tmp_path / "s")
+    loaded = apply_overrides(
+        load_scenario(tmp_path / "s", backend="inprocess"), ["controller.rate_hz=6"]
+    )
+    steps = {c.name: c.step for c in loaded.scenario.components}
+    assert steps["controller"] == steps["estimator"] == steps["imu"] == MS
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(3))
+    loaded.cleanup()
+    cfg = _with(paper_config("mpc_cam30", "0to30"), "controller", rate_hz=6.0)
+    ref = run_closed_loop(cfg, stop_time=3.0)
+    assert r.error is None and np.array_equal(r.data["plant.theta"], ref["theta"])

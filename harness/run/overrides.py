@@ -15,6 +15,7 @@ import math
 from collections.abc import Sequence
 
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.scenarios.catalogue import SCHEDULE_PARAMETERS, rederive_steps
 from capsule_cosim.harness.ssp import LoadedScenario
 from capsule_cosim.harness.ssp.model import ParamValue
 
@@ -117,7 +118,9 @@ def apply_overrides(loaded: LoadedScenario, items: Sequence[str]) -> LoadedScena
     ----------
     loaded : LoadedScenario
         A checked scenario; its :attr:`~LoadedScenario.scenario` is replaced by one with
-        the new start values (each replaces the ``.ssv`` value or is added to it).
+        the new start values (each replaces the ``.ssv`` value or is added to it) and,
+        when a rate or a schedule instant changes, the communication steps that follow
+        from them (:func:`capsule_cosim.harness.scenarios.catalogue.rederive_steps`).
     items : sequence of str
         ``component.variable=value`` strings (see :func:`parse_overrides`).
 
@@ -138,4 +141,6 @@ def apply_overrides(loaded: LoadedScenario, items: Sequence[str]) -> LoadedScena
                 values[o.variable] = o.value
         components.append(dataclasses.replace(c, parameters=tuple(values.items())))
     loaded.scenario = dataclasses.replace(s, components=tuple(components))
+    if any(o.variable in SCHEDULE_PARAMETERS for o in overrides):
+        loaded.scenario = rederive_steps(loaded.scenario)  # the steps follow the rates
     return loaded

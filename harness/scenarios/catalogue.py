@@ -194,6 +194,35 @@ def communication_steps(roles: dict[str, Any]) -> dict[str, Fraction]:
     return steps
 
 
+SCHEDULE_PARAMETERS = frozenset(
+    {"rate_hz", "hold_rate_hz", "control_start_s", "preact_duration_s", "delay_s", "jitter_s"}
+)
+"""Parameters the communication steps follow (:func:`communication_steps`)."""
+
+
+def rederive_steps(scenario: Scenario) -> Scenario:
+    """``scenario`` with the steps :func:`communication_steps` gives its parameters, when
+    it is the loop of this package's components in their own slots; else unchanged (a
+    model swapped in, or another layout, keeps the steps its scenario states).
+
+    A run that changes a rate (``--param controller.rate_hz=6``) thus steps as the
+    scenario generated with that rate would.
+    """
+    roles: dict[str, Any] = {}
+    for c in scenario.components:
+        ct = COMPONENTS.get(Path(c.source).stem)
+        if ct is None or ct.role != c.name:
+            return scenario
+        fields = {f.name for f in dataclasses.fields(ct.params)}
+        roles[c.name] = ct.params(**{k: v for k, v in c.parameters if k in fields})
+    if set(roles) != {role for role, *_ in CONNECTIONS} | {d for *_, d, _ in CONNECTIONS}:
+        return scenario
+    steps = communication_steps(roles)
+    components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
+    base = gcd([BASE_STEP, *(c.step for c in components)])
+    return dataclasses.replace(scenario, components=components, base_step=base)
+
+
 def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenario:
     """A scenario of the six-component loop with the parameters of ``cfg``."""
     roles: dict[str, Any] = {  # execution order, see capsule_cosim.harness.master.execution

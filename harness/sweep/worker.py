@@ -39,8 +39,10 @@ from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
 from capsule_cosim.harness.run.session import controller_settings
 from capsule_cosim.harness.scenarios.catalogue import (
+    SCHEDULE_PARAMETERS,
     paper_scenario,
     parse_name,
+    rederive_steps,
     scenario_from_config,
 )
 from capsule_cosim.harness.ssp import (
@@ -171,6 +173,8 @@ def override(loaded: LoadedScenario, values: Sequence[tuple[str, ParamValue]]) -
         for c in s.components
     )
     loaded.scenario = dataclasses.replace(s, components=components, events=tuple(events))
+    if any(var in SCHEDULE_PARAMETERS for p in params.values() for var in p):
+        loaded.scenario = rederive_steps(loaded.scenario)  # the steps follow the rates
     return loaded
 
 
