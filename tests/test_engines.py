@@ -47,9 +47,9 @@ def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object])
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="known deviation: FMPy's simulate_ssp starts every connector at 0.0, "
-                "so on the EKF from 90 deg the camera's frame at t = 0 reads 0 deg, is gated "
-                "and raises the EKF's camera-noise estimate: 5.53 s against libcosim's and "
-                "this master's 3.99 s (docs/calibration.md)",
+                "so on the EKF from 90 deg the camera's frame at t = 0 reads 0 deg and is "
+                "fused, and the EKF takes the accelerometer's pull back for a gyro bias: "
+                "5.53 s against libcosim's and this master's 3.99 s (docs/calibration.md)",
             ),
         ),
     ],
