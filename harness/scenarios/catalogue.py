@@ -90,6 +90,9 @@ CONNECTIONS = (
 )
 """The closed loop (paper Fig. 4)."""
 
+LOOP_ROLES = ("imu", "camera", "estimator", "controller", "driver", "plant")
+"""The loop's roles in execution order (sensors, estimator, controller, drivers, plant)."""
+
 EXTRA_OUTPUTS = {"estimator": ("bias_hat", "var_theta")}
 """Outputs declared as connectors (recorded by every importer) though not connected."""
 
@@ -126,10 +129,15 @@ def schedule_step(instants: list[Fraction]) -> Fraction:
     return g if g % BASE_STEP == 0 else BASE_STEP
 
 
+def _jittered(params: Any) -> bool:
+    """Are the component's instants drawn at run time (a jittered control period)?"""
+    return bool(getattr(params, "jitter_s", 0.0) > 0.0)
+
+
 def controller_step(params: Any) -> Fraction:
     """gcd of the controller period, its delay, the control start and the pre-actuation
     start (:func:`schedule_step`), s; the base step for a jittered period."""
-    if getattr(params, "jitter_s", 0.0) > 0.0:
+    if _jittered(params):
         return BASE_STEP  # its instants are drawn at run time
     parts = [rate_to_period(params.rate_hz)]
     delay = getattr(params, "delay_s", 0.0)
@@ -150,7 +158,7 @@ def sampling_instants(role: str, params: Any) -> list[Fraction]:
     """What every instant a sampled component reads its inputs at is a multiple of, s:
     its period, and for a controller also its control start (its clock's phase); the
     base step for a jittered controller, whose instants are drawn at run time."""
-    if getattr(params, "jitter_s", 0.0) > 0.0:
+    if _jittered(params):
         return [BASE_STEP]
     period = rate_to_period(params.rate_hz)
     if role == "controller":
@@ -185,8 +193,8 @@ def communication_steps(roles: dict[str, Any]) -> dict[str, Fraction]:
     while changed:  # steps only shrink, to whole base steps: this ends
         changed = False
         for src, _, dst, _ in CONNECTIONS:
-            if src not in HELD_FROM_SAMPLE or dst in ("plant", "driver"):
-                continue
+            if src not in HELD_FROM_SAMPLE:
+                continue  # a continuous source, or a controller publishing at its step's end
             instants = sampling_instants(dst, roles[dst])
             new = fresh_source_step(steps[src], steps[dst], instants)
             if new != steps[src]:
@@ -215,7 +223,7 @@ def rederive_steps(scenario: Scenario) -> Scenario:
             return scenario
         fields = {f.name for f in dataclasses.fields(ct.params)}
         roles[c.name] = ct.params(**{k: v for k, v in c.parameters if k in fields})
-    if set(roles) != {role for role, *_ in CONNECTIONS} | {d for *_, d, _ in CONNECTIONS}:
+    if set(roles) != set(LOOP_ROLES):
         return scenario
     steps = communication_steps(roles)
     components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
@@ -225,14 +233,8 @@ def rederive_steps(scenario: Scenario) -> Scenario:
 
 def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenario:
     """A scenario of the six-component loop with the parameters of ``cfg``."""
-    roles: dict[str, Any] = {  # execution order, see capsule_cosim.harness.master.execution
-        "imu": cfg.imu,
-        "camera": cfg.camera,
-        "estimator": cfg.estimator,
-        "controller": cfg.controller,
-        "driver": cfg.driver,
-        "plant": cfg.plant,
-    }
+    # execution order, see capsule_cosim.harness.master.execution
+    roles: dict[str, Any] = {role: getattr(cfg, role) for role in LOOP_ROLES}
     used_in = {(d, v) for _, _, d, v in CONNECTIONS}
     used_out = {(s, v) for s, v, _, _ in CONNECTIONS}
     steps = communication_steps(roles)
