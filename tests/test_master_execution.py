@@ -94,12 +94,27 @@ def _with(cfg, part: str, **changes):  # type: ignore[no-untyped-def]
         ("mpc_ekf_cam1", "90to30", "controller", {"rate_hz": 8.0}),
         ("mpc_cam30", "90to30", "controller", {"jitter_s": 0.05, "jitter_seed": 5}),
         ("mpc_ekf_cam1", "0to30", "imu", {"rate_hz": 40.0}),
+        ("mpc_ekf_cam1", "0to30", "imu", {"latency_s": 0.01}),
+        ("mpc_ekf_cam1", "90to30", "camera", {"latency_s": 0.033}),
+        ("mpc_cam5", "90to30", None, {}),
+        ("mpc_ekf_cam1", "0to30", "camera", {"hold_rate_hz": 7.0}),
     ],
-    ids=["onoff", "mpc-6Hz", "mpc-8Hz", "mpc-jitter", "imu-40Hz"],
+    ids=[
+        "onoff",
+        "mpc-6Hz",
+        "mpc-8Hz",
+        "mpc-jitter",
+        "imu-40Hz",
+        "imu-latency-10ms",
+        "camera-1Hz-latency-33ms",
+        "camera-5Hz",
+        "camera-7Hz",
+    ],
 )
 def test_scenario_steps_reproduce_the_reference_loop_at_any_rate(case) -> None:  # type: ignore[no-untyped-def]
-    """Whatever the rates (periods off the millisecond grid, a jittered period, an IMU
-    slower than the estimator), the scenario's steps give the 1 ms reference loop bit
+    """Whatever the rates and latencies (periods off the millisecond grid, a jittered
+    period, an IMU slower than the estimator, a latency that is not a whole number of
+    periods, a camera held at instants between its frames), the scenario's steps give the 1 ms reference loop bit
     for bit under Gauss-Seidel exchange."""
     from capsule_cosim.harness.scenarios.catalogue import scenario_from_config
 

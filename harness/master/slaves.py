@@ -20,6 +20,7 @@ which a watchdog thread reads to find a step that does not return
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import os
 import shutil
@@ -247,6 +248,39 @@ class FmuSlave(Slave):
     def variables(self) -> Mapping[str, Variable]:
         return self._variables
 
+    @property
+    def python_fmu(self) -> bool:
+        """Is the FMU's model Python code run by pythonfmu's runtime?"""
+        return "pythonfmu" in str(self.md.generationTool or "").lower()
+
+    def _exchange_library(self) -> Any:
+        """The FMU's binary as the exchange calls see it.
+
+        A Python FMU's runtime takes the interpreter lock on every call; FMPy's
+        ``CDLL`` releases it around the call, so each call would hand the lock over
+        and back. Bound as a ``ctypes.PyDLL`` the call keeps it, and the runtime's
+        ``PyGILState_Ensure`` finds it held (the FMU's own Python code still lets other
+        threads, the step watchdog among them, run between its bytecodes). A native
+        FMU keeps FMPy's ``CDLL``: its code does not need the lock, and a step stuck in
+        it must leave the watchdog's thread running.
+        """
+        lib = self.fmu.dll
+        if not self.python_fmu:
+            return lib
+        held = ctypes.PyDLL(lib._name, handle=lib._handle)
+        for name in (
+            "fmi2SetReal",
+            "fmi2GetReal",
+            "fmi2SetInteger",
+            "fmi2GetInteger",
+            "fmi2SetBoolean",
+            "fmi2GetBoolean",
+            "fmi2DoStep",
+        ):
+            f, g = getattr(lib, name), getattr(held, name)
+            g.argtypes, g.restype = f.argtypes, f.restype
+        return held
+
     def model_identifier(self) -> str:
         """The FMU's co-simulation model identifier."""
         return str(self.md.coSimulation.modelIdentifier)
@@ -318,7 +352,7 @@ class FmuSlave(Slave):
             cats: list[str] = [
                 c for c in ("logStatusError", "logStatusFatal") if c in self._categories()
             ]
-            if "pythonfmu" in str(self.md.generationTool or "").lower():
+            if self.python_fmu:
                 cats.append("")
             if cats:
                 self.fmu.setDebugLogging(True, cats)
@@ -348,7 +382,7 @@ class FmuSlave(Slave):
         super().bind(inputs, outputs)
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        lib = self.fmu.dll
+        lib = self._exchange_library()
         self._c = self.fmu.component
         # FMI 2.0 type -> (C value type, setter, getter); Enumeration travels as Integer.
         kinds = {

@@ -10,11 +10,15 @@ committed sources equal the generated ones.
 Communication steps (OSP ``StepSizeHint``):
 
 * plant and drivers: 1 ms (the base step; continuous dynamics);
-* camera: 1 ms, so its 33 ms latency and its 30 fps acquisitions are resolved to the
-  millisecond (it keeps its own exact k/30 s clock inside a step);
-* IMU and estimator: their own period 1/rate (20 ms at 50 Hz): they act only at
-  ``k / rate``, and by the Gauss-Seidel rule the estimator at ``t`` uses the IMU
-  sample of ``t``;
+* IMU, camera and estimator: the gcd of their sample period and their latency
+  (:func:`sensor_step`; 20 ms for the 50 Hz IMU and estimator, 1 s for the 1 Hz held
+  camera, before the reduction below): they act only at ``k / rate`` and publish at
+  ``k / rate + latency``, and by the Gauss-Seidel rule the estimator at ``t`` uses the
+  IMU sample of ``t``. The camera holds every ``1 / hold_rate_hz`` the frame acquired
+  at that instant when the hold period is a whole number of frame periods; otherwise
+  (a held frame acquired between two holds, the 30 fps acquisitions themselves) it
+  steps at 1 ms and keeps its own exact k/30 s clock inside a step. A jittered
+  delivery (a fault's ``latency_jitter_s``) steps at 1 ms;
 * controller: the gcd of its period, the control start and the pre-actuation start
   (50 ms for the 10 Hz MPC with starts at 0.85 s and 1 s; 10 ms for the 100 Hz
   on-off logic), so the pre-actuation window [0.85, 1.0) s and the one-period
@@ -149,6 +153,26 @@ def controller_step(params: Any) -> Fraction:
     return schedule_step(parts)
 
 
+def sensor_step(params: Any) -> Fraction:
+    """gcd of a sensor's or estimator's sample period and its latency
+    (:func:`schedule_step`), s: the base step where its deliveries are drawn at run time
+    (``latency_jitter_s``), or, for a camera, where a held frame is acquired between
+    two hold instants (the hold period not a whole number of frame periods)."""
+    if getattr(params, "latency_jitter_s", 0.0) > 0.0:
+        return BASE_STEP
+    hold = getattr(params, "hold_rate_hz", None)
+    if hold is None:
+        parts = [rate_to_period(params.rate_hz)]
+    else:
+        parts = [rate_to_period(hold)]
+        if parts[0] % rate_to_period(params.frame_rate_hz) != 0:
+            return BASE_STEP
+    latency = getattr(params, "latency_s", 0.0)
+    if latency > 0:
+        parts.append(to_fraction(latency))
+    return schedule_step(parts)
+
+
 HELD_FROM_SAMPLE = ("imu", "camera", "estimator")
 """Roles whose outputs change at their sampling instants, the starts of their steps (a
 controller's change at its publication instants, the ends of its steps)."""
@@ -183,12 +207,12 @@ def communication_steps(roles: dict[str, Any]) -> dict[str, Fraction]:
     """The communication step of each role of the loop (s); see the module docstring."""
     steps: dict[str, Fraction] = {}
     for role, params in roles.items():
-        if role in ("plant", "driver", "camera"):
+        if role in ("plant", "driver"):
             steps[role] = BASE_STEP
         elif role == "controller":
             steps[role] = controller_step(params)
         else:
-            steps[role] = schedule_step([rate_to_period(params.rate_hz)])
+            steps[role] = sensor_step(params)
     changed = True
     while changed:  # steps only shrink, to whole base steps: this ends
         changed = False
