@@ -58,6 +58,18 @@ def test_paper_steps() -> None:
         ("controller", {"jitter_s": 0.05}, {"controller": MS, "estimator": MS, "imu": MS}),
         ("imu", {"rate_hz": 60.0}, {"imu": MS}),
         ("imu", {"rate_hz": 40.0}, {"imu": 5 * MS, "estimator": 20 * MS}),
+        # a latency that is not a whole number of periods is resolved by the step
+        ("imu", {"latency_s": 0.01}, {"imu": 10 * MS}),
+        ("imu", {"latency_jitter_s": 0.005}, {"imu": MS}),
+        # the 1 Hz held camera: its frames are held at its hold instants, read by the
+        # 50 Hz estimator (the step is reduced to the estimator's)
+        ("camera", {}, {"camera": 20 * MS}),
+        ("camera", {"latency_s": 0.033}, {"camera": MS}),
+        ("camera", {"latency_s": 0.1}, {"camera": 20 * MS}),
+        # held at 7 Hz, a held frame was acquired between two holds (30 fps)
+        ("camera", {"hold_rate_hz": 7.0}, {"camera": MS}),
+        ("camera", {"hold_rate_hz": 30.0}, {"camera": MS}),
+        ("camera", {"latency_jitter_s": 0.01}, {"camera": MS}),
     ],
 )
 def test_steps_follow_the_rates(

@@ -137,30 +137,42 @@ class CallTimer:
     def calibrate_wrapper(self, n: int = 50001) -> float:
         """Cost of the wrapper outside its timed interval, ns per call.
 
-        Times ``n`` calls of a trivial ctypes function (libc ``labs``) raw and wrapped:
-        the difference per call is the wrapper's cost, of which one timer read
-        (:attr:`timer_ns`) falls inside the interval.
+        Times ``n`` calls of a trivial ctypes function raw and wrapped: the difference
+        per call is the wrapper's cost, of which one timer read (:attr:`timer_ns`)
+        falls inside the interval. The function takes four arguments, as every FMU
+        call the master makes does (the wrapper passes its arguments on as a tuple,
+        whose cost grows with their number): libc ``memccpy`` of no bytes. The raw
+        call floor (:attr:`raw_call_ns`) is that of libc ``labs``, one argument.
         """
         try:
-            labs = ctypes.CDLL(None).labs
+            libc = ctypes.CDLL(None)
+            labs, memccpy = libc.labs, libc.memccpy
         except (OSError, AttributeError):
             return 0.0
         labs.argtypes, labs.restype = [ctypes.c_long], ctypes.c_long
+        memccpy.restype = ctypes.c_void_p
+        buf = ctypes.create_string_buffer(8)
+        args = (buf, buf, ctypes.c_int(0), ctypes.c_size_t(0))
         probe = CallTimer.__new__(CallTimer)
         probe.ns, probe.calls = 0, 0
         probe.by_key = {}
-        wrapped = probe.wrap(labs)
-        best_raw = best_wrapped = math.inf
+        wrapped = probe.wrap(memccpy)
+        a, b, c, d = args
+        best_labs = best_raw = best_wrapped = math.inf
         for _ in range(5):
             t0 = time.perf_counter_ns()
             for _ in range(n):
                 labs(-3)
+            best_labs = min(best_labs, time.perf_counter_ns() - t0)
+            t0 = time.perf_counter_ns()
+            for _ in range(n):
+                memccpy(a, b, c, d)
             best_raw = min(best_raw, time.perf_counter_ns() - t0)
             t0 = time.perf_counter_ns()
             for _ in range(n):
-                wrapped(-3)
+                wrapped(a, b, c, d)
             best_wrapped = min(best_wrapped, time.perf_counter_ns() - t0)
-        self.raw_call_ns = best_raw / n
+        self.raw_call_ns = best_labs / n
         return max(0.0, (best_wrapped - best_raw) / n - self.timer_ns)
 
     @staticmethod
@@ -234,13 +246,14 @@ def empty_call_us(slave: FmuSlave, n: int = 20000) -> float:
     floor of a call into that FMU (for a Python FMU, the crossing into its interpreter)."""
     from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
-    get = slave.fmu.dll.fmi2GetReal
+    get = slave.exchange_library.fmi2GetReal  # as the master calls it
     c, refs, values = slave._c, (fmi2ValueReference * 1)(), (fmi2Real * 1)()
+    none = ctypes.c_size_t(0)
     best = math.inf
     for _ in range(3):
         t0 = time.perf_counter_ns()
         for _ in range(n):
-            get(c, refs, 0, values)
+            get(c, refs, none, values)
         best = min(best, time.perf_counter_ns() - t0)
     return best / n * 1e-3
 

@@ -49,7 +49,7 @@ give the same trajectory bit for bit (tests/test_master_execution.py).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from math import lcm
@@ -186,9 +186,9 @@ class MultiRateAlgorithm:
         stale = self.stale
         for i in slaves:
             if stale[i]:
-                self._read(i)
+                self.read(i)
 
-    def _read(self, i: int) -> None:
+    def read(self, i: int) -> None:
         """Read slave ``i``'s outputs (with the output overrides in force)."""
         out = self.slaves[i].get_outputs()
         oo = self.output_overrides[i]
@@ -198,11 +198,21 @@ class MultiRateAlgorithm:
         self.values[i] = out
         self.stale[i] = False
 
-    def set_start(self, tick: int, periods: Sequence[int]) -> None:
-        """Initial outputs describe the start tick; ``periods`` are the steps in ticks.
+    def set_start(
+        self, tick: int, periods: Sequence[int], tb: TimeBase, stop: int
+    ) -> Callable[[int, Sequence[int], float], None]:
+        """Initial outputs describe the start tick; ``periods`` are the steps in ticks of
+        time base ``tb``, and the run ends at tick ``stop``.
 
         For Jacobi exchange, every link's held value starts at its source's initial
         output, and crosses again at each multiple of the lcm of its two periods.
+
+        Returns
+        -------
+        callable
+            ``step(tick, due, t)``: step the slaves ``due`` at ``tick`` (time ``t`` s)
+            in order, each by its period, the last step shortened to end at ``stop``;
+            inputs by the module's rule and exchange order.
         """
         self.t_end = [tick] * len(self.slaves)
         self.start_tick = tick
@@ -210,27 +220,7 @@ class MultiRateAlgorithm:
         self.crossing = [
             [lcm(periods[a], periods[i]) for a, _ in srcs] for i, srcs in enumerate(self.sources)
         ]
-        self._plan = [
-            (s, *self._single_source(i), self.keeps_previous[i], periods[i])
-            for i, s in enumerate(self.slaves)
-        ]
-        """Per slave: (slave, single source or -1, its outputs' slice, keeps previous, step
-        in ticks)."""
-        self._period_s: list[float | None] = [None] * len(self.slaves)
-        """Per slave: its step in s, once known (the time base comes with the first step)."""
-        self._state = (
-            self.values,
-            self.prev_values,
-            self.t_end,
-            self.sent,
-            self.stale,
-            self.input_overrides,
-            self.steps_taken,
-            self.sources,
-            self.source_slaves,
-            self.held,
-            self._period_s,
-        )
+        return self._stepper(periods, tb, stop)
 
     def _single_source(self, i: int) -> tuple[int, int, int]:
         """(a, b0, b1) when slave ``i``'s inputs are outputs ``b0 .. b1 - 1`` of slave ``a``
@@ -243,78 +233,76 @@ class MultiRateAlgorithm:
             return -1, 0, 0
         return a, b0, b0 + len(srcs)
 
-    def step(
-        self,
-        tb: TimeBase,
-        tick: int,
-        due: Sequence[int],
-        stop: int,
-        t: float | None = None,
-    ) -> None:
-        """Step the slaves ``due`` at ``tick`` in order, each by its period (the last step
-        shortened to end at ``stop``); inputs by the module's rule and exchange order.
-        The periods are those given to :meth:`set_start`; ``t`` is the tick's time in s,
-        if the caller has it."""
-        if t is None:
-            t = tb.seconds(tick)
-        (
-            values,
-            prev,
-            t_end,
-            sent,
-            stale,
-            overrides,
-            taken,
-            sources,
-            source_slaves,
-            held,
-            period_s,
-        ) = self._state
-        read = self._read
+    def _stepper(
+        self, periods: Sequence[int], tb: TimeBase, stop: int
+    ) -> Callable[[int, Sequence[int], float], None]:
+        """The step of :meth:`set_start`, its per-run state bound once (a tick costs no
+        lookup of it)."""
+        # Per slave: (slave, single source or -1, its outputs' slice, keeps previous,
+        # step in ticks, step in s).
+        plan = [
+            (s, *self._single_source(i), self.keeps_previous[i], periods[i], tb.seconds(periods[i]))
+            for i, s in enumerate(self.slaves)
+        ]
+        values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
+        stale, overrides, taken = self.stale, self.input_overrides, self.steps_taken
+        sources, source_slaves, held = self.sources, self.source_slaves, self.held
+        refresh, crossing, start = self.refresh, self.crossing, self.start_tick
+        slaves, output_overrides = self.slaves, self.output_overrides
         jacobi = self.exchange == "jacobi"
-        if jacobi:
-            # Every value crossing a link at this instant crosses before anyone steps.
-            since = tick - self.start_tick
-            for i in due:
-                self.refresh(source_slaves[i])
-                row = held[i]
-                for j, ((a, b), every) in enumerate(zip(sources[i], self.crossing[i], strict=True)):
-                    if since % every == 0:
-                        row[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
-        plan = self._plan
-        for i in due:
-            s, a, b0, b1, keeps_previous, h = plan[i]
-            limit = tick + h
-            if limit > stop:  # the last step, shortened to end at the stop
-                h_s = tb.seconds(stop - tick)
-                limit = stop
-            else:
-                h_s = period_s[i]
-                if h_s is None:
-                    h_s = period_s[i] = tb.seconds(h)
+
+        def read(i: int) -> None:  # :meth:`read`, with its state bound
+            out = slaves[i].get_outputs()
+            oo = output_overrides[i]
+            if oo:
+                for j, v in oo.items():
+                    out[j] = v
+            values[i] = out
+            stale[i] = False
+
+        def step(tick: int, due: Sequence[int], t: float) -> None:
             if jacobi:
-                vals = list(held[i])
-            elif a >= 0:
-                # One source, read as one slice of its outputs (a new list).
-                if stale[a]:
-                    read(a)
-                vals = (values[a] if t_end[a] <= limit else prev[a])[b0:b1]
-            else:
-                for a in source_slaves[i]:
+                # Every value crossing a link at this instant crosses before anyone steps.
+                since = tick - start
+                for i in due:
+                    refresh(source_slaves[i])
+                    row = held[i]
+                    for j, ((a, b), every) in enumerate(zip(sources[i], crossing[i], strict=True)):
+                        if since % every == 0:
+                            row[j] = values[a][b] if t_end[a] <= tick else prev[a][b]
+            for i in due:
+                s, a, b0, b1, keeps_previous, h, h_s = plan[i]
+                limit = tick + h
+                if limit > stop:  # the last step, shortened to end at the stop
+                    h_s = tb.seconds(stop - tick)
+                    limit = stop
+                if jacobi:
+                    vals = list(held[i])
+                elif a >= 0:
+                    # One source, read as one slice of its outputs (a new list).
                     if stale[a]:
                         read(a)
-                vals = [values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in sources[i]]
-            ov = overrides[i]
-            if ov:
-                for j, v in ov.items():
-                    vals[j] = v
-            if keeps_previous and stale[i]:
-                read(i)  # they become the previous outputs a consumer may read
-            if vals != sent[i]:
-                s.set_inputs(vals)
-                sent[i] = vals
-            s.do_step(t, h_s)
-            prev[i] = values[i]
-            stale[i] = True
-            t_end[i] = limit
-            taken[i] += 1
+                    vals = (values[a] if t_end[a] <= limit else prev[a])[b0:b1]
+                else:
+                    for a in source_slaves[i]:
+                        if stale[a]:
+                            read(a)
+                    vals = [
+                        values[a][b] if t_end[a] <= limit else prev[a][b] for a, b in sources[i]
+                    ]
+                ov = overrides[i]
+                if ov:
+                    for j, v in ov.items():
+                        vals[j] = v
+                if keeps_previous and stale[i]:
+                    read(i)  # they become the previous outputs a consumer may read
+                if vals != sent[i]:
+                    s.set_inputs(vals)
+                    sent[i] = vals
+                s.do_step(t, h_s)
+                prev[i] = values[i]
+                stale[i] = True
+                t_end[i] = limit
+                taken[i] += 1
+
+        return step

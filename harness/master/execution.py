@@ -11,6 +11,7 @@ communication point, after the observers have recorded it.
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -107,9 +108,14 @@ class Execution:
         never = stop + 1
         next_event = event_ticks[0][0] if event_ticks else never
         count = 0
-        split: dict[tuple[int, ...], tuple[list[int], list[int]]] = {}
+        split: dict[tuple[int, ...], tuple[list[int], list[Observer]]] = {}
         """due -> (slaves due, observers due): a schedule has few distinct due sets."""
-        alg.set_start(start, periods)
+        step = alg.set_start(start, periods, tb, stop)
+        seconds, observers = tb.seconds, self.observers
+        # What exists now (modules, slaves, their models) lives for the whole run: kept
+        # out of the cyclic collector, a full collection during the loop does not walk
+        # it again (one such walk costs about 5 % of a 30 s run with Python FMUs).
+        gc.freeze()
         try:
             for tick, due in communication_points([*periods, *obs_periods], start, stop):
                 if next_event <= tick:
@@ -119,17 +125,20 @@ class Execution:
                             m.apply(self, t_exact)
                         ei += 1
                     next_event = event_ticks[ei][0] if ei < len(event_ticks) else never
-                self.time = t = tb.seconds(tick)
+                self.time = t = seconds(tick)
                 parts = split.get(due)
                 if parts is None:
-                    parts = split[due] = ([i for i in due if i < n], [i - n for i in due if i >= n])
+                    parts = split[due] = (
+                        [i for i in due if i < n],
+                        [observers[i - n] for i in due if i >= n],
+                    )
                 slaves_due, observers_due = parts
-                for j in observers_due:
-                    self.observers[j].observe(t, alg, tick)
+                for o in observers_due:
+                    o.observe(t, alg, tick)
                 if self.halt is not None:
                     return
                 if slaves_due:
-                    alg.step(tb, tick, slaves_due, stop, t)
+                    step(tick, slaves_due, t)
                 count += 1
                 if progress is not None and count % progress_every == 0:
                     progress(self.time)
@@ -146,6 +155,8 @@ class Execution:
         except SlaveError as exc:
             self.error = exc
             raise
+        finally:
+            gc.unfreeze()
 
     def terminate(self) -> None:
         """Terminate every slave (once)."""

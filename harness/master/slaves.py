@@ -57,6 +57,8 @@ class _Group:
     values: Any
     call: Any
     name: str
+    count: Any
+    """``len(index)`` as the ``c_size_t`` the call takes."""
 
 
 class SlaveError(RuntimeError):
@@ -240,6 +242,8 @@ class FmuSlave(Slave):
         )
         self.messages: list[str] = []
         self.fmu: Any = None
+        self.exchange_library: Any = None
+        """The binary as the exchange calls see it, once bound (:meth:`_exchange_library`)."""
         self._t = math.nan
         self._failed = False
         self._fatal = False
@@ -254,32 +258,32 @@ class FmuSlave(Slave):
         return "pythonfmu" in str(self.md.generationTool or "").lower()
 
     def _exchange_library(self) -> Any:
-        """The FMU's binary as the exchange calls see it.
+        """The FMU's binary as the exchange calls see it: its own ``ctypes`` library
+        object, so that FMPy's functions keep their argument types.
 
         A Python FMU's runtime takes the interpreter lock on every call; FMPy's
         ``CDLL`` releases it around the call, so each call would hand the lock over
         and back. Bound as a ``ctypes.PyDLL`` the call keeps it, and the runtime's
         ``PyGILState_Ensure`` finds it held (the FMU's own Python code still lets other
         threads, the step watchdog among them, run between its bytecodes). A native
-        FMU keeps FMPy's ``CDLL``: its code does not need the lock, and a step stuck in
+        FMU is bound as a ``CDLL``: its code does not need the lock, and a step stuck in
         it must leave the watchdog's thread running.
+
+        ``fmi2Set*``/``fmi2Get*`` have no declared argument types: the master passes
+        them ctypes objects of the C types (the component as ``c_void_p``, the count
+        as ``c_size_t``, the value-reference and value arrays), which ctypes hands on
+        as they are instead of converting each argument on every call.
+        ``fmi2DoStep`` keeps FMPy's argument types (its times are Python floats).
         """
         lib = self.fmu.dll
-        if not self.python_fmu:
-            return lib
-        held = ctypes.PyDLL(lib._name, handle=lib._handle)
-        for name in (
-            "fmi2SetReal",
-            "fmi2GetReal",
-            "fmi2SetInteger",
-            "fmi2GetInteger",
-            "fmi2SetBoolean",
-            "fmi2GetBoolean",
-            "fmi2DoStep",
-        ):
-            f, g = getattr(lib, name), getattr(held, name)
-            g.argtypes, g.restype = f.argtypes, f.restype
-        return held
+        kind = ctypes.PyDLL if self.python_fmu else ctypes.CDLL
+        own = kind(lib._name, handle=lib._handle)
+        for kind_name in ("Real", "Integer", "Boolean"):
+            for name in (f"fmi2Set{kind_name}", f"fmi2Get{kind_name}"):
+                getattr(own, name).restype = ctypes.c_int
+        f, g = lib.fmi2DoStep, own.fmi2DoStep
+        g.argtypes, g.restype = f.argtypes, f.restype
+        return own
 
     def model_identifier(self) -> str:
         """The FMU's co-simulation model identifier."""
@@ -382,8 +386,8 @@ class FmuSlave(Slave):
         super().bind(inputs, outputs)
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        lib = self._exchange_library()
-        self._c = self.fmu.component
+        lib = self.exchange_library = self._exchange_library()
+        self._c = ctypes.c_void_p(self.fmu.component)
         # FMI 2.0 type -> (C value type, setter, getter); Enumeration travels as Integer.
         kinds = {
             "Real": (fmi2Real, lib.fmi2SetReal, lib.fmi2GetReal),
@@ -404,7 +408,15 @@ class FmuSlave(Slave):
                     "Integer" if kind == "Enumeration" else kind
                 )
                 out.append(
-                    _Group(kind, idx, vrs, (ctype * len(idx))(), fset if setter else fget, name)
+                    _Group(
+                        kind,
+                        idx,
+                        vrs,
+                        (ctype * len(idx))(),
+                        fset if setter else fget,
+                        name,
+                        ctypes.c_size_t(len(idx)),
+                    )
                 )
             return out
 
@@ -434,12 +446,10 @@ class FmuSlave(Slave):
         order: one call per exchange whose arguments are fixed but for the values (call
         again after replacing a group's function)."""
         g_in = self._in_groups[0] if self._in_all_real and len(self._in_groups) == 1 else None
-        self._real_in = (
-            None if g_in is None else (g_in.call, len(g_in.index), g_in.refs, g_in.values)
-        )
+        self._real_in = None if g_in is None else (g_in.call, g_in.count, g_in.refs, g_in.values)
         g_out = self._out_groups[0] if self._out_all_real and self._out_groups else None
         self._real_out = (
-            None if g_out is None else (g_out.call, len(g_out.index), g_out.refs, g_out.values)
+            None if g_out is None else (g_out.call, g_out.count, g_out.refs, g_out.values)
         )
 
     def set_inputs(self, values: Sequence[float]) -> None:
@@ -454,7 +464,7 @@ class FmuSlave(Slave):
         if self._in_all_real:
             for g in self._in_groups:
                 g.values[:] = values
-                status = g.call(c, g.refs, len(g.index), g.values)
+                status = g.call(c, g.refs, g.count, g.values)
                 if status > 1:
                     raise self._status_error(g.name, status)
             return
@@ -469,7 +479,7 @@ class FmuSlave(Slave):
             else:
                 for j, i in enumerate(g.index):
                     arr[j] = int(values[i])
-            status = g.call(c, g.refs, len(g.index), arr)
+            status = g.call(c, g.refs, g.count, arr)
             if status > 1:
                 raise self._status_error(g.name, status)
 
@@ -493,14 +503,14 @@ class FmuSlave(Slave):
             if not self._out_groups:
                 return []
             g = self._out_groups[0]
-            status = g.call(c, g.refs, len(g.index), g.values)
+            status = g.call(c, g.refs, g.count, g.values)
             if status > 1:
                 raise self._status_error(g.name, status)
             return g.values[:]  # a new list of floats
         out = self._out_buf
         for g in self._out_groups:
             arr = g.values
-            status = g.call(c, g.refs, len(g.index), arr)
+            status = g.call(c, g.refs, g.count, arr)
             if status > 1:
                 raise self._status_error(g.name, status)
             for j, i in enumerate(g.index):
