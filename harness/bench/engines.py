@@ -152,12 +152,11 @@ class CallTimer:
         labs.argtypes, labs.restype = [ctypes.c_long], ctypes.c_long
         memccpy.restype = ctypes.c_void_p
         buf = ctypes.create_string_buffer(8)
-        args = (buf, buf, ctypes.c_int(0), ctypes.c_size_t(0))
+        a, b, c, d = buf, buf, ctypes.c_int(0), ctypes.c_size_t(0)
         probe = CallTimer.__new__(CallTimer)
         probe.ns, probe.calls = 0, 0
         probe.by_key = {}
         wrapped = probe.wrap(memccpy)
-        a, b, c, d = args
         best_labs = best_raw = best_wrapped = math.inf
         for _ in range(5):
             t0 = time.perf_counter_ns()

@@ -186,9 +186,9 @@ class MultiRateAlgorithm:
         stale = self.stale
         for i in slaves:
             if stale[i]:
-                self.read(i)
+                self._read(i)
 
-    def read(self, i: int) -> None:
+    def _read(self, i: int) -> None:
         """Read slave ``i``'s outputs (with the output overrides in force)."""
         out = self.slaves[i].get_outputs()
         oo = self.output_overrides[i]
@@ -247,18 +247,8 @@ class MultiRateAlgorithm:
         values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
         stale, overrides, taken = self.stale, self.input_overrides, self.steps_taken
         sources, source_slaves, held = self.sources, self.source_slaves, self.held
-        refresh, crossing, start = self.refresh, self.crossing, self.start_tick
-        slaves, output_overrides = self.slaves, self.output_overrides
+        refresh, read, crossing, start = self.refresh, self._read, self.crossing, self.start_tick
         jacobi = self.exchange == "jacobi"
-
-        def read(i: int) -> None:  # :meth:`read`, with its state bound
-            out = slaves[i].get_outputs()
-            oo = output_overrides[i]
-            if oo:
-                for j, v in oo.items():
-                    out[j] = v
-            values[i] = out
-            stale[i] = False
 
         def step(tick: int, due: Sequence[int], t: float) -> None:
             if jacobi:
