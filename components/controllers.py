@@ -289,8 +289,9 @@ class MpcController(ScheduledController):
         * from the first step at rest, theta_r starts at the pitch estimate and waits
           until the slew limit lets the current reach the one that holds it there;
         * it then moves towards ``theta_ref`` at ``ref_rate``, never more than
-          ``ref_lead`` ahead of the estimate (a pitch still held on its stop by a
-          current too weak to lift it does not let the reference run away);
+          ``ref_lead`` ahead of an estimate on a stop (within ``contact_tol``: a pitch
+          still held there by a current too weak to lift it does not let the reference
+          run away);
         * an estimate more than ``replan`` off the trajectory (a fall the estimate
           showed late, a knock) voids it, and a new one is planned from the next rest.
 
@@ -317,7 +318,7 @@ class MpcController(ScheduledController):
         r, up = self.ref_now, target >= self.ref_now
         if t >= self.ref_wait - 1e-9:
             r = r + (1.0 if up else -1.0) * p.ref_rate * (t - self.ref_t)
-            if p.ref_lead > 0.0:
+            if p.ref_lead > 0.0 and self._on_stop():
                 ahead = self.u["theta_hat"] + (p.ref_lead if up else -p.ref_lead)
                 r = max(min(r, ahead), self.ref_now) if up else min(max(r, ahead), self.ref_now)
             r = min(r, target) if up else max(r, target)
@@ -325,6 +326,12 @@ class MpcController(ScheduledController):
         lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts * self._steps
         reach = p.ref_rate * np.maximum(lead - max(self.ref_wait - t, 0.0), 0.0)
         return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
+
+    def _on_stop(self) -> bool:
+        """Is the pitch estimate within ``contact_tol`` of a stop?"""
+        lo, hi, tol = self.contact
+        theta = self.u["theta_hat"]
+        return theta <= lo + tol or theta >= hi - tol
 
     def _planned_ahead(self, ref_now: float, target: float) -> float:
         """The reference trajectory one delay and one step past its present point
@@ -358,7 +365,8 @@ class MpcController(ScheduledController):
         Off the stops and near rest, the plant holds ``theta`` with ``current``, so
         ``d -> current - i_eq(theta)`` with time constant ``disturbance_time_s``. Resting
         on the lower stop with ``current`` flowing proves only that lifting needs more,
-        ``d >= current - i_eq(theta_min)``. The pitch is on the stop, whatever its
+        ``d >= current - i_eq(theta_min)``; pressed on the upper stop, only that the
+        current is more than holds it there, ``d <= current - i_eq(theta_max)``. The pitch is on the stop, whatever its
         estimate, while the current (less d) is below the lift-off current
         ``i_eq(theta_min)``, the least that holds any pitch above the stop: an estimate
         still off by more than ``contact_tol`` (the EKF's before its first frames) must
@@ -369,6 +377,8 @@ class MpcController(ScheduledController):
         lift_off = self._hold_current(tm.theta_min)
         if theta <= tm.theta_min + p.contact_tol or current - self.d_hat < lift_off:
             self.d_hat = max(self.d_hat, current - lift_off)
+        elif theta >= tm.theta_max - p.contact_tol:
+            self.d_hat = min(self.d_hat, current - self._hold_current(tm.theta_max))
         elif abs(omega) <= p.rest_rate:
             gain = min(self.ts / p.disturbance_time_s, 1.0)
             self.d_hat += gain * (current - self._hold_current(theta) - self.d_hat)
