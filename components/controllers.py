@@ -289,9 +289,8 @@ class MpcController(ScheduledController):
         * from the first step at rest, theta_r starts at the pitch estimate and waits
           until the slew limit lets the current reach the one that holds it there;
         * it then moves towards ``theta_ref`` at ``ref_rate``, never more than
-          ``ref_lead`` ahead of an estimate on a stop (within ``contact_tol``: a pitch
-          still held there by a current too weak to lift it does not let the reference
-          run away);
+          ``ref_lead`` ahead of the estimate (a pitch still held on its stop by a
+          current too weak to lift it does not let the reference run away);
         * an estimate more than ``replan`` off the trajectory (a fall the estimate
           showed late, a knock) voids it, and a new one is planned from the next rest.
 
@@ -318,7 +317,7 @@ class MpcController(ScheduledController):
         r, up = self.ref_now, target >= self.ref_now
         if t >= self.ref_wait - 1e-9:
             r = r + (1.0 if up else -1.0) * p.ref_rate * (t - self.ref_t)
-            if p.ref_lead > 0.0 and self._on_stop():
+            if p.ref_lead > 0.0:
                 ahead = self.u["theta_hat"] + (p.ref_lead if up else -p.ref_lead)
                 r = max(min(r, ahead), self.ref_now) if up else min(max(r, ahead), self.ref_now)
             r = min(r, target) if up else max(r, target)
@@ -326,12 +325,6 @@ class MpcController(ScheduledController):
         lead = (self.delay_s if p.delay_compensation else 0.0) + self.ts * self._steps
         reach = p.ref_rate * np.maximum(lead - max(self.ref_wait - t, 0.0), 0.0)
         return np.minimum(r + reach, target) if up else np.maximum(r - reach, target)
-
-    def _on_stop(self) -> bool:
-        """Is the pitch estimate within ``contact_tol`` of a stop?"""
-        lo, hi, tol = self.contact
-        theta = self.u["theta_hat"]
-        return theta <= lo + tol or theta >= hi - tol
 
     def _planned_ahead(self, ref_now: float, target: float) -> float:
         """The reference trajectory one delay and one step past its present point

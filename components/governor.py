@@ -16,11 +16,8 @@ class ReferenceParams(Parameters):
     ref_lead: float = parameter(
         math.radians(2.0),
         "rad",
-        "largest lead of the reference over the pitch estimate while the estimate is on "
-        "a stop (0: unbounded)",
-        "design: a lift-off snap bounded by the lead stays within the settling band; off "
-        "the stops the ramp runs at ref_rate (a bound there would hold the climb to the "
-        "lead over the 1 Hz low-pass's lag, 2-4 deg/s with the blended pattern)",
+        "largest lead of the reference over the pitch estimate (0: unbounded)",
+        "design: a lift-off snap bounded by the lead stays within the settling band",
         low=0.0,
     )
     ref_rate: float = parameter(

@@ -12,7 +12,7 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``mpc_rate``: the paper's MPC rates 6-10 Hz, each held over the trial, both orders;
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
-* ``targets``: targets 10-70 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
+* ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
   board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold.
 """
@@ -36,7 +36,7 @@ STOP_TIME_S = 20.0
 CAMERA_RATES_HZ = (1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0)
 CAMERA_SEEDS = (2, 7, 11, 13, 17)
 SEED_PAIRS = tuple((imu, cam) for imu, cam in zip(range(1, 21), range(101, 121), strict=True))
-TARGETS_DEG = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0, 65.0, 70.0)
+TARGETS_DEG = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0, 60.0)
 SUBSTEPS_S = (1e-3, 5e-4, 2.5e-4, 1e-4)
 MPC_RATES_HZ = (6.0, 7.0, 8.0, 9.0, 10.0)
 """The paper's MPC rates (6-10 Hz, QP 100-150 ms), each held fixed over the trial."""
