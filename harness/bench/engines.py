@@ -114,18 +114,11 @@ class CallTimer:
 
     Attributes
     ----------
-    ns : int
-        Total time inside the wrapped calls, ns (each interval includes one timer
-        read; :attr:`timer_ns` estimates that cost).
-    calls : int
-        Number of wrapped calls made.
     timer_ns : float
         Median length of an empty timed interval, ns.
     """
 
     def __init__(self) -> None:
-        self.ns = 0
-        self.calls = 0
         self.by_key: dict[str, list[int]] = {}
         """``'slave call'`` -> [ns inside, calls]."""
         self.raw_call_ns = 0.0
@@ -154,7 +147,6 @@ class CallTimer:
         buf = ctypes.create_string_buffer(8)
         a, b, c, d = buf, buf, ctypes.c_int(0), ctypes.c_size_t(0)
         probe = CallTimer.__new__(CallTimer)
-        probe.ns, probe.calls = 0, 0
         probe.by_key = {}
         wrapped = probe.wrap(memccpy)
         best_labs = best_raw = best_wrapped = math.inf
@@ -184,18 +176,30 @@ class CallTimer:
             d[k] = pc() - t0
         return float(np.median(d))
 
+    @property
+    def ns(self) -> int:
+        """Total time inside the wrapped calls, ns (each interval includes one timer
+        read; :attr:`timer_ns` estimates that cost)."""
+        return sum(ns for ns, _ in self.by_key.values())
+
+    @property
+    def calls(self) -> int:
+        """Number of wrapped calls made."""
+        return sum(n for _, n in self.by_key.values())
+
     def wrap(self, f: Callable[..., Any], key: str = "") -> Callable[..., Any]:
-        """``f`` with its call time added to :attr:`ns` and to ``by_key[key]``."""
+        """``f``, a function of four arguments (every FMU call the master makes), with
+        its call time added to ``by_key[key]``. The wrapper takes its four arguments by
+        name and updates one list, so that its own cost, which the master overhead must
+        not include, stays small and close to what :meth:`calibrate_wrapper` measures.
+        """
         pc = time.perf_counter_ns
         acc = self.by_key.setdefault(key, [0, 0])
 
-        def timed(*args: Any) -> Any:
+        def timed(a: Any, b: Any, c: Any, d: Any) -> Any:
             t0 = pc()
-            r = f(*args)
-            d = pc() - t0
-            self.ns += d
-            self.calls += 1
-            acc[0] += d
+            r = f(a, b, c, d)
+            acc[0] += pc() - t0
             acc[1] += 1
             return r
 
