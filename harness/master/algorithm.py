@@ -128,6 +128,7 @@ class MultiRateAlgorithm:
         """Outputs not yet read since the slave's last step: they are read (fmi2Get*)
         when a consumer, an observer or an event first needs them, and not at all when
         nobody does before the slave steps again."""
+        self._read = self._reader()
         self.source_slaves = [sorted({a for a, _ in srcs}) for srcs in self.sources]
         # Only a consumer with a shorter step than its source reads the source's
         # previous outputs (rule 1): those must be read before the source steps again.
@@ -183,20 +184,32 @@ class MultiRateAlgorithm:
 
     def refresh(self, slaves: Sequence[int]) -> None:
         """Read the outputs of those ``slaves`` whose last step's outputs are unread."""
-        stale = self.stale
+        stale, read = self.stale, self._read
         for i in slaves:
             if stale[i]:
-                self._read(i)
+                read(i)
 
-    def _read(self, i: int) -> None:
-        """Read slave ``i``'s outputs (with the output overrides in force)."""
-        out = self.slaves[i].get_outputs()
-        oo = self.output_overrides[i]
-        if oo:
-            for j, v in oo.items():
-                out[j] = v
-        self.values[i] = out
-        self.stale[i] = False
+    def _reader(self) -> Callable[[int], None]:
+        """``read(i)``: read slave ``i``'s outputs (with the output overrides in force),
+        bound to the algorithm's lists, which keep their identity for its lifetime (a
+        read, made at every step of a 1 kHz slave, looks none of them up)."""
+        slaves, values, stale, overrides = (
+            self.slaves,
+            self.values,
+            self.stale,
+            self.output_overrides,
+        )
+
+        def read(i: int) -> None:
+            out = slaves[i].get_outputs()
+            oo = overrides[i]
+            if oo:
+                for j, v in oo.items():
+                    out[j] = v
+            values[i] = out
+            stale[i] = False
+
+        return read
 
     def set_start(
         self, tick: int, periods: Sequence[int], tb: TimeBase, stop: int

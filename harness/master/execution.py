@@ -111,7 +111,8 @@ class Execution:
         split: dict[tuple[int, ...], tuple[list[int], list[Observer]]] = {}
         """due -> (slaves due, observers due): a schedule has few distinct due sets."""
         step = alg.set_start(start, periods, tb, stop)
-        seconds, observers = tb.seconds, self.observers
+        # The tick's time as TimeBase.seconds computes it, inline (once per tick).
+        num, den, observers = tb.base.numerator, tb.base.denominator, self.observers
         # What exists now (modules, slaves, their models) lives for the whole run: kept
         # out of the cyclic collector, a full collection during the loop does not walk
         # it again (one such walk costs about 5 % of a 30 s run with Python FMUs).
@@ -125,7 +126,7 @@ class Execution:
                             m.apply(self, t_exact)
                         ei += 1
                     next_event = event_ticks[ei][0] if ei < len(event_ticks) else never
-                self.time = t = seconds(tick)
+                self.time = t = tick * num / den
                 parts = split.get(due)
                 if parts is None:
                     parts = split[due] = (
@@ -139,9 +140,10 @@ class Execution:
                     return
                 if slaves_due:
                     step(tick, slaves_due, t)
-                count += 1
-                if progress is not None and count % progress_every == 0:
-                    progress(self.time)
+                if progress is not None:
+                    count += 1
+                    if count % progress_every == 0:
+                        progress(self.time)
             while ei < len(event_ticks) and event_ticks[ei][0] <= stop:
                 _, m, t_exact = event_ticks[ei]
                 m.apply(self, t_exact)

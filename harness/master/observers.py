@@ -154,7 +154,12 @@ class TimeSeriesObserver(Observer):
     def observe(self, t: float, algorithm: MultiRateAlgorithm, tick: int = 0) -> None:
         algorithm.refresh(self._slaves)
         values = algorithm.values
-        row = [values[s][o] for s, o in self._index]
+        index = self._index
+        if len(index) == 1:  # one variable (the common record): no comprehension
+            s, o = index[0]
+            row = [values[s][o]]
+        else:
+            row = [values[s][o] for s, o in index]
         self.rows_seen += 1
         self.last_time = t
         if self.keep:
