@@ -140,3 +140,36 @@ def test_a_rate_given_for_a_run_moves_the_steps_and_runs_as_the_reference(
     cfg = _with(paper_config("mpc_cam30", "0to30"), "controller", rate_hz=6.0)
     ref = run_closed_loop(cfg, stop_time=3.0)
     assert r.error is None and np.array_equal(r.data["plant.theta"], ref["theta"])
+
+
+@pytest.mark.parametrize(
+    ("override", "part", "changes"),
+    [
+        ("camera.latency_s=0.033", "camera", {"latency_s": 0.033}),
+        ("imu.latency_s=0.01", "imu", {"latency_s": 0.01}),
+    ],
+)
+def test_a_latency_given_for_a_run_moves_the_sensor_steps_and_runs_as_the_reference(
+    tmp_path: Path, override: str, part: str, changes: dict[str, Any]
+) -> None:
+    """A latency that is not a whole number of the sensor's steps, given for one run of
+    the 1 Hz-camera archive (camera and IMU at 20 ms), moves that sensor's step, and the
+    run is the 1 ms reference loop with that latency bit for bit."""
+    import numpy as np
+
+    from capsule_cosim.components.closed_loop import run_closed_loop
+    from capsule_cosim.harness.run.assemble import run_loaded
+    from capsule_cosim.harness.run.overrides import apply_overrides
+    from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+    from capsule_cosim.harness.ssp import load_scenario, write_sources
+
+    write_sources(paper_scenario("mpc_ekf_cam1_0to30"), tmp_path / "s")
+    loaded = apply_overrides(load_scenario(tmp_path / "s", backend="inprocess"), [override])
+    steps = {c.name: c.step for c in loaded.scenario.components}
+    assert steps[part] < 20 * MS
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(3))
+    loaded.cleanup()
+    ref = run_closed_loop(_with(paper_config("mpc_ekf_cam1", "0to30"), part, **changes), 3.0)
+    assert r.error is None
+    assert np.array_equal(r.data["estimator.theta_hat"], ref["theta_hat"])
+    assert np.array_equal(r.data["plant.theta"], ref["theta"])

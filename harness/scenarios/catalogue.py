@@ -227,9 +227,20 @@ def communication_steps(roles: dict[str, Any]) -> dict[str, Fraction]:
 
 
 SCHEDULE_PARAMETERS = frozenset(
-    {"rate_hz", "hold_rate_hz", "control_start_s", "preact_duration_s", "delay_s", "jitter_s"}
+    {
+        "rate_hz",
+        "hold_rate_hz",
+        "frame_rate_hz",
+        "latency_s",
+        "latency_jitter_s",
+        "control_start_s",
+        "preact_duration_s",
+        "delay_s",
+        "jitter_s",
+    }
 )
-"""Parameters the communication steps follow (:func:`communication_steps`)."""
+"""Parameters the communication steps follow: those :func:`controller_step`,
+:func:`sensor_step` and :func:`sampling_instants` read."""
 
 
 def rederive_steps(scenario: Scenario) -> Scenario:
