@@ -359,11 +359,12 @@ class MpcController(ScheduledController):
         ``d -> current - i_eq(theta)`` with time constant ``disturbance_time_s``. Resting
         on the lower stop with ``current`` flowing proves only that lifting needs more,
         ``d >= current - i_eq(theta_min)``; pressed on the upper stop, only that the
-        current is more than holds it there, ``d <= current - i_eq(theta_max)``. The pitch is on the stop, whatever its
-        estimate, while the current (less d) is below the lift-off current
-        ``i_eq(theta_min)``, the least that holds any pitch above the stop: an estimate
-        still off by more than ``contact_tol`` (the EKF's before its first frames) must
-        not read as a pitch held without current. The model is then driven by ``u - d``.
+        current is more than holds it there, ``d <= current - i_eq(theta_max)``. The
+        pitch is on the stop, whatever its estimate, while the current (less d) is below
+        the lift-off current ``i_eq(theta_min)``, the least that holds any pitch above the
+        stop: an estimate still off by more than ``contact_tol`` (the EKF's before its
+        first frames) must not read as a pitch held without current. The model is then
+        driven by ``u - d``.
         """
         p = self.params
         tm = self.model.torque_map
