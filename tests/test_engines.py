@@ -2,17 +2,17 @@
 
 libcosim and FMPy's SSP simulator both exchange Jacobi-style. This master with
 ``exchange="jacobi"`` must reproduce libcosim's pitch up to the control start (to
-1e-9 deg), and every engine must give the same verdict and a settling time within 1 s.
+1e-9 deg), and every engine must give the same verdict on each of the eight paper
+scenarios, and settling times within 1 s of each other.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
 
 from capsule_cosim.harness.robustness.engines import ENGINES, pitch_record, settling_of
+from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES
 from capsule_cosim.harness.scenarios.resolve import resolve
 
 pytest.importorskip("libcosimpy")
@@ -24,9 +24,7 @@ CONTROL_START_S = 1.0
 
 @pytest.fixture(scope="module")
 def archives() -> dict[str, object]:
-    return {
-        n: resolve(n, "fmu", log=lambda _: None) for n in ("mpc_cam30_0to30", "mpc_ekf_cam1_90to30")
-    }
+    return {n: resolve(n, "fmu", log=lambda _: None) for n in SCENARIO_NAMES}
 
 
 def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object]) -> None:
@@ -38,25 +36,25 @@ def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object])
     assert np.max(np.abs(np.degrees(on_grid - th_l[keep]))) <= 1e-9
 
 
+FMPY_ZERO_START = pytest.mark.xfail(
+    strict=True,
+    reason="known deviation: FMPy's simulate_ssp starts every connector at 0.0, so on the "
+    "EKF from 90 deg the camera's frame at t = 0 reads 0 deg and is fused, and the EKF "
+    "takes the accelerometer's pull back for a gyro bias: 5.53 s against libcosim's and "
+    "this master's 3.99 s (docs/calibration.md)",
+)
+
+
 @pytest.mark.parametrize(
     "name",
     [
-        "mpc_cam30_0to30",
-        pytest.param(
-            "mpc_ekf_cam1_90to30",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known deviation: FMPy's simulate_ssp starts every connector at 0.0, "
-                "so on the EKF from 90 deg the camera's frame at t = 0 reads 0 deg and is "
-                "fused, and the EKF takes the accelerometer's pull back for a gyro bias: "
-                "5.53 s against libcosim's and this master's 3.99 s (docs/calibration.md)",
-            ),
-        ),
+        pytest.param(n, marks=FMPY_ZERO_START) if n == "mpc_ekf_cam1_90to30" else n
+        for n in SCENARIO_NAMES
     ],
 )
 def test_every_engine_gives_the_same_verdict(archives: dict[str, object], name: str) -> None:
     times = {e: settling_of(archives[name], e, STOP_S) for e in ENGINES}  # type: ignore[arg-type]
-    assert all(ts is not None for ts in times.values()), times
-    spread = max(times.values()) - min(times.values())  # type: ignore[type-var, operator]
-    assert spread <= 1.0, times
-    assert all(math.isfinite(ts) for ts in times.values()), times  # type: ignore[arg-type]
+    verdicts = {ts is None for ts in times.values()}
+    assert len(verdicts) == 1, times
+    settled = [ts for ts in times.values() if ts is not None]
+    assert not settled or max(settled) - min(settled) <= 1.0, times
