@@ -100,6 +100,8 @@ class Ekf(Block):
     sigma_w^2 dt)``. Each sample then updates with the accelerometer through
     ``h_a = g [sin theta, cos theta]`` (R = sigma_acc^2 I) and, only when ``frame``
     has changed, with the camera ``h_c = theta`` (R = sigma_cam^2).
+    The bias estimate is projected onto ``|b_g| <= bias_limit``, the gyro's data-sheet
+    offset range (a constrained EKF by estimate projection).
     Outputs: theta_hat, bias_hat, omega_hat = y_g - bias_hat, var_theta = P[0, 0].
 
     Faults (:class:`components.faults.EkfFaultParams`). ``imu_sample`` says whether the
@@ -182,6 +184,10 @@ class Ekf(Block):
                 R_cam = self._camera_consistent(z_cam, instant)
                 if R_cam is not None:
                     f.update(z_cam, camera_jacobian, camera_model, R=R_cam)
+            # A bias beyond the gyro's data-sheet offset is not a bias: an update that
+            # pushes it there (a large innovation taken through the linearisation, as
+            # the accelerometer's pull after an outlier frame) is projected back.
+            f.x[1, 0] = min(max(f.x[1, 0], -p.bias_limit), p.bias_limit)
             self.camera_stale = instant - self.frame_t > p.camera_timeout_s + TIME_EPS
             if self.coasting:
                 self._publish(float(f.x[1, 0]), instant)  # rate unknown: 0

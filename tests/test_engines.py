@@ -36,22 +36,7 @@ def test_jacobi_equals_libcosim_up_to_control_start(archives: dict[str, object])
     assert np.max(np.abs(np.degrees(on_grid - th_l[keep]))) <= 1e-9
 
 
-FMPY_ZERO_START = pytest.mark.xfail(
-    strict=True,
-    reason="known deviation: FMPy's simulate_ssp starts every connector at 0.0, so on the "
-    "EKF from 90 deg the camera's frame at t = 0 reads 0 deg and is fused, and the EKF "
-    "takes the accelerometer's pull back for a gyro bias: 5.53 s against libcosim's and "
-    "this master's 3.99 s (docs/calibration.md)",
-)
-
-
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(n, marks=FMPY_ZERO_START) if n == "mpc_ekf_cam1_90to30" else n
-        for n in SCENARIO_NAMES
-    ],
-)
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_every_engine_gives_the_same_verdict(archives: dict[str, object], name: str) -> None:
     times = {e: settling_of(archives[name], e, STOP_S) for e in ENGINES}  # type: ignore[arg-type]
     verdicts = {ts is None for ts in times.values()}

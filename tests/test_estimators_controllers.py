@@ -98,6 +98,25 @@ def test_ekf_outputs_gyro_minus_bias() -> None:
     assert ekf.y["var_theta"] == ekf.posterior[1][0, 0]
 
 
+def bias_at_rest(gyro: float, limit: float) -> float:
+    """Bias estimate after 10 s at rest on the surface with the gyro reading ``gyro``."""
+    ekf = Ekf(EkfParams(bias_limit=limit, feedback_cutoff_hz=0.0))
+    for k in range(500):
+        ekf.u.update(gyro=gyro, acc_x=0.0, acc_z=G, imu_sample=k + 1.0, theta_cam=0.0, frame=1.0)
+        ekf.do_step(k * 0.02, 0.02)
+    return float(ekf.filter.x[1, 0])
+
+
+def test_ekf_bias_is_projected_onto_the_gyro_offset_range() -> None:
+    # At rest the whole reading is bias: within the limit the filter learns it, beyond
+    # it the estimate stops at the limit (a constrained EKF by projection).
+    assert bias_at_rest(0.05, 0.1) == pytest.approx(0.05, abs=2e-3)
+    assert bias_at_rest(-0.3, 0.1) == -0.1
+    assert bias_at_rest(-0.3, 1.0) == pytest.approx(-0.3, abs=1e-2)
+    # The data-sheet offset the IMU model draws lies inside the range.
+    assert ImuParams().gyro_bias0 < EkfParams().bias_limit
+
+
 def test_ekf_waits_for_the_first_imu_sample() -> None:
     """Before the BLE link delivers a sample the IMU's outputs are placeholders: the
     filter keeps its initial prior, then corrects with the first sample delivered."""
