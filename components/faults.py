@@ -84,6 +84,15 @@ class EkfFaultParams(Parameters):
         low=0.0,
         low_open=True,
     )
+    bias_limit: float = parameter(
+        math.radians(5.6),
+        "rad/s",
+        "largest gyro bias magnitude the estimate may take (projected onto +-bias_limit)",
+        "datasheet: the ICM-20948 zero-rate offset limit +-5 dps, plus its variation "
+        "+-0.05 dps/degC over the 12 degC from 25 degC to body temperature",
+        low=0.0,
+        low_open=True,
+    )
     camera_gate: float = parameter(
         0.0,
         "1",

@@ -308,15 +308,6 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         "design: 0.1 s at 50 Hz, shorter than any rest after an impact",
         low=0,
     )
-    bias_limit: float = parameter(
-        math.radians(5.6),
-        "rad/s",
-        "largest gyro bias magnitude the estimate may take (projected onto +-bias_limit)",
-        "datasheet: the ICM-20948 zero-rate offset limit +-5 dps, plus its variation "
-        "+-0.05 dps/degC over the 12 degC from 25 degC to body temperature",
-        low=0.0,
-        low_open=True,
-    )
     theta0: float = parameter(0.0, "rad", "initial estimate", "scenario")
     var_theta0: float = parameter(
         math.radians(5.0) ** 2, "rad2", "initial pitch variance", "assumed", low=0.0, low_open=True
