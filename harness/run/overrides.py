@@ -15,7 +15,7 @@ import math
 from collections.abc import Sequence
 
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.scenarios.catalogue import SCHEDULE_PARAMETERS, rederive_steps
+from capsule_cosim.harness.scenarios.catalogue import with_start_values
 from capsule_cosim.harness.ssp import LoadedScenario
 from capsule_cosim.harness.ssp.model import ParamValue
 
@@ -132,15 +132,8 @@ def apply_overrides(loaded: LoadedScenario, items: Sequence[str]) -> LoadedScena
     overrides = parse_overrides(loaded, items)
     if not overrides:
         return loaded
-    s = loaded.scenario
-    components = []
-    for c in s.components:
-        values = dict(c.parameters)
-        for o in overrides:
-            if o.component == c.name:
-                values[o.variable] = o.value
-        components.append(dataclasses.replace(c, parameters=tuple(values.items())))
-    loaded.scenario = dataclasses.replace(s, components=tuple(components))
-    if any(o.variable in SCHEDULE_PARAMETERS for o in overrides):
-        loaded.scenario = rederive_steps(loaded.scenario)  # the steps follow the rates
+    values: dict[str, dict[str, ParamValue]] = {}
+    for o in overrides:
+        values.setdefault(o.component, {})[o.variable] = o.value
+    loaded.scenario = with_start_values(loaded.scenario, values)
     return loaded

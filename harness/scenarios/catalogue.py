@@ -40,7 +40,7 @@ step of lag per link under Jacobi exchange.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.master import gcd, rate_to_period, to_fraction
 from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
+from capsule_cosim.harness.ssp.model import ParamValue
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 BASE_STEP = Fraction(1, 1000)
@@ -241,6 +242,24 @@ SCHEDULE_PARAMETERS = frozenset(
 )
 """Parameters the communication steps follow: those :func:`controller_step`,
 :func:`sensor_step` and :func:`sampling_instants` read."""
+
+
+def with_start_values(
+    scenario: Scenario, values: Mapping[str, Mapping[str, ParamValue]]
+) -> Scenario:
+    """``scenario`` with start values replaced or added, ``values[component][variable]``,
+    and, when one of them is a rate or a schedule instant (:data:`SCHEDULE_PARAMETERS`),
+    the communication steps that follow from them (:func:`rederive_steps`)."""
+    components = tuple(
+        dataclasses.replace(c, parameters=tuple({**dict(c.parameters), **values[c.name]}.items()))
+        if c.name in values
+        else c
+        for c in scenario.components
+    )
+    changed = dataclasses.replace(scenario, components=components)
+    if any(var in SCHEDULE_PARAMETERS for v in values.values() for var in v):
+        return rederive_steps(changed)  # the steps follow the rates
+    return changed
 
 
 def rederive_steps(scenario: Scenario) -> Scenario:

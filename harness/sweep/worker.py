@@ -39,11 +39,10 @@ from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
 from capsule_cosim.harness.run.session import controller_settings
 from capsule_cosim.harness.scenarios.catalogue import (
-    SCHEDULE_PARAMETERS,
     paper_scenario,
     parse_name,
-    rederive_steps,
     scenario_from_config,
+    with_start_values,
 )
 from capsule_cosim.harness.ssp import (
     LoadedScenario,
@@ -166,15 +165,8 @@ def override(loaded: LoadedScenario, values: Sequence[tuple[str, ParamValue]]) -
         else:
             comp, _, var = target.partition(".")
             params.setdefault(comp, {})[var] = value
-    components = tuple(
-        dataclasses.replace(c, parameters=tuple({**dict(c.parameters), **params[c.name]}.items()))
-        if c.name in params
-        else c
-        for c in s.components
-    )
-    loaded.scenario = dataclasses.replace(s, components=components, events=tuple(events))
-    if any(var in SCHEDULE_PARAMETERS for p in params.values() for var in p):
-        loaded.scenario = rederive_steps(loaded.scenario)  # the steps follow the rates
+    with_events = dataclasses.replace(s, events=tuple(events))
+    loaded.scenario = with_start_values(with_events, params)
     return loaded
 
 
