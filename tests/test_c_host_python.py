@@ -140,13 +140,18 @@ def test_c_host_runs_and_exits_cleanly(
 def test_missing_dependency_fails_instantiate_with_one_line(
     fmus: dict[str, Path], host: Path, tmp_path: Path
 ) -> None:
-    # The MPC imports osqp, which the base interpreter lacks (an FMU imports only its
-    # own component's dependencies: the IMU needs numpy alone).
+    # An interpreter without third-party packages, whatever the machine's base Python
+    # holds: a sitecustomize on PYTHONPATH drops every site-packages folder at start-up.
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "sitecustomize.py").write_text(
+        "import sys\nsys.path[:] = [p for p in sys.path if 'site-packages' not in p]\n"
+    )
     folder = Path(extract(str(fmus["MpcController"]), unzipdir=str(tmp_path / "fmu")))
     md = read_model_description(str(folder))
     proc = subprocess.run(
         [str(host), str(folder), "MpcController", md.guid, "0.1", str(H)],
-        env=host_env(""),
+        env=host_env(str(bare)),
         capture_output=True,
         text=True,
         timeout=120,
