@@ -169,10 +169,10 @@ def test_missing_dependency_fails_instantiate_with_one_line(
         found[0],
     )
     assert match is not None, found[0]
-    # The module named is indeed missing from the interpreter's own site-packages.
+    # The module named is indeed missing from that interpreter.
     base = Path(sys.base_prefix) / "bin" / f"python{version}"
     check = subprocess.run(
-        [str(base), "-c", f"import {match[1]}"], env=host_env(""), capture_output=True
+        [str(base), "-c", f"import {match[1]}"], env=host_env(str(bare)), capture_output=True
     )
     assert match[1] in DEPENDENCIES and check.returncode != 0
 
