@@ -14,7 +14,11 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
-  board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold.
+  board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold;
+* ``feedback_gain``: camera-only MPC at 3-30 Hz, and at 30 Hz with a 33 ms latency in
+  Jacobi order, with the pitch weight Q_theta raised up to 1e5-fold, at the model's
+  contact damping and at the top of the literature's range: whether any feedback
+  strength gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does not).
 """
 
 from __future__ import annotations
@@ -28,7 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.components.dynamics import pitch_mode_hz
+from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
+from capsule_cosim.harness.analysis.loop_case import LoopCase
 from capsule_cosim.harness.robustness.cases import run_case
 
 STOP_TIME_S = 20.0
@@ -64,6 +73,8 @@ class Case:
     labels: dict[str, Any]
     config: LoopConfig
     exchange: str = "gauss-seidel"
+    loop_figures: bool = False
+    """Also record the residual oscillation and the lifted loop's spectral radius."""
 
 
 def _with(cfg: LoopConfig, part: str, **changes: Any) -> LoopConfig:
@@ -179,6 +190,52 @@ def acc_offset_cases() -> Iterator[Case]:
                 yield Case("acc_offset", {**labels, "offset_x_mg": ox, "offset_z_mg": oz}, cfg)
 
 
+Q_THETA_SCALES = (1.0, 10.0, 100.0, 1000.0, 3000.0, 10000.0, 100000.0)
+"""Multiples of the design's pitch weight ``MpcParams.Q_theta``: weak to strong feedback."""
+CONTACT_DAMPING_RATIOS = (None, 0.005, 0.012)
+"""Damping ratio of the 30 deg pitch mode: None keeps the model's ``c_theta`` (0.0015);
+0.005 and 0.012 span the upper part of the range for rim rolling on Shore A 18 silicone,
+0.012 its top (loss factor 0.05-0.15, Greenwood-Tabor hysteresis; docs/calibration.md,
+"Physical model review")."""
+GAIN_CAMERA_RATES_HZ = (3.0, 5.0, 7.5, 10.0, 15.0, 30.0)
+GAIN_CAMERA_SEEDS = (2, 7)
+
+
+def _contact_damping(cfg: LoopConfig, zeta: float | None) -> LoopConfig:
+    """``cfg`` with the plant's and the controller's ``c_theta`` giving the 30 deg pitch
+    mode the damping ratio ``zeta``: ``c_theta = 2 zeta I_p w_n`` (None: unchanged)."""
+    if zeta is None:
+        return cfg
+    model = LoopCase.from_loop_config(cfg).pitch_model()
+    c = 2.0 * zeta * model.I_p * 2.0 * math.pi * pitch_mode_hz(model, cfg.theta_ref)
+    return _with(_with(cfg, "plant", c_theta=c), "controller", c_theta=c)
+
+
+def feedback_gain_cases() -> Iterator[Case]:
+    for zeta in CONTACT_DAMPING_RATIOS:
+        base = _contact_damping(paper_config("mpc_cam30", "0to30"), zeta)
+        for scale in Q_THETA_SCALES:
+            cfg = _with(base, "controller", Q_theta=scale * base.controller.Q_theta)  # type: ignore[union-attr]
+            labels = {"damping_ratio": "model" if zeta is None else zeta, "q_theta_scale": scale}
+            for seed in GAIN_CAMERA_SEEDS:
+                runs = [(rate, 0.0, "gauss-seidel") for rate in GAIN_CAMERA_RATES_HZ]
+                for rate, latency, exchange in [*runs, (30.0, 0.033, "jacobi")]:
+                    case = _with(cfg, "camera", hold_rate_hz=rate, latency_s=latency, seed=seed)
+                    yield Case(
+                        "feedback_gain",
+                        {
+                            **labels,
+                            "camera_hz": rate,
+                            "camera_latency_s": latency,
+                            "exchange": exchange,
+                            "camera_seed": seed,
+                        },
+                        case,
+                        exchange,
+                        loop_figures=True,
+                    )
+
+
 SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "exchange": exchange_cases,
     "substep": substep_cases,
@@ -189,19 +246,33 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "seeds": seed_cases,
     "targets": target_cases,
     "acc_offset": acc_offset_cases,
+    "feedback_gain": feedback_gain_cases,
 }
 """Sweep name -> its cases."""
 
 
+RESIDUAL_WINDOW_S = 5.0
+"""The end of the trial over which ``residual_p2p_deg`` is taken, s."""
+
+
 def _run(case: Case) -> dict[str, Any]:
-    """One case's row: its labels, settling time (s, or '' if not settled), final error."""
+    """One case's row: its labels, settling time (s, or '' if not settled), overshoot;
+    with ``loop_figures``, the pitch's peak-to-peak over the trial's last
+    :data:`RESIDUAL_WINDOW_S` and the lifted loop's spectral radius per MPC period."""
     result = run_case(case.config, STOP_TIME_S, case.exchange)  # type: ignore[arg-type]
     ts = result.settling_time_s
-    return {
+    row = {
         **case.labels,
         "settling_time_s": "" if ts is None else round(ts, 3),
         "overshoot_deg": round(float(result.metrics["overshoot_deg"]), 3),
     }
+    if case.loop_figures:
+        t, theta = result.data["time"], np.degrees(result.data["plant.theta"])
+        late = theta[t >= STOP_TIME_S - RESIDUAL_WINDOW_S]
+        lifted = lifted_loop(LoopCase.from_loop_config(case.config))
+        row["residual_p2p_deg"] = round(float(late.max() - late.min()), 3)
+        row["rho_per_sample"] = round(lifted.spectral_radius_per_sample, 5)
+    return row
 
 
 def run_sweep(name: str, out: Path, jobs: int = 1) -> Path:

@@ -105,19 +105,6 @@ def mpc_rate(path: Path) -> tuple[bool, str]:
     return _band_sweep(path, "mpc_hz", "exchange")
 
 
-def camera_rate(path: Path) -> tuple[bool, str]:
-    settled: dict[float, list[bool]] = defaultdict(list)
-    for r in _rows(path):
-        settled[float(r["camera_hz"])].append(_ts(r) is not None)
-    rates = sorted(settled)
-    frac = {f: sum(v) / len(v) for f, v in settled.items()}
-    inside = [f for f in rates if frac[f] == 1.0]
-    block = bool(inside) and all(frac[f] == 1.0 for f in rates if f >= min(inside))
-    ok = block and frac.get(30.0) == 1.0 and frac.get(5.0, 1.0) < 1.0
-    text = ", ".join(f"{f:g} Hz {frac[f]:.0%}" for f in rates)
-    return ok, f"settled fraction: {text}"
-
-
 def seeds(path: Path) -> tuple[bool, str]:
     groups: dict[tuple[str, str], dict[tuple[str, str], float | None]] = defaultdict(dict)
     for r in _rows(path):
@@ -169,6 +156,58 @@ def acc_offset(path: Path) -> tuple[bool, str]:
     return ok, "; ".join(parts)
 
 
+def _threshold(frac: dict[float, float]) -> bool:
+    """The settled rates (all seeds) form one high-rate block holding 30 Hz, not 5 Hz."""
+    inside = [f for f in frac if frac[f] == 1.0]
+    block = bool(inside) and all(frac[f] == 1.0 for f in frac if f >= min(inside))
+    return block and frac.get(30.0) == 1.0 and frac.get(5.0, 1.0) < 1.0
+
+
+def camera_rate(path: Path) -> tuple[bool, str]:
+    settled: dict[float, list[bool]] = defaultdict(list)
+    for r in _rows(path):
+        settled[float(r["camera_hz"])].append(_ts(r) is not None)
+    frac = {f: sum(v) / len(v) for f, v in sorted(settled.items())}
+    text = ", ".join(f"{f:g} Hz {x:.0%}" for f, x in frac.items())
+    return _threshold(frac), f"settled fraction: {text}"
+
+
+def feedback_gain(path: Path) -> tuple[bool, str]:
+    """Whether some feedback strength gives the camera-rate threshold, with camera 30 Hz
+    in its 2-6 s band and settled with a 33 ms latency in Jacobi order; the figures of
+    every design."""
+    groups: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+    for r in _rows(path):
+        groups[(r["damping_ratio"], r["q_theta_scale"])].append(r)
+    reached, parts = [], []
+    for (zeta, scale), rows in groups.items():
+        plain = [r for r in rows if float(r["camera_latency_s"]) == 0.0]
+        delayed = [r for r in rows if float(r["camera_latency_s"]) > 0.0]
+        settled: dict[float, list[bool]] = defaultdict(list)
+        for r in plain:
+            settled[float(r["camera_hz"])].append(_ts(r) is not None)
+        frac = {f: sum(v) / len(v) for f, v in sorted(settled.items())}
+        delay_ok = all(_ts(r) is not None for r in delayed)
+        at30 = [r for r in plain if float(r["camera_hz"]) == 30.0]
+        times = [_ts(r) for r in at30]
+        known = [t for t in times if t is not None]
+        in_band = len(known) == len(times) and all(
+            CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known
+        )
+        name = f"zeta {zeta} Q_theta x{float(scale):g}"
+        if _threshold(frac) and delay_ok and in_band:
+            reached.append(name)
+        rates = ",".join(f"{f:g}" for f, x in frac.items() if x == 1.0) or "none"
+        span = f"{min(known):.1f}-{max(known):.1f} s" if known else "not settled"
+        residual = max(float(r["residual_p2p_deg"]) for r in at30)
+        rho5 = max(float(r["rho_per_sample"]) for r in plain if float(r["camera_hz"]) == 5.0)
+        parts.append(
+            f"{name}: settles at {rates} Hz, 33 ms {'settles' if delay_ok else 'does not'}, "
+            f"30 Hz {span} (residual {residual:.1f} deg), 5 Hz rho {rho5:.4f}"
+        )
+    return bool(reached), f"threshold reached by: {reached or 'none'}; " + "; ".join(parts)
+
+
 VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "exchange": exchange,
     "substep": substep,
@@ -179,4 +218,5 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "seeds": seeds,
     "targets": targets,
     "acc_offset": acc_offset,
+    "feedback_gain": feedback_gain,
 }

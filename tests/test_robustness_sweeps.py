@@ -1,0 +1,115 @@
+"""The feedback-gain sweep: its cases and its verdict, without running a loop."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+
+from capsule_cosim.components.closed_loop import paper_config
+from capsule_cosim.components.dynamics import pitch_mode_hz
+from capsule_cosim.harness.analysis.loop_case import LoopCase
+from capsule_cosim.harness.robustness import sweeps
+from capsule_cosim.harness.robustness.verdicts import camera_rate, feedback_gain
+
+
+@pytest.mark.parametrize("zeta", [0.005, 0.012])
+def test_contact_damping_gives_the_pitch_mode_its_damping_ratio(zeta: float) -> None:
+    cfg = sweeps._contact_damping(paper_config("mpc_cam30", "0to30"), zeta)
+    model = LoopCase.from_loop_config(cfg).pitch_model()
+    w_n = 2.0 * math.pi * pitch_mode_hz(model, cfg.theta_ref)
+    assert cfg.plant.c_theta / (2.0 * model.I_p * w_n) == pytest.approx(zeta, rel=1e-12)
+    assert cfg.controller.c_theta == cfg.plant.c_theta  # type: ignore[union-attr]
+
+
+def test_feedback_gain_cases_scale_the_pitch_weight_over_every_rate() -> None:
+    cases = list(sweeps.feedback_gain_cases())
+    per_design = len(sweeps.GAIN_CAMERA_SEEDS) * (len(sweeps.GAIN_CAMERA_RATES_HZ) + 1)
+    designs = len(sweeps.CONTACT_DAMPING_RATIOS) * len(sweeps.Q_THETA_SCALES)
+    assert len(cases) == designs * per_design
+    base = paper_config("mpc_cam30", "0to30").controller.Q_theta  # type: ignore[union-attr]
+    for case in cases:
+        q = case.config.controller.Q_theta  # type: ignore[union-attr]
+        assert q == pytest.approx(case.labels["q_theta_scale"] * base)
+        assert case.config.camera.hold_rate_hz == case.labels["camera_hz"]
+        assert case.loop_figures
+        delayed = case.config.camera.latency_s > 0.0
+        assert case.exchange == ("jacobi" if delayed else "gauss-seidel")
+        assert not delayed or case.labels["camera_hz"] == 30.0
+
+
+def _write(
+    path: Path,
+    designs: dict[str, dict[float, bool]],
+    delayed_settles: bool,
+    settling_s: float = 4.0,
+) -> Path:
+    """A feedback_gain table: per design, the camera rates and whether each settles."""
+    fields = ["damping_ratio", "q_theta_scale", "camera_hz", "camera_latency_s"]
+    fields += ["exchange", "camera_seed", "settling_time_s", "overshoot_deg"]
+    fields += ["residual_p2p_deg", "rho_per_sample"]
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        for scale, rates in designs.items():
+            for rate, settles in rates.items():
+                writer.writerow(_row(scale, rate, 0.0, "gauss-seidel", settles, settling_s))
+            writer.writerow(_row(scale, 30.0, 0.033, "jacobi", delayed_settles, settling_s))
+    return path
+
+
+def _row(
+    scale: str, rate: float, latency: float, exchange: str, settles: bool, settling_s: float
+) -> dict[str, object]:
+    return {
+        "damping_ratio": "model",
+        "q_theta_scale": scale,
+        "camera_hz": rate,
+        "camera_latency_s": latency,
+        "exchange": exchange,
+        "camera_seed": 2,
+        "settling_time_s": settling_s if settles else "",
+        "overshoot_deg": 1.0,
+        "residual_p2p_deg": 0.5 if settles else 7.0,
+        "rho_per_sample": 0.995 if settles else 1.01,
+    }
+
+
+def test_feedback_gain_names_the_design_that_reaches_the_threshold(tmp_path: Path) -> None:
+    everywhere = {3.0: True, 5.0: True, 10.0: True, 30.0: True}
+    threshold = {3.0: False, 5.0: False, 10.0: True, 30.0: True}
+    path = _write(tmp_path / "a.csv", {"1.0": everywhere, "1000.0": threshold}, True)
+    ok, text = feedback_gain(path)
+    assert ok
+    assert "threshold reached by: ['zeta model Q_theta x1000']" in text
+    assert "zeta model Q_theta x1: settles at 3,5,10,30 Hz, 33 ms settles, 30 Hz 4.0-4.0 s" in text
+
+
+def test_feedback_gain_needs_camera_30hz_in_its_band(tmp_path: Path) -> None:
+    threshold = {3.0: False, 5.0: False, 10.0: True, 30.0: True}
+    path = _write(tmp_path / "c.csv", {"1000.0": threshold}, True, settling_s=8.6)
+    ok, text = feedback_gain(path)
+    assert not ok
+    assert "30 Hz 8.6-8.6 s" in text
+
+
+def test_feedback_gain_needs_the_delayed_camera_to_settle(tmp_path: Path) -> None:
+    threshold = {3.0: False, 5.0: False, 10.0: True, 30.0: True}
+    ok, text = feedback_gain(_write(tmp_path / "b.csv", {"1000.0": threshold}, False))
+    assert not ok
+    assert text.startswith("threshold reached by: none; zeta model Q_theta x1000: settles at 10,30")
+    assert "33 ms does not" in text
+
+
+def test_camera_rate_rejects_a_reversal(tmp_path: Path) -> None:
+    path = tmp_path / "camera_rate.csv"
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["camera_hz", "camera_seed", "settling_time_s", "overshoot_deg"])
+        for rate, ts in [(3.0, ""), (5.0, ""), (10.0, "4.0"), (15.0, ""), (30.0, "3.5")]:
+            writer.writerow([rate, 2, ts, 1.0])
+    ok, text = camera_rate(path)
+    assert not ok
+    assert text == "settled fraction: 3 Hz 0%, 5 Hz 0%, 10 Hz 100%, 15 Hz 0%, 30 Hz 100%"
