@@ -439,10 +439,12 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         low=0.0,
     )
     Q_omega: float = parameter(
-        0.1,
+        0.0,
         "s2/rad2",
         "pitch rate weight per step of T_d",
-        "calibrated (docs/calibration.md)",
+        "design: none; at 6-10 Hz on 100-150 ms old estimates the phase of the 2-6 Hz "
+        "pitch mode is unknown, so a rate weight damps it with an uncertain sign "
+        "(docs/calibration.md, 'Design of the loop')",
         low=0.0,
     )
     R: float = parameter(

@@ -269,11 +269,15 @@ def test_paper_cases_keep_a_delay_margin_of_30_ms(strategy: str) -> None:
 def test_delay_margin_is_the_stability_boundary() -> None:
     """Just inside the margin the lifted loop is stable, just beyond it unstable."""
     case = an.paper_case("mpc_cam5")
+    # the design's loop keeps any input delay up to 5 s; with a pitch-rate weight the
+    # input margin is finite (2.4 s)
+    assert an.delay_margin(case, "input", max_delay_s=5.12) == math.inf
+    rated = dataclasses.replace(case, mpc=dataclasses.replace(case.mpc, Q_omega=0.1))
     tol = 5e-4
-    m_in = an.delay_margin(case, "input", max_delay_s=5.12, tol_s=tol)
+    m_in = an.delay_margin(rated, "input", max_delay_s=5.12, tol_s=tol)
     assert 0.0 < m_in < 5.12
-    assert an.lifted_loop(case, input_delay=m_in).stable
-    assert not an.lifted_loop(case, input_delay=m_in + 2 * tol).stable
+    assert an.lifted_loop(rated, input_delay=m_in).stable
+    assert not an.lifted_loop(rated, input_delay=m_in + 2 * tol).stable
     m_meas = an.delay_margin(case, "measurement", max_delay_s=5.12)
     assert m_meas == pytest.approx(round(m_meas / case.step) * case.step)
     assert an.lifted_loop(an.with_measurement_delay(case, m_meas)).stable
@@ -315,10 +319,12 @@ def test_settling_prediction_from_decay_rate_and_initial_deviation() -> None:
 
 
 def test_an_unstable_loop_is_predicted_never_to_settle() -> None:
-    # camera-only at 20 Hz MPC on the 1 Hz camera with its weights taken per 50 ms step,
-    # not rescaled from 0.1 s (half the weight on the command's rate of change): unstable
-    cell = an.map_case("camera_only", 20.0, 1.0)
-    case = dataclasses.replace(cell, mpc=dataclasses.replace(cell.mpc, design_period_s=0.0))
+    # camera 30 Hz at 10 deg with a 6 Hz MPC: stable as designed, unstable with a
+    # pitch-rate weight (the mode's phase is unknown to the loop, so the weight's damping
+    # has the wrong sign there)
+    cell = an.paper_case("mpc_cam30", theta_ref=math.radians(10.0))
+    cell = dataclasses.replace(cell, mpc=dataclasses.replace(cell.mpc, rate_hz=6.0))
+    case = dataclasses.replace(cell, mpc=dataclasses.replace(cell.mpc, Q_omega=0.1))
     assert an.lifted_loop(cell).stable
     assert not an.lifted_loop(case).stable
     pred = an.predict_settling(case)

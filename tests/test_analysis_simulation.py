@@ -127,38 +127,60 @@ def test_lifted_model_predicts_the_decay_of_the_residual_oscillation(
     assert 1.0 / RATE_FACTOR <= sigma_sim / sigma_lin <= RATE_FACTOR, msg
 
 
-def sampled_cells(seed: int = 0) -> list[tuple[str, float, float]]:
-    """(estimator, MPC rate Hz, camera rate Hz): per estimator, two seeded pairings of
-    every MPC rate with every camera rate (each rate twice), plus the paper's cases and
-    the one cell of these rates the stability map predicts unsettled (camera-only,
-    6 Hz MPC, 1 Hz camera: docs/analysis.md), so both verdicts are sampled."""
+Cell = tuple[str, float, float, float, float | None]
+"""(estimator, MPC rate Hz, camera rate Hz, target deg, pitch-rate weight or None)."""
+RATE_WEIGHTED = (
+    ("camera_only", 6.0, 30.0, 10.0, 0.1),
+    ("ekf", 6.0, 1.0, 10.0, 0.1),
+    ("camera_only", 7.0, 30.0, 15.0, 0.1),
+    ("ekf", 7.0, 1.0, 15.0, 0.1),
+)
+"""Cells with the pitch-rate weight the design leaves out, at targets where the lifted
+loop is then unstable (``envelope.csv``), so that both verdicts are sampled: the design's
+map predicts every cell to settle (docs/analysis.md)."""
+
+
+def sampled_cells(seed: int = 0) -> list[Cell]:
+    """Per estimator, two seeded pairings of every MPC rate with every camera rate (each
+    rate twice) at 30 deg with the design's weights, plus the paper's cases and
+    :data:`RATE_WEIGHTED`."""
     rng = np.random.default_rng(seed)
-    cells: list[tuple[str, float, float]] = [
-        ("camera_only", 10.0, 30.0),
-        ("camera_only", 10.0, 5.0),
-        ("ekf", 10.0, 1.0),
-        ("camera_only", 6.0, 1.0),
+    cells: list[Cell] = [
+        ("camera_only", 10.0, 30.0, 30.0, None),
+        ("camera_only", 10.0, 5.0, 30.0, None),
+        ("ekf", 10.0, 1.0, 30.0, None),
+        *RATE_WEIGHTED,
     ]
     for est in STRATEGY:
         for _ in range(2):
             for fm, k in zip(MPC_RATES, rng.permutation(len(CAMERA_RATES)), strict=True):
-                cell = (est, fm, CAMERA_RATES[int(k)])
+                cell = (est, fm, CAMERA_RATES[int(k)], 30.0, None)
                 if cell not in cells:
                     cells.append(cell)
     return cells
 
 
-def cell_config(estimator: str, mpc_rate_hz: float, camera_rate_hz: float) -> LoopConfig:
-    """The paper's 0 -> 30 deg configuration of the estimator with the rates replaced."""
-    cfg = paper_config(STRATEGY[estimator], "0to30")
+def cell_config(
+    estimator: str,
+    mpc_rate_hz: float,
+    camera_rate_hz: float,
+    target_deg: float = 30.0,
+    q_omega: float | None = None,
+) -> LoopConfig:
+    """The paper's 0 -> ``target_deg`` configuration of the estimator with the rates
+    (and the pitch-rate weight, when given) replaced."""
+    cfg = paper_config(STRATEGY[estimator], "0to30", theta_ref=math.radians(target_deg))
+    mpc = dataclasses.replace(cfg.controller, rate_hz=mpc_rate_hz)
+    if q_omega is not None:
+        mpc = dataclasses.replace(mpc, Q_omega=q_omega)
     return dataclasses.replace(
         cfg,
-        controller=dataclasses.replace(cfg.controller, rate_hz=mpc_rate_hz),
+        controller=mpc,
         camera=dataclasses.replace(cfg.camera, hold_rate_hz=camera_rate_hz),
     )
 
 
-def _verdicts(cell: tuple[str, float, float]) -> tuple[bool, float, bool, float | None]:
+def _verdicts(cell: Cell) -> tuple[bool, float, bool, float | None]:
     """(predicted settled, predicted time s, simulated settled, simulated time s) of a cell."""
     cfg = cell_config(*cell)
     pred = an.predict_settling(an.LoopCase.from_loop_config(cfg))
@@ -176,19 +198,21 @@ def _verdicts(cell: tuple[str, float, float]) -> tuple[bool, float, bool, float 
 @pytest.mark.long
 def test_predicted_settling_verdict_agrees_with_the_simulation() -> None:
     cells = sampled_cells()
-    assert len(cells) >= 20
-    assert {c[0] for c in cells} == set(STRATEGY)
-    assert {c[1] for c in cells} == set(MPC_RATES)
-    assert {c[2] for c in cells} == set(CAMERA_RATES)
+    design = [c for c in cells if c[4] is None]
+    assert len(design) >= 20
+    assert {c[0] for c in design} == set(STRATEGY)
+    assert {c[1] for c in design} == set(MPC_RATES)
+    assert {c[2] for c in design} == set(CAMERA_RATES)
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
         results = list(pool.map(_verdicts, cells))
     assert {p for p, _, _, _ in results} == {True, False}  # both verdicts predicted
     agree = [p == s for p, _, s, _ in results]
     lines = [
-        f"{est:12s} MPC {fm:5.1f} Hz camera {fc:5.1f} Hz: predicted "
+        f"{est:12s} MPC {fm:5.1f} Hz camera {fc:5.1f} Hz {tg:4.1f} deg"
+        f"{'' if qo is None else f' Q_omega {qo:g}'}: predicted "
         f"{'settles' if p else 'unsettled'} ({tp:.3g} s), simulated "
         f"{'settles' if s else 'unsettled'} ({ts} s){'' if ok else '  <-- disagree'}"
-        for (est, fm, fc), (p, tp, s, ts), ok in zip(cells, results, agree, strict=True)
+        for (est, fm, fc, tg, qo), (p, tp, s, ts), ok in zip(cells, results, agree, strict=True)
     ]
     share = sum(agree) / len(agree)
     print("\n".join(lines))
@@ -271,6 +295,9 @@ def test_analyze_command_writes_the_margins(tmp_path: Path) -> None:
             assert row[col] != "", col
         assert float(row["delay_search_max_s"]) == 0.04
         assert float(row["delay_margin_input_s"]) >= 0.0
+    with (out / "envelope.csv").open() as fh:
+        envelope = list(csv.DictReader(fh))
+    assert len(envelope) == 3 * 9 * 5 * 4
     # the map's camera-only cells at 10 Hz are the paper's camera-only cases
     for case, camera in (("mpc_cam30", "30"), ("mpc_cam5", "5")):
         for col in ("decay_rate_1_s", "gain_high", "predicted_settling_s", "predicted_settles"):

@@ -139,7 +139,7 @@ def test_the_metrics_gathered_in_chunks_are_those_of_the_whole_record(sources: P
         sinks["many"] = MetricsSink(names, ref, t0, block_rows=777)
         return [sinks["one"], sinks["many"]]
 
-    r = run_loaded(loaded, "inprocess", Fraction(6), make_sinks=make)
+    r = run_loaded(loaded, "inprocess", Fraction(8), make_sinks=make)
     whole = compute_metrics(r.data, ref, t0)
     assert whole["settled"]  # the run is long enough to settle: every metric is exercised
     assert sinks["one"].metrics() == whole  # bit for bit

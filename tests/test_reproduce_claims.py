@@ -268,28 +268,24 @@ def test_unknown_claim_id() -> None:
 
 # ------------------------------------------------------------------ the real runs
 CAM5_SETTLES = (
-    "camera-only 5 Hz settles (3.51 s from 0 deg, 4.01 s from 90 deg): the governed "
-    "reference, planned anew from rest when the estimate leaves it, and the 1 Hz "
-    "pre-sampling low-pass leave the aliased 5 Hz residual below the band; the paper "
-    "reports loss of regulation (its loop acted on the stale frames)"
+    "camera-only 5 Hz settles (4.21 s from 0 deg, 4.55 s from 90 deg, 0.06 s before "
+    "camera 30 Hz there): the governed reference, planned anew from rest when the "
+    "estimate leaves it, and the 1 Hz pre-sampling low-pass leave the aliased 5 Hz "
+    "residual below the band; no pitch weight loses the 5 Hz camera while camera 30 Hz "
+    "stays in its band (the feedback_gain sweep); the paper reports loss of regulation"
 )
 FUSION_TIES = (
-    "the EKF with a 1 Hz camera settles within 0.2 s of camera 30 Hz (3.65 / 3.88 s "
-    "against 3.49 / 3.89 s): both estimates reach the MPC through the same notch and "
-    "1 Hz low-pass, and the accelerometer's gravity reference makes the fused pitch as "
-    "good as 30 Hz vision for that slow loop; the paper reports a 1-2 s fusion cost"
-)
-LARGER_CURRENT = (
-    "the fused loop's peak current is 0.769 / 0.773 A, 0.010 / 0.014 A above on-off's "
-    "0.759 A (the paper: no larger)"
+    "the EKF with a 1 Hz camera settles within 0.03 s of camera 30 Hz (4.19 / 4.63 s "
+    "against 4.19 / 4.61 s) with 0.11 deg less overshoot from 0 deg: both estimates reach "
+    "the MPC through the same notch and 1 Hz low-pass, and the accelerometer's gravity "
+    "reference makes the fused pitch as good as 30 Hz vision for that slow loop; the "
+    "paper reports a 1-2 s fusion cost and slightly more overshoot"
 )
 DEVIATIONS = {
     ("mpc_cam5_does_not_settle", "0to30"): CAM5_SETTLES,
     ("mpc_cam5_does_not_settle", "90to30"): CAM5_SETTLES,
-    ("mpc_cam30_fastest", "90to30"): FUSION_TIES,
-    ("fusion_costs_1to2s", "90to30"): FUSION_TIES,
-    ("no_larger_current", "0to30"): LARGER_CURRENT,
-    ("no_larger_current", "90to30"): LARGER_CURRENT,
+    ("mpc_cam30_fastest", "90to30"): CAM5_SETTLES,
+    ("fusion_more_overshoot", "0to30"): FUSION_TIES,
     ("ordering_consistent", ""): f"{CAM5_SETTLES}; and {FUSION_TIES}",
 }
 """Claims the calibrated model does not reproduce (docs/calibration.md, "Known

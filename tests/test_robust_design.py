@@ -195,7 +195,7 @@ def test_the_mpc_flies_a_plan_from_above_the_target_with_the_targets_pattern() -
 def test_mpc_design_is_stated_per_design_period_and_rescaled_to_the_rate() -> None:
     """At T_s = T_d the values stand; at k = T_s / T_d the horizon in seconds, the weight
     per second and the slew rate in A/s are kept."""
-    base = MpcParams()
+    base = MpcParams(Q_omega=0.1)  # a rate weight too, so that its scaling shows
     same = base.per_step()
     assert same.design_period_s == 0.0
     assert dataclasses.replace(same, design_period_s=base.design_period_s) == base

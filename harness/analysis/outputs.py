@@ -1,8 +1,9 @@
 """Every output of ``capsule-cosim analyze``: the CSV tables, the figures and their README.
 
 :func:`run_analysis` writes ``operating_points.csv``, ``paper_cases.csv``,
-``stability_map.csv``, ``pole_map.png``, ``bode_30deg.png``, ``stability_map.png`` and a
-``README.md`` describing the columns (:data:`README`).
+``stability_map.csv``, ``envelope.csv`` (with the margins), ``pole_map.png``,
+``bode_30deg.png``, ``stability_map.png`` and a ``README.md`` describing the columns
+(:data:`README`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from capsule_cosim.harness.analysis import figures
+from capsule_cosim.harness.analysis.envelope import envelope_summary, operating_envelope
 from capsule_cosim.harness.analysis.linearise import operating_points
 from capsule_cosim.harness.analysis.stability_map import (
     DEFAULT_CAMERA_RATES,
@@ -89,6 +91,13 @@ at the MPC rate (measurement replaced by its mean delays, the low-pass in contin
 time; `lti_stable` says whether that approximation agrees with the exact lifted
 verdict). The Bode plot shows these loops; o marks |L| = 1, s marks the -180 deg
 crossing.
+
+## envelope.csv
+The paper's three MPC cases retargeted to 10-40 deg, at fixed MPC rates of 6-10 Hz and
+camera latencies of 0-100 ms (0-3 frames): the lifted spectral radius per MPC period
+(`rho_per_sample`, `stable`), and the same with a pitch-rate weight Q_omega of 0.1 per
+0.1 s (`rho_per_sample_rate_weight`, `stable_rate_weight`), the weight the design leaves
+out. Written unless `--no-margins`.
 
 Linear results hold for small deviations only: the simulation adds the reference
 governor, the slew and amplitude limits, the hard stops, the EKF's gate and the torque
@@ -188,5 +197,10 @@ def run_analysis(
     )
     write_csv(out / "stability_map.csv", smap)
     figures.plot_stability_map(smap, out / "stability_map.png", paper_case_marks(table.rows))
+    if margins:
+        log(f"operating envelope ({jobs} process(es)) ...")
+        envelope = operating_envelope(jobs=jobs)
+        write_csv(out / "envelope.csv", envelope)
+        log(envelope_summary(envelope))
     (out / "README.md").write_text(README)
     return table
