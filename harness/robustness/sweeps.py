@@ -13,6 +13,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
+* ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz, camera
+  30 Hz and the EKF, from 0 and from 90 deg;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
   board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold;
 * ``feedback_gain``: camera-only MPC at 3-30 Hz, and at 30 Hz with a 33 ms latency in
@@ -165,6 +167,22 @@ def target_cases() -> Iterator[Case]:
                 yield Case("targets", labels, cfg)
 
 
+RATE_TARGETS_DEG = (10.0, 20.0, 30.0, 33.0, 35.0, 37.0, 40.0)
+"""Targets of ``rate_targets``: the acceptance range 10-40 deg, denser where the pitch
+mode (6.1-6.6 Hz at 33-40 deg) nears the MPC's 6-7 Hz."""
+
+
+def rate_target_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for target in RATE_TARGETS_DEG:
+                cfg = paper_config(strategy, maneuver, theta_ref=math.radians(target))
+                for rate in MPC_RATES_HZ:
+                    labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
+                    case = _with(cfg, "controller", rate_hz=rate)
+                    yield Case("rate_targets", {**labels, "mpc_hz": rate}, case)
+
+
 ACC_OFFSETS_MG = (-50.0, -25.0, 0.0, 25.0, 50.0)
 """Accelerometer zero-g offsets per axis, mg: the ICM-20948's board-level tolerance."""
 MG = 9.81e-3
@@ -245,6 +263,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "camera_rate": camera_rate_cases,
     "seeds": seed_cases,
     "targets": target_cases,
+    "rate_targets": rate_target_cases,
     "acc_offset": acc_offset_cases,
     "feedback_gain": feedback_gain_cases,
 }

@@ -135,6 +135,29 @@ def targets(path: Path) -> tuple[bool, str]:
     return not missed, f"{n - len(missed)}/{n} settle; not settled: {missed or 'none'}"
 
 
+def rate_targets(path: Path) -> tuple[bool, str]:
+    """Every target settles at every MPC rate; the unsettled cases and the slowest rate's
+    settling times by target."""
+    rows = _rows(path)
+    missed = [
+        f"{r['strategy']} {r['maneuver']} {r['target_deg']} deg {r['mpc_hz']} Hz"
+        for r in rows
+        if _ts(r) is None
+    ]
+    slow = min(float(r["mpc_hz"]) for r in rows)
+    by: dict[str, list[float | None]] = defaultdict(list)
+    for r in rows:
+        if float(r["mpc_hz"]) == slow:
+            by[r["target_deg"]].append(_ts(r))
+    spans = []
+    for target, times in by.items():
+        known = [t for t in times if t is not None]
+        span = f"{min(known):.1f}-{max(known):.1f} s" if known else "none"
+        spans.append(f"{target} deg {span} ({len(known)}/{len(times)})")
+    text = f"{len(rows) - len(missed)}/{len(rows)} settle; not settled: {missed or 'none'}"
+    return not missed, f"{text}; at {slow:g} Hz: " + ", ".join(spans)
+
+
 def acc_offset(path: Path) -> tuple[bool, str]:
     """The fusion cost (EKF minus camera 30 Hz) over the accelerometer offsets."""
     rows = _rows(path)
@@ -217,6 +240,7 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "camera_rate": camera_rate,
     "seeds": seeds,
     "targets": targets,
+    "rate_targets": rate_targets,
     "acc_offset": acc_offset,
     "feedback_gain": feedback_gain,
 }
