@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
+from capsule_cosim.harness.analysis.cells import map_cells
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import paper_case
 
@@ -70,10 +70,7 @@ def operating_envelope(
         for r in mpc_rates_hz
         for lat in latencies_s
     ]
-    if jobs <= 1 or len(cells) < 2:
-        return [envelope_cell(c) for c in cells]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(cells))) as pool:
-        return list(pool.map(envelope_cell, cells, chunksize=max(1, len(cells) // (4 * jobs))))
+    return map_cells(envelope_cell, cells, jobs)
 
 
 def envelope_summary(rows: Sequence[dict[str, object]]) -> str:

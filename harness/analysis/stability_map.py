@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 from capsule_cosim.components.parameters import CameraOnlyParams, EkfParams
+from capsule_cosim.harness.analysis.cells import map_cells
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import ESTIMATORS, LoopCase
 from capsule_cosim.harness.analysis.tables import MAP_DELAY_SEARCH_S, margin_columns
@@ -97,7 +96,4 @@ def stability_map(
         for fm in mpc_rates
         for fc in camera_rates
     ]
-    if jobs <= 1 or len(cells) < 2:
-        return [_row(c) for c in cells]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(cells))) as pool:
-        return list(pool.map(_row, cells, chunksize=max(1, math.ceil(len(cells) / (4 * jobs)))))
+    return map_cells(_row, cells, jobs)
