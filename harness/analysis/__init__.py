@@ -22,6 +22,11 @@ The analysis API is re-exported here; ``outputs`` and ``figures`` (matplotlib) a
 imported from their modules.
 """
 
+from capsule_cosim.harness.analysis.envelope import (
+    envelope_cell,
+    envelope_summary,
+    operating_envelope,
+)
 from capsule_cosim.harness.analysis.lifted_loop import (
     LiftedLoop,
     lifted_loop,
@@ -125,6 +130,8 @@ __all__ = [
     "SettlingPrediction",
     "condensed_qp",
     "delay_margin",
+    "envelope_cell",
+    "envelope_summary",
     "equilibrium",
     "equivalent_delays",
     "filtered_plant",
@@ -148,6 +155,7 @@ __all__ = [
     "mpc_period",
     "mpc_unconstrained_input",
     "nonlinear_system",
+    "operating_envelope",
     "operating_point",
     "operating_points",
     "paper_case",
