@@ -12,7 +12,12 @@ from capsule_cosim.components.closed_loop import paper_config
 from capsule_cosim.components.dynamics import pitch_mode_hz
 from capsule_cosim.harness.analysis.loop_case import LoopCase
 from capsule_cosim.harness.robustness import sweeps
-from capsule_cosim.harness.robustness.verdicts import camera_rate, feedback_gain
+from capsule_cosim.harness.robustness.verdicts import (
+    camera_rate,
+    feedback_gain,
+    rate_targets,
+    torque_scale,
+)
 
 
 @pytest.mark.parametrize("zeta", [0.005, 0.012])
@@ -113,3 +118,41 @@ def test_camera_rate_rejects_a_reversal(tmp_path: Path) -> None:
     ok, text = camera_rate(path)
     assert not ok
     assert text == "settled fraction: 3 Hz 0%, 5 Hz 0%, 10 Hz 100%, 15 Hz 0%, 30 Hz 100%"
+
+
+def _table(path: Path, header: list[str], rows: list[list[object]]) -> Path:
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows(rows)
+    return path
+
+
+def test_torque_scale_needs_every_alpha_in_the_band(tmp_path: Path) -> None:
+    header = ["strategy", "maneuver", "plant_alpha", "settling_time_s", "overshoot_deg"]
+    rows: list[list[object]] = [
+        ["mpc_cam30", "0to30", 1.0, 4.2, 1.0],
+        ["mpc_ekf_cam1", "0to30", 1.0, 4.3, 1.0],
+        ["mpc_cam30", "0to30", 1.05, 6.5, 1.0],
+        ["mpc_ekf_cam1", "0to30", 1.05, "", 3.0],
+    ]
+    ok, text = torque_scale(_table(tmp_path / "t.csv", header, rows))
+    assert not ok
+    assert text == "alpha 1.0: 4.20-4.30 s (2/2 settled); alpha 1.05: 6.50-6.50 s (1/2 settled)"
+    ok, _ = torque_scale(_table(tmp_path / "u.csv", header, rows[:2]))
+    assert ok
+
+
+def test_rate_targets_lists_the_unsettled_and_the_slowest_rate(tmp_path: Path) -> None:
+    header = ["strategy", "maneuver", "target_deg", "mpc_hz", "settling_time_s", "overshoot_deg"]
+    rows: list[list[object]] = [
+        ["mpc_cam30", "0to30", 30.0, 6.0, 4.5, 1.0],
+        ["mpc_cam30", "0to30", 40.0, 6.0, "", 4.0],
+        ["mpc_cam30", "0to30", 40.0, 10.0, 5.3, 1.0],
+    ]
+    ok, text = rate_targets(_table(tmp_path / "r.csv", header, rows))
+    assert not ok
+    assert text == (
+        "2/3 settle; not settled: ['mpc_cam30 0to30 40.0 deg 6.0 Hz']; "
+        "at 6 Hz: 30.0 deg 4.5-4.5 s (1/1), 40.0 deg none (0/1)"
+    )

@@ -15,6 +15,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
 * ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz, camera
   30 Hz and the EKF, from 0 and from 90 deg;
+* ``torque_scale``: the plant's torque-map scale alpha 0.9-1.1 against the controller's
+  1.0 (paper III-A: remanence, tolerances, idealisations), camera 30 Hz and the EKF;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
   board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold;
 * ``feedback_gain``: camera-only MPC at 3-30 Hz, and at 30 Hz with a 33 ms latency in
@@ -183,6 +185,19 @@ def rate_target_cases() -> Iterator[Case]:
                     yield Case("rate_targets", {**labels, "mpc_hz": rate}, case)
 
 
+TORQUE_SCALES = (0.9, 0.95, 0.98, 0.99, 1.0, 1.01, 1.02, 1.03, 1.05, 1.1)
+"""The plant's alpha, the controller's copy kept at 1.0."""
+
+
+def torque_scale_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for alpha in TORQUE_SCALES:
+                cfg = _with(paper_config(strategy, maneuver), "plant", alpha=alpha)
+                labels = {"strategy": strategy, "maneuver": maneuver, "plant_alpha": alpha}
+                yield Case("torque_scale", labels, cfg)
+
+
 ACC_OFFSETS_MG = (-50.0, -25.0, 0.0, 25.0, 50.0)
 """Accelerometer zero-g offsets per axis, mg: the ICM-20948's board-level tolerance."""
 MG = 9.81e-3
@@ -264,6 +279,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "seeds": seed_cases,
     "targets": target_cases,
     "rate_targets": rate_target_cases,
+    "torque_scale": torque_scale_cases,
     "acc_offset": acc_offset_cases,
     "feedback_gain": feedback_gain_cases,
 }

@@ -158,6 +158,24 @@ def rate_targets(path: Path) -> tuple[bool, str]:
     return not missed, f"{text}; at {slow:g} Hz: " + ", ".join(spans)
 
 
+def torque_scale(path: Path) -> tuple[bool, str]:
+    """Camera 30 Hz and the EKF within the 2-6 s band at every plant alpha; the settling
+    times by alpha."""
+    by: dict[str, list[float | None]] = defaultdict(list)
+    for r in _rows(path):
+        by[r["plant_alpha"]].append(_ts(r))
+    parts, ok = [], True
+    for alpha, times in by.items():
+        known = [t for t in times if t is not None]
+        inside = len(known) == len(times) and all(
+            CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known
+        )
+        ok = ok and inside
+        span = f"{min(known):.2f}-{max(known):.2f} s" if known else "none"
+        parts.append(f"alpha {alpha}: {span} ({len(known)}/{len(times)} settled)")
+    return ok, "; ".join(parts)
+
+
 def acc_offset(path: Path) -> tuple[bool, str]:
     """The fusion cost (EKF minus camera 30 Hz) over the accelerometer offsets."""
     rows = _rows(path)
@@ -241,6 +259,7 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "seeds": seeds,
     "targets": targets,
     "rate_targets": rate_targets,
+    "torque_scale": torque_scale,
     "acc_offset": acc_offset,
     "feedback_gain": feedback_gain,
 }
