@@ -50,7 +50,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "robustness": (
         "capsule_cosim.harness.cli.robustness",
-        "robustness sweeps of the closed loop: exchange, sub-step, delays, rates, seeds, targets",
+        "robustness sweeps of the closed loop: exchange, sub-step, delays, rates, seeds, "
+        "targets, torque-map error, feedback strength",
     ),
     "peer": (
         "capsule_cosim.harness.cli.peer",
