@@ -21,8 +21,9 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
   board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold;
 * ``feedback_gain``: camera-only MPC at 3-30 Hz, and at 30 Hz with a 33 ms latency in
   Jacobi order, with the pitch weight Q_theta raised up to 1e5-fold, at the model's
-  contact damping and at the top of the literature's range: whether any feedback
-  strength gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does not).
+  contact damping and at two from the upper part of the literature's range: whether any
+  feedback strength gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does
+  not) with camera 30 Hz in its band.
 """
 
 from __future__ import annotations

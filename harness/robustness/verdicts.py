@@ -135,6 +135,11 @@ def targets(path: Path) -> tuple[bool, str]:
     return not missed, f"{n - len(missed)}/{n} settle; not settled: {missed or 'none'}"
 
 
+def _in_cam30_band(times: list[float | None]) -> bool:
+    """Every case settled, each within the camera 30 Hz band."""
+    return all(t is not None and CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in times)
+
+
 def rate_targets(path: Path) -> tuple[bool, str]:
     """Every target settles at every MPC rate; the unsettled cases and the slowest rate's
     settling times by target."""
@@ -167,10 +172,7 @@ def torque_scale(path: Path) -> tuple[bool, str]:
     parts, ok = [], True
     for alpha, times in by.items():
         known = [t for t in times if t is not None]
-        inside = len(known) == len(times) and all(
-            CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known
-        )
-        ok = ok and inside
+        ok = ok and _in_cam30_band(times)
         span = f"{min(known):.2f}-{max(known):.2f} s" if known else "none"
         parts.append(f"alpha {alpha}: {span} ({len(known)}/{len(times)} settled)")
     return ok, "; ".join(parts)
@@ -232,9 +234,7 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
         at30 = [r for r in plain if float(r["camera_hz"]) == 30.0]
         times = [_ts(r) for r in at30]
         known = [t for t in times if t is not None]
-        in_band = len(known) == len(times) and all(
-            CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known
-        )
+        in_band = _in_cam30_band(times)
         name = f"zeta {zeta} Q_theta x{float(scale):g}"
         if _threshold(frac) and delay_ok and in_band:
             reached.append(name)
