@@ -49,7 +49,7 @@ class PlantParams(Parameters):
         2.0e-7,
         "N.m.s/rad",
         "viscous contact damping of the rolling contact on the silicone surface",
-        "literature: damping ratio c_theta / (2 I_p w_n) = 0.0015 at 30 deg, inside "
+        "literature range: damping ratio c_theta / (2 I_p w_n) = 0.0015 at 30 deg, inside "
         "0.0005-0.012 for rim rolling on Shore A 18 silicone (loss factor 0.05-0.15, "
         "Greenwood-Tabor hysteresis); the paper's 'low inherent damping' (VI-A) "
         "(docs/calibration.md, 'Physical model review')",
