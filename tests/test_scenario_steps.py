@@ -173,3 +173,43 @@ def test_a_latency_given_for_a_run_moves_the_sensor_steps_and_runs_as_the_refere
     assert r.error is None
     assert np.array_equal(r.data["estimator.theta_hat"], ref["theta_hat"])
     assert np.array_equal(r.data["plant.theta"], ref["theta"])
+
+
+@pytest.mark.parametrize("strategy", ["mpc_cam30", "mpc_ekf_cam1"])
+def test_a_target_given_for_a_run_moves_the_notch_and_runs_as_the_reference(
+    tmp_path: Path, strategy: str
+) -> None:
+    """``--param controller.theta_ref`` at 10 deg on a 30 deg archive: the estimator's
+    notch moves to the pitch mode at 10 deg, and the run is the loop generated for that
+    target (``paper_config(..., theta_ref=...)``) bit for bit; a notch given with it is
+    kept."""
+    import math
+
+    import numpy as np
+
+    from capsule_cosim.components.closed_loop import operating_mode_hz, run_closed_loop
+    from capsule_cosim.harness.run.assemble import run_loaded
+    from capsule_cosim.harness.run.overrides import apply_overrides
+    from capsule_cosim.harness.scenarios.catalogue import paper_scenario
+    from capsule_cosim.harness.ssp import load_scenario, write_sources
+
+    target = math.radians(10.0)
+    write_sources(paper_scenario(f"{strategy}_0to30"), tmp_path / "s")
+    loaded = apply_overrides(
+        load_scenario(tmp_path / "s", backend="inprocess"), [f"controller.theta_ref={target!r}"]
+    )
+    notch = loaded.scenario.component("estimator").parameter("notch_hz")
+    cfg = paper_config(strategy, "0to30", theta_ref=target)
+    assert notch == operating_mode_hz(cfg.controller, target) == cfg.estimator.notch_hz
+    assert float(notch) == pytest.approx(2.36, abs=0.01)  # type: ignore[arg-type]
+    r = run_loaded(loaded, "inprocess", stop_time=Fraction(4))
+    loaded.cleanup()
+    ref = run_closed_loop(cfg, stop_time=4.0)
+    assert r.error is None and np.array_equal(r.data["plant.theta"], ref["theta"])
+
+    kept = apply_overrides(
+        load_scenario(tmp_path / "s", backend="inprocess"),
+        [f"controller.theta_ref={target!r}", "estimator.notch_hz=4.0"],
+    )
+    assert kept.scenario.component("estimator").parameter("notch_hz") == 4.0
+    kept.cleanup()

@@ -45,7 +45,13 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.components.closed_loop import (
+    MANEUVERS,
+    STRATEGIES,
+    LoopConfig,
+    operating_mode_hz,
+    paper_config,
+)
 from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
@@ -257,9 +263,44 @@ def with_start_values(
         for c in scenario.components
     )
     changed = dataclasses.replace(scenario, components=components)
+    if "theta_ref" in values.get("controller", {}) and "notch_hz" not in values.get(
+        "estimator", {}
+    ):
+        changed = retarget_notch(changed)  # the notch follows the target
     if any(var in SCHEDULE_PARAMETERS for v in values.values() for var in v):
         return rederive_steps(changed)  # the steps follow the rates
     return changed
+
+
+def retarget_notch(scenario: Scenario) -> Scenario:
+    """``scenario`` with the estimator's notch at the pitch mode of the controller's
+    ``theta_ref`` (:func:`components.closed_loop.operating_mode_hz`), as
+    :func:`components.closed_loop.retarget` sets it, when the controller and the
+    estimator are this package's components in their own slots and the notch is on;
+    else unchanged (a model swapped in keeps what its scenario states).
+
+    A run that changes the target (``--param controller.theta_ref=0.1745``) thus
+    filters as the scenario generated for that target would.
+    """
+    by_role = {c.name: c for c in scenario.components}
+    params: dict[str, Any] = {}
+    for role in ("controller", "estimator"):
+        c = by_role.get(role)
+        ct = None if c is None else COMPONENTS.get(Path(c.source).stem)
+        if c is None or ct is None or ct.role != role:
+            return scenario
+        fields = {f.name for f in dataclasses.fields(ct.params)}
+        params[role] = ct.params(**{k: v for k, v in c.parameters if k in fields})
+    theta_ref = by_role["controller"].parameter("theta_ref")
+    if theta_ref is None or not getattr(params["estimator"], "notch_hz", 0.0) > 0.0:
+        return scenario
+    notch = operating_mode_hz(params["controller"], float(theta_ref))
+    estimator = by_role["estimator"]
+    updated = dataclasses.replace(
+        estimator, parameters=tuple({**dict(estimator.parameters), "notch_hz": notch}.items())
+    )
+    components = tuple(updated if c is estimator else c for c in scenario.components)
+    return dataclasses.replace(scenario, components=components)
 
 
 def rederive_steps(scenario: Scenario) -> Scenario:
