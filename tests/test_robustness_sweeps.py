@@ -52,17 +52,12 @@ def _write(
     settling_s: float = 4.0,
 ) -> Path:
     """A feedback_gain table: per design, the camera rates and whether each settles."""
-    fields = ["damping_ratio", "q_theta_scale", "camera_hz", "camera_latency_s"]
-    fields += ["exchange", "camera_seed", "settling_time_s", "overshoot_deg"]
-    fields += ["residual_p2p_deg", "rho_per_sample"]
-    with open(path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields)
-        writer.writeheader()
-        for scale, rates in designs.items():
-            for rate, settles in rates.items():
-                writer.writerow(_row(scale, rate, 0.0, "gauss-seidel", settles, settling_s))
-            writer.writerow(_row(scale, 30.0, 0.033, "jacobi", delayed_settles, settling_s))
-    return path
+    rows = []
+    for scale, rates in designs.items():
+        for rate, settles in rates.items():
+            rows.append(_row(scale, rate, 0.0, "gauss-seidel", settles, settling_s))
+        rows.append(_row(scale, 30.0, 0.033, "jacobi", delayed_settles, settling_s))
+    return _table(path, list(rows[0]), [list(r.values()) for r in rows])
 
 
 def _row(

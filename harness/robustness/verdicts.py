@@ -206,11 +206,16 @@ def _threshold(frac: dict[float, float]) -> bool:
     return block and frac.get(30.0) == 1.0 and frac.get(5.0, 1.0) < 1.0
 
 
-def camera_rate(path: Path) -> tuple[bool, str]:
+def _settled_fraction(rows: list[dict[str, str]]) -> dict[float, float]:
+    """Camera rate (Hz, ascending) -> share of its rows that settled."""
     settled: dict[float, list[bool]] = defaultdict(list)
-    for r in _rows(path):
+    for r in rows:
         settled[float(r["camera_hz"])].append(_ts(r) is not None)
-    frac = {f: sum(v) / len(v) for f, v in sorted(settled.items())}
+    return {f: sum(v) / len(v) for f, v in sorted(settled.items())}
+
+
+def camera_rate(path: Path) -> tuple[bool, str]:
+    frac = _settled_fraction(_rows(path))
     text = ", ".join(f"{f:g} Hz {x:.0%}" for f, x in frac.items())
     return _threshold(frac), f"settled fraction: {text}"
 
@@ -226,10 +231,7 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
     for (zeta, scale), rows in groups.items():
         plain = [r for r in rows if float(r["camera_latency_s"]) == 0.0]
         delayed = [r for r in rows if float(r["camera_latency_s"]) > 0.0]
-        settled: dict[float, list[bool]] = defaultdict(list)
-        for r in plain:
-            settled[float(r["camera_hz"])].append(_ts(r) is not None)
-        frac = {f: sum(v) / len(v) for f, v in sorted(settled.items())}
+        frac = _settled_fraction(plain)
         delay_ok = all(_ts(r) is not None for r in delayed)
         at30 = [r for r in plain if float(r["camera_hz"]) == 30.0]
         times = [_ts(r) for r in at30]

@@ -257,10 +257,7 @@ def with_start_values(
     and, when one of them is a rate or a schedule instant (:data:`SCHEDULE_PARAMETERS`),
     the communication steps that follow from them (:func:`rederive_steps`)."""
     components = tuple(
-        dataclasses.replace(c, parameters=tuple({**dict(c.parameters), **values[c.name]}.items()))
-        if c.name in values
-        else c
-        for c in scenario.components
+        _with_parameters(c, values[c.name]) if c.name in values else c for c in scenario.components
     )
     changed = dataclasses.replace(scenario, components=components)
     if "theta_ref" in values.get("controller", {}) and "notch_hz" not in values.get(
@@ -283,24 +280,32 @@ def retarget_notch(scenario: Scenario) -> Scenario:
     filters as the scenario generated for that target would.
     """
     by_role = {c.name: c for c in scenario.components}
-    params: dict[str, Any] = {}
-    for role in ("controller", "estimator"):
-        c = by_role.get(role)
-        ct = None if c is None else COMPONENTS.get(Path(c.source).stem)
-        if c is None or ct is None or ct.role != role:
-            return scenario
-        fields = {f.name for f in dataclasses.fields(ct.params)}
-        params[role] = ct.params(**{k: v for k, v in c.parameters if k in fields})
-    theta_ref = by_role["controller"].parameter("theta_ref")
-    if theta_ref is None or not getattr(params["estimator"], "notch_hz", 0.0) > 0.0:
+    controller, estimator = by_role.get("controller"), by_role.get("estimator")
+    if controller is None or estimator is None:
         return scenario
-    notch = operating_mode_hz(params["controller"], float(theta_ref))
-    estimator = by_role["estimator"]
-    updated = dataclasses.replace(
-        estimator, parameters=tuple({**dict(estimator.parameters), "notch_hz": notch}.items())
-    )
+    ctl, est = _own_params(controller), _own_params(estimator)
+    theta_ref = controller.parameter("theta_ref")
+    if ctl is None or est is None or theta_ref is None or not getattr(est, "notch_hz", 0.0) > 0.0:
+        return scenario
+    notch = operating_mode_hz(ctl, float(theta_ref))
+    updated = _with_parameters(estimator, {"notch_hz": notch})
     components = tuple(updated if c is estimator else c for c in scenario.components)
     return dataclasses.replace(scenario, components=components)
+
+
+def _with_parameters(c: ComponentSpec, values: Mapping[str, ParamValue]) -> ComponentSpec:
+    """``c`` with the start values ``values`` replaced or added."""
+    return dataclasses.replace(c, parameters=tuple({**dict(c.parameters), **values}.items()))
+
+
+def _own_params(c: ComponentSpec) -> Any | None:
+    """The parameters of ``c`` when it is this package's component in its own slot
+    (its FMU's model's role is the component's name); else None."""
+    ct = COMPONENTS.get(Path(c.source).stem)
+    if ct is None or ct.role != c.name:
+        return None
+    fields = {f.name for f in dataclasses.fields(ct.params)}
+    return ct.params(**{k: v for k, v in c.parameters if k in fields})
 
 
 def rederive_steps(scenario: Scenario) -> Scenario:
@@ -313,11 +318,10 @@ def rederive_steps(scenario: Scenario) -> Scenario:
     """
     roles: dict[str, Any] = {}
     for c in scenario.components:
-        ct = COMPONENTS.get(Path(c.source).stem)
-        if ct is None or ct.role != c.name:
+        params = _own_params(c)
+        if params is None:
             return scenario
-        fields = {f.name for f in dataclasses.fields(ct.params)}
-        roles[c.name] = ct.params(**{k: v for k, v in c.parameters if k in fields})
+        roles[c.name] = params
     if set(roles) != set(LOOP_ROLES):
         return scenario
     steps = communication_steps(roles)
