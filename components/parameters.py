@@ -1,9 +1,9 @@
 """Every parameter of the capsule components, with its unit and source.
 
 Sources are marked *paper* (with the section), *derived* (how), *datasheet* (part
-named by the paper), or *calibrated* (against which of the paper's reported results).
-The paper does not give damping, alpha, tau_c, du_max, noise levels or the gyro bias;
-``docs/calibration.md`` says how each calibrated value was chosen.
+named by the paper), *literature*, *design* (the rule, in ``docs/calibration.md``) or
+*assumed*. The paper does not give damping, alpha, tau_c, du_max, noise levels or the
+gyro bias; ``docs/calibration.md`` says where each of those values comes from.
 
 All values are SI: m, kg, s, rad, A, V, ohm, H.
 """
@@ -41,7 +41,7 @@ class PlantParams(Parameters):
         1.0,
         "1",
         "scale alpha of the FE torque map (remanence, tolerances, idealisations)",
-        "calibrated: 1.0, the FE table is used as computed (paper III-A introduces alpha)",
+        "FE table as computed: 1.0, no measured correction (paper III-A introduces alpha)",
         low=0.0,
         low_open=True,
     )
@@ -157,7 +157,7 @@ class DriverParams(Parameters):
         low_open=True,
     )
     substep_s: float = parameter(
-        2.5e-4, "s", "integration sub-step of the R-L model", "derived", low=0.0, low_open=True
+        2.5e-4, "s", "R-L model sub-step", "derived: tau_c / 120 (PI loop)", low=0.0, low_open=True
     )
 
 
@@ -234,7 +234,7 @@ class CameraParams(SensorFaultParams):
         0.0,
         "s",
         "delay from capture to the held output (image processing, TCP/IP)",
-        "calibrated: frames aligned with the MPC instants (docs/calibration.md)",
+        "assumed: 0, a frame processed within its capture period; 33-100 ms by the latency sweep",
         low=0.0,
     )
     noise: float = parameter(
@@ -412,7 +412,7 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         10.0,
         "Hz",
         "control update rate 1/T_s",
-        "paper III-C: 6-10 Hz (QP 100-150 ms); calibrated: 10 Hz, the upper end",
+        "paper III-C: 6-10 Hz (QP 100-150 ms); 10 Hz, the upper end",
         low=0.0,
         low_open=True,
     )
@@ -430,7 +430,7 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         "design: the paper's 10 Hz (docs/calibration.md)",
         low=0.0,
     )
-    N_p: int = parameter(20, "1", "prediction horizon, steps of T_d", "calibrated", low=1, high=200)
+    N_p: int = parameter(20, "1", "horizon, steps of T_d", "design: 2 s", low=1, high=200)
     Q_theta: float = parameter(
         10.0,
         "1/rad2",
@@ -458,14 +458,14 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         1200.0,
         "1/A2",
         "input-variation weight per step of T_d",
-        "calibrated (docs/calibration.md)",
+        "design (docs/calibration.md)",
         low=0.0,
     )
     du_max: float = parameter(
         0.05,
         "A",
         "slew limit per step of T_d |u_k - u_k-1| (du_max / T_d = 0.5 A/s)",
-        "calibrated (NI 9505 slew, paper III-B)",
+        "design: 0.5 A/s, the slew limit of paper III-B (docs/calibration.md)",
         low=0.0,
         low_open=True,
     )

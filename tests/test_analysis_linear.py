@@ -25,16 +25,19 @@ THETAS_DEG = (2.5, 10.0, 20.0, 30.0, 37.5, 55.0, 70.0, 85.0)
 @pytest.mark.parametrize("mode", an.MODES)
 def test_jacobian_matches_finite_differences(mode: str) -> None:
     model = an.plant_model(mode)
+    checked = 0
     for deg in THETAS_DEG:
         x, u = an.equilibrium(model, math.radians(deg))
-        if not math.isfinite(u):
+        if not math.isfinite(u):  # no current holds this pitch with the pattern
             continue
+        checked += 1
         for dx in (np.zeros(3), np.array([0.01, 0.3, 0.05])):  # at and off equilibrium
             A, B = actuated_jacobian(x + dx, model)
             Af, Bf = an.finite_difference_jacobian(model, x + dx, u)
             scale = np.max(np.abs(A))
             np.testing.assert_allclose(A, Af, atol=1e-5 * scale)
             np.testing.assert_allclose(B, Bf, rtol=1e-6)
+    assert checked >= len(THETAS_DEG) // 2
 
 
 @pytest.mark.parametrize("mode", an.MODES)
@@ -58,9 +61,9 @@ def test_python_control_objects_and_linearize_cross_check() -> None:
     np.testing.assert_allclose(lin.A, op.sys.A, atol=1e-5 * np.max(np.abs(op.sys.A)))
     assert op.jacobian_error < 1e-4
     np.testing.assert_allclose(np.sort_complex(op.poles), np.sort_complex(op.sys.poles()))
-    if math.isfinite(op.wn):
-        wn, _zeta, _ = op.sys.damp()
-        assert np.min(np.abs(wn - op.wn)) < 1e-9 * op.wn
+    assert math.isfinite(op.wn)  # 30 deg is a stable equilibrium of the diagonal pair
+    wn, _zeta, _ = op.sys.damp()
+    assert np.min(np.abs(wn - op.wn)) < 1e-9 * op.wn
     assert op.controllable and op.observable_theta and op.observable_theta_omega
     row = op.row()
     for col in (

@@ -11,7 +11,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "interface.md"
 
 def test_interface_doc_is_up_to_date() -> None:
     assert DOC.read_text(encoding="utf-8") == interface_markdown(), (
-        "docs/interface.md is stale: run `python -m capsule_cosim.harness.fmu.build --doc --dest /tmp/x`"
+        "docs/interface.md is stale: run `capsule-cosim build --doc --no-ssp`"
     )
 
 

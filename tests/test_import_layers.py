@@ -2,7 +2,8 @@
 
 Layers, bottom to top: ``components`` (pure models), ``fmus`` (adapters), then the
 harness's ``master``, ``ssp``, ``fmu``, ``workspace``, ``scenarios``, ``run``, the
-tools (``paper``, ``analysis``, ``bench``, ``link``, ``robustness``) and ``cli`` at the top.
+tools (``paper``, ``analysis``, ``bench``, ``link``, ``robustness``, ``sweep``) and ``cli`` at
+the top.
 Every ``import`` statement of every module is read (also those inside functions).
 """
 

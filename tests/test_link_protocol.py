@@ -203,10 +203,16 @@ def test_hello_mismatch_names_the_difference(other: Hello, needle: str) -> None:
         check_hello(OWN, other, "h:1")
 
 
-def test_matching_hellos_pass() -> None:
-    check_hello(OWN, Hello(1, PC2, 0.0), "h:1")
-    check_hello(OWN, Hello(1, PC2, 10.0), "h:1")
-    check_hello(Hello(1, PC2, 0.0), OWN, "h:1")
+def test_matching_hellos_pass_and_a_stated_rate_must_match() -> None:
+    """A peer that states no rate (0) matches any rate; one that states a rate must state ours."""
+    for own, other in (
+        (OWN, Hello(1, PC2, 0.0)),
+        (OWN, Hello(1, PC2, 10.0)),
+        (Hello(1, PC2, 0.0), OWN),
+    ):
+        assert check_hello(own, other, "h:1") is None
+    with pytest.raises(LinkError, match=re.escape("runs at 9.5 Hz")):
+        check_hello(OWN, Hello(1, PC2, 9.5), "h:1")
 
 
 def test_link_parameters() -> None:

@@ -88,11 +88,12 @@ def test_every_link_reaches_every_sample(rate: float, maneuver: str) -> None:
     steps = _steps(cfg)
     roles = {"imu": cfg.imu, "estimator": cfg.estimator, "controller": cfg.controller}
     assert all(s % BASE_STEP == 0 for s in steps.values())
-    for src, _, dst, _ in CONNECTIONS:
-        if src in HELD_FROM_SAMPLE and dst in roles:
-            instants = sampling_instants(dst, roles[dst])
-            reduced = fresh_source_step(steps[src], steps[dst], instants)
-            assert reduced == steps[src] or steps[src] == BASE_STEP
+    links = [(s, d) for s, _, d, _ in CONNECTIONS if s in HELD_FROM_SAMPLE and d in roles]
+    assert {d for _, d in links} == {"estimator", "controller"}
+    for src, dst in links:
+        instants = sampling_instants(dst, roles[dst])
+        reduced = fresh_source_step(steps[src], steps[dst], instants)
+        assert reduced == steps[src] or steps[src] == BASE_STEP
 
 
 def test_fresh_source_step_rule() -> None:

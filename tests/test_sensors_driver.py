@@ -79,13 +79,16 @@ def test_imu_zero_g_offsets_add_to_each_axis_and_nothing_else() -> None:
     )
     for imu in (plain, offset):
         imu.u.update(omega=0.1, f_x=G * math.sin(theta), f_z=G * math.cos(theta))
-    for k in range(200):
+    plain.do_step(0.0, 0.02)
+    offset.do_step(0.0, 0.02)
+    assert plain.y["sample"] == offset.y["sample"] == 0  # the first sample is due at 20 ms
+    for k in range(1, 200):
         plain.do_step(k * 0.02, 0.02)
         offset.do_step(k * 0.02, 0.02)
         assert offset.y["gyro"] == plain.y["gyro"]
-        if plain.y["sample"] > 0:
-            assert offset.y["acc_x"] - plain.y["acc_x"] == pytest.approx(0.4905, abs=1e-12)
-            assert offset.y["acc_z"] - plain.y["acc_z"] == pytest.approx(-0.24525, abs=1e-12)
+        assert plain.y["sample"] == offset.y["sample"] == k
+        assert offset.y["acc_x"] - plain.y["acc_x"] == pytest.approx(0.4905, abs=1e-12)
+        assert offset.y["acc_z"] - plain.y["acc_z"] == pytest.approx(-0.24525, abs=1e-12)
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.02, 0.013, 0.045])

@@ -1,6 +1,7 @@
 """Installed from a wheel into a fresh environment, the package builds and runs scenarios.
 
-The wheel is built from this checkout and installed without dependencies into a new
+The wheel is built from a copy of this checkout's tracked files (setuptools builds in
+the source folder, which must stay untouched) and installed without dependencies into a new
 virtual environment that sees this environment's third-party packages through a
 ``.pth`` file. From an empty folder, ``capsule-cosim build``, ``run`` and ``reproduce``
 must succeed, the build outputs must land in the user cache (``XDG_CACHE_HOME``), and
@@ -10,6 +11,7 @@ site-packages must gain only ``capsule_cosim`` and its dist-info.
 from __future__ import annotations
 
 import os
+import shutil
 import site
 import subprocess
 import sys
@@ -28,8 +30,22 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str], timeout: float = 600) -
     return proc.stdout
 
 
+def _tracked_copy(dest: Path) -> Path:
+    """Copy the checkout's tracked files (``git ls-files``) to ``dest``."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True, timeout=60
+    ).stdout.decode()
+    for name in filter(None, listed.split("\0")):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
 def test_wheel_installs_one_name_and_runs_from_an_empty_folder(tmp_path: Path) -> None:
     dist = tmp_path / "dist"
+    source = _tracked_copy(tmp_path / "source")
     _run(
         [
             sys.executable,
@@ -39,7 +55,7 @@ def test_wheel_installs_one_name_and_runs_from_an_empty_folder(tmp_path: Path) -
             "--no-deps",
             "-w",
             str(dist),
-            str(ROOT),
+            str(source),
         ],
         tmp_path,
         dict(os.environ),

@@ -358,7 +358,7 @@ class LinearLoopSim:
                 self._camera_only_step(instant)
 
     def _low_pass(self, x: _Value, age: float) -> None:
-        """:meth:`components.filters.CriticalLowPass.update` at an estimator instant:
+        """:meth:`components.filters.FeedbackFilter.update` at an estimator instant:
         integrate the input held since the last update, then hold ``x`` (``age``: how
         old its information is now, s, for the equivalent-delay records)."""
         if not self.lp_started:  # the component starts the filter at rest at its first input

@@ -12,7 +12,8 @@ naming a native FMU) also compiles the Python-free FMUs
 packs the paper scenarios with native physics (``<name>_native.ssp``); with no C
 compiler it says so in one line and skips them. ``--component PATH.py:ClassName [--name NAME]``
 builds a user's Block into ``NAME.fmu`` instead (:mod:`capsule_cosim.harness.fmu.custom`;
-in ``--dest``, default the current folder).
+in ``--dest``, default the current folder). ``--doc`` also rewrites ``docs/interface.md``
+of a checkout from ``components/registry.py`` (:func:`capsule_cosim.harness.fmu.build.interface_markdown`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import argparse
 from pathlib import Path
 
 from capsule_cosim.harness import workspace
-from capsule_cosim.harness.fmu.build import build_fmus
+from capsule_cosim.harness.fmu.build import build_fmus, write_interface_doc
 from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
@@ -48,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="rewrite the paper and fault scenarios' sources from code before packing",
     )
     parser.add_argument("--no-ssp", action="store_true", help="build the FMUs only")
+    parser.add_argument(
+        "--doc",
+        action="store_true",
+        help="also rewrite docs/interface.md (the FMU contract) from the component registry",
+    )
     parser.add_argument(
         "--native",
         action="store_true",
@@ -81,6 +87,12 @@ def main(args: argparse.Namespace) -> int:
     if python_names or not args.names:
         for name, path in build_fmus(fmu_dir, python_names or None, args.force).items():
             print(f"{name}: {path}")
+    if args.doc:
+        if not workspace.is_checkout():
+            raise UserError(
+                "--doc rewrites docs/interface.md of a source checkout; this is an installed package"
+            )
+        print(f"interface: {write_interface_doc()}")
     native_built = False
     if args.native or native_names:
         native = build_native_fmus(fmu_dir, native_names or None, args.force)

@@ -1,0 +1,190 @@
+"""Bad archives, FMUs and table files a new user meets: each is refused with one line
+naming the culprit (``bad_input_cases.check_refused``), before any FMU steps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from bad_input_cases import (
+    BINARY,
+    DEG10_50,
+    FMU_MEMBER,
+    NAME,
+    RAD,
+    Case,
+    _param,
+    archive_ssv,
+    check_refused,
+    declare_max,
+    good_inputs,
+    in_fmu,
+    limit,
+    lut,
+    lut_file,
+    md_edit,
+    not_a_zip,
+    run_fmu,
+    ssp,
+    zeros,
+)
+from test_lut_maxwell import MAP
+
+from capsule_cosim.harness.ssp import SSD_NAME, archive, reader
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The good inputs every case spoils: a scenario's sources and its archive."""
+    return good_inputs(tmp_path_factory)
+
+
+ARCHIVE_CASES = [
+    Case("archive-not-a-zip", not_a_zip, run_fmu(), 2, (f"{NAME}.ssp", "not a readable")),
+    Case(
+        "archive-zip-bomb",
+        ssp(extra={"resources/bomb.bin": zeros(64 * 2**20)}),
+        run_fmu(),
+        2,
+        (f"{NAME}.ssp", "resources/bomb.bin", "zip bomb"),
+    ),
+    Case(
+        "archive-member-over-limit",
+        limit(archive, "MAX_MEMBER_BYTES", 100_000),
+        run_fmu(),
+        2,
+        (f"{NAME}.ssp", "member 'resources/", "over the limit"),
+    ),
+    Case(
+        "archive-total-over-limit",
+        limit(archive, "MAX_TOTAL_BYTES", 1_000_000),
+        run_fmu(),
+        2,
+        (f"{NAME}.ssp", "add up", "over the limit"),
+    ),
+    Case(
+        "archive-ssd-over-limit",
+        limit(reader, "MAX_XML_BYTES", 1000),
+        run_fmu(),
+        2,
+        (SSD_NAME, "larger than the 1000 bytes"),
+    ),
+    Case(
+        "archive-zip-slip",
+        ssp(extra={"../evil.txt": b"x"}),
+        run_fmu(),
+        2,
+        ("'../evil.txt'", "zip-slip"),
+    ),
+    Case(
+        "archive-fmu-missing",
+        ssp(member_edits={FMU_MEMBER: None}),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER, "missing"),
+    ),
+    Case(
+        "fmu-not-a-zip",
+        ssp(fmu=FMU_MEMBER, fmu_edits=lambda d: b"garbage"),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER, "unreadable"),
+    ),
+    Case(
+        "fmu-no-binary-for-platform",
+        ssp(fmu=FMU_MEMBER, fmu_edits=in_fmu({BINARY: None})),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER, "no binary for this platform", BINARY, "win64"),
+    ),
+    Case(
+        "fmu-garbage-binary",
+        ssp(fmu=FMU_MEMBER, fmu_edits=in_fmu({BINARY: b"this is no shared library"})),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER, BINARY, "not a shared library"),
+    ),
+    Case(
+        "fmu-truncated-binary",
+        ssp(fmu=FMU_MEMBER, fmu_edits=in_fmu({BINARY: b"\x7fELF" + zeros(60)})),
+        run_fmu(),
+        2,
+        (f"{NAME}.ssp", "component plant", "set-up", "CapsulePlant.fmu cannot be loaded"),
+    ),
+    Case(
+        "fmu-zip-bomb",
+        ssp(fmu=FMU_MEMBER, fmu_edits=in_fmu({}, {"resources/bomb.bin": zeros(64 * 2**20)})),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER, "resources/bomb.bin", "zip bomb"),
+    ),
+    Case(
+        "fmu-no-cosimulation",
+        ssp(fmu=FMU_MEMBER, fmu_edits=md_edit(b"<CoSimulation", b"<ModelExchange")),
+        run_fmu(),
+        2,
+        ("component plant", FMU_MEMBER),
+    ),
+    Case(
+        "fmu-ssv-above-declared-max",
+        archive_ssv(
+            "plant",
+            _param("theta0", "0.0"),
+            _param("theta0", "1.0"),
+            fmu=FMU_MEMBER,
+            fmu_edits=declare_max("theta0", "0.5"),
+        ),
+        run_fmu(),
+        2,
+        (
+            "plant.ssv",
+            "parameter theta0",
+            "value 1.0",
+            "maximum <= 0.5",
+            "modelDescription.xml",
+            FMU_MEMBER,
+        ),
+    ),
+    # lut import
+    Case(
+        "lut-partial-range",
+        lut_file(DEG10_50),
+        lut(),
+        2,
+        ("maxwell.csv", "theta [deg]", "covers 10 to 50 deg", "0 to 90 deg"),
+    ),
+    Case(
+        "lut-radians-under-deg",
+        lut_file(RAD),
+        lut(),
+        2,
+        ("maxwell.csv", "theta [deg]", "look like radians", "1.571"),
+    ),
+    Case(
+        "lut-semicolons-with-bom",
+        lut_file(sep=";", bom=True),
+        lut(),
+        2,
+        ("maxwell.csv:1", "semicolons"),
+    ),
+    Case("lut-tabs", lut_file(sep="\t"), lut(), 2, ("maxwell.csv:1", "tabs")),
+    Case("lut-missing-file", lambda i: i.tmp / "none.csv", lut(), 2, ("none.csv", "cannot read")),
+    Case(
+        "lut-unwritable-out",
+        lut_file(),
+        lambda p, i: ["lut", "import", str(p), "--map", MAP, "--out", "/proc/capsule-table.csv"],
+        2,
+        ("/proc/capsule-table.csv", "cannot write"),
+    ),
+]
+
+
+@pytest.mark.parametrize("case", ARCHIVE_CASES, ids=[c.id for c in ARCHIVE_CASES])
+def test_bad_archive_is_one_line_naming_the_culprit(
+    case: Case,
+    good: tuple[Path, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    check_refused(case, good, tmp_path, monkeypatch, capsys)
