@@ -9,6 +9,7 @@
  * until the next; `sample` counts the samples delivered.
  */
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -26,34 +27,15 @@ struct ModelState {
 
 ModelState *model_new(void) { return (ModelState *)calloc(1, sizeof(ModelState)); }
 
-void model_free(ModelState *s) {
-    if (s == NULL) return;
-    pipeline_free(&s->pipeline);
-    free(s);
-}
+void model_free(ModelState *s) { sampled_state_free(s, offsetof(ModelState, pipeline)); }
 
 ModelState *model_copy(const ModelState *s) {
-    ModelState *c = model_new();
-    if (c == NULL || s == NULL) return c;
-    *c = *s;
-    if (pipeline_copy(&c->pipeline, &s->pipeline) != 0) {
-        free(c);
-        return NULL;
-    }
-    return c;
+    return (ModelState *)sampled_state_copy(s, sizeof *s, offsetof(ModelState, pipeline));
 }
 
 int model_check(Instance *inst) {
-    /* The sensor faults of components/faults.py are injected by the Python FMU only. */
-    if (inst->v[VR_dropout_prob] != 0.0 || inst->v[VR_latency_jitter_s] != 0.0 ||
-        inst->v[VR_burst_scale] != 0.0) {
-        fmu_log(inst, fmi2Error,
-                "%s: dropout_prob, latency_jitter_s and burst_scale must be 0 (fault "
-                "injection is not implemented in the native FMU; use the Python FMU)",
-                MODEL_IDENTIFIER);
-        return 1;
-    }
-    return 0;
+    return sampled_faults_off(inst, inst->v[VR_dropout_prob], inst->v[VR_latency_jitter_s],
+                              inst->v[VR_burst_scale]);
 }
 
 int model_init(Instance *inst) {

@@ -64,6 +64,34 @@ void pipeline_free(Pipeline *p) {
     memset(p, 0, sizeof *p);
 }
 
+void *sampled_state_copy(const void *src, size_t size, size_t pipeline_at) {
+    char *c = (char *)calloc(1, size);
+    if (c == NULL || src == NULL) return c;
+    memcpy(c, src, size);
+    if (pipeline_copy((Pipeline *)(c + pipeline_at),
+                      (const Pipeline *)((const char *)src + pipeline_at)) != 0) {
+        free(c);
+        return NULL;
+    }
+    return c;
+}
+
+void sampled_state_free(void *state, size_t pipeline_at) {
+    if (state == NULL) return;
+    pipeline_free((Pipeline *)((char *)state + pipeline_at));
+    free(state);
+}
+
+int sampled_faults_off(const Instance *inst, double dropout_prob, double latency_jitter_s,
+                       double burst_scale) {
+    if (dropout_prob == 0.0 && latency_jitter_s == 0.0 && burst_scale == 0.0) return 0;
+    fmu_log(inst, fmi2Error,
+            "%s: dropout_prob, latency_jitter_s and burst_scale must be 0 (fault injection "
+            "is not implemented in the native FMU; use the Python FMU)",
+            MODEL_IDENTIFIER);
+    return 1;
+}
+
 static uint64_t splitmix64(uint64_t *x) {
     uint64_t z = (*x += 0x9E3779B97F4A7C15ULL);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;

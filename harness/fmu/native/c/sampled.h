@@ -3,7 +3,10 @@
 #ifndef CAPSULE_SAMPLED_H
 #define CAPSULE_SAMPLED_H
 
+#include <stddef.h>
 #include <stdint.h>
+
+#include "capsule_fmu.h"
 
 #define TIME_EPS 1e-9 /* s: tolerance between a sample instant and a communication point */
 #define PIPELINE_WIDTH 3
@@ -37,6 +40,16 @@ int pipeline_pop_due(Pipeline *p, double t, Sample *out);
 /* Deep copy into *dst (uninitialised); 0 when fine. */
 int pipeline_copy(Pipeline *dst, const Pipeline *src);
 void pipeline_free(Pipeline *p);
+
+/* A sensor's ModelState of `size` bytes owns one resource, the Pipeline at byte offset
+ * `pipeline_at`: its deep copy (NULL when out of memory) and its release. */
+void *sampled_state_copy(const void *src, size_t size, size_t pipeline_at);
+void sampled_state_free(void *state, size_t pipeline_at);
+
+/* The sensor faults of components/faults.py are injected by the Python FMU only: 0 when
+ * they are off, else 1 with one logged line naming the parameters. */
+int sampled_faults_off(const Instance *inst, double dropout_prob, double latency_jitter_s,
+                       double burst_scale);
 
 /* xoshiro256** seeded through splitmix64; standard normals by the Marsaglia polar method. */
 typedef struct {
