@@ -9,7 +9,11 @@ from capsule_cosim.components.parameters import CameraOnlyParams, EkfParams
 from capsule_cosim.harness.analysis.cells import map_cells
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import ESTIMATORS, LoopCase
-from capsule_cosim.harness.analysis.tables import MAP_DELAY_SEARCH_S, margin_columns
+from capsule_cosim.harness.analysis.tables import (
+    MAP_DELAY_SEARCH_S,
+    lifted_columns,
+    margin_columns,
+)
 
 DEFAULT_MPC_RATES = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.5, 15.0, 20.0, 25.0)
 """MPC rates 1/T_s of the map, Hz."""
@@ -60,10 +64,7 @@ def map_row(
         "mpc_rate_hz": mpc_rate_hz,
         "camera_rate_hz": camera_rate_hz,
         "estimator": estimator,
-        "spectral_radius": lf.spectral_radius_per_sample,
-        "stable": lf.stable,
-        "period_s": lf.period,
-        "growth_rate_1_s": lf.growth_rate,
+        **lifted_columns(lf),
     }
     if margins:
         row.update(margin_columns(case, lf, max_delay_s))

@@ -56,6 +56,17 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> Path:
     return path
 
 
+def lifted_columns(lifted: LiftedLoop) -> dict[str, float | bool]:
+    """The lifted loop's stability as table columns: ``spectral_radius`` (per period
+    ``period_s``), ``stable`` and ``growth_rate_1_s`` (ln rho / period, 1/s)."""
+    return {
+        "spectral_radius": lifted.spectral_radius_per_sample,
+        "stable": lifted.stable,
+        "period_s": lifted.period,
+        "growth_rate_1_s": lifted.growth_rate,
+    }
+
+
 def margin_columns(
     case: LoopCase, lifted: LiftedLoop, max_delay_s: float = MAP_DELAY_SEARCH_S
 ) -> dict[str, float | bool]:
@@ -139,10 +150,7 @@ def paper_case_rows(
             "K_prev": fb.K_prev,
             "K_d": fb.K_d,
             "d_gain": fb.d_gain,
-            "period_s": lf.period,
-            "spectral_radius": lf.spectral_radius_per_sample,
-            "growth_rate_1_s": lf.growth_rate,
-            "stable": lf.stable,
+            **lifted_columns(lf),
         }
         if margins:
             row.update(margin_columns(case, lf, max_delay_s))
