@@ -26,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--step-deg",
         type=float,
-        default=0.0,
-        help="theta0 grid step, deg (default: the actuation table's grid)",
+        default=None,
+        help="theta0 grid step, deg, in (0, 90] (default: the actuation table's grid)",
     )
     parser.add_argument(
         "--mpc-rates", type=str, default="", help="comma-separated MPC rates, Hz (default: 2..25)"
@@ -69,9 +69,11 @@ def _rates(text: str, default: Sequence[float]) -> list[float]:
 
 def main(args: argparse.Namespace) -> int:
     """Run the analysis, write every output into ``args.out`` and print the paper cases."""
+    if args.step_deg is not None and not 0.0 < args.step_deg <= 90.0:
+        raise UserError(f"--step-deg {args.step_deg:g}: must be in (0, 90]")
     table = run_analysis(
         args.out,
-        step_deg=args.step_deg,
+        step_deg=0.0 if args.step_deg is None else args.step_deg,
         mpc_rates=_rates(args.mpc_rates, DEFAULT_MPC_RATES),
         camera_rates=_rates(args.camera_rates, DEFAULT_CAMERA_RATES),
         margins=not args.no_margins,

@@ -22,7 +22,7 @@ import argparse
 from pathlib import Path
 
 from capsule_cosim.harness import workspace
-from capsule_cosim.harness.fmu.build import build_fmus, write_interface_doc
+from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus, write_interface_doc
 from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
@@ -82,6 +82,10 @@ def main(args: argparse.Namespace) -> int:
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
+    unknown = [n for n in args.names if n not in SCRIPTS and n not in NATIVE_MODELS]
+    if unknown:
+        known = ", ".join(sorted([*SCRIPTS, *NATIVE_MODELS]))
+        raise UserError(f"no component named {', '.join(unknown)} (components: {known})")
     native_names = [n for n in args.names if n in NATIVE_MODELS]
     python_names = [n for n in args.names if n not in NATIVE_MODELS]
     if python_names or not args.names:

@@ -1,8 +1,9 @@
 """``capsule-cosim`` command line: one subcommand per module, imported only when used.
 
 Each subcommand module exposes ``add_arguments(parser)`` and ``main(args) -> int``.
-Errors that a user can fix (:class:`capsule_cosim.harness.master.errors.UserError`) print one line and
-exit with status 2; nothing prints a traceback for bad input.
+Errors that a user can fix (:class:`capsule_cosim.harness.master.errors.UserError`, an
+unusable path) print one line and exit with status 2; a peer that cannot be reached or a
+full disk print one line and exit 1. Nothing prints a traceback for bad input.
 """
 
 from __future__ import annotations
@@ -18,7 +19,18 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from capsule_cosim.components.link import LinkError
 from capsule_cosim.harness.master import UserError
+
+USER_PATH_ERRORS = (
+    FileNotFoundError,
+    FileExistsError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+)
+"""Errors of a path given on the command line (exit 2, as bad input); any other OSError
+(a full disk, say) exits 1."""
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "lut": ("capsule_cosim.harness.cli.lut", "generate or import magnetic actuation lookup tables"),
@@ -84,6 +96,13 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
         code = 2
+    except LinkError as exc:  # the other PC is not there, or left
+        print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
+        code = 1
+    except OSError as exc:  # a path the user named is unusable, or the disk is full
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"capsule-cosim {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        code = 2 if isinstance(exc, USER_PATH_ERRORS) else 1
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM where a command asked for it
         print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
         code = 128 + int(getattr(exc, "signum", signal.SIGINT))

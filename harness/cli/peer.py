@@ -11,6 +11,7 @@ into ``--out``. The first line printed is the address listened on.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -51,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=60.0,
-        help="longest wait for the other PC to connect (and, as estimator, for each command), s",
+        help="longest wait for the other PC to connect (and, as estimator, for each command), "
+        "s; a listening controller waits this long for each link (inf: no limit)",
     )
     parser.add_argument("--stop-time", default=None, help="estimator role: stop time, s")
     parser.add_argument(
@@ -67,8 +69,12 @@ def _say(line: str) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early."""
-    if args.delay_ms < 0:
-        raise UserError(f"--delay-ms {args.delay_ms}: must not be negative")
+    if not (math.isfinite(args.delay_ms) and args.delay_ms >= 0):
+        raise UserError(f"--delay-ms {args.delay_ms}: must be a finite delay >= 0")
+    if math.isnan(args.timeout) or args.timeout <= 0:
+        raise UserError(f"--timeout {args.timeout}: must be a wait > 0 s (inf: no limit)")
+    if args.sessions is not None and args.sessions < 1:
+        raise UserError(f"--sessions {args.sessions}: must be at least 1")
     if args.role == "estimator":
         return _estimator(args)
     if args.connect:
@@ -85,7 +91,9 @@ def main(args: argparse.Namespace) -> int:
         return 0
     server = PeerServer(host, port, controller_handler(factory, delay))
     _say(f"{what} listening on {server.address[0]}:{server.address[1]}")
-    server.serve(args.sessions, log=_say)
+    server.serve(
+        args.sessions, log=_say, wait_s=args.timeout if math.isfinite(args.timeout) else None
+    )
     return 0
 
 

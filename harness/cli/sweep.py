@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
 from capsule_cosim.harness.sweep.figures import write_figures
 from capsule_cosim.harness.sweep.table import CSV, TABLE
@@ -56,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the sweep, draw the figures, print a summary; 1 if a cell failed."""
+    _, sep, port = args.dashboard_address.rpartition(":")
+    if not sep or not port.isdigit() or int(port) > 65535:
+        raise UserError(
+            f"--dashboard-address {args.dashboard_address!r}: expected [HOST]:PORT with a "
+            "port 0..65535"
+        )
     spec = load_spec(args.spec)
     outcome = run_sweep(
         spec,

@@ -224,20 +224,34 @@ class PeerServer:
         self.stopped = threading.Event()
 
     def serve(
-        self, sessions: int | None = None, log: Callable[[str], None] | None = None
+        self,
+        sessions: int | None = None,
+        log: Callable[[str], None] | None = None,
+        wait_s: float | None = None,
     ) -> list[SessionReport]:
-        """Accept and serve ``sessions`` links (None: until :meth:`stop`)."""
+        """Accept and serve ``sessions`` links (None: until :meth:`stop`).
+
+        ``wait_s``: the longest wait for each link, s (None: no limit); when none
+        arrives within it, :class:`LinkError` names the address and the wait.
+        """
         reports: list[SessionReport] = []
         try:
+            since = time.monotonic()
             while not self.stopped.is_set() and (sessions is None or len(reports) < sessions):
                 try:
                     sock, addr = self.sock.accept()
                 except TimeoutError:
+                    if wait_s is not None and time.monotonic() - since > wait_s:
+                        host, port = self.address
+                        raise LinkError(
+                            f"no peer connected to {host}:{port} within {wait_s:g} s (--timeout)"
+                        ) from None
                     continue
                 report = self.handler(Connection(sock, f"{addr[0]}:{addr[1]}"))
                 reports.append(report)
                 if log is not None:
                     log(str(report))
+                since = time.monotonic()
         finally:
             self.sock.close()
         return reports

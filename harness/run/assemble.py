@@ -248,11 +248,18 @@ def run_loaded(
     SlaveError
         A slave failed during set-up.
     UserError
-        The stop time is not after the start, or an instant is not representable.
+        The stop time is not after the start or not on a base step, or an instant is not
+        representable.
     """
     stop = loaded.scenario.stop_time if stop_time is None else stop_time
     if stop <= loaded.scenario.start_time:
         raise UserError(f"stop time {float(stop)} s is not after the start time")
+    base = loaded.scenario.base_step
+    if ((stop - loaded.scenario.start_time) / base).denominator != 1:
+        raise UserError(
+            f"stop time {float(stop)} s is not a whole number of base steps of "
+            f"{float(base)} s after the start"
+        )
     ex, obs = build_execution(
         loaded, backend, exchange=exchange, isolate=isolate, step_timeout=step_timeout
     )

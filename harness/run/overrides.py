@@ -2,9 +2,9 @@
 
 ``capsule-cosim run SCENARIO --param link.port=50123`` changes a start value of a loaded
 scenario without touching its files. An override names a component of the scenario and
-one of its model's variables that an ``.ssv`` may set (a parameter or an input, not an
-output); the value must parse as the variable's type (Real: a finite number; Integer:
-an integer; Boolean: true/false/1/0; String: as given). Ranges are checked where the
+one of its model's variables that an ``.ssv`` may set (a parameter or an unconnected
+input, not an output); the value must parse as the variable's type (Real: a finite
+number; Integer: an integer within 32 bits; Boolean: true/false/1/0; String: as given). Ranges are checked where the
 ``.ssv`` values are, when the component is set up.
 """
 
@@ -18,6 +18,9 @@ from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import with_start_values
 from capsule_cosim.harness.ssp import LoadedScenario
 from capsule_cosim.harness.ssp.model import ParamValue
+
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+"""The range of an fmi2Integer (a 32-bit int)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +56,13 @@ def _typed(text: str, value: str, kind: str) -> ParamValue:
             number = float(v)
             if not number.is_integer():
                 raise ValueError(v)
-            return int(number)
+            integer = int(v) if v.lstrip("+-").isdigit() else int(number)
+            if not INT32_MIN <= integer <= INT32_MAX:
+                raise UserError(
+                    f"--param {text}: {v} is outside an FMI Integer's range "
+                    f"[{INT32_MIN}, {INT32_MAX}]"
+                )
+            return integer
         if kind == "Boolean":
             if v.lower() not in ("true", "false", "1", "0"):
                 raise ValueError(v)
@@ -106,6 +115,19 @@ def parse_overrides(loaded: LoadedScenario, items: Sequence[str]) -> list[Overri
         if var.causality == "output":
             raise UserError(
                 f"--param {text}: {component}.{variable} is an output and cannot be given a value"
+            )
+        source = next(
+            (
+                f"{c.start_element}.{c.start_connector}"
+                for c in loaded.scenario.connections
+                if (c.end_element, c.end_connector) == (component, variable)
+            ),
+            None,
+        )
+        if source is not None:
+            raise UserError(
+                f"--param {text}: {component}.{variable} is an input connected from "
+                f"{source}, which sets it at every step"
             )
         out.append(Override(component, variable, _typed(text, value, var.type), text))
     return out

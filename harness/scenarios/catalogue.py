@@ -55,7 +55,7 @@ from capsule_cosim.components.closed_loop import (
 from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.master import gcd, rate_to_period, to_fraction
+from capsule_cosim.harness.master import UserError, gcd, rate_to_period, to_fraction
 from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.ssp.model import ParamValue
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
@@ -305,7 +305,10 @@ def _own_params(c: ComponentSpec) -> Any | None:
     if ct is None or ct.role != c.name:
         return None
     fields = {f.name for f in dataclasses.fields(ct.params)}
-    return ct.params(**{k: v for k, v in c.parameters if k in fields})
+    try:
+        return ct.params(**{k: v for k, v in c.parameters if k in fields})
+    except ValueError as exc:  # a value out of its declared range
+        raise UserError(f"component {c.name}: {exc}") from None
 
 
 def rederive_steps(scenario: Scenario) -> Scenario:
