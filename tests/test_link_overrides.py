@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from fractions import Fraction
 from pathlib import Path
 
@@ -49,22 +50,28 @@ def test_bad_overrides_name_what_is_wrong(folder: Path, item: str, needle: str) 
 
 def test_overrides_are_typed_and_replace_or_add_start_values(folder: Path) -> None:
     loaded = load(folder, "labview")
-    items = ["link.port=50123", "link.timeout_s=0.25", "link.mode=1", "link.theta_hat=0.1"]
+    items = ["link.port=50123", "link.timeout_s=0.25", "link.mode=1"]
     parsed = parse_overrides(loaded, items)
     assert [(o.variable, o.value) for o in parsed] == [
         ("port", 50123),
         ("timeout_s", 0.25),
         ("mode", 1),
-        ("theta_hat", 0.1),
     ]
     assert isinstance(parsed[0].value, int) and isinstance(parsed[1].value, float)
     before = dict(loaded.scenario.component("plant").parameters)
     apply_overrides(loaded, items)
     link = dict(loaded.scenario.component("link").parameters)
     assert link["port"] == 50123 and link["timeout_s"] == 0.25 and link["mode"] == 1
-    assert link["theta_hat"] == 0.1  # an input's start value, added
     assert list(link).count("port") == 1
     assert dict(loaded.scenario.component("plant").parameters) == before
+
+
+def test_an_input_its_connection_sets_is_refused(folder: Path) -> None:
+    """The connection overwrites an input at every step: a start value would do nothing."""
+    with pytest.raises(
+        UserError, match=re.escape("link.theta_hat is an input connected from estimator.theta_hat")
+    ):
+        parse_overrides(load(folder, "labview"), ["link.theta_hat=0.1"])
 
 
 def test_override_changes_the_run(folder: Path) -> None:

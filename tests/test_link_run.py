@@ -304,7 +304,10 @@ def test_unreachable_peer_inprocess_fails_at_set_up(sources: Path, tmp_path: Pat
     ("args", "needle"),
     [
         (["--role", "controller", "--listen", "nowhere"], "--listen 'nowhere': expected HOST:PORT"),
-        (["--role", "controller", "--listen", "127.0.0.1:0", "--delay-ms", "-5"], "must not be"),
+        (
+            ["--role", "controller", "--listen", "127.0.0.1:0", "--delay-ms", "-5"],
+            "finite delay >= 0",
+        ),
         (["--role", "estimator", "--listen", "127.0.0.1:0"], "needs a fixed port"),
         (["--role", "controller", "--listen", "127.0.0.1:0", "--scenario", "x/none.ssp"], "x/none"),
     ],
