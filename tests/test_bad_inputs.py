@@ -299,6 +299,13 @@ CASES = [
         ("component camera", "frame_rate_hz = -5.0 Hz", "accepted > 0.0"),
     ),
     Case(
+        "param-rate-beyond-the-base-step",
+        good_folder,
+        run_args("inprocess", "--param", "camera.frame_rate_hz=1e12"),
+        2,
+        ("component camera", "frame_rate_hz = 1e+12 Hz", "at most 1000 Hz"),
+    ),
+    Case(
         "param-integer-beyond-32-bits",
         good_folder,
         run_args("inprocess", "--param", "camera.seed=4294967301"),

@@ -327,6 +327,15 @@ def rederive_steps(scenario: Scenario) -> Scenario:
         roles[c.name] = params
     if set(roles) != set(LOOP_ROLES):
         return scenario
+    for role, params in roles.items():
+        for f in dataclasses.fields(params):
+            rate = getattr(params, f.name)
+            if f.name.endswith("rate_hz") and rate * BASE_STEP > 1:
+                # Only the latest sample of a base step reaches a consumer.
+                raise UserError(
+                    f"component {role}: {f.name} = {rate:g} Hz samples more than once per "
+                    f"base step of {float(BASE_STEP):g} s (at most {float(1 / BASE_STEP):g} Hz)"
+                )
     steps = communication_steps(roles)
     components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
     base = gcd([BASE_STEP, *(c.step for c in components)])
