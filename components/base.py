@@ -89,6 +89,12 @@ def parameter(
     )
 
 
+def unit_label(meta: dict[str, Any]) -> str:
+    """The unit of a parameter's metadata as printed after a value ("" for the unitless "1")."""
+    unit = str(meta.get("unit", ""))
+    return "" if unit == "1" else unit
+
+
 def accepted_range(meta: dict[str, Any]) -> str:
     """Human-readable accepted range of a parameter's metadata."""
     low, high = meta.get("low"), meta.get("high")
@@ -118,7 +124,7 @@ class Parameters:
                 bad = value > high
             if bad:
                 raise ValueError(
-                    f"{type(self).__name__}.{f.name} = {value!r} {meta.get('unit', '')}".rstrip()
+                    f"{type(self).__name__}.{f.name} = {value!r} {unit_label(meta)}".rstrip()
                     + f" is out of range: accepted {accepted_range(meta)}"
                 )
 

@@ -403,3 +403,18 @@ def test_a_value_an_fmu_refuses_at_initialisation_is_named_with_its_reason(
         "CapsulePlant initialization: ValueError: PlantParams: theta_min must be below theta_max"
         in line
     )
+
+
+def test_a_target_beyond_the_table_stops_at_control_start_in_one_line(
+    good: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """114.6 deg lies beyond the FE table (0-90 deg): no warning of the table's clamp
+    precedes the controller's one line, and the second of results before it is kept."""
+    out = tmp_path / "out"
+    args = ["run", str(good[0]), "--backend", "inprocess", "--out", str(out)]
+    rc = main([*args, "--stop-time", "1.5", "--param", "controller.theta_ref=2.0"])
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert "theta_ref = 114.59 deg at t = 1.000000 s is beyond the coils' reach" in line
+    rows = (out / "results.csv").read_text().splitlines()
+    assert float(rows[-1].split(",")[0]) == pytest.approx(1.0)

@@ -40,11 +40,13 @@ step of lag per link under Jacobi exchange.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from capsule_cosim.components.actuation import PITCH_RANGE_DEG
 from capsule_cosim.components.closed_loop import (
     MANEUVERS,
     STRATEGIES,
@@ -287,6 +289,9 @@ def retarget_notch(scenario: Scenario) -> Scenario:
     theta_ref = controller.parameter("theta_ref")
     if ctl is None or est is None or theta_ref is None or not getattr(est, "notch_hz", 0.0) > 0.0:
         return scenario
+    lo, hi = (math.radians(d) for d in PITCH_RANGE_DEG)
+    if not lo <= float(theta_ref) <= hi:
+        return scenario  # beyond the table: the controller refuses it at control start
     notch = operating_mode_hz(ctl, float(theta_ref))
     updated = _with_parameters(estimator, {"notch_hz": notch})
     components = tuple(updated if c is estimator else c for c in scenario.components)
