@@ -29,6 +29,7 @@ from bad_input_cases import (
 )
 from test_bad_inputs_archives import ARCHIVE_CASES
 
+from capsule_cosim.harness import workspace
 from capsule_cosim.harness.cli.main import main
 
 
@@ -346,6 +347,30 @@ CASES = [
         ],
         2,
         ("--dashboard-address 'x:y'", "PORT"),
+    ),
+    Case(
+        "sweep-stability-map-missing",
+        good_folder,
+        lambda p, i: ["sweep", "x.toml", "--out", str(i.tmp / "s"), "--stability-map", "none.csv"],
+        2,
+        ("--stability-map none.csv", "no such file"),
+    ),
+    Case(
+        "build-scenarios-missing",
+        good_folder,
+        lambda p, i: ["build", "--scenarios", str(i.tmp / "none"), "--dest", str(i.tmp / "b")],
+        2,
+        ("--scenarios", "none: no such folder"),
+    ),
+    Case(
+        "swap-step-negative",
+        good_folder,
+        lambda p, i: [
+            *("swap", str(i.archive), "--slot", "camera", "--step", "-1"),
+            *("--fmu", str(workspace.fmu_dir() / "Camera.fmu"), "--out", str(i.tmp / "n.ssp")),
+        ],
+        2,
+        ("--step -1", "must be positive"),
     ),
     Case(
         "analyze-step-zero",

@@ -82,6 +82,8 @@ def main(args: argparse.Namespace) -> int:
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
+    if args.scenarios is not None and not args.no_ssp and not args.scenarios.is_dir():
+        raise UserError(f"--scenarios {args.scenarios}: no such folder")
     unknown = [n for n in args.names if n not in SCRIPTS and n not in NATIVE_MODELS]
     if unknown:
         known = ", ".join(sorted([*SCRIPTS, *NATIVE_MODELS]))

@@ -63,6 +63,8 @@ def main(args: argparse.Namespace) -> int:
             f"--dashboard-address {args.dashboard_address!r}: expected [HOST]:PORT with a "
             "port 0..65535"
         )
+    if args.stability_map is not None and not Path(args.stability_map).is_file():
+        raise UserError(f"--stability-map {args.stability_map}: no such file")
     spec = load_spec(args.spec)
     outcome = run_sweep(
         spec,
@@ -74,10 +76,14 @@ def main(args: argparse.Namespace) -> int:
         dashboard_address=args.dashboard_address,
         log=_log,
     )
+    rows = read_results(args.out).to_pylist()
     figures = []
     if not args.no_figures:
-        rows = read_results(args.out).to_pylist()
         figures = write_figures(spec, rows, args.out, args.stability_map, _log)
+    failed = [r for r in rows if r.get("status") == "failed"]
+    if failed:
+        first = failed[0]
+        print(f"cell {first['cell']} failed: {first['error']}", file=sys.stderr)
     print(
         f"{spec.path.name}: {outcome.cells} cells ({outcome.ran} run, {outcome.skipped} "
         f"already done, {outcome.failed} failed) in {outcome.wall_s:.1f} s; "

@@ -109,6 +109,8 @@ def swap(
                 new_step = to_fraction(step)
             except TimeError as exc:
                 raise UserError(f"--step {step}: {exc}") from None
+            if new_step <= 0:
+                raise UserError(f"--step {step}: a communication step must be positive")
         names = {p.name for p in fit.checked} | set(fit.extra)
         inputs = {p.name for p in fit.checked if p.causality == "input"}
         start_inputs = tuple((k, v) for k, v in old.parameters if k in inputs)
