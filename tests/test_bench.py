@@ -122,6 +122,14 @@ def test_unavailable_peer_is_null_with_reason() -> None:
         30.0,
     )
     assert ok["wall_s"] == 3.0 and ok["rtf"] == 10.0
+    profiled = summarize_engine(
+        [
+            {"wall_s": w, "fmu_calls_by_slave": {"plant fmi2DoStep": {"total_s": w / 2}}}
+            for w in (5.0, 2.0, 3.0)
+        ],
+        30.0,
+    )  # the first run was the slowest: the profile is the median run's, 3.0 s
+    assert profiled["fmu_calls_by_slave"]["plant fmi2DoStep"]["total_s"] == 1.5
     stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
     empty = {"median": None}
     mpc = {

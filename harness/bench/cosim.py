@@ -162,7 +162,8 @@ COPIED_KEYS = (
     "raw_ctypes_call_ns",
     "empty_fmu_call_us",
 )
-"""Keys of an engine's first successful run copied into its summary."""
+"""Keys of an engine's median run (by wall time) copied into its summary: its call
+profile then matches the summary's median wall time."""
 
 
 def summarize_engine(runs: Sequence[dict[str, Any]], stop: float) -> dict[str, Any]:
@@ -206,11 +207,12 @@ def summarize_engine(runs: Sequence[dict[str, Any]], stop: float) -> dict[str, A
             out[f"{key}_runs"] = vals
     if out.get("cpu_s"):
         out["rtf_cpu"] = stop / out["cpu_s"]
+    median_run = sorted(ok, key=lambda r: float(r["wall_s"]))[(len(ok) - 1) // 2]
     for key in COPIED_KEYS:
-        if key in ok[0]:
-            out[key] = ok[0][key]
-    if isinstance(ok[0].get("component_steps"), dict):
-        out["steps_per_component"] = ok[0]["component_steps"]
+        if key in median_run:
+            out[key] = median_run[key]
+    if isinstance(median_run.get("component_steps"), dict):
+        out["steps_per_component"] = median_run["component_steps"]
     return out
 
 
