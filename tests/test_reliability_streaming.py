@@ -91,6 +91,32 @@ def test_the_csv_is_written_chunk_by_chunk_and_equals_the_record(
 
 
 @pytest.mark.slow
+class _FullDisk:
+    """A file handle that takes only half of each write, then reports a full disk."""
+
+    def __init__(self, fh: object) -> None:
+        self.fh = fh
+
+    def write(self, text: str) -> int:
+        self.fh.write(text[: len(text) // 2])  # type: ignore[attr-defined]
+        self.fh.flush()  # type: ignore[attr-defined]
+        raise OSError(28, "No space left on device")
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.fh, name)
+
+
+def test_a_full_disk_keeps_the_whole_rows_written_before_it(tmp_path: Path) -> None:
+    path = tmp_path / "results.csv"
+    sink = CsvSink(path, ["plant.theta"])
+    sink.write_rows([0.0, 0.001], [[0.1], [0.2]])
+    sink._fh = _FullDisk(sink._fh)  # type: ignore[assignment]
+    with pytest.raises(OSError, match="No space left"):
+        sink.write_rows([0.002, 0.003], [[0.3], [0.4]])
+    assert path.read_bytes() == b"time,plant.theta\r\n0.0,0.1\r\n0.001,0.2\r\n"
+    sink.close()  # closed already: nothing more is written
+
+
 def test_a_streaming_recorder_keeps_memory_flat(tmp_path: Path) -> None:
     """The observer, the CSV file, the metrics and the figure's record hold a bounded
     number of rows (here small bounds): the peak memory of 100 000 rows is that of

@@ -11,8 +11,10 @@ programmatic use), so memory stays flat otherwise.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import os
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from fractions import Fraction
@@ -72,6 +74,7 @@ class CsvSink:
         self.path = Path(path)
         # The sink owns the file until close(): rows are appended chunk by chunk.
         self._fh: IO[str] | None = open(self.path, "w", newline="")  # noqa: SIM115
+        self._whole = 0  # bytes of whole rows in the file
         self._buf = io.StringIO()
         self._writer = csv.writer(self._buf)
         self._writer.writerow(["time", *variables])
@@ -82,8 +85,18 @@ class CsvSink:
         # One write per chunk: a process killed between chunks leaves whole rows only.
         if self._fh is None:
             raise ValueError(f"{self.path}: the CSV sink is closed")
-        self._fh.write(self._buf.getvalue())
-        self._fh.flush()
+        try:
+            self._fh.write(self._buf.getvalue())
+            self._fh.flush()
+            self._whole = self._fh.tell()
+        except OSError:
+            # A full disk may take part of a chunk: keep the whole rows before it.
+            fh, self._fh = self._fh, None
+            with contextlib.suppress(OSError):
+                fh.close()
+            with contextlib.suppress(OSError):
+                os.truncate(self.path, self._whole)
+            raise
         self._buf.seek(0)
         self._buf.truncate()
 
