@@ -380,6 +380,21 @@ CASES = [
         ("--step-deg 0", "(0, 90]"),
     ),
     Case(
+        "peer-estimator-out-under-a-file",
+        a_file,
+        lambda p, i: [
+            "peer",
+            "--role",
+            "estimator",
+            "--listen",
+            "127.0.0.1:0",
+            "--out",
+            str(p / "x"),
+        ],
+        2,
+        ("taken/x", "Not a directory"),
+    ),
+    Case(
         "peer-listens-past-its-timeout",
         good_folder,
         lambda p, i: [

@@ -109,7 +109,10 @@ def _estimator(args: argparse.Namespace) -> int:
             stop = to_fraction(args.stop_time)
         except TimeError as exc:
             raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
+        if stop <= 0:
+            raise UserError(f"--stop-time {args.stop_time}: must be after the start (0 s)")
     out = Path(args.out) if args.out else Path("results") / LABVIEW_NAME
+    out.mkdir(parents=True, exist_ok=True)  # an unusable --out stops here, before listening
     _say(f"capsule-cosim peer: estimator (simulated PC 1) listening on {host}:{port}")
     run = run_estimator(host, port, out, args.timeout, stop)
     if run.result.error is not None:
