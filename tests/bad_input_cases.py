@@ -2,7 +2,8 @@
 the check that a command line refuses the result with one line naming the culprit.
 
 Shared by ``test_bad_inputs.py`` (values, system structures, the command line) and
-``test_bad_inputs_archives.py`` (archives, FMUs, table import).
+``test_bad_inputs_archives.py`` (archives, FMUs, table import); the good inputs are the
+``bad_input_base`` fixture of ``tests/conftest.py``.
 """
 
 from __future__ import annotations
@@ -267,25 +268,31 @@ FMU_MEMBER = "resources/CapsulePlant.fmu"
 BINARY = "binaries/linux64/CapsulePlant.so"
 
 
-def check_refused(
-    case: Case,
-    good: tuple[Path, Path],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    """Run ``case`` and assert its exit status, one line on stderr naming the culprit, no
-    traceback, and no results (the scenario cases stop before any FMU steps)."""
-    inputs = Inputs(good[0], good[1], tmp_path, monkeypatch)
-    path = case.make(inputs)
-    cwd = os.getcwd()
-    rc = main(case.args(path, inputs))
-    assert os.getcwd() == cwd  # a binary that fails to load leaves the process where it was
-    err = capsys.readouterr().err
-    assert rc == case.code, err
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    for needle in case.needles:
-        assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
-    assert not (tmp_path / "out" / "results.csv").exists()  # stopped before simulating
+def refusal_test(cases: list[Case]) -> Callable[..., None]:
+    """The test that each of ``cases`` is refused: its exit status, one line on stderr
+    naming the culprit, no traceback, and no results (the scenario cases stop before any
+    FMU steps). Uses the ``bad_input_base`` fixture (``tests/conftest.py``)."""
+
+    @pytest.mark.parametrize("case", cases, ids=[c.id for c in cases])
+    def test(
+        case: Case,
+        bad_input_base: tuple[Path, Path],
+        tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str],
+    ) -> None:
+        inputs = Inputs(*bad_input_base, tmp_path, monkeypatch)
+        path = case.make(inputs)
+        cwd = os.getcwd()
+        rc = main(case.args(path, inputs))
+        assert os.getcwd() == cwd  # a binary that fails to load leaves the process where it was
+        err = capsys.readouterr().err
+        assert rc == case.code, err
+        assert "Traceback" not in err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, err
+        for needle in case.needles:
+            assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
+        assert not (tmp_path / "out" / "results.csv").exists()  # stopped before simulating
+
+    return test

@@ -34,3 +34,12 @@ def paper_reproduction(tmp_path_factory: pytest.TempPathFactory) -> Reproduction
     trial), in-process backend, two workers, the report in a temporary folder."""
     out = tmp_path_factory.mktemp("reproduce_full")
     return reproduce(out, backend="inprocess", jobs=2, show_progress=False, log=lambda _: None)
+
+
+@pytest.fixture(scope="session")
+def bad_input_base(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, object]:
+    """The good inputs the bad-input cases spoil (``tests/bad_input_cases.py``): a
+    scenario's sources and its archive."""
+    from bad_input_cases import good_inputs
+
+    return good_inputs(tmp_path_factory)

@@ -19,9 +19,8 @@ from bad_input_cases import (
     _param,
     a_file,
     archive_ssv,
-    check_refused,
     good_folder,
-    good_inputs,
+    refusal_test,
     run_args,
     run_fmu,
     ssd,
@@ -31,13 +30,6 @@ from test_bad_inputs_archives import ARCHIVE_CASES
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.cli.main import main
-
-
-@pytest.fixture(scope="module")
-def good(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The good inputs every case spoils: a scenario's sources and its archive."""
-    return good_inputs(tmp_path_factory)
-
 
 CASES = [
     # .ssv values
@@ -407,15 +399,7 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-def test_bad_input_is_one_line_naming_the_culprit(
-    case: Case,
-    good: tuple[Path, Path],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    check_refused(case, good, tmp_path, monkeypatch, capsys)
+test_bad_input_is_one_line_naming_the_culprit = refusal_test(CASES)
 
 
 def test_there_are_at_least_forty_cases() -> None:
@@ -425,14 +409,14 @@ def test_there_are_at_least_forty_cases() -> None:
 
 
 def test_a_value_an_fmu_refuses_at_initialisation_is_named_with_its_reason(
-    good: tuple[Path, Path],
+    bad_input_base: tuple[Path, Path],
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     """A cross-check of two parameters, which no declared range expresses, is the FMU's
     to make: the run stops at its first step with the FMU's own reason."""
-    inputs = Inputs(good[0], good[1], tmp_path, monkeypatch)
+    inputs = Inputs(*bad_input_base, tmp_path, monkeypatch)
     path = archive_ssv("plant", _param("theta_min", "0.0"), _param("theta_min", "2.0"))(inputs)
     rc = main(run_fmu()(path, inputs))
     err = capsys.readouterr().err
@@ -446,12 +430,12 @@ def test_a_value_an_fmu_refuses_at_initialisation_is_named_with_its_reason(
 
 
 def test_a_target_beyond_the_table_stops_at_control_start_in_one_line(
-    good: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    bad_input_base: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """114.6 deg lies beyond the FE table (0-90 deg): no warning of the table's clamp
     precedes the controller's one line, and the second of results before it is kept."""
     out = tmp_path / "out"
-    args = ["run", str(good[0]), "--backend", "inprocess", "--out", str(out)]
+    args = ["run", str(bad_input_base[0]), "--backend", "inprocess", "--out", str(out)]
     rc = main([*args, "--stop-time", "1.5", "--param", "controller.theta_ref=2.0"])
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert rc == 1

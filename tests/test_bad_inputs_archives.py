@@ -3,9 +3,6 @@ naming the culprit (``bad_input_cases.check_refused``), before any FMU steps."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import pytest
 from bad_input_cases import (
     BINARY,
     DEG10_50,
@@ -15,15 +12,14 @@ from bad_input_cases import (
     Case,
     _param,
     archive_ssv,
-    check_refused,
     declare_max,
-    good_inputs,
     in_fmu,
     limit,
     lut,
     lut_file,
     md_edit,
     not_a_zip,
+    refusal_test,
     run_fmu,
     ssp,
     zeros,
@@ -31,13 +27,6 @@ from bad_input_cases import (
 from test_lut_maxwell import MAP
 
 from capsule_cosim.harness.ssp import SSD_NAME, archive, reader
-
-
-@pytest.fixture(scope="module")
-def good(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The good inputs every case spoils: a scenario's sources and its archive."""
-    return good_inputs(tmp_path_factory)
-
 
 ARCHIVE_CASES = [
     Case("archive-not-a-zip", not_a_zip, run_fmu(), 2, (f"{NAME}.ssp", "not a readable")),
@@ -179,12 +168,4 @@ ARCHIVE_CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", ARCHIVE_CASES, ids=[c.id for c in ARCHIVE_CASES])
-def test_bad_archive_is_one_line_naming_the_culprit(
-    case: Case,
-    good: tuple[Path, Path],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    check_refused(case, good, tmp_path, monkeypatch, capsys)
+test_bad_archive_is_one_line_naming_the_culprit = refusal_test(ARCHIVE_CASES)
