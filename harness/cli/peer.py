@@ -102,6 +102,8 @@ def _estimator(args: argparse.Namespace) -> int:
         raise UserError("--role estimator listens: give --listen HOST:PORT")
     if args.delay_ms:
         raise UserError("--delay-ms applies to --role controller")
+    if not math.isfinite(args.timeout):
+        raise UserError(f"--timeout {args.timeout}: the estimator waits a finite time, s")
     host, port = parse_address(args.listen, "--listen")
     stop = None
     if args.stop_time is not None:
