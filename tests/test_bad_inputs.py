@@ -299,6 +299,13 @@ CASES = [
         ("component camera", "frame_rate_hz = 1e+12 Hz", "at most 1000 Hz"),
     ),
     Case(
+        "param-rate-beyond-the-horizon",
+        good_folder,
+        run_args("inprocess", "--param", "controller.rate_hz=1000"),
+        2,
+        ("component controller: rate_hz = 1000 Hz", "N_p = 2000", "<= 200"),
+    ),
+    Case(
         "param-integer-beyond-32-bits",
         good_folder,
         run_args("inprocess", "--param", "camera.seed=4294967301"),

@@ -341,6 +341,12 @@ def rederive_steps(scenario: Scenario) -> Scenario:
                     f"component {role}: {f.name} = {rate:g} Hz samples more than once per "
                     f"base step of {float(BASE_STEP):g} s (at most {float(1 / BASE_STEP):g} Hz)"
                 )
+    if isinstance(roles["controller"], MpcParams):
+        try:
+            roles["controller"].per_step()
+        except ValueError as exc:  # the design's horizon in steps at this rate
+            rate = roles["controller"].rate_hz
+            raise UserError(f"component controller: rate_hz = {rate:g} Hz: {exc}") from None
     steps = communication_steps(roles)
     components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
     base = gcd([BASE_STEP, *(c.step for c in components)])
