@@ -185,6 +185,10 @@ def test_relative_values_scale_the_scenarios_start_value(tmp_path: Path) -> None
         ('parameter = "plant.mass"\nvalues = [1.0]', "component plant has no variable 'mass'"),
         ('parameter = "plant.theta"\nvalues = [1.0]', "plant.theta is an output"),
         ('parameter = "imu.seed"\nvalues = [1.5]', "value 1.5 is not a Integer"),
+        (
+            'parameter = "imu.seed"\nvalues = [4294967301]',
+            re.escape("value 4294967301 is outside an FMI Integer's range [-2147483648"),
+        ),
         ('parameter = "plant.alpha"\nvalues = ["big"]', "value 'big' is not a Real"),
         ('parameter = "plant.i1"\nvalues = [0.1]', "not a parameter the paper scenario sets"),
         (

@@ -4,8 +4,8 @@
 scenario without touching its files. An override names a component of the scenario and
 one of its model's variables that an ``.ssv`` may set (a parameter or an unconnected
 input, not an output); the value must parse as the variable's type (Real: a finite
-number; Integer: an integer within 32 bits; Boolean: true/false/1/0; String: as given). Ranges are checked where the
-``.ssv`` values are, when the component is set up.
+number; Integer: an integer within 32 bits; Boolean: true/false/1/0; String: as
+given). Ranges are checked where the ``.ssv`` values are, when the component is set up.
 """
 
 from __future__ import annotations
@@ -17,10 +17,7 @@ from collections.abc import Sequence
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import with_start_values
 from capsule_cosim.harness.ssp import LoadedScenario
-from capsule_cosim.harness.ssp.model import ParamValue
-
-INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
-"""The range of an fmi2Integer (a 32-bit int)."""
+from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,11 +54,9 @@ def _typed(text: str, value: str, kind: str) -> ParamValue:
             if not number.is_integer():
                 raise ValueError(v)
             integer = int(v) if v.lstrip("+-").isdigit() else int(number)
-            if not INT32_MIN <= integer <= INT32_MAX:
-                raise UserError(
-                    f"--param {text}: {v} is outside an FMI Integer's range "
-                    f"[{INT32_MIN}, {INT32_MAX}]"
-                )
+            outside = integer_out_of_range(integer)
+            if outside:
+                raise UserError(f"--param {text}: {v} {outside}")
             return integer
         if kind == "Boolean":
             if v.lower() not in ("true", "false", "1", "0"):

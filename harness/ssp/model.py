@@ -16,6 +16,15 @@ from capsule_cosim.harness.master.manipulators import TimedEvent
 
 ParamValue = float | int | str | bool
 
+FMI_INTEGER_RANGE = (-(2**31), 2**31 - 1)
+"""The values an fmi2Integer (a 32-bit int) holds, inclusive."""
+
+
+def integer_out_of_range(value: int) -> str | None:
+    """Why ``value`` is no fmi2Integer (a phrase naming the range), or None if it is one."""
+    lo, hi = FMI_INTEGER_RANGE
+    return None if lo <= value <= hi else f"is outside an FMI Integer's range [{lo}, {hi}]"
+
 
 @dataclass(frozen=True)
 class ConnectorSpec:

@@ -26,7 +26,7 @@ from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fra
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.scenarios.resolve import log_stderr, resolve
 from capsule_cosim.harness.ssp import load_scenario
-from capsule_cosim.harness.ssp.model import ParamValue
+from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
 
@@ -197,10 +197,16 @@ def typed(value: Any, kind: str, where: str) -> ParamValue:
             raise UserError(f"{where}: value {value} is not finite")
         return float(value)
     if kind in ("Integer", "Enumeration"):
+        integer = None
         if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
+            integer = value
+        elif isinstance(value, float) and value.is_integer():
+            integer = int(value)
+        if integer is not None:
+            outside = integer_out_of_range(integer)
+            if outside:
+                raise UserError(f"{where}: value {value!r} {outside}")
+            return integer
     if (kind == "Boolean" and isinstance(value, bool)) or (
         kind == "String" and isinstance(value, str)
     ):
