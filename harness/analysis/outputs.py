@@ -110,24 +110,25 @@ def _log_stderr(message: str) -> None:
     print(message, file=sys.stderr)
 
 
-def theta_grid(step_deg: float) -> np.ndarray | None:
-    """Pitch grid 0..90 deg every ``step_deg``, rad (None for 0: the actuation table's grid).
+def theta_grid(step_deg: float | None) -> np.ndarray | None:
+    """Pitch grid 0..90 deg every ``step_deg``, rad (None for None: the actuation
+    table's grid).
 
     Raises
     ------
     UserError
-        If ``step_deg`` is neither 0 nor in (0, 90].
+        If ``step_deg`` is neither None nor in (0, 90].
     """
-    if not step_deg:
+    if step_deg is None:
         return None
-    if not (step_deg > 0 and step_deg <= 90):
-        raise UserError("--step-deg must be in (0, 90]")
+    if not 0.0 < step_deg <= 90.0:
+        raise UserError(f"--step-deg {step_deg:g}: must be in (0, 90]")
     return np.radians(np.arange(0.0, 90.0 + 1e-9, step_deg))
 
 
 def run_analysis(
     out: Path,
-    step_deg: float = 0.0,
+    step_deg: float | None = None,
     mpc_rates: Sequence[float] = DEFAULT_MPC_RATES,
     camera_rates: Sequence[float] = DEFAULT_CAMERA_RATES,
     margins: bool = True,
@@ -141,8 +142,8 @@ def run_analysis(
     ----------
     out : Path
         Output folder (created if missing).
-    step_deg : float
-        theta0 grid step of the operating points, deg (0: the actuation table's grid).
+    step_deg : float or None
+        theta0 grid step of the operating points, deg (None: the actuation table's grid).
     mpc_rates, camera_rates : sequence of float
         MPC rates 1/T_s and camera hold rates of the stability map, Hz.
     margins : bool

@@ -69,11 +69,9 @@ def _rates(text: str, default: Sequence[float]) -> list[float]:
 
 def main(args: argparse.Namespace) -> int:
     """Run the analysis, write every output into ``args.out`` and print the paper cases."""
-    if args.step_deg is not None and not 0.0 < args.step_deg <= 90.0:
-        raise UserError(f"--step-deg {args.step_deg:g}: must be in (0, 90]")
     table = run_analysis(
         args.out,
-        step_deg=0.0 if args.step_deg is None else args.step_deg,
+        step_deg=args.step_deg,
         mpc_rates=_rates(args.mpc_rates, DEFAULT_MPC_RATES),
         camera_rates=_rates(args.camera_rates, DEFAULT_CAMERA_RATES),
         margins=not args.no_margins,
