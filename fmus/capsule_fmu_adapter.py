@@ -450,10 +450,9 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             True on success; False (fmi2Discard, error logged) if the step failed.
         """
         if self.failed is not None:
-            self.log(
-                escape_log(f"{self.component}: not stepped, instance failed ({self.failed})"),
-                Fmi2Status.error,
-            )
+            # the failure itself was logged when it happened: name it, do not repeat it
+            text = f"{self.component}: not stepped, instance failed before this step"
+            self.log(escape_log(text), Fmi2Status.error)
             return False
         try:
             if self._state.block is None:

@@ -72,6 +72,9 @@ def test_nan_input_gives_logged_error_and_clean_terminate(fmus: dict[str, Path],
     assert run.step(2 * H, H) == 2  # a failed instance refuses further steps
     errors = [m for s, m in log if s == 3]
     assert any("not finite" in m and first in m for m in errors), log
+    # the refused step names the earlier failure without repeating its text
+    assert errors[-1].endswith("not stepped, instance failed before this step"), log
+    assert sum("not finite" in m for m in errors) == 1, log
     assert all(math.isfinite(v) for v in run.outputs().values())
     run.close()  # terminate + free succeed
 

@@ -32,13 +32,18 @@ def test_contact_damping_gives_the_pitch_mode_its_damping_ratio(zeta: float) -> 
 def test_feedback_gain_cases_scale_the_pitch_weight_over_every_rate() -> None:
     cases = list(sweeps.feedback_gain_cases())
     per_design = len(sweeps.GAIN_CAMERA_SEEDS) * (len(sweeps.GAIN_CAMERA_RATES_HZ) + 1)
-    designs = len(sweeps.CONTACT_DAMPING_RATIOS) * len(sweeps.Q_THETA_SCALES)
+    designs = (
+        len(sweeps.CONTACT_DAMPING_RATIOS)
+        * len(sweeps.FEEDBACK_CUTOFFS_HZ)
+        * len(sweeps.Q_THETA_SCALES)
+    )
     assert len(cases) == designs * per_design
     base = paper_config("mpc_cam30", "0to30").controller.Q_theta  # type: ignore[union-attr]
     for case in cases:
         q = case.config.controller.Q_theta  # type: ignore[union-attr]
         assert q == pytest.approx(case.labels["q_theta_scale"] * base)
         assert case.config.camera.hold_rate_hz == case.labels["camera_hz"]
+        assert case.config.estimator.feedback_cutoff_hz == case.labels["feedback_cutoff_hz"]
         assert case.loop_figures
         delayed = case.config.camera.latency_s > 0.0
         assert case.exchange == ("jacobi" if delayed else "gauss-seidel")
@@ -65,6 +70,7 @@ def _row(
 ) -> dict[str, object]:
     return {
         "damping_ratio": "model",
+        "feedback_cutoff_hz": 3.0,
         "q_theta_scale": scale,
         "camera_hz": rate,
         "camera_latency_s": latency,
@@ -83,8 +89,11 @@ def test_feedback_gain_names_the_design_that_reaches_the_threshold(tmp_path: Pat
     path = _write(tmp_path / "a.csv", {"1.0": everywhere, "1000.0": threshold}, True)
     ok, text = feedback_gain(path)
     assert ok
-    assert "threshold reached by: ['zeta model Q_theta x1000']" in text
-    assert "zeta model Q_theta x1: settles at 3,5,10,30 Hz, 33 ms settles, 30 Hz 4.0-4.0 s" in text
+    assert "threshold reached by: ['zeta model low-pass 3 Hz Q_theta x1000']" in text
+    assert (
+        "zeta model low-pass 3 Hz Q_theta x1: settles at 3,5,10,30 Hz, 33 ms settles, 30 Hz 4.0-4.0 s"
+        in text
+    )
 
 
 def test_feedback_gain_needs_camera_30hz_in_its_band(tmp_path: Path) -> None:
@@ -99,7 +108,9 @@ def test_feedback_gain_needs_the_delayed_camera_to_settle(tmp_path: Path) -> Non
     threshold = {3.0: False, 5.0: False, 10.0: True, 30.0: True}
     ok, text = feedback_gain(_write(tmp_path / "b.csv", {"1000.0": threshold}, False))
     assert not ok
-    assert text.startswith("threshold reached by: none; zeta model Q_theta x1000: settles at 10,30")
+    assert text.startswith(
+        "threshold reached by: none; zeta model low-pass 3 Hz Q_theta x1000: settles at 10,30"
+    )
     assert "33 ms does not" in text
 
 

@@ -20,16 +20,18 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
   board-level tolerance (+-50 mg per axis), which its state [theta, b_g] does not hold;
 * ``feedback_gain``: camera-only MPC at 3-30 Hz, and at 30 Hz with a 33 ms latency in
-  Jacobi order, with the pitch weight Q_theta raised up to 1e5-fold, at the model's
-  contact damping and at two from the upper part of the literature's range: whether any
-  feedback strength gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does
-  not) with camera 30 Hz in its band.
+  Jacobi order, with the pitch weight Q_theta raised up to 1e5-fold and the estimate's
+  low-pass widened from 1 to 3 and 6 Hz, at the model's contact damping and at two from
+  the upper part of the literature's range: whether any feedback strength or bandwidth
+  gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does not) with camera
+  30 Hz in its band.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -231,6 +233,10 @@ CONTACT_DAMPING_RATIOS = (None, 0.005, 0.012)
 0.005 and 0.012 span the upper part of the range for rim rolling on Shore A 18 silicone,
 0.012 its top (loss factor 0.05-0.15, Greenwood-Tabor hysteresis; docs/calibration.md,
 "Physical model review")."""
+FEEDBACK_CUTOFFS_HZ = (1.0, 3.0, 6.0)
+"""Natural frequency of the estimate's low-pass (``feedback_cutoff_hz``), Hz: the design's
+1 Hz, and wider, so that the feedback acts on fresher estimates (3 Hz: above the 5 Hz
+camera's 2.5 Hz Nyquist rate; 6 Hz: above the pitch mode)."""
 GAIN_CAMERA_RATES_HZ = (3.0, 5.0, 7.5, 10.0, 15.0, 30.0)
 GAIN_CAMERA_SEEDS = (2, 7)
 
@@ -248,9 +254,14 @@ def _contact_damping(cfg: LoopConfig, zeta: float | None) -> LoopConfig:
 def feedback_gain_cases() -> Iterator[Case]:
     for zeta in CONTACT_DAMPING_RATIOS:
         base = _contact_damping(paper_config("mpc_cam30", "0to30"), zeta)
-        for scale in Q_THETA_SCALES:
+        for cutoff, scale in itertools.product(FEEDBACK_CUTOFFS_HZ, Q_THETA_SCALES):
             cfg = _with(base, "controller", Q_theta=scale * base.controller.Q_theta)  # type: ignore[union-attr]
-            labels = {"damping_ratio": "model" if zeta is None else zeta, "q_theta_scale": scale}
+            cfg = _with(cfg, "estimator", feedback_cutoff_hz=cutoff)
+            labels = {
+                "damping_ratio": "model" if zeta is None else zeta,
+                "feedback_cutoff_hz": cutoff,
+                "q_theta_scale": scale,
+            }
             for seed in GAIN_CAMERA_SEEDS:
                 runs = [(rate, 0.0, "gauss-seidel") for rate in GAIN_CAMERA_RATES_HZ]
                 for rate, latency, exchange in [*runs, (30.0, 0.033, "jacobi")]:

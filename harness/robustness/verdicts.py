@@ -221,14 +221,14 @@ def camera_rate(path: Path) -> tuple[bool, str]:
 
 
 def feedback_gain(path: Path) -> tuple[bool, str]:
-    """Whether some feedback strength gives the camera-rate threshold, with camera 30 Hz
-    in its 2-6 s band and settled with a 33 ms latency in Jacobi order; the figures of
-    every design."""
-    groups: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+    """Whether some feedback strength and bandwidth gives the camera-rate threshold, with
+    camera 30 Hz in its 2-6 s band and settled with a 33 ms latency in Jacobi order; the
+    figures of every design."""
+    groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
     for r in _rows(path):
-        groups[(r["damping_ratio"], r["q_theta_scale"])].append(r)
+        groups[(r["damping_ratio"], r["feedback_cutoff_hz"], r["q_theta_scale"])].append(r)
     reached, parts = [], []
-    for (zeta, scale), rows in groups.items():
+    for (zeta, cutoff, scale), rows in groups.items():
         plain = [r for r in rows if float(r["camera_latency_s"]) == 0.0]
         delayed = [r for r in rows if float(r["camera_latency_s"]) > 0.0]
         frac = _settled_fraction(plain)
@@ -237,7 +237,7 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
         times = [_ts(r) for r in at30]
         known = [t for t in times if t is not None]
         in_band = _in_cam30_band(times)
-        name = f"zeta {zeta} Q_theta x{float(scale):g}"
+        name = f"zeta {zeta} low-pass {float(cutoff):g} Hz Q_theta x{float(scale):g}"
         if _threshold(frac) and delay_ok and in_band:
             reached.append(name)
         rates = ",".join(f"{f:g}" for f, x in frac.items() if x == 1.0) or "none"
