@@ -3,7 +3,7 @@
 The paper's claims are checked once, in ``tests/test_reproduce_claims.py``, on the
 metrics of the session's 20 s reproduction (the co-simulation master, in-process
 backend; the ``paper_reproduction`` fixture of ``conftest.py``). The calibration of
-``components/parameters.py`` runs the plain reference loop
+``components/parameters/`` runs the plain reference loop
 (:func:`capsule_cosim.components.closed_loop.run_closed_loop`) instead. These tests tie
 the two on the first seconds of each shared run: for the MPC strategies the reference
 loop's trajectory is the co-simulated one bit for bit, so the claims judged on the

@@ -6,7 +6,7 @@ either side of each threshold of :mod:`capsule_cosim.harness.paper.claims`. The 
 at the end evaluate every :class:`~capsule_cosim.harness.paper.claims.ClaimSpec`, in
 each maneuver, on the metrics of the default reproduction (the eight scenarios over the
 20 s trial, run once per session by the ``paper_reproduction`` fixture of
-``conftest.py``); they pass or fail with the calibration of ``components/parameters.py``.
+``conftest.py``); they pass or fail with the calibration of ``components/parameters/``.
 The claims the calibrated model does not reproduce are strict xfails stating the
 deviation.
 """
@@ -271,8 +271,9 @@ CAM5_SETTLES = (
     "camera-only 5 Hz settles (4.21 s from 0 deg, 4.55 s from 90 deg, 0.06 s before "
     "camera 30 Hz there): the governed reference, planned anew from rest when the "
     "estimate leaves it, and the 1 Hz pre-sampling low-pass leave the aliased 5 Hz "
-    "residual below the band; no pitch weight loses the 5 Hz camera while camera 30 Hz "
-    "stays in its band (the feedback_gain sweep); the paper reports loss of regulation"
+    "residual below the band; no pitch weight and no low-pass of 1-6 Hz loses the 5 Hz "
+    "camera while camera 30 Hz stays in its band (the feedback_gain sweep); the paper "
+    "reports loss of regulation"
 )
 FUSION_TIES = (
     "the EKF with a 1 Hz camera settles within 0.03 s of camera 30 Hz (4.19 / 4.63 s "

@@ -224,7 +224,7 @@ def bench_mpc(case: tuple[str, str], stop: float, reps: int) -> dict[str, Any]:
 
 
 def mpc_parameters(case: tuple[str, str]) -> dict[str, Any]:
-    """The scalar parameters of the case's controller (``components/parameters.py``)."""
+    """The scalar parameters of the case's controller (``components/parameters/``)."""
     return {
         k: v
         for k, v in dataclasses.asdict(paper_config(*case).controller).items()

@@ -7,7 +7,7 @@ Measured in one run on one machine, written to ``bench.json`` and ``bench.md``:
   :data:`~capsule_cosim.harness.bench.mpc.HORIZONS`: median, p99 and max over every
   step of every repetition, with the split into preparation (linearisation and QP
   data), ``OSQP.update`` and ``OSQP.solve``. Parameter values come from
-  ``components/parameters.py`` at run time.
+  ``components/parameters/`` at run time.
 * **Co-simulation** (:mod:`capsule_cosim.harness.bench.cosim`) of a paper scenario
   (default :data:`DEFAULT_SCENARIO` for 30 s: all six components, the EKF and the
   MPC): wall time of the simulation loop and real-time factor for this master's FMU

@@ -6,7 +6,7 @@ master's loader). Outputs go to the workspace (:mod:`capsule_cosim.harness.works
 ``fmus/`` and ``ssp_scenarios/`` of a checkout, the user cache when installed, or
 ``--dest`` (FMUs and archives together). ``--regenerate-sources`` first rewrites the
 sources of the scenarios generated from code, the eight paper scenarios and the fault
-scenarios (after a recalibration of ``components/parameters.py``). ``--native`` (or
+scenarios (after a recalibration of ``components/parameters/``). ``--native`` (or
 naming a native FMU) also compiles the Python-free FMUs
 (:mod:`capsule_cosim.harness.fmu.native`) beside the Python ones and, with ``--native``,
 packs the paper scenarios with native physics (``<name>_native.ssp``); with no C

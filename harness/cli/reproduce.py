@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--regenerate-sources",
         action="store_true",
-        help="rewrite ssp_scenarios/<name>/ from components/parameters.py when they differ "
+        help="rewrite ssp_scenarios/<name>/ from components/parameters/ when they differ "
         "(default: run scenarios generated from the code, leaving the committed ones)",
     )
 

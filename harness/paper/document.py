@@ -250,7 +250,7 @@ def build_document(
         Heading("Parameter set", 2, "parameters"),
         para(
             "Every parameter of the components (",
-            Code("components/parameters.py"),
+            Code("components/parameters/"),
             ", ",
             Code("components/geometry.py"),
             ") as used by the scenarios, with its unit and source: paper (section), "

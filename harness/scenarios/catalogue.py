@@ -3,7 +3,7 @@
 ``{onoff, mpc_cam30, mpc_cam5, mpc_ekf_cam1} x {0to30, 90to30}`` (paper IV-B), e.g.
 ``mpc_ekf_cam1_90to30``. Every parameter value comes from
 :func:`components.closed_loop.paper_config` (hence from the dataclass defaults of
-``components/parameters.py``): after a recalibration, ``capsule-cosim build
+``components/parameters/``): after a recalibration, ``capsule-cosim build
 --regenerate-sources`` rewrites ``ssp_scenarios/<name>/`` and a test checks the
 committed sources equal the generated ones.
 

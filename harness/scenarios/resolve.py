@@ -5,7 +5,7 @@ its archive in the workspace's archive folder (:mod:`capsule_cosim.harness.works
 What is missing or stale is made first: the FMUs are built (only those whose sources
 changed), and an archive is packed again when its members differ from its source
 folder or from the built FMUs. When the source folders differ from what the code
-generates (``components/parameters.py`` changed and the sources were not written out),
+generates (``components/parameters/`` changed and the sources were not written out),
 the run uses sources generated into a private folder, so what runs is always what the
 code says. A path is used as given.
 
@@ -175,7 +175,7 @@ def prepare_inputs(
     """Check the sources, build the FMUs and pack the archives that are missing or stale.
 
     When the committed sources in ``scenario_dir`` differ from what
-    ``components/parameters.py`` generates (a recalibration not yet written out), the
+    ``components/parameters/`` generates (a recalibration not yet written out), the
     run uses scenarios generated from the code into a private folder, so the report's
     parameter table is what ran; ``regenerate`` rewrites the committed ones instead.
 
@@ -215,7 +215,7 @@ def prepare_inputs(
         generate_all_sources(run_dir)
         note = (
             f"The committed sources of {len(stale)} scenario(s) in {scenario_dir.name}/ "
-            f"({', '.join(stale)}) differ from components/parameters.py; this run used "
+            f"({', '.join(stale)}) differ from components/parameters/; this run used "
             "the scenarios generated from the code (write them out with "
             "capsule-cosim build --regenerate-sources)."
         )
