@@ -10,12 +10,11 @@ from dataclasses import replace
 
 import numpy as np
 import osqp
-import scipy.sparse as sp
 
 from .base import Port
 from .dynamics import discretize_affine, holding_pattern, holding_reach
 from .parameters import DIAGONAL, VERTICAL, DriverParams, MpcParams, OnOffParams
-from .qp import EqualityKkt, InputQp
+from .qp import EqualityKkt, InputQp, SparseMpcQp
 from .schedule import (
     CONTROLLER_INPUTS,
     ScheduledController,
@@ -156,88 +155,19 @@ class MpcController(ScheduledController):
 
     # --- QP structure -------------------------------------------------------------
     def _build_qp(self) -> None:
+        """The sparse QP and its three solvers, set up once: the banded KKT solve, the QP
+        over the inputs (DAQP) and OSQP."""
         p = self.params
-        N, nx = p.N_p, 3
-        nz = N * nx + N
-        self._nz = nz
-        xi = lambda j, s: (j - 1) * nx + s  # noqa: E731  index of state s of x_j, j >= 1
-        ui = lambda j: N * nx + j  # noqa: E731  index of u_j
-
-        # Cost (1/2 z'Pz + q'z): constant P.
-        P = sp.lil_matrix((nz, nz))
-        for j in range(1, N + 1):
-            P[xi(j, 0), xi(j, 0)] += 2 * p.Q_theta
-            P[xi(j, 1), xi(j, 1)] += 2 * p.Q_omega
-        for j in range(N):
-            P[ui(j), ui(j)] += 2 * p.R
-        # S (u_j - u_{j-1})^2 for j = 0..Np-2, u_{-1} = u_prev (its linear part is in q).
-        P[ui(0), ui(0)] += 2 * p.S
-        for j in range(1, N - 1):
-            a, b = ui(j - 1), ui(j)
-            P[a, a] += 2 * p.S
-            P[b, b] += 2 * p.S
-            P[a, b] -= 2 * p.S
-            P[b, a] -= 2 * p.S
-        P = sp.triu(P.tocsc(), format="csc")
-
-        # Constraint rows: dynamics (3N), amplitude (N), slew (N).
-        rows: list[int] = []
-        cols: list[int] = []
-        self._slot: list[tuple[str, int, int]] = []  # what each entry holds
-
-        def add(r: int, c: int, slot: tuple[str, int, int]) -> None:
-            rows.append(r)
-            cols.append(c)
-            self._slot.append(slot)
-
-        for j in range(N):
-            for s in range(nx):
-                r = j * nx + s
-                add(r, xi(j + 1, s), ("one", 0, 0))
-                if j > 0:
-                    for c in range(nx):
-                        add(r, xi(j, c), ("A", s, c))
-                add(r, ui(j), ("B", s, 0))
-        base = N * nx
-        for j in range(N):
-            add(base + j, ui(j), ("one", 0, 0))
-        base += N
-        for j in range(N):
-            add(base + j, ui(j), ("one", 0, 0))
-            if j > 0:
-                add(base + j, ui(j - 1), ("minus_one", 0, 0))
-        n_rows = base + N
-        coo = sp.coo_matrix(
-            (np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(n_rows, nz)
-        )
-        csc = coo.tocsc()
-        self._perm = csc.data.astype(int) - 1  # CSC position -> entry index
-        kinds = [k for k, _, _ in self._slot]
-        self._fixed = np.array([{"one": 1.0, "minus_one": -1.0}.get(k, 0.0) for k in kinds])
-        self._a_pos = np.array([n for n, k in enumerate(kinds) if k == "A"], dtype=int)
-        self._a_rc = tuple(np.array([self._slot[n][i] for n in self._a_pos]) for i in (1, 2))
-        self._b_pos = np.array([n for n, k in enumerate(kinds) if k == "B"], dtype=int)
-        self._b_row = np.array([self._slot[n][1] for n in self._b_pos], dtype=int)
-        values = self._constraint_values(np.eye(3), np.zeros((3, 1)))
-        csc.data = values
-        self.kkt = EqualityKkt(P, csc, N * nx)
-        self.cost_upper, self.constraints = P, csc
-        """The sparse QP's cost (upper triangle) and constraint structure (values of the
-        model last sent to OSQP: :meth:`_constraint_values` gives a model's)."""
-        slew = np.eye(N) - np.eye(N, k=-1)  # the slew rows: u_0, then u_j - u_j-1
-        self.input_qp = InputQp(P, nx, slew)
-        self._l = np.zeros(n_rows)
-        self._u = np.zeros(n_rows)
-        self._l[N * nx : N * nx + N], self._u[N * nx : N * nx + N] = -p.u_max, p.u_max
-        self._l[N * nx + N :], self._u[N * nx + N :] = -p.du_max, p.du_max
-        self._q = np.zeros(nz)
+        qp = self.qp = SparseMpcQp(p.N_p, p.Q_theta, p.Q_omega, p.R, p.S, p.u_max, p.du_max)
+        self.kkt = EqualityKkt(qp.cost_upper, qp.constraints, qp.n_eq)
+        self.input_qp = InputQp(qp.cost_upper, qp.n_x, qp.slew)
         self.solver = osqp.OSQP()
         self.solver.setup(
-            P,
-            self._q,
-            csc,
-            self._l,
-            self._u,
+            qp.cost_upper,
+            qp.q,
+            qp.constraints,
+            qp.lower,
+            qp.upper,
             verbose=False,
             warm_starting=True,
             polishing=False,
@@ -249,13 +179,6 @@ class MpcController(ScheduledController):
             eps_prim_inf=1e-9,
             eps_dual_inf=1e-9,
         )
-
-    def _constraint_values(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """Constraint-matrix values in CSC order for the model (A_k, B_k)."""
-        vals = self._fixed.copy()
-        vals[self._a_pos] = -A[self._a_rc]
-        vals[self._b_pos] = -B[self._b_row, 0]
-        return vals[self._perm]
 
     # --- one control step ---------------------------------------------------------
     def _discretize(
@@ -468,7 +391,7 @@ class MpcController(ScheduledController):
         at = x0 if lin is None else lin
         key, (A, B, d) = self._discretize(at, u_lin, self.ts)
         d = d - B[:, 0] * self.d_hat  # the plant is driven by u - d
-        lo, hi = self._l, self._u
+        lo, hi = self.qp.lower, self.qp.upper
         # Dynamics rows: x_1 = A x0 + d, then x_j+1 - A x_j - B u_j = d. The amplitude
         # and slew bounds are constant (set up once) but for the first move's.
         eq = lo[: N * nx].reshape(N, nx)
@@ -478,7 +401,7 @@ class MpcController(ScheduledController):
         base = N * nx + N
         lo[base] = self.u_prev - p.du_max
         hi[base] = self.u_prev + p.du_max
-        q = self._q
+        q = self.qp.q
         q[:] = 0.0
         q[0 : N * nx : nx] = -2.0 * p.Q_theta * ref
         if p.input_target:
@@ -497,7 +420,7 @@ class MpcController(ScheduledController):
                 self._kkt_key, self._kkt_singular = None, key
         if p.exact_solve and key == self._kkt_key:
             z = self.kkt.solve(q, lo[: N * nx])
-            if self._within_bounds(z[N * nx :], lo, hi):
+            if self.qp.within_bounds(z[N * nx :], lo, hi):
                 return self._exact(float(z[N * nx]))
         if p.exact_solve == 2:
             # A bound is active: the QP over the inputs, condensed once per model, by a
@@ -514,7 +437,7 @@ class MpcController(ScheduledController):
         """The constraint-matrix values (CSC order) of the model (A_k, B_k) called ``key``,
         made once per model."""
         if key != self._ax[0]:
-            self._ax = (key, self._constraint_values(A, B))
+            self._ax = (key, self.qp.constraint_values(A, B))
         return self._ax[1]
 
     def _admissible(self, u0: float) -> float:
@@ -531,16 +454,6 @@ class MpcController(ScheduledController):
         self.last_status = "solved"
         self.u_prev = cmd
         return cmd
-
-    def _within_bounds(self, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
-        """Do the inputs ``u`` (A) meet the amplitude and slew rows' bounds?"""
-        N = self.params.N_p
-        rows = np.empty(2 * N)  # [u_j, u_j - u_j-1]: the amplitude and slew rows
-        rows[:N] = u
-        rows[N:] = u
-        rows[N + 1 :] -= u[:-1]
-        base = 3 * N
-        return bool(np.all(rows >= lo[base:]) and np.all(rows <= hi[base:]))
 
     def _solve_osqp(
         self,

@@ -1,7 +1,9 @@
-"""Exact solvers of the MPC's QP: its equality-constrained part, and the QP over its inputs.
+"""The MPC's sparse QP and its exact solvers: the equality-constrained part, the QP over
+the inputs.
 
 :class:`EqualityKkt` solves the equality-constrained part of the sparse QP;
-:class:`InputQp` eliminates the states and solves the QP with its bounds by DAQP.
+:class:`InputQp` eliminates the states and solves the QP with its bounds by DAQP;
+:class:`SparseMpcQp` is the MPC's sparse QP they solve, its structure built once.
 
 The equality-constrained part of a sparse QP, solved exactly by one LU of its KKT matrix
 -----------------------------------------------------------------------------------------
@@ -235,3 +237,136 @@ class InputQp:
         if flag != 1 or not np.all(np.isfinite(u)):
             return None, int(flag)
         return np.asarray(u, dtype=float), 1
+
+
+class SparseMpcQp:
+    """The MPC's sparse QP over ``z = [x_1..x_N, u_0..u_N-1]`` (paper III-B), built once.
+
+    ``min 1/2 z'Pz + q'z`` subject to ``l <= M z <= u``, with the rows of M: the
+    dynamics (``x_1 = A x_0 + d``, then ``x_j+1 - A x_j - B u_j = d``, 3N equality
+    rows), the amplitude bounds ``|u_j| <= u_max`` (N) and the slew rows ``u_0`` and
+    ``u_j - u_j-1`` within ``du_max`` (N). The cost P is constant: ``Q_theta`` on each
+    predicted pitch, ``Q_omega`` on each rate, ``R`` on each input and ``S`` on each
+    input change (the first from the previous command, whose linear part is in q).
+
+    Parameters
+    ----------
+    N : int
+        Prediction horizon N_p, steps.
+    Q_theta, Q_omega, R, S : float
+        Weights per step on theta (1/rad^2), omega (s^2/rad^2), u (1/A^2) and du (1/A^2).
+    u_max, du_max : float
+        Amplitude bound, A, and slew bound per step, A.
+
+    Attributes
+    ----------
+    cost_upper : scipy.sparse.csc_matrix
+        Upper triangle of P (OSQP's convention).
+    constraints : scipy.sparse.csc_matrix
+        M with the values of the model ``A = I, B = 0``; :meth:`constraint_values` gives
+        a model's values in its CSC order.
+    lower, upper, q : numpy.ndarray
+        The bounds and the linear cost, the workspace each control step fills in; the
+        amplitude and slew bounds are set here but for the first move's.
+    slew : numpy.ndarray
+        The slew rows over u, shape (N, N).
+    """
+
+    n_x = 3
+    """States per stage, [theta, omega, i]."""
+
+    def __init__(
+        self,
+        N: int,
+        Q_theta: float,
+        Q_omega: float,
+        R: float,
+        S: float,
+        u_max: float,
+        du_max: float,
+    ) -> None:
+        nx = self.n_x
+        nz = N * nx + N
+        self.N, self.n_eq = N, N * nx
+        xi = lambda j, s: (j - 1) * nx + s  # noqa: E731  index of state s of x_j, j >= 1
+        ui = lambda j: N * nx + j  # noqa: E731  index of u_j
+
+        P = sp.lil_matrix((nz, nz))
+        for j in range(1, N + 1):
+            P[xi(j, 0), xi(j, 0)] += 2 * Q_theta
+            P[xi(j, 1), xi(j, 1)] += 2 * Q_omega
+        for j in range(N):
+            P[ui(j), ui(j)] += 2 * R
+        # S (u_j - u_{j-1})^2 for j = 0..Np-2, u_{-1} = u_prev (its linear part is in q).
+        P[ui(0), ui(0)] += 2 * S
+        for j in range(1, N - 1):
+            a, b = ui(j - 1), ui(j)
+            P[a, a] += 2 * S
+            P[b, b] += 2 * S
+            P[a, b] -= 2 * S
+            P[b, a] -= 2 * S
+        self.cost_upper = sp.triu(P.tocsc(), format="csc")
+
+        rows: list[int] = []
+        cols: list[int] = []
+        slots: list[tuple[str, int, int]] = []  # what each entry holds
+
+        def add(r: int, c: int, slot: tuple[str, int, int]) -> None:
+            rows.append(r)
+            cols.append(c)
+            slots.append(slot)
+
+        for j in range(N):
+            for s in range(nx):
+                r = j * nx + s
+                add(r, xi(j + 1, s), ("one", 0, 0))
+                if j > 0:
+                    for c in range(nx):
+                        add(r, xi(j, c), ("A", s, c))
+                add(r, ui(j), ("B", s, 0))
+        base = N * nx
+        for j in range(N):
+            add(base + j, ui(j), ("one", 0, 0))
+        base += N
+        for j in range(N):
+            add(base + j, ui(j), ("one", 0, 0))
+            if j > 0:
+                add(base + j, ui(j - 1), ("minus_one", 0, 0))
+        n_rows = base + N
+        coo = sp.coo_matrix(
+            (np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(n_rows, nz)
+        )
+        csc = coo.tocsc()
+        self._perm = csc.data.astype(int) - 1  # CSC position -> entry index
+        kinds = [k for k, _, _ in slots]
+        self._fixed = np.array([{"one": 1.0, "minus_one": -1.0}.get(k, 0.0) for k in kinds])
+        self._a_pos = np.array([n for n, k in enumerate(kinds) if k == "A"], dtype=int)
+        self._a_rc = tuple(np.array([slots[n][i] for n in self._a_pos]) for i in (1, 2))
+        self._b_pos = np.array([n for n, k in enumerate(kinds) if k == "B"], dtype=int)
+        self._b_row = np.array([slots[n][1] for n in self._b_pos], dtype=int)
+        csc.data = self.constraint_values(np.eye(nx), np.zeros((nx, 1)))
+        self.constraints = csc
+        self.slew = np.eye(N) - np.eye(N, k=-1)  # the slew rows: u_0, then u_j - u_j-1
+        self.lower = np.zeros(n_rows)
+        self.upper = np.zeros(n_rows)
+        self.lower[N * nx : N * nx + N], self.upper[N * nx : N * nx + N] = -u_max, u_max
+        self.lower[N * nx + N :], self.upper[N * nx + N :] = -du_max, du_max
+        self.q = np.zeros(nz)
+
+    def constraint_values(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The values of M in its CSC order for the model (A_k (3, 3), B_k (3, 1))."""
+        vals = self._fixed.copy()
+        vals[self._a_pos] = -A[self._a_rc]
+        vals[self._b_pos] = -B[self._b_row, 0]
+        return vals[self._perm]
+
+    def within_bounds(self, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Do the inputs ``u`` (A) meet the amplitude and slew rows' bounds ``lo``, ``hi``
+        (over all rows of M)?"""
+        N = self.N
+        rows = np.empty(2 * N)  # [u_j, u_j - u_j-1]: the amplitude and slew rows
+        rows[:N] = u
+        rows[N:] = u
+        rows[N + 1 :] -= u[:-1]
+        base = self.n_eq
+        return bool(np.all(rows >= lo[base:]) and np.all(rows <= hi[base:]))

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.parameters import MpcParams
-from capsule_cosim.components.qp import EqualityKkt, InputQp, condense
+from capsule_cosim.components.qp import EqualityKkt, InputQp, SparseMpcQp, condense
 
 LOOP_TOLERANCE_DEG = 0.01
 """Largest pitch difference allowed between the shortcut and OSQP-only loops, deg: the
@@ -94,9 +94,9 @@ def test_held_reference_is_solved_exactly_and_matches_osqp() -> None:
 
 def mpc_qp(ctl: MpcController, A: np.ndarray, B: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
     """The controller's sparse QP (upper P, full constraint matrix) for the model (A, B)."""
-    A_csc = ctl.constraints.copy()
-    A_csc.data = ctl._constraint_values(A, B)
-    return ctl.cost_upper, A_csc
+    A_csc = ctl.qp.constraints.copy()
+    A_csc.data = ctl.qp.constraint_values(A, B)
+    return ctl.qp.cost_upper, A_csc
 
 
 STABLE_MODEL = (
@@ -130,7 +130,7 @@ def test_input_qp_equals_osqp_on_the_sparse_qp_with_active_bounds(seed: int) -> 
     q = np.zeros(N * nx + N)
     q[0 : N * nx : nx] = -2.0 * p.Q_theta * (0.5 + 0.2 * rng.random())  # far off: bounds bind
     q[N * nx] = -2.0 * p.S * 0.2
-    lo, hi = ctl._l.copy(), ctl._u.copy()
+    lo, hi = ctl.qp.lower.copy(), ctl.qp.upper.copy()
     eq = lo[: N * nx].reshape(N, nx)
     eq[0], eq[1:] = A @ x0 + d, d
     hi[: N * nx] = lo[: N * nx]
@@ -268,7 +268,7 @@ def test_kkt_factorisation_is_banded_and_refuses_a_singular_matrix() -> None:
     n = ctl.kkt.n + ctl.kkt.n_eq
     assert ctl.kkt.bandwidth < n // 8
     with pytest.raises(RuntimeError, match="singular"):
-        values = ctl._constraint_values(np.eye(3), np.zeros((3, 1)))
+        values = ctl.qp.constraint_values(np.eye(3), np.zeros((3, 1)))
         ctl.kkt.factor(np.zeros_like(values))  # no constraint rows at all: E = 0
 
 
@@ -291,7 +291,7 @@ def test_input_qp_after_a_new_model_equals_a_fresh_one() -> None:
     x0, d = np.array([0.35, 0.1, 0.25]), np.array([0.0, 0.002, 0.0])
     q = np.zeros(N * nx + N)
     q[0 : N * nx : nx] = -2.0 * p.Q_theta * 0.6
-    lo, hi = ctl._l[N * nx :].copy(), ctl._u[N * nx :].copy()
+    lo, hi = ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy()
     lo[N], hi[N] = 0.25 - p.du_max, 0.25 + p.du_max
     ctl.input_qp.set_model("1", A1, B1)
     first, _ = ctl.input_qp.solve(x0, d, q, lo, hi)
@@ -302,3 +302,35 @@ def test_input_qp_after_a_new_model_equals_a_fresh_one() -> None:
     assert flag == 1 and first is not None and updated is not None and direct is not None
     assert np.allclose(updated, direct, rtol=0, atol=1e-9)
     assert not np.allclose(first, updated, atol=1e-6)  # the two models do differ
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sparse_qp_rows_are_the_dynamics_the_amplitudes_and_the_slews(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    N, nx = 6, 3
+    qp = SparseMpcQp(N, 1.0, 0.0, 0.1, 0.5, u_max=1.0, du_max=0.05)
+    A, B = rng.normal(size=(nx, nx)), rng.normal(size=(nx, 1))
+    x0, d, u = rng.normal(size=nx), rng.normal(size=nx), rng.uniform(-1, 1, size=N)
+    xs, x = [], x0
+    for j in range(N):  # x_j+1 = A x_j + B u_j + d
+        x = A @ x + B[:, 0] * u[j] + d
+        xs.append(x)
+    M = qp.constraints.copy()
+    M.data = qp.constraint_values(A, B)
+    rows = M @ np.concatenate([*xs, u])
+    dynamics = np.concatenate([A @ x0 + d, np.tile(d, N - 1)])
+    np.testing.assert_allclose(rows[: N * nx], dynamics, atol=1e-12)
+    np.testing.assert_array_equal(rows[N * nx : N * nx + N], u)
+    np.testing.assert_allclose(rows[N * nx + N :], np.diff(u, prepend=0.0), atol=1e-15)
+    # the bounds: slews of 0.04 A per step from u_prev = 0 hold, 0.06 A do not, nor 1.1 A
+    steps = np.arange(N, dtype=float)
+    assert qp.within_bounds(0.04 * steps, qp.lower, qp.upper)
+    assert not qp.within_bounds(0.06 * steps, qp.lower, qp.upper)
+    assert not qp.within_bounds(np.full(N, 1.1), qp.lower, qp.upper)
+    # P: Q_theta on each pitch, R + S on each input change's diagonal
+    P = qp.cost_upper.toarray()
+    assert (
+        P[0, 0] == 2.0
+        and P[1, 1] == 0.0
+        and P[N * nx, N * nx] == pytest.approx(2 * 0.1 + 2 * 0.5 * 2)
+    )
