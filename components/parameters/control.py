@@ -250,6 +250,3 @@ class OnOffParams(ScheduleParams, ModelKnowledge):
         low=-1.0,
         high=1.0,
     )
-    rate_hz: float = parameter(
-        100.0, "Hz", "switching-logic rate", "assumed (LabVIEW loop)", low=0.0, low_open=True
-    )
