@@ -63,7 +63,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "robustness": (
         "capsule_cosim.harness.cli.robustness",
         "robustness sweeps of the closed loop: exchange, sub-step, delays, rates, seeds, "
-        "targets, torque-map error, feedback strength",
+        "targets, torque-map error, feedback strength and bandwidth",
     ),
     "peer": (
         "capsule_cosim.harness.cli.peer",
