@@ -150,15 +150,19 @@ def test_torque_scale_needs_every_alpha_in_the_band(tmp_path: Path) -> None:
 
 
 def test_rate_targets_lists_the_unsettled_and_the_slowest_rate(tmp_path: Path) -> None:
-    header = ["strategy", "maneuver", "target_deg", "mpc_hz", "settling_time_s", "overshoot_deg"]
+    header = ["strategy", "maneuver", "target_deg", "mpc_hz", "jitter_s", "settling_time_s"]
     rows: list[list[object]] = [
-        ["mpc_cam30", "0to30", 30.0, 6.0, 4.5, 1.0],
-        ["mpc_cam30", "0to30", 40.0, 6.0, "", 4.0],
-        ["mpc_cam30", "0to30", 40.0, 10.0, 5.3, 1.0],
+        ["mpc_cam30", "0to30", 30.0, 6.0, 0.0, 4.5],
+        ["mpc_cam30", "0to30", 40.0, 6.0, 0.0, ""],
+        ["mpc_cam30", "0to30", 40.0, 10.0, 0.0, 5.3],
+        ["mpc_cam30", "0to30", 40.0, 10.0, 0.05, ""],
+        ["mpc_cam30", "0to30", 30.0, 10.0, 0.05, 4.7],
     ]
     ok, text = rate_targets(_table(tmp_path / "r.csv", header, rows))
     assert not ok
     assert text == (
-        "2/3 settle; not settled: ['mpc_cam30 0to30 40.0 deg 6.0 Hz']; "
-        "at 6 Hz: 30.0 deg 4.5-4.5 s (1/1), 40.0 deg none (0/1)"
+        "3/5 settle; not settled: ['mpc_cam30 0to30 40.0 deg 6 Hz', "
+        "'mpc_cam30 0to30 40.0 deg 100-150 ms']; "
+        "at 6 Hz: 30.0 deg 4.5-4.5 s (1/1), 40.0 deg none (0/1); "
+        "100-150 ms: 40.0 deg none (0/1), 30.0 deg 4.7-4.7 s (1/1)"
     )

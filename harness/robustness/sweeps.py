@@ -13,8 +13,9 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
-* ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz, camera
-  30 Hz and the EKF, from 0 and from 90 deg;
+* ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz held
+  fixed, and with the period drawn in 100-150 ms, camera 30 Hz and the EKF, from 0 and
+  from 90 deg;
 * ``torque_scale``: the plant's torque-map scale alpha 0.9-1.1 against the controller's
   1.0 (paper III-A: remanence, tolerances, idealisations), camera 30 Hz and the EKF;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
@@ -177,15 +178,23 @@ RATE_TARGETS_DEG = (10.0, 20.0, 30.0, 33.0, 35.0, 37.0, 40.0)
 mode (6.1-6.6 Hz at 33-40 deg) nears the MPC's 6-7 Hz."""
 
 
+JITTER_S = 0.05
+"""Spread of the jittered MPC period, s: ``[1/rate_hz, 1/rate_hz + jitter_s]`` at 10 Hz is
+the paper's measured 100-150 ms loop time."""
+
+
 def rate_target_cases() -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
             for target in RATE_TARGETS_DEG:
                 cfg = paper_config(strategy, maneuver, theta_ref=math.radians(target))
+                labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
                 for rate in MPC_RATES_HZ:
-                    labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
                     case = _with(cfg, "controller", rate_hz=rate)
-                    yield Case("rate_targets", {**labels, "mpc_hz": rate}, case)
+                    yield Case("rate_targets", {**labels, "mpc_hz": rate, "jitter_s": 0.0}, case)
+                # the paper's loop: the period drawn in 100-150 ms, not held at one rate
+                case = _with(cfg, "controller", rate_hz=10.0, jitter_s=JITTER_S, jitter_seed=3)
+                yield Case("rate_targets", {**labels, "mpc_hz": 10.0, "jitter_s": JITTER_S}, case)
 
 
 TORQUE_SCALES = (0.9, 0.95, 0.98, 0.99, 1.0, 1.01, 1.02, 1.03, 1.05, 1.1)

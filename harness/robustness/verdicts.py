@@ -140,27 +140,43 @@ def _in_cam30_band(times: list[float | None]) -> bool:
     return all(t is not None and CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in times)
 
 
-def rate_targets(path: Path) -> tuple[bool, str]:
-    """Every target settles at every MPC rate; the unsettled cases and the slowest rate's
-    settling times by target."""
-    rows = _rows(path)
-    missed = [
-        f"{r['strategy']} {r['maneuver']} {r['target_deg']} deg {r['mpc_hz']} Hz"
-        for r in rows
-        if _ts(r) is None
-    ]
-    slow = min(float(r["mpc_hz"]) for r in rows)
+def _period(r: dict[str, str]) -> str:
+    """The MPC period of a row: its fixed rate, or its jittered period range."""
+    rate, jitter = float(r["mpc_hz"]), float(r["jitter_s"])
+    if jitter == 0.0:
+        return f"{rate:g} Hz"
+    return f"{1e3 / rate:g}-{1e3 / rate + 1e3 * jitter:g} ms"
+
+
+def _spans(rows: list[dict[str, str]]) -> str:
+    """The settling times of ``rows`` by target."""
     by: dict[str, list[float | None]] = defaultdict(list)
     for r in rows:
-        if float(r["mpc_hz"]) == slow:
-            by[r["target_deg"]].append(_ts(r))
+        by[r["target_deg"]].append(_ts(r))
     spans = []
     for target, times in by.items():
         known = [t for t in times if t is not None]
         span = f"{min(known):.1f}-{max(known):.1f} s" if known else "none"
         spans.append(f"{target} deg {span} ({len(known)}/{len(times)})")
+    return ", ".join(spans)
+
+
+def rate_targets(path: Path) -> tuple[bool, str]:
+    """Every target settles at every MPC rate, fixed or jittered; the unsettled cases, and
+    the settling times by target at the slowest fixed rate and with the jittered period."""
+    rows = _rows(path)
+    missed = [
+        f"{r['strategy']} {r['maneuver']} {r['target_deg']} deg {_period(r)}"
+        for r in rows
+        if _ts(r) is None
+    ]
+    fixed = [r for r in rows if float(r["jitter_s"]) == 0.0]
+    slow = min(float(r["mpc_hz"]) for r in fixed)
     text = f"{len(rows) - len(missed)}/{len(rows)} settle; not settled: {missed or 'none'}"
-    return not missed, f"{text}; at {slow:g} Hz: " + ", ".join(spans)
+    text += f"; at {slow:g} Hz: " + _spans([r for r in fixed if float(r["mpc_hz"]) == slow])
+    for period in sorted({_period(r) for r in rows} - {_period(r) for r in fixed}):
+        text += f"; {period}: " + _spans([r for r in rows if _period(r) == period])
+    return not missed, text
 
 
 def torque_scale(path: Path) -> tuple[bool, str]:
