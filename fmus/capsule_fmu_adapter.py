@@ -50,7 +50,6 @@ import ctypes
 import dataclasses
 import hashlib
 import importlib
-import math
 import re
 import sys
 import uuid
@@ -69,15 +68,20 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Integer, Real
 
 
-def _host_module() -> ModuleType:
-    """The process glue (:mod:`fmus.capsule_fmu_host`): from the source tree, or this FMU's copy."""
+def _glue(module: str) -> ModuleType:
+    """A module of the FMUs' glue (``fmus/<module>.py``): from the source tree, or this
+    FMU's copy."""
     if __package__:
-        return importlib.import_module(".capsule_fmu_host", __package__)
+        return importlib.import_module(f".{module}", __package__)
     here = Path(__file__).resolve().parent
-    return importlib.import_module(next(here.glob("capsule_fmu_host_*.py")).stem)
+    return importlib.import_module(next(here.glob(f"{module}_*.py")).stem)
 
 
-_host = _host_module()
+_host = _glue("capsule_fmu_host")
+"""The process glue (:mod:`fmus.capsule_fmu_host`)."""
+_units = _glue("capsule_fmu_units")
+"""The description's units (:mod:`fmus.capsule_fmu_units`)."""
+DISPLAY_UNITS = _units.DISPLAY_UNITS
 
 BUNDLE_DIR = _host.BUNDLE_DIR
 _GUARD_EACH_STEP = _host.EMBEDDED
@@ -89,35 +93,6 @@ registry_module = _host.registry_module
 AUTHOR = "capsule-cosim developers"
 LICENSE = "MIT"
 VERSION = "0.1.0"
-
-DEG_PER_RAD = 180.0 / math.pi
-
-UNIT_BASE: dict[str, dict[str, int]] = {
-    "1": {},
-    "rad": {"rad": 1},
-    "rad2": {"rad": 2},
-    "rad/s": {"rad": 1, "s": -1},
-    "rad2/s2": {"rad": 2, "s": -2},
-    "m/s2": {"m": 1, "s": -2},
-    "A": {"A": 1},
-    "s": {"s": 1},
-    "Hz": {"s": -1},
-    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
-    "ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
-    "H": {"kg": 1, "m": 2, "s": -2, "A": -2},
-    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
-    "1/rad2": {"rad": -2},
-    "s2/rad2": {"s": 2, "rad": -2},
-    "1/A2": {"A": -2},
-}
-"""SI base-unit exponents of the units used by the components (FMI 2.0 BaseUnit).
-
-A unit missing here (e.g. ``rad/s/sqrt(s)``, not integer exponents) is declared
-without a BaseUnit, which FMI 2.0 allows.
-"""
-
-DISPLAY_UNITS: dict[str, tuple[str, float]] = {"rad": ("deg", DEG_PER_RAD)}
-"""unit -> (display unit, factor): display value = factor * value."""
 
 
 def escape_log(text: str) -> str:
@@ -543,15 +518,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         children = list(root)
         cosim = root.find("CoSimulation")
         assert cosim is not None
-        units = Element("UnitDefinitions")
-        for unit in sorted({v.unit for v in self.info if v.kind == "Real"}):
-            u = SubElement(units, "Unit", name=unit)
-            base = UNIT_BASE.get(unit)
-            if base is not None:
-                SubElement(u, "BaseUnit", {k: str(e) for k, e in base.items()})
-            if unit in DISPLAY_UNITS:
-                name, factor = DISPLAY_UNITS[unit]
-                SubElement(u, "DisplayUnit", name=name, factor=repr(factor))
+        units = _units.unit_definitions(v.unit for v in self.info if v.kind == "Real")
         root.insert(children.index(cosim) + 1, units)
 
         model_vars = root.find("ModelVariables")

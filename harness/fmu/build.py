@@ -8,6 +8,7 @@ Archive layout (``<Model>.fmu``)::
     resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
     resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
     resources/capsule_fmu_host_<bundle hash>.py      fmus/capsule_fmu_host.py (process glue)
+    resources/capsule_fmu_units_<bundle hash>.py     fmus/capsule_fmu_units.py (description units)
     resources/capsule-cosim-bundle/components/...    the components package and its data
     resources/capsule-cosim-block/<file>.py    a user's Block (user components only), and
     resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
@@ -47,7 +48,7 @@ BUILDER_VERSION = "1"
 BUNDLE_DIR = "capsule-cosim-bundle"
 MANIFEST = "resources/capsule_cosim_build.json"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-GLUE = ("capsule_fmu_adapter", "capsule_fmu_host")
+GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_units")
 """Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
 
 SCRIPTS: dict[str, str] = {
@@ -247,6 +248,7 @@ def _model_description(name: str, resources: Path, module: str) -> bytes:
                 (
                     "capsule_fmu_adapter_",
                     "capsule_fmu_host_",
+                    "capsule_fmu_units_",
                     "capsule_block_loader_",
                     "_capsule_components_",
                     "_capsule_block_",

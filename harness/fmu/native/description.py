@@ -15,14 +15,8 @@ from xml.dom import minidom
 from xml.etree.ElementTree import Element, SubElement, tostring
 
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.fmus.capsule_fmu_adapter import (
-    AUTHOR,
-    DISPLAY_UNITS,
-    LICENSE,
-    UNIT_BASE,
-    VERSION,
-    BlockSlave,
-)
+from capsule_cosim.fmus.capsule_fmu_adapter import AUTHOR, LICENSE, VERSION, BlockSlave
+from capsule_cosim.fmus.capsule_fmu_units import unit_definitions
 from capsule_cosim.harness.fmu.native.codegen import NativeModel, Variable, variables
 
 GENERATION_TOOL = "capsule-cosim native"
@@ -91,15 +85,7 @@ def model_description(model: NativeModel, source_files: list[str], guid: str = N
     files = SubElement(cosim, "SourceFiles")
     for name in source_files:
         SubElement(files, "File", name=name)
-    units = SubElement(root, "UnitDefinitions")
-    for unit in sorted({v.unit for v in vs if v.kind == "Real"}):
-        u = SubElement(units, "Unit", name=unit)
-        base = UNIT_BASE.get(unit)
-        if base is not None:
-            SubElement(u, "BaseUnit", {k: str(e) for k, e in base.items()})
-        if unit in DISPLAY_UNITS:
-            display, factor = DISPLAY_UNITS[unit]
-            SubElement(u, "DisplayUnit", name=display, factor=repr(factor))
+    root.append(unit_definitions(v.unit for v in vs if v.kind == "Real"))
     cats = SubElement(root, "LogCategories")
     for name, text in LOG_CATEGORIES:
         SubElement(cats, "Category", name=name, description=text)
