@@ -81,7 +81,6 @@ _host = _glue("capsule_fmu_host")
 """The process glue (:mod:`fmus.capsule_fmu_host`)."""
 _units = _glue("capsule_fmu_units")
 """The description's units (:mod:`fmus.capsule_fmu_units`)."""
-DISPLAY_UNITS = _units.DISPLAY_UNITS
 
 BUNDLE_DIR = _host.BUNDLE_DIR
 _GUARD_EACH_STEP = _host.EMBEDDED
@@ -303,7 +302,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             setter=setter,
         )
         self.register_variable(var, nested=False)
-        disp = DISPLAY_UNITS.get(unit, (None, 1.0))[0]
+        disp = _units.display_unit(unit)
         low, high = f.metadata.get("low"), f.metadata.get("high")
         self.info.append(VarInfo(name, cls.__name__, unit, "parameter", disp, low, high))
 
@@ -333,7 +332,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         )
         self.register_variable(var, nested=False)
         unit = "" if integer else p.unit
-        disp = p.display_unit or DISPLAY_UNITS.get(unit, (None, 1.0))[0]
+        disp = p.display_unit or _units.display_unit(unit)
         self.info.append(VarInfo(name, cls.__name__, unit, causality.name, disp))
 
     # --- exchange -------------------------------------------------------------------

@@ -41,6 +41,12 @@ DISPLAY_UNITS: dict[str, tuple[str, float]] = {"rad": ("deg", DEG_PER_RAD)}
 """unit -> (display unit, factor): display value = factor * value."""
 
 
+def display_unit(unit: str) -> str | None:
+    """The display unit of ``unit`` (None: it has none)."""
+    shown = DISPLAY_UNITS.get(unit)
+    return None if shown is None else shown[0]
+
+
 def unit_definitions(units: Iterable[str]) -> Element:
     """The ``UnitDefinitions`` element of ``units`` (sorted, each once): each with its
     BaseUnit where its exponents are integers, and its DisplayUnit if it has one."""
