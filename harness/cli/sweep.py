@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from capsule_cosim.harness.link import parse_address
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
 from capsule_cosim.harness.sweep.figures import write_figures
@@ -57,12 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the sweep, draw the figures, print a summary; 1 if a cell failed."""
-    _, sep, port = args.dashboard_address.rpartition(":")
-    if not sep or not port.isdigit() or int(port) > 65535:
-        raise UserError(
-            f"--dashboard-address {args.dashboard_address!r}: expected [HOST]:PORT with a "
-            "port 0..65535"
-        )
+    parse_address(args.dashboard_address, "--dashboard-address", host_required=False)
     if args.stability_map is not None and not Path(args.stability_map).is_file():
         raise UserError(f"--stability-map {args.stability_map}: no such file")
     spec = load_spec(args.spec)

@@ -73,11 +73,15 @@ class SessionReport:
         return f"link from {self.peer}: {self.answered} commands sent; ended: {self.ended}"
 
 
-def parse_address(text: str, what: str) -> tuple[str, int]:
-    """``'HOST:PORT'`` -> (host, port); UserError naming ``what`` if malformed."""
+def parse_address(text: str, what: str, host_required: bool = True) -> tuple[str, int]:
+    """``'HOST:PORT'`` -> (host, port); UserError naming ``what`` if malformed.
+
+    With ``host_required`` False the host may be empty (``':8787'``: every interface).
+    """
     host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise UserError(f"{what} {text!r}: expected HOST:PORT with a port 0..65535")
+    if not sep or (host_required and not host) or not port.isdigit() or int(port) > 65535:
+        form = "HOST:PORT" if host_required else "[HOST]:PORT"
+        raise UserError(f"{what} {text!r}: expected {form} with a port 0..65535")
     return host, int(port)
 
 
