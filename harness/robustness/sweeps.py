@@ -122,12 +122,22 @@ def latency_cases() -> Iterator[Case]:
                 yield Case("latency", {**labels, "camera_latency_s": 0.033}, cfg, exchange)
 
 
+JITTER_S = 0.05
+"""Spread of the jittered MPC period, s: ``[1/rate_hz, 1/rate_hz + jitter_s]`` at 10 Hz is
+the paper's measured 100-150 ms loop time."""
+JITTER_SEEDS = (3, 4, 5)
+"""Seeds of the jittered periods (``MpcParams.jitter_seed``)."""
+
+
 def jitter_cases() -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
-            for seed in (3, 4, 5):
+            for seed in JITTER_SEEDS:
                 cfg = _with(
-                    paper_config(strategy, maneuver), "controller", jitter_s=0.05, jitter_seed=seed
+                    paper_config(strategy, maneuver),
+                    "controller",
+                    jitter_s=JITTER_S,
+                    jitter_seed=seed,
                 )
                 labels = {"strategy": strategy, "maneuver": maneuver, "period_s": "0.10-0.15"}
                 for exchange in EXCHANGES:
@@ -178,11 +188,6 @@ RATE_TARGETS_DEG = (10.0, 20.0, 30.0, 33.0, 35.0, 37.0, 40.0)
 mode (6.1-6.6 Hz at 33-40 deg) nears the MPC's 6-7 Hz."""
 
 
-JITTER_S = 0.05
-"""Spread of the jittered MPC period, s: ``[1/rate_hz, 1/rate_hz + jitter_s]`` at 10 Hz is
-the paper's measured 100-150 ms loop time."""
-
-
 def rate_target_cases() -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
@@ -193,7 +198,9 @@ def rate_target_cases() -> Iterator[Case]:
                     case = _with(cfg, "controller", rate_hz=rate)
                     yield Case("rate_targets", {**labels, "mpc_hz": rate, "jitter_s": 0.0}, case)
                 # the paper's loop: the period drawn in 100-150 ms, not held at one rate
-                case = _with(cfg, "controller", rate_hz=10.0, jitter_s=JITTER_S, jitter_seed=3)
+                case = _with(
+                    cfg, "controller", rate_hz=10.0, jitter_s=JITTER_S, jitter_seed=JITTER_SEEDS[0]
+                )
                 yield Case("rate_targets", {**labels, "mpc_hz": 10.0, "jitter_s": JITTER_S}, case)
 
 
