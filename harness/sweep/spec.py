@@ -38,6 +38,7 @@ from capsule_cosim.harness.master import (
     to_fraction,
 )
 from capsule_cosim.harness.run.assemble import BACKENDS
+from capsule_cosim.harness.ssp.model import FMI_INTEGER_RANGE
 from capsule_cosim.harness.sweep.values import (
     MAX_CELLS,
     Scaled,
@@ -368,7 +369,8 @@ def _seeds(raw: Any, where: str) -> Axis:
         seed = raw.get("seed")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise UserError(f"{where}: seed {seed!r} must be a non-negative integer")
-        drawn = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(n_seeds, n))
+        # every drawn seed is an fmi2Integer (the bound is exclusive)
+        drawn = np.random.default_rng(seed).integers(0, FMI_INTEGER_RANGE[1], size=(n_seeds, n))
         rows = [tuple(int(v) for v in row) for row in drawn]
     points = tuple(Point(k, tuple(zip(targets, row, strict=True))) for k, row in enumerate(rows))
     return Axis(SEED_AXIS, targets, points, labelled=True)
