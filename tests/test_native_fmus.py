@@ -13,6 +13,7 @@ import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
@@ -357,6 +358,35 @@ def test_non_finite_input_discards_step_with_reason(native: dict[str, Path]) -> 
         assert run.step(H, H) == 2  # a failed instance refuses further steps
     finally:
         run.close()
+
+
+def test_failed_step_ends_fmpy_run_where_python_twin_ends(
+    native: dict[str, Path], python_fmus: dict[str, Path]
+) -> None:
+    # after a discarded step FMPy asks fmi2GetBooleanStatus(fmi2Terminated) and
+    # fmi2GetRealStatus(fmi2LastSuccessfulTime): both twins must answer them alike
+    signal = np.array(
+        [(0.0, 0.2), (0.0095, 0.2), (0.0105, math.nan), (1.0, math.nan)],
+        dtype=[("time", float), ("u1", float)],
+    )
+    ends, reasons = {}, {}
+    for name in ("CurrentDriverNative", "CurrentDriver"):
+        log: list[str] = []
+        fmu = native.get(name) or python_fmus[name]
+        result = simulate_fmu(
+            fmu,
+            stop_time=0.1,
+            step_size=H,
+            input=signal,
+            logger=lambda _c, _n, status, _cat, msg, log=log: log.append(msg.decode()),
+            debug_logging=True,
+        )
+        ends[name] = float(result["time"][-1])
+        reasons[name] = [m for m in log if "not finite" in m]
+    assert ends["CurrentDriverNative"] == ends["CurrentDriver"]
+    assert 0.009 < ends["CurrentDriver"] < 0.012, ends
+    for name, found in reasons.items():
+        assert len(found) == 1 and "input u1 = nan" in found[0], (name, found)
 
 
 @pytest.mark.parametrize("name", sorted(NATIVE_MODELS))

@@ -418,6 +418,21 @@ Tools without an embedded Python can use the Python-free FMUs of the plant, the 
 drivers, the IMU and the camera instead: `capsule-cosim build --native` builds
 `CapsulePlantNative`, `CurrentDriverNative`, `ImuNative` and `CameraNative` (C, no
 Python in the process) with the same variables.
+
+## Failures
+
+A parameter outside its accepted range is refused when the model is built, in
+fmi2ExitInitializationMode, with one message at category `logStatusError` naming the
+component, the parameter, its value and the accepted range. The native FMUs return
+fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
+pythonfmu's loader turns any Python exception into fmi2Fatal, after which fmi2Terminate
+can crash the host; such an instance answers its first fmi2DoStep with fmi2Discard.
+A step that fails (an input that is not finite, an exception in the model) returns
+fmi2Discard with the reason logged, and every later fmi2DoStep returns fmi2Discard with
+"not stepped, instance failed before this step"; the instance can still be terminated
+and freed. A host checks the status of fmi2DoStep: FMPy's `simulate_fmu` ends the
+result at a discarded step without raising, so its last time shows where it stopped,
+and its `logger` receives the reason.
 """
 """The host-requirements section closing ``docs/interface.md``."""
 

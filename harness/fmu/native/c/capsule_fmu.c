@@ -7,7 +7,10 @@
  *    of its accepted range is an error naming the parameter, its value and the range);
  *  - outputs change only in fmi2DoStep; a failed step (an input that is not finite,
  *    an invalid step) returns fmi2Discard with the reason logged, and the instance then
- *    refuses further steps but can still be terminated and freed;
+ *    refuses further steps but can still be terminated and freed; it then answers
+ *    fmi2GetBooleanStatus(fmi2Terminated) with true, and fmi2GetRealStatus
+ *    (fmi2LastSuccessfulTime) with the end of its last successful step, as pythonfmu's
+ *    loader does for the Python FMU;
  *  - the whole state (variables and model state) can be saved and restored.
  */
 #include <math.h>
@@ -117,10 +120,11 @@ FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranc
                                            fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     (void)toleranceDefined;
     (void)tolerance;
-    (void)startTime;
     (void)stopTimeDefined;
     (void)stopTime;
-    return c == NULL ? fmi2Error : fmi2OK;
+    if (c == NULL) return fmi2Error;
+    ((Instance *)c)->last_time = startTime;
+    return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
@@ -181,6 +185,7 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
     inst->state = fresh;
     inst->mode = MODE_INSTANTIATED;
     inst->failed = 0;
+    inst->last_time = 0.0;
     set_defaults(inst);
     return fmi2OK;
 }
@@ -334,6 +339,7 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
 typedef struct {
     Mode mode;
     int failed;
+    double last_time;
     double v[N_VARIABLES];
     ModelState *state;
 } Snapshot;
@@ -357,6 +363,7 @@ FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) 
     }
     snap->mode = inst->mode;
     snap->failed = inst->failed;
+    snap->last_time = inst->last_time;
     memcpy(snap->v, inst->v, sizeof snap->v);
     snap->state = copy;
     *FMUstate = snap;
@@ -374,6 +381,7 @@ FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     inst->state = copy;
     inst->mode = snap->mode;
     inst->failed = snap->failed;
+    inst->last_time = snap->last_time;
     memcpy(inst->v, snap->v, sizeof inst->v);
     return fmi2OK;
 }
@@ -471,7 +479,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
         return fmi2Error;
     }
     if (inst->failed) {
-        fmu_log(inst, fmi2Error, "%s: not stepped, instance failed in an earlier step",
+        fmu_log(inst, fmi2Error, "%s: not stepped, instance failed before this step",
                 MODEL_IDENTIFIER);
         return fmi2Discard;
     }
@@ -493,6 +501,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
         inst->failed = 1;
         return fmi2Discard;
     }
+    inst->last_time = t + h;
     return fmi2OK;
 }
 
@@ -506,11 +515,14 @@ FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fm
     return unsupported(c, "fmi2GetStatus");
 }
 
+/* The two inquiries an importer makes after a discarded step: when the instance last
+ * stepped, and whether it can go on (a failed instance refuses further steps). */
 FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
                                          fmi2Real *value) {
-    (void)s;
-    (void)value;
-    return unsupported(c, "fmi2GetRealStatus");
+    if (c == NULL || value == NULL) return fmi2Error;
+    if (s != fmi2LastSuccessfulTime) return unsupported(c, "fmi2GetRealStatus of this kind");
+    *value = ((Instance *)c)->last_time;
+    return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
@@ -522,9 +534,10 @@ FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKin
 
 FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
                                             fmi2Boolean *value) {
-    (void)s;
-    (void)value;
-    return unsupported(c, "fmi2GetBooleanStatus");
+    if (c == NULL || value == NULL) return fmi2Error;
+    if (s != fmi2Terminated) return unsupported(c, "fmi2GetBooleanStatus of this kind");
+    *value = ((Instance *)c)->failed ? fmi2True : fmi2False;
+    return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,

@@ -56,6 +56,7 @@ typedef struct {
     fmi2Boolean logging_on;
     Mode mode;
     int failed; /* a step failed: the instance refuses further steps */
+    double last_time; /* end of the last successful step, s (fmi2LastSuccessfulTime) */
     double v[N_VARIABLES];
     ModelState *state;
 } Instance;
