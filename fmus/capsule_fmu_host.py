@@ -105,7 +105,11 @@ _STATE: ProcessState | None = None
 
 
 def pin_library(resources: str | None, model: str) -> bool:
-    """Keep this FMU's loader library mapped until process exit (Linux).
+    """Keep this FMU's binary mapped until process exit (Linux).
+
+    The binary is pythonfmu's loader library, or the project's binary in front of it
+    (``harness/fmu/c/python_loader.c``), which keeps that library mapped and forwards
+    its teardown, ``finalizePythonInterpreter``.
 
     Unloading pythonfmu's binary while Python runs (an importer's ``dlclose`` after
     fmi2FreeInstance) aborted processes holding several FMUs ("corrupted double-linked

@@ -1,9 +1,9 @@
 """The Python FMUs in a C host, set up as docs/interface.md says: a clean exit, every time.
 
-The host (``tests/c_host/host.c``) preloads nothing itself: each run gets libpython3.11
-through ``LD_PRELOAD`` and this interpreter's site-packages through ``PYTHONPATH``,
-runs 2 s with a fixed input, frees the instance, closes the library and returns from
-``main``. Each FMU runs in ten fresh processes, two at a time.
+The host (``tests/c_host/host.c``) preloads nothing: each run gets this interpreter's
+site-packages through ``PYTHONPATH`` and nothing else (the FMU's binary loads
+libpython3.11), runs 2 s with a fixed input, frees the instance, closes the library and
+returns from ``main``. Each FMU runs in ten fresh processes, two at a time.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from capsule_cosim.harness.fmu.hosts import (
     site_packages,
 )
 from capsule_cosim.harness.fmu.native import compiler
+from capsule_cosim.harness.fmu.python_loader import PYTHONFMU_LOADER, compile_loader
 from capsule_cosim.harness.link.peer import PeerServer, controller_handler
 
 HOST_SOURCE = Path(__file__).with_name("c_host") / "host.c"
@@ -55,9 +56,23 @@ INPUTS: dict[str, dict[str, float]] = {
 """A fixed Real input per Python FMU (every FMU the build makes, see the first test)."""
 
 
-def host_env(pythonpath: str) -> dict[str, str]:
-    """This environment without Python or loader settings, then the documented two."""
-    return python_host_env(pythonpath)
+def host_env(pythonpath: str, preload: bool = False) -> dict[str, str]:
+    """This environment without Python or loader settings, then the documented one."""
+    return python_host_env(pythonpath, preload=preload)
+
+
+def c_host_args(host: Path, folder: Path, name: str, **params: float) -> list[str]:
+    """The host's command line for the extracted FMU ``folder``: every Real output printed,
+    ``params`` (Integer parameters) and the fixed inputs of :data:`INPUTS` set."""
+    md = read_model_description(str(folder))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    args = [str(host), str(folder), name, md.guid, str(STOP), str(H)]
+    for v in md.modelVariables:
+        if v.causality == "output" and v.type == "Real":
+            args += ["-o", str(v.valueReference)]
+    args += [a for p, value in params.items() for a in ("-i", f"{vr[p]}={value:.0f}")]
+    args += [f"{vr[p]}={value!r}" for p, value in INPUTS[name].items()]
+    return args
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +105,19 @@ def test_libpython_to_preload_exists() -> None:
     assert LIBPYTHON.is_file(), f"{LIBPYTHON}: this Python has no shared libpython"
 
 
+def fmpy_outputs(fmu: Path, name: str, params: dict[str, float]) -> dict[str, float]:
+    """The outputs after STOP s of FMPy driving ``fmu`` in this process with INPUTS[name]."""
+    run_here = FmuRun(fmu, params=params)
+    try:
+        for port, value in INPUTS[name].items():
+            run_here.set(port, value)
+        for k in range(round(STOP / H)):
+            assert run_here.step(k * H, H) == 0
+        return run_here.outputs()
+    finally:
+        run_here.close()
+
+
 @needs_cc
 @pytest.mark.slow
 @pytest.mark.long
@@ -98,16 +126,11 @@ def test_c_host_runs_and_exits_cleanly(
     fmus: dict[str, Path], host: Path, peer: int, name: str, tmp_path: Path
 ) -> None:
     folder = Path(extract(str(fmus[name]), unzipdir=str(tmp_path / "fmu")))
-    md = read_model_description(str(folder))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    assert (folder / "binaries" / "linux64" / PYTHONFMU_LOADER).is_file()
     params: dict[str, float] = {"port": peer} if name == "LabviewLink" else {}
-    args = [str(host), str(folder), name, md.guid, str(STOP), str(H)]
-    for v in outs:
-        args += ["-o", str(v.valueReference)]
-    args += [a for p, value in params.items() for a in ("-i", f"{vr[p]}={value:.0f}")]
-    args += [f"{vr[p]}={value!r}" for p, value in INPUTS[name].items()]
+    args = c_host_args(host, folder, name, **params)
     env = host_env(SITE_PACKAGES)
+    assert "LD_PRELOAD" not in env
 
     def run(_: int) -> subprocess.CompletedProcess[str]:
         return subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
@@ -122,18 +145,59 @@ def test_c_host_runs_and_exits_cleanly(
 
     # The numbers of fmpy driving the same FMU in this process, with the same input.
     printed = dict(line.split() for line in results.pop().splitlines())
+    reference = fmpy_outputs(fmus[name], name, params)
+    md = read_model_description(str(folder))
+    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
     assert len(printed) == len(outs)
-    run_here = FmuRun(fmus[name], params=params)
-    try:
-        for port, value in INPUTS[name].items():
-            run_here.set(port, value)
-        for k in range(round(STOP / H)):
-            assert run_here.step(k * H, H) == 0
-        reference = run_here.outputs()
-    finally:
-        run_here.close()
     for v in outs:
         assert float(printed[str(v.valueReference)]) == reference[v.name], v.name
+
+
+@needs_cc
+@pytest.mark.slow
+def test_a_preloaded_libpython_is_used_as_it_is(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    # A host that loads libpython itself (preloaded or linked): the binary loads no other.
+    folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
+    args = c_host_args(host, folder, "Imu")
+    procs = [
+        subprocess.run(
+            args,
+            env=host_env(SITE_PACKAGES, preload=pre),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        for pre in (True, False)
+    ]
+    assert [p.returncode for p in procs] == [0, 0], procs[0].stderr[-2000:]
+    assert procs[0].stdout == procs[1].stdout != ""
+
+
+@needs_cc
+def test_a_missing_libpython_fails_instantiate_with_one_line(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
+    missing = tmp_path / "nowhere" / "libpython3.99.so.1.0"
+    compile_loader(missing, folder / "binaries" / "linux64" / "Imu.so")
+    proc = subprocess.run(
+        c_host_args(host, folder, "Imu"),
+        env=host_env(SITE_PACKAGES),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    lines = proc.stderr.splitlines()
+    assert lines[-1] == "host: fmi2Instantiate returned NULL"
+    found = [ln for ln in lines if ln.startswith("FMU Imu:")]
+    assert len(found) == 1, lines
+    assert found[0].startswith(f"FMU Imu: cannot load {missing} (")
+    assert "nor libpython3.99.so.1.0 from the loader's search path" in found[0]
+    # the host's logger receives the same message
+    assert any("logStatusError" in ln and f"cannot load {missing}" in ln for ln in lines), lines
 
 
 @needs_cc

@@ -56,5 +56,5 @@ def test_python_host_exits_without_touching_freed_heap(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.split() == ["3"]
     assert "ERROR SUMMARY" in run.stderr  # memcheck ran to the end
-    bad = _errors_in(run.stderr, "binaries/linux64/Imu.so")
+    bad = _errors_in(run.stderr, "/binaries/linux64/")  # the FMU binary or pythonfmu's loader
     assert bad == [], bad[0]

@@ -9,12 +9,21 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
+import pythonfmu
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 from test_fmu_support import built_fmus, temp_copy_of_sources
 
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus, stored_hash
+from capsule_cosim.harness.fmu.build import (
+    SCRIPTS,
+    build_fmus,
+    builtin_source,
+    source_hashes,
+    stored_hash,
+)
+from capsule_cosim.harness.fmu.native import compiler
+from capsule_cosim.harness.fmu.python_loader import PYTHONFMU_LOADER, loader_binary
 
 
 @pytest.fixture(scope="module")
@@ -121,3 +130,35 @@ def test_fmu_carries_its_sources(fmus: dict[str, Path]) -> None:
     assert "resources/capsule-cosim-bundle/components/data/actuation_table.csv" in names
     assert not any(n.startswith("resources/components/") for n in names)
     assert all(zf.getinfo(n).date_time == (1980, 1, 1, 0, 0, 0) for n in names)
+
+
+def _binaries(fmu: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(fmu) as zf:
+        return {n: zf.read(n) for n in zf.namelist() if n.startswith("binaries/linux64/")}
+
+
+PYTHONFMU_SO = next((Path(pythonfmu.__file__).parent / "resources" / "binaries").rglob("*.so"))
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler (cc) for the FMU binary")
+def test_binary_loads_libpython_then_pythonfmus_loader(fmus: dict[str, Path]) -> None:
+    binaries = _binaries(fmus["Imu"])
+    assert set(binaries) == {"binaries/linux64/Imu.so", f"binaries/linux64/{PYTHONFMU_LOADER}"}
+    assert binaries[f"binaries/linux64/{PYTHONFMU_LOADER}"] == PYTHONFMU_SO.read_bytes()
+    assert binaries["binaries/linux64/Imu.so"] == loader_binary()
+
+
+def test_without_a_compiler_pythonfmus_loader_is_the_binary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CC", "no-such-cc-for-this-test")
+    fmu = build_fmus(tmp_path, names=["Imu"])["Imu"]
+    assert _binaries(fmu) == {"binaries/linux64/Imu.so": PYTHONFMU_SO.read_bytes()}
+    assert validate_fmu(str(fmu)) == []
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler (cc) for the FMU binary")
+def test_a_compiler_installed_later_rebuilds_the_fmu(monkeypatch: pytest.MonkeyPatch) -> None:
+    with_cc = source_hashes(builtin_source("Imu"))["fmu"]
+    monkeypatch.setenv("CC", "no-such-cc-for-this-test")
+    assert source_hashes(builtin_source("Imu"))["fmu"] != with_cc

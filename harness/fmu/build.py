@@ -3,7 +3,9 @@
 Archive layout (``<Model>.fmu``)::
 
     modelDescription.xml                       from BlockSlave.to_xml (the shipped code)
-    binaries/linux64/<Model>.so, win64/<Model>.dll   pythonfmu's loader
+    binaries/linux64/<Model>.so                 loads libpython if needed, then (python_loader)
+    binaries/linux64/libpythonfmu-export.so     pythonfmu's loader (alone as <Model>.so without cc)
+    binaries/win64/<Model>.dll                 pythonfmu's loader
     resources/slavemodule.txt                  "<script>_<fmu hash>"
     resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
     resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
@@ -41,6 +43,7 @@ from xml.etree.ElementTree import tostring
 import pythonfmu
 from fmpy.validation import validate_fmu
 
+from capsule_cosim.harness.fmu import python_loader
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
@@ -189,6 +192,7 @@ def source_hashes(source: FmuSource, source_root: Path = SOURCE_ROOT) -> dict[st
         files[f"pythonfmu/binaries/{key}"] = _sha(f.read_bytes())
     bundle = _sha(json.dumps(files, sort_keys=True).encode())[:12]
     files[f"fmus/{source.script}.py"] = _sha(source.script_text)
+    files["binaries/linux64 loader"] = python_loader.identity() or "pythonfmu's alone"
     for member, data in source.resources:
         files[f"resources/{member}"] = _sha(data)
     fmu = _sha(json.dumps([BUILDER_VERSION, bundle, files], sort_keys=True).encode())[:12]
@@ -216,9 +220,17 @@ def _stage(
     py, bins = _pythonfmu_files()
     for f in py:
         entries[f"resources/pythonfmu/{f.name}"] = f.read_bytes()
+    try:
+        loader = python_loader.loader_binary()
+    except python_loader.LoaderBuildError as exc:
+        raise UserError(f"FMU {name}: {exc}") from None
     for key, f in bins.items():
         arch, suffix = key.rsplit("/", 1)
-        entries[f"binaries/{arch}/{name}{suffix}"] = f.read_bytes()
+        if arch == "linux64" and loader is not None:
+            entries[f"binaries/{arch}/{python_loader.PYTHONFMU_LOADER}"] = f.read_bytes()
+            entries[f"binaries/{arch}/{name}{suffix}"] = loader
+        else:
+            entries[f"binaries/{arch}/{name}{suffix}"] = f.read_bytes()
     manifest = {"model": name, "builder": BUILDER_VERSION, **hashes}
     entries[MANIFEST] = (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode()
     for arcname, data in entries.items():
@@ -392,12 +404,13 @@ def build_fmus(
 HOST_REQUIREMENTS = """## Importing the Python FMUs in a host that is not Python
 
 The FMUs above run Python 3.11 code in the importer's process through pythonfmu's
-loader, `binaries/linux64/<Model>.so`. A Python host (FMPy, this project's master)
-needs nothing more. A C or C++ host needs:
+loader, `binaries/linux64/libpythonfmu-export.so`. The FMU's own binary,
+`binaries/linux64/<Model>.so` (`harness/fmu/c/python_loader.c`), loads the libpython
+of the Python that built the FMU where the process holds no interpreter yet (first its
+path, then its file name on the loader's search path), then pythonfmu's loader, and
+forwards every FMI function to it. A Python host (FMPy, this project's master) needs
+nothing more. A C or C++ host needs:
 
-- libpython3.11 loaded before the FMU: linked into the host, or preloaded,
-  `LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`
-  (else dlopen fails with `undefined symbol: _Py_NoneStruct`);
 - `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
   and filterpy (the FMU stores the components and pythonfmu itself). Else
   fmi2Instantiate returns NULL and writes one line on stderr, such as
@@ -406,13 +419,21 @@ needs nothing more. A C or C++ host needs:
 - `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
   loader forwards none otherwise.
 
+On another machine, where that libpython is neither at the build's path nor on the
+search path, fmi2Instantiate returns NULL with one line on stderr (and to the host's
+logger) naming the library; a libpython3.11 preloaded there
+(`LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`)
+or linked into the host is used as it is. An FMU built where no C compiler was
+installed ships pythonfmu's loader alone as `<Model>.so`, and its host must preload
+libpython so (else dlopen fails with `undefined symbol: _Py_NoneStruct`).
+
 The first fmi2Instantiate starts the interpreter; it stops when the host process exits
 (`exit` or a return from `main`), before the static destructors of the Python extension
 modules and of the loader itself, so the host may simply exit after fmi2FreeInstance,
 with its own exit code. A Python host (FMPy) exits cleanly the same way.
-The loader library stays mapped until then (`dlclose` does not unload it).
+Both libraries stay mapped until then (`dlclose` does not unload them).
 `tests/test_c_host_python.py` runs each FMU in the C host `tests/c_host/host.c` in ten
-fresh processes, each of which must exit with code 0.
+fresh processes with `PYTHONPATH` alone, each of which must exit with code 0.
 
 Tools without an embedded Python can use the Python-free FMUs of the plant, the current
 drivers, the IMU and the camera instead: `capsule-cosim build --native` builds

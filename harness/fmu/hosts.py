@@ -1,9 +1,10 @@
 """What a C host needs to load the FMUs: the process environment of each kind.
 
-A Python FMU runs this interpreter's Python in the host's process: the host needs
-libpython3.11 loaded before the FMU (:func:`libpython`, preloaded with ``LD_PRELOAD``)
-and a site-packages holding the components' dependencies on ``PYTHONPATH``
-(:func:`site_packages`), as docs/interface.md states. A native FMU needs neither, and
+A Python FMU runs this interpreter's Python in the host's process: the host needs a
+site-packages holding the components' dependencies on ``PYTHONPATH``
+(:func:`site_packages`), as docs/interface.md states. The FMU's binary loads this
+interpreter's libpython (:func:`libpython`) itself where the process has none; an FMU
+built without a C compiler needs it preloaded (``LD_PRELOAD``). A native FMU needs neither, and
 runs with no Python setting at all. :func:`compile_host` builds a C host program
 against the vendored FMI 2.0 headers.
 """
@@ -39,9 +40,11 @@ def native_host_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
 
 
 def python_host_env(
-    pythonpath: str | None = None, base: Mapping[str, str] | None = None
+    pythonpath: str | None = None,
+    base: Mapping[str, str] | None = None,
+    preload: bool = False,
 ) -> dict[str, str]:
-    """:func:`native_host_env` plus the two documented settings of a Python FMU's host.
+    """:func:`native_host_env` plus the documented settings of a Python FMU's host.
 
     Parameters
     ----------
@@ -49,13 +52,17 @@ def python_host_env(
         ``PYTHONPATH``; default :func:`site_packages`.
     base : mapping, optional
         The environment to start from; default this process's.
+    preload : bool
+        Also preload :func:`libpython` (``LD_PRELOAD``), as a host of an FMU built
+        without a C compiler must.
     """
     env = native_host_env(base)
     env.update(
-        LD_PRELOAD=str(libpython()),
         PYTHONPATH=site_packages() if pythonpath is None else pythonpath,
         OPENBLAS_NUM_THREADS="1",
     )
+    if preload:
+        env["LD_PRELOAD"] = str(libpython())
     return env
 
 

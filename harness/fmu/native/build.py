@@ -16,6 +16,7 @@ returned as one line. ``CC`` names the compiler (default ``cc``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -107,13 +108,19 @@ def skip_reason() -> str | None:
     return None
 
 
-def _compiler_identity(cc: list[str]) -> str:
+@functools.cache
+def _version_line(cc: tuple[str, ...]) -> str:
     try:
         out = subprocess.run([*cc, "--version"], capture_output=True, text=True, check=False)
     except OSError:
         return cc[0]
     lines = out.stdout.strip().splitlines()
     return lines[0] if lines else cc[0]
+
+
+def compiler_identity(cc: list[str]) -> str:
+    """The first line of ``cc --version`` (the compiler's name and version), once per process."""
+    return _version_line(tuple(cc))
 
 
 def source_files(model: NativeModel, guid: str) -> dict[str, bytes]:
@@ -186,7 +193,7 @@ def build_native_fmu(name: str, dest: Path, force: bool = False) -> Path:
     files = source_files(model, guid)
     xml = model_description(model, c_files, guid)
     fmu_hash = hashlib.sha256(
-        "\0".join([BUILDER_VERSION, guid, _compiler_identity(cc), " ".join(cc)]).encode()
+        "\0".join([BUILDER_VERSION, guid, compiler_identity(cc), " ".join(cc)]).encode()
     ).hexdigest()[:12]
     dest.mkdir(parents=True, exist_ok=True)
     target = dest / f"{name}.fmu"

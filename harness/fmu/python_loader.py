@@ -1,0 +1,103 @@
+"""The binary of a Python FMU: a small C library that loads libpython, then pythonfmu.
+
+pythonfmu's loader library runs an FMU's Python code in the importer's process but is
+not linked against libpython, so a C host had to preload it. A Python FMU therefore
+ships two libraries in ``binaries/linux64/``: ``<modelIdentifier>.so``, compiled from
+``c/python_loader.c``, which makes this interpreter's libpython available where the
+process has none (a C host) and forwards every FMI 2.0 function, and pythonfmu's own
+``libpythonfmu-export.so``. Where no C compiler is installed, or this Python has no
+shared libpython, the FMU ships pythonfmu's library alone under the model's name, and
+a C host preloads libpython (``docs/interface.md``).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import subprocess
+import tempfile
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("c") / "python_loader.c"
+"""C source of the FMU binary."""
+PYTHONFMU_LOADER = "libpythonfmu-export.so"
+"""File name of pythonfmu's loader beside it (the name ``c/python_loader.c`` opens)."""
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
+LIBS = ("-ldl", "-lpthread")
+
+
+class LoaderBuildError(RuntimeError):
+    """The C compiler rejected ``c/python_loader.c`` (the message names the first error)."""
+
+
+def _libpython() -> Path | None:
+    # lazily: harness.fmu.native imports harness.fmu.build, which imports this module
+    from capsule_cosim.harness.fmu.hosts import libpython
+
+    lib = libpython()
+    return lib if lib.is_file() else None
+
+
+def identity() -> str | None:
+    """What the binary is made from (source, compiler, libpython), or None if not made.
+
+    It enters an FMU's content hash, so that a new compiler or interpreter rebuilds it.
+    """
+    from capsule_cosim.harness.fmu.native.build import (
+        compiler,
+        compiler_identity,
+        platform_folder,
+    )
+
+    cc, lib = compiler(), _libpython()
+    if cc is None or lib is None or platform_folder() != ("linux64", ".so"):
+        return None
+    parts = (SOURCE.read_bytes().hex(), compiler_identity(cc), str(lib), *CFLAGS, *LIBS)
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:12]
+
+
+def compile_loader(libpython: Path, out: Path) -> Path:
+    """Compile ``c/python_loader.c`` into ``out``, to load ``libpython`` when needed.
+
+    Parameters
+    ----------
+    libpython : Path
+        The shared libpython to load where the process has none; its file name is also
+        tried on the dynamic loader's search path.
+    out : Path
+        The library to write.
+
+    Raises
+    ------
+    LoaderBuildError
+        No C compiler, or the compilation failed.
+    """
+    from capsule_cosim.harness.fmu.native.build import FMI2_DIR, compiler
+
+    cc = compiler()
+    if cc is None:
+        raise LoaderBuildError("no C compiler (cc) to build the Python FMUs' binary")
+    defines = (
+        f'-DCAPSULE_LIBPYTHON="{libpython}"',
+        f'-DCAPSULE_LIBPYTHON_NAME="{libpython.name}"',
+    )
+    cmd = [*cc, *CFLAGS, f"-I{FMI2_DIR}", *defines, "-o", str(out), str(SOURCE), *LIBS]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        errors = [ln for ln in proc.stderr.splitlines() if "error" in ln] or [proc.stderr]
+        raise LoaderBuildError(f"{SOURCE.name}: {cc[0]} failed: {errors[0].strip()}")
+    return out
+
+
+def loader_binary() -> bytes | None:
+    """The compiled binary for this interpreter's libpython, or None (see the module)."""
+    made_of, lib = identity(), _libpython()
+    if made_of is None or lib is None:
+        return None
+    return _compiled(made_of, lib)
+
+
+@functools.cache
+def _compiled(made_of: str, libpython: Path) -> bytes:
+    with tempfile.TemporaryDirectory(prefix="capsule_loader_") as tmp:
+        return compile_loader(libpython, Path(tmp) / "loader.so").read_bytes()
