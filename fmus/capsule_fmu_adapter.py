@@ -247,6 +247,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
                 first = sys.path.index(self.resources) + 1
                 sys.path[first:] = [p for p in sys.path[first:] if p != self.resources]
             _host.pin_library(self.resources, self.component)
+            _host.add_builder_site_packages(self.resources)
         try:
             self.registry = self.component_registry()
         except ImportError as exc:

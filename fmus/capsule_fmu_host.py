@@ -43,7 +43,9 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib
+import json
 import os
+import site
 import sys
 import threading
 from pathlib import Path
@@ -196,6 +198,46 @@ def guard_exit(force: bool = False) -> int:
         state.registered = mark
         once.update(state.finalizers)
         return sum(_at_exit(address) for address in state.finalizers.values())
+
+
+BUILD_RECORD = "capsule_cosim_build.json"
+"""The FMU's build record in ``resources/`` (its hashes and the building Python)."""
+
+
+def add_builder_site_packages(resources: str | None) -> list[str]:
+    """Append the site-packages of the Python that built the FMU to ``sys.path``.
+
+    Only in a host that is not Python: its interpreter starts with the default path of
+    its libpython, which does not hold the (virtual) environment the FMU was built in.
+    Where the running interpreter has the building one's version, each recorded folder
+    that exists is added after the host's own (``PYTHONPATH`` and the default path come
+    first), with its ``.pth`` files. On another machine the folders do not exist, and
+    nothing changes.
+
+    Parameters
+    ----------
+    resources : str or None
+        The instance's resources folder.
+
+    Returns
+    -------
+    list of str
+        The folders added.
+    """
+    if not EMBEDDED or not resources:
+        return []
+    try:
+        record = json.loads((Path(resources) / BUILD_RECORD).read_text(encoding="utf-8"))
+        python = record["python"]
+        folders = [str(f) for f in python["site_packages"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    if python.get("version") != f"{sys.version_info.major}.{sys.version_info.minor}":
+        return []
+    added = [f for f in folders if f not in sys.path and Path(f).is_dir()]
+    for folder in added:
+        site.addsitedir(folder)
+    return added
 
 
 def missing_dependency(component: str, exc: ImportError) -> str | None:

@@ -8,6 +8,7 @@ returns from ``main``. Each FMU runs in ten fresh processes, two at a time.
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -21,11 +22,12 @@ from fmpy import extract, read_model_description
 from test_fmu_support import FmuRun, built_fmus
 
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.fmus.capsule_fmu_host import DEPENDENCIES, missing_dependency
+from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD, DEPENDENCIES, missing_dependency
 from capsule_cosim.harness.fmu.build import SCRIPTS
 from capsule_cosim.harness.fmu.hosts import (
     compile_host,
     libpython,
+    native_host_env,
     python_host_env,
     site_packages,
 )
@@ -200,6 +202,39 @@ def test_a_missing_libpython_fails_instantiate_with_one_line(
     assert any("logStatusError" in ln and f"cannot load {missing}" in ln for ln in lines), lines
 
 
+def moved_away(folder: Path, elsewhere: Path) -> None:
+    """Make the extracted FMU ``folder`` look built on another machine: its recorded
+    site-packages folder does not exist here."""
+    record_file = folder / "resources" / BUILD_RECORD
+    record = json.loads(record_file.read_text())
+    record["python"]["site_packages"] = [str(elsewhere / "site-packages")]
+    record_file.write_text(json.dumps(record))
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["MpcController", "Ekf"])
+def test_on_the_building_machine_a_c_host_needs_no_setting(
+    fmus: dict[str, Path], host: Path, name: str, tmp_path: Path
+) -> None:
+    # no PYTHONPATH, no LD_PRELOAD: the binary loads the building Python's libpython,
+    # the FMU adds that Python's site-packages after the interpreter's default path
+    folder = Path(extract(str(fmus[name]), unzipdir=str(tmp_path / "fmu")))
+    env = dict(native_host_env(), OPENBLAS_NUM_THREADS="1")
+    assert not any(k.startswith(("PYTHON", "LD_")) for k in env)
+    proc = subprocess.run(
+        c_host_args(host, folder, name), env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    printed = dict(line.split() for line in proc.stdout.splitlines())
+    reference = fmpy_outputs(fmus[name], name, {})
+    md = read_model_description(str(folder))
+    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    assert {str(v.valueReference): reference[v.name] for v in outs} == {
+        k: float(v) for k, v in printed.items()
+    }
+
+
 @needs_cc
 def test_missing_dependency_fails_instantiate_with_one_line(
     fmus: dict[str, Path], host: Path, tmp_path: Path
@@ -212,6 +247,7 @@ def test_missing_dependency_fails_instantiate_with_one_line(
         "import sys\nsys.path[:] = [p for p in sys.path if 'site-packages' not in p]\n"
     )
     folder = Path(extract(str(fmus["MpcController"]), unzipdir=str(tmp_path / "fmu")))
+    moved_away(folder, tmp_path / "elsewhere")
     md = read_model_description(str(folder))
     proc = subprocess.run(
         [str(host), str(folder), "MpcController", md.guid, "0.1", str(H)],

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from capsule_cosim.harness.fmu.build import interface_markdown
+from capsule_cosim.harness.fmu.interface_doc import interface_markdown
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "interface.md"
 

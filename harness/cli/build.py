@@ -13,7 +13,7 @@ packs the paper scenarios with native physics (``<name>_native.ssp``); with no C
 compiler it says so in one line and skips them. ``--component PATH.py:ClassName [--name NAME]``
 builds a user's Block into ``NAME.fmu`` instead (:mod:`capsule_cosim.harness.fmu.custom`;
 in ``--dest``, default the current folder). ``--doc`` also rewrites ``docs/interface.md``
-of a checkout from ``components/registry.py`` (:func:`capsule_cosim.harness.fmu.build.interface_markdown`).
+of a checkout from ``components/registry.py`` (:func:`capsule_cosim.harness.fmu.interface_doc.interface_markdown`).
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ import argparse
 from pathlib import Path
 
 from capsule_cosim.harness import workspace
-from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus, write_interface_doc
+from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
 from capsule_cosim.harness.fmu.custom import build_component
+from capsule_cosim.harness.fmu.interface_doc import write_interface_doc
 from capsule_cosim.harness.fmu.native import NATIVE_MODELS, build_native_fmus
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.resolve import generate_all_sources, pack_all, pack_native

@@ -15,7 +15,7 @@ Archive layout (``<Model>.fmu``)::
     resources/capsule-cosim-block/<file>.py    a user's Block (user components only), and
     resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
     resources/pythonfmu/*.py                   pythonfmu's Python side
-    resources/capsule_cosim_build.json         hashes of every source (rebuild check)
+    resources/capsule_cosim_build.json         hashes of every source (rebuild check), the building Python
 
 Module names inside the FMU carry content hashes, and ``components`` is imported as
 a private alias per extracted FMU (:func:`fmus.capsule_fmu_host.private_registry`),
@@ -32,6 +32,7 @@ import hashlib
 import importlib
 import json
 import sys
+import sysconfig
 import tempfile
 import zipfile
 from collections.abc import Iterable
@@ -43,13 +44,14 @@ from xml.etree.ElementTree import tostring
 import pythonfmu
 from fmpy.validation import validate_fmu
 
+from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD
 from capsule_cosim.harness.fmu import python_loader
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
 BUILDER_VERSION = "1"
 BUNDLE_DIR = "capsule-cosim-bundle"
-MANIFEST = "resources/capsule_cosim_build.json"
+MANIFEST = f"resources/{BUILD_RECORD}"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_units")
 """Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
@@ -193,10 +195,26 @@ def source_hashes(source: FmuSource, source_root: Path = SOURCE_ROOT) -> dict[st
     bundle = _sha(json.dumps(files, sort_keys=True).encode())[:12]
     files[f"fmus/{source.script}.py"] = _sha(source.script_text)
     files["binaries/linux64 loader"] = python_loader.identity() or "pythonfmu's alone"
+    files["python site-packages"] = json.dumps(builder_python())
     for member, data in source.resources:
         files[f"resources/{member}"] = _sha(data)
     fmu = _sha(json.dumps([BUILDER_VERSION, bundle, files], sort_keys=True).encode())[:12]
     return {"bundle": bundle, "fmu": fmu, "files": files}
+
+
+def builder_python() -> dict[str, object]:
+    """The building interpreter's version and site-packages folders (the build record).
+
+    An FMU run by a host that is not Python adds these folders to its interpreter's path
+    after the host's own (:func:`fmus.capsule_fmu_host.add_builder_site_packages`), so a
+    C host on the machine that built the FMU needs no ``PYTHONPATH``.
+    """
+    paths = sysconfig.get_paths()
+    folders = list(dict.fromkeys(paths[k] for k in ("purelib", "platlib")))
+    return {
+        "version": f"{sys.version_info.major}.{sys.version_info.minor}",
+        "site_packages": folders,
+    }
 
 
 def _stage(
@@ -231,7 +249,7 @@ def _stage(
             entries[f"binaries/{arch}/{name}{suffix}"] = loader
         else:
             entries[f"binaries/{arch}/{name}{suffix}"] = f.read_bytes()
-    manifest = {"model": name, "builder": BUILDER_VERSION, **hashes}
+    manifest = {"model": name, "builder": BUILDER_VERSION, "python": builder_python(), **hashes}
     entries[MANIFEST] = (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode()
     for arcname, data in entries.items():
         if arcname.startswith("resources/"):
@@ -398,142 +416,3 @@ def build_fmus(
     """
     selected = list(SCRIPTS) if names is None else list(names)
     return {n: build_fmu(n, Path(dest), source_root, force) for n in selected}
-
-
-# --- interface contract ---------------------------------------------------------------
-HOST_REQUIREMENTS = """## Importing the Python FMUs in a host that is not Python
-
-The FMUs above run Python 3.11 code in the importer's process through pythonfmu's
-loader, `binaries/linux64/libpythonfmu-export.so`. The FMU's own binary,
-`binaries/linux64/<Model>.so` (`harness/fmu/c/python_loader.c`), loads the libpython
-of the Python that built the FMU where the process holds no interpreter yet (first its
-path, then its file name on the loader's search path), then pythonfmu's loader, and
-forwards every FMI function to it. A Python host (FMPy, this project's master) needs
-nothing more. A C or C++ host needs:
-
-- `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
-  and filterpy (the FMU stores the components and pythonfmu itself). Else
-  fmi2Instantiate returns NULL and writes one line on stderr, such as
-  `FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
-  site-packages holding numpy, scipy, osqp, daqp, filterpy`;
-- `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
-  loader forwards none otherwise.
-
-On another machine, where that libpython is neither at the build's path nor on the
-search path, fmi2Instantiate returns NULL with one line on stderr (and to the host's
-logger) naming the library; a libpython3.11 preloaded there
-(`LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`)
-or linked into the host is used as it is. An FMU built where no C compiler was
-installed ships pythonfmu's loader alone as `<Model>.so`, and its host must preload
-libpython so (else dlopen fails with `undefined symbol: _Py_NoneStruct`).
-
-The first fmi2Instantiate starts the interpreter; it stops when the host process exits
-(`exit` or a return from `main`), before the static destructors of the Python extension
-modules and of the loader itself, so the host may simply exit after fmi2FreeInstance,
-with its own exit code. A Python host (FMPy) exits cleanly the same way.
-Both libraries stay mapped until then (`dlclose` does not unload them).
-`tests/test_c_host_python.py` runs each FMU in the C host `tests/c_host/host.c` in ten
-fresh processes with `PYTHONPATH` alone, each of which must exit with code 0.
-
-Tools without an embedded Python can use the Python-free FMUs of the plant, the current
-drivers, the IMU and the camera instead: `capsule-cosim build --native` builds
-`CapsulePlantNative`, `CurrentDriverNative`, `ImuNative` and `CameraNative` (C, no
-Python in the process) with the same variables.
-
-## Failures
-
-A parameter outside its accepted range is refused when the model is built, in
-fmi2ExitInitializationMode, with one message at category `logStatusError` naming the
-component, the parameter, its value and the accepted range. The native FMUs return
-fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
-pythonfmu's loader turns any Python exception into fmi2Fatal, after which fmi2Terminate
-can crash the host; such an instance answers its first fmi2DoStep with fmi2Discard.
-A step that fails (an input that is not finite, an exception in the model) returns
-fmi2Discard with the reason logged, and every later fmi2DoStep returns fmi2Discard with
-"not stepped, instance failed before this step"; the instance can still be terminated
-and freed. A host checks the status of fmi2DoStep: FMPy's `simulate_fmu` ends the
-result at a discarded step without raising, so its last time shows where it stopped,
-and its `logger` receives the reason.
-"""
-"""The host-requirements section closing ``docs/interface.md``."""
-
-
-def interface_markdown() -> str:
-    """The interface contract of every FMU as Markdown, generated from the registry.
-
-    Returns
-    -------
-    str
-        Text of ``docs/interface.md``.
-    """
-    from capsule_cosim.components.registry import COMPONENTS
-
-    lines = [
-        "# FMU interface contract",
-        "",
-        "Generated by `capsule-cosim build --doc` from `components/registry.py`;",
-        "`tests/test_fmu_interface.py` checks that this file is up to date. A model swapped",
-        "in for one of these FMUs must offer the inputs and outputs that all components of",
-        "its slot share, with the same names, causalities, types and units; the Integer",
-        "ports are sample counters. Extra variables are allowed. `capsule-cosim check-slot`",
-        "checks an FMU against a slot, `capsule-cosim swap` puts it in (`docs/extending.md`).",
-        "Every FMU is FMI 2.0 co-simulation; outputs change only in `doStep` (no direct",
-        "feedthrough), parameters are `fixed` (set before initialization). Sampled blocks act",
-        "at exactly k/rate whatever the communication step.",
-        "",
-    ]
-    for name, ct in COMPONENTS.items():
-        block = ct.block
-        rate = block.SAMPLE_RATE_ATTR
-        lines += [
-            f"## {name}",
-            "",
-            f"{ct.description} (slot: {ct.role}; script `fmus/{SCRIPTS[name]}.py`; "
-            + (f"own sample rate: parameter `{rate}`)." if rate else "continuous).")
-            + "",
-            "",
-            "| name | causality | variability | type | unit | description | default |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        out_var = "discrete" if rate else "continuous"
-        for p in block.INPUTS:
-            var = "discrete" if p.kind == "Integer" else "continuous"
-            unit = "" if p.kind == "Integer" else p.unit
-            if p.display_unit:
-                unit += f" (display {p.display_unit})"
-            row = [p.name, "input", var, p.kind, unit, p.description, f"{p.start:g}"]
-            lines.append("| " + " | ".join(row) + " |")
-        for p in block.OUTPUTS:
-            var = "discrete" if p.kind == "Integer" else out_var
-            unit = "" if p.kind == "Integer" else p.unit
-            if p.display_unit:
-                unit += f" (display {p.display_unit})"
-            row = [p.name, "output", var, p.kind, unit, p.description, "calculated"]
-            lines.append("| " + " | ".join(row) + " |")
-        for f in ct.fmi_parameters():
-            integer = f.type in ("int", int)
-            unit = "" if integer else str(f.metadata.get("unit") or "1")
-            if unit == "rad":
-                unit += " (display deg)"
-            row = [
-                f.name,
-                "parameter",
-                "fixed",
-                "Integer" if integer else "Real",
-                unit,
-                str(f.metadata.get("description", "")).replace("|", "/"),
-                f"{f.default:g}" if isinstance(f.default, float) else str(f.default),
-            ]
-            lines.append("| " + " | ".join(row) + " |")
-        lines.append("")
-        contract = getattr(block, "CONTRACT", "")
-        if contract:
-            lines += [*contract.splitlines(), ""]
-    return "\n".join(lines + HOST_REQUIREMENTS.splitlines() + [""])
-
-
-def write_interface_doc(path: Path = SOURCE_ROOT / "docs" / "interface.md") -> Path:
-    """Write :func:`interface_markdown` to ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(interface_markdown(), encoding="utf-8")
-    return path
