@@ -331,7 +331,7 @@ CASES = [
         a_file,
         lambda p, i: ["build", "Camera", "--no-ssp", "--dest", str(p / "fmus")],
         2,
-        ("taken/fmus", "Not a directory"),
+        ("--dest", "taken/fmus", "cannot write there", "Not a directory"),
     ),
     Case(
         "sweep-dashboard-address",
@@ -392,6 +392,29 @@ CASES = [
         ],
         2,
         ("taken/x", "Not a directory"),
+    ),
+    *(
+        Case(
+            f"{args[0]}-out-under-a-file",
+            a_file,
+            lambda p, i, args=args: [*args, "--out", str(p / "x")],
+            2,
+            ("--out", "taken/x", "cannot write there", "Not a directory"),
+        )
+        for args in (
+            ("robustness", "--only", "substep"),
+            ("analyze",),
+            ("bench", "--quick"),
+            ("reproduce",),
+            ("sweep", str(workspace.SOURCE_ROOT / "sweeps" / "rates.toml")),
+        )
+    ),
+    Case(
+        "peer-controller-records-nothing",
+        good_folder,
+        lambda p, i: ["peer", "--role", "controller", "--listen", "127.0.0.1:0", "--out", "o"],
+        2,
+        ("--out applies to --role estimator",),
     ),
     Case(
         "peer-listens-past-its-timeout",

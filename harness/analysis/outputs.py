@@ -32,6 +32,7 @@ from capsule_cosim.harness.analysis.tables import (
     write_csv,
 )
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.workspace import prepare_out
 
 README = """# Linear analysis of the capsule pitch loop
 
@@ -173,10 +174,7 @@ def run_analysis(
         raise UserError(f"--max-delay-s {max_delay_s}: expected a positive delay in s")
     if jobs < 1:
         raise UserError(f"--jobs {jobs}: expected a positive number of processes")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"folder {out}: cannot create ({exc.strerror})") from None
+    prepare_out(out)
 
     log("operating points ...")
     points = operating_points(thetas)

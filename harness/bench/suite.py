@@ -47,6 +47,7 @@ from capsule_cosim.harness.bench.sweep_scaling import bench_sweep_scaling
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
 from capsule_cosim.harness.ssp import load_scenario
+from capsule_cosim.harness.workspace import prepare_out
 
 DEFAULT_SCENARIO = "mpc_ekf_cam1_0to30"
 FULL_STOP_S = 30.0
@@ -147,8 +148,7 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
     archive = resolve_archive(config.scenario)
     scenario = _scenario_info(archive, stop)
     case = _mpc_case(scenario["name"])
-    out = config.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(config.out)
     t_start = time.perf_counter()
     result: dict[str, Any] = {
         "schema": 2,

@@ -74,6 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Build the FMUs and pack the scenarios (or one user component); print one line per file."""
+    if args.dest is not None:
+        workspace.prepare_out(args.dest, "--dest")
     if args.component is not None:
         path = build_component(args.component, args.name, args.dest, args.force)
         print(f"{path.stem}: {path}")

@@ -27,6 +27,7 @@ from capsule_cosim.harness.link import (
 )
 from capsule_cosim.harness.master import TimeError, UserError, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import LABVIEW_NAME
+from capsule_cosim.harness.workspace import prepare_out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +78,11 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--sessions {args.sessions}: must be at least 1")
     if args.role == "estimator":
         return _estimator(args)
+    for option, value in (("--out", args.out), ("--stop-time", args.stop_time)):
+        if value is not None:
+            raise UserError(
+                f"{option} applies to --role estimator (the controller records nothing)"
+            )
     if args.connect:
         host, port = parse_address(args.connect, "--connect")
     else:
@@ -102,6 +108,8 @@ def _estimator(args: argparse.Namespace) -> int:
         raise UserError("--role estimator listens: give --listen HOST:PORT")
     if args.delay_ms:
         raise UserError("--delay-ms applies to --role controller")
+    if args.sessions is not None:
+        raise UserError("--sessions applies to --role controller")
     if not math.isfinite(args.timeout):
         raise UserError(f"--timeout {args.timeout}: the estimator waits a finite time, s")
     host, port = parse_address(args.listen, "--listen")
@@ -114,7 +122,7 @@ def _estimator(args: argparse.Namespace) -> int:
         if stop <= 0:
             raise UserError(f"--stop-time {args.stop_time}: must be after the start (0 s)")
     out = Path(args.out) if args.out else Path("results") / LABVIEW_NAME
-    out.mkdir(parents=True, exist_ok=True)  # an unusable --out stops here, before listening
+    prepare_out(out)  # an unusable --out stops here, before listening
     _say(f"capsule-cosim peer: estimator (simulated PC 1) listening on {host}:{port}")
     run = run_estimator(host, port, out, args.timeout, stop)
     if run.result.error is not None:

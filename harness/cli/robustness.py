@@ -13,6 +13,7 @@ from pathlib import Path
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.robustness.sweeps import SWEEPS, run_sweep
 from capsule_cosim.harness.robustness.verdicts import VERDICTS
+from capsule_cosim.harness.workspace import prepare_out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,8 +29,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the sweeps, write the tables and the summary, print the verdicts."""
     if args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: must be at least 1")
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out}: exists and is not a folder")
+    prepare_out(args.out)  # before minutes of sweeps, not after them
     for name in args.only or list(SWEEPS):
         ok, text = VERDICTS[name](run_sweep(name, args.out, args.jobs))
         print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)

@@ -16,6 +16,7 @@ from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
 from capsule_cosim.harness.sweep.figures import write_figures
 from capsule_cosim.harness.sweep.table import CSV, TABLE
+from capsule_cosim.harness.workspace import prepare_out
 
 
 def _log(line: str) -> None:
@@ -62,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     if args.stability_map is not None and not Path(args.stability_map).is_file():
         raise UserError(f"--stability-map {args.stability_map}: no such file")
     spec = load_spec(args.spec)
+    prepare_out(args.out)
     outcome = run_sweep(
         spec,
         args.out,

@@ -33,6 +33,7 @@ from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME
 from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
 from capsule_cosim.harness.scenarios.resolve import log_stderr, prepare_inputs
+from capsule_cosim.harness.workspace import prepare_out
 
 
 @dataclass(frozen=True)
@@ -210,12 +211,7 @@ def reproduce(
     n_jobs = default_jobs() if jobs is None else jobs
     if n_jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    prepare_out(out)
     names = [f"{n}{NATIVE_SUFFIX}" for n in SCENARIO_NAMES] if native else None
     inputs = prepare_inputs(backend, names, regenerate=regenerate, log=log)
     # Native variants report under their paper names: the claims are the paper's.

@@ -16,7 +16,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
+from capsule_cosim.harness.workspace import prepare_out
 
 DEFAULT_TARGET_RAD = math.radians(30.0)
 """Target when a scenario has no controller (the paper's 30 deg)."""
@@ -57,24 +57,6 @@ def controller_settings(loaded: LoadedScenario) -> tuple[float, float]:
         float(ref) if ref is not None else DEFAULT_TARGET_RAD,  # type: ignore[arg-type]
         float(start) if start is not None else 0.0,  # type: ignore[arg-type]
     )
-
-
-def prepare_out(out: Path) -> None:
-    """Make sure ``out`` is a folder this process can write.
-
-    Raises
-    ------
-    UserError
-        ``out`` is a file, cannot be created, or cannot be written.
-    """
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: is a file, not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
-            pass
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
 
 
 @dataclass(frozen=True)

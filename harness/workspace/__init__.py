@@ -11,11 +11,13 @@ cache folder.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import platformdirs
 
 import capsule_cosim.components as _components
+from capsule_cosim.harness.master.errors import UserError
 
 APP_NAME = "capsule-cosim"
 CACHE_ENV = "CAPSULE_COSIM_CACHE"
@@ -39,6 +41,39 @@ def output_root() -> Path:
     if is_checkout():
         return SOURCE_ROOT
     return Path(platformdirs.user_cache_dir(APP_NAME))
+
+
+def prepare_out(out: Path, option: str = "--out") -> Path:
+    """Make sure the output folder ``out`` exists and this process can write into it.
+
+    Called before any work, so that an unusable folder stops a command at once.
+
+    Parameters
+    ----------
+    out : Path
+        The folder.
+    option : str
+        The command-line option that named it, for the message.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    UserError
+        ``out`` is a file, cannot be created, or cannot be written.
+    """
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{option} {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{option} {out}: cannot write there ({exc.strerror or exc})") from None
+    return out
 
 
 def fmu_dir() -> Path:
