@@ -26,7 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "fmus": {"components"},
     "harness.master": {"components"},
     "harness.ssp": {"harness.master", "components"},
-    "harness.workspace": {"components"},
+    "harness.workspace": {"harness.master", "components"},
     "harness.fmu": {"harness.master", "harness.ssp", "harness.workspace", "components", "fmus"},
     "harness.scenarios": {
         "harness.master",

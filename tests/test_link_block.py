@@ -107,7 +107,13 @@ def test_lockstep_publishes_the_command_of_t_k_at_t_k_plus_one_period(h: float) 
 @pytest.mark.parametrize(
     ("script", "error", "needle"),
     [
-        (close_after(3), PeerGoneError, "closed the connection while the link waited"),
+        # an end of stream, or a reset (ECONNRESET, its reason in parentheses) when the
+        # estimate of 0.3 s reached the closed socket first
+        (
+            close_after(3),
+            PeerGoneError,
+            r"closed the connection( \([^)]+\))? while the link waited for the command of t = 0\.3 s",
+        ),
         (echo(3, after=GARBAGE), ProtocolError, "garbage from the peer"),
         (echo(3, after=SHORT_COMMAND), ProtocolError, "wrong field count: command message"),
         (echo(3, after=PEER_ERROR), LinkError, "reported an error while the link waited"),

@@ -277,7 +277,7 @@ def test_out_is_a_file(tmp_path: Path) -> None:
     f = tmp_path / "file"
     f.write_text("x")
     code, err = _cli("--backend", "inprocess", "--out", str(f))
-    assert code == 2 and "is not a folder" in err
+    assert code == 2 and f"--out {f}: is a file, not a folder" in err
 
 
 def _copy_scenario(tmp_path: Path, name: str = "onoff_0to30") -> tuple[Path, Path]:
