@@ -177,6 +177,20 @@ def test_a_preloaded_libpython_is_used_as_it_is(
     assert procs[0].stdout == procs[1].stdout != ""
 
 
+def refused_instantiate(args: list[str], pythonpath: str, model: str) -> tuple[str, list[str]]:
+    """Run the host, which must stop at fmi2Instantiate: (the one line naming the FMU, all
+    of stderr's lines)."""
+    proc = subprocess.run(
+        args, env=host_env(pythonpath), capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    lines = proc.stderr.splitlines()
+    assert lines[-1] == "host: fmi2Instantiate returned NULL"
+    found = [ln for ln in lines if ln.startswith(f"FMU {model}:")]
+    assert len(found) == 1, lines
+    return found[0], lines
+
+
 @needs_cc
 def test_a_missing_libpython_fails_instantiate_with_one_line(
     fmus: dict[str, Path], host: Path, tmp_path: Path
@@ -184,20 +198,9 @@ def test_a_missing_libpython_fails_instantiate_with_one_line(
     folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
     missing = tmp_path / "nowhere" / "libpython3.99.so.1.0"
     compile_loader(missing, folder / "binaries" / "linux64" / "Imu.so")
-    proc = subprocess.run(
-        c_host_args(host, folder, "Imu"),
-        env=host_env(SITE_PACKAGES),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 1, proc.stderr[-2000:]
-    lines = proc.stderr.splitlines()
-    assert lines[-1] == "host: fmi2Instantiate returned NULL"
-    found = [ln for ln in lines if ln.startswith("FMU Imu:")]
-    assert len(found) == 1, lines
-    assert found[0].startswith(f"FMU Imu: cannot load {missing} (")
-    assert "nor libpython3.99.so.1.0 from the loader's search path" in found[0]
+    line, lines = refused_instantiate(c_host_args(host, folder, "Imu"), SITE_PACKAGES, "Imu")
+    assert line.startswith(f"FMU Imu: cannot load {missing} (")
+    assert "nor libpython3.99.so.1.0 from the loader's search path" in line
     # the host's logger receives the same message
     assert any("logStatusError" in ln and f"cannot load {missing}" in ln for ln in lines), lines
 
@@ -249,26 +252,16 @@ def test_missing_dependency_fails_instantiate_with_one_line(
     folder = Path(extract(str(fmus["MpcController"]), unzipdir=str(tmp_path / "fmu")))
     moved_away(folder, tmp_path / "elsewhere")
     md = read_model_description(str(folder))
-    proc = subprocess.run(
-        [str(host), str(folder), "MpcController", md.guid, "0.1", str(H)],
-        env=host_env(str(bare)),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 1, proc.stderr[-2000:]
-    lines = proc.stderr.splitlines()
-    assert lines[-1] == "host: fmi2Instantiate returned NULL"
-    found = [ln for ln in lines if ln.startswith("FMU MpcController:")]
-    assert len(found) == 1, lines
+    args = [str(host), str(folder), "MpcController", md.guid, "0.1", str(H)]
+    line, _ = refused_instantiate(args, str(bare), "MpcController")
     version = f"{sys.version_info.major}.{sys.version_info.minor}"
     match = re.fullmatch(
         rf"FMU MpcController: cannot import (\w+) \(No module named '\1'\); set PYTHONPATH "
         rf"to a Python {re.escape(version)} site-packages holding "
         rf"{re.escape(', '.join(DEPENDENCIES))}",
-        found[0],
+        line,
     )
-    assert match is not None, found[0]
+    assert match is not None, line
     # The module named is indeed missing from that interpreter.
     base = Path(sys.base_prefix) / "bin" / f"python{version}"
     check = subprocess.run(
