@@ -162,3 +162,17 @@ def test_a_compiler_installed_later_rebuilds_the_fmu(monkeypatch: pytest.MonkeyP
     with_cc = source_hashes(builtin_source("Imu"))["fmu"]
     monkeypatch.setenv("CC", "no-such-cc-for-this-test")
     assert source_hashes(builtin_source("Imu"))["fmu"] != with_cc
+
+
+def test_a_compiler_that_fails_on_the_binary_leaves_a_usable_fmu(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("CC", "false")  # found, and fails on every input
+    fmu = build_fmus(tmp_path, names=["Imu"])["Imu"]
+    warning = [ln for ln in capfd.readouterr().err.splitlines() if "warning" in ln]
+    assert len(warning) == 1
+    assert "python_loader.c: " in warning[0] and "a C host must preload libpython" in warning[0]
+    assert _binaries(fmu) == {"binaries/linux64/Imu.so": PYTHONFMU_SO.read_bytes()}
+    assert validate_fmu(str(fmu)) == []
+    # stale by construction: the next build tries the binary again
+    assert stored_hash(fmu) != source_hashes(builtin_source("Imu"))["fmu"]

@@ -238,10 +238,10 @@ def _stage(
     py, bins = _pythonfmu_files()
     for f in py:
         entries[f"resources/pythonfmu/{f.name}"] = f.read_bytes()
-    try:
-        loader = python_loader.loader_binary()
-    except python_loader.LoaderBuildError as exc:
-        raise UserError(f"FMU {name}: {exc}") from None
+    loader = python_loader.loader_binary()
+    if loader is None and python_loader.identity() is not None:
+        # the compiler failed on the binary: build again next time, when it may not
+        hashes = {**hashes, "fmu": f"{hashes['fmu']} without its binary"}
     for key, f in bins.items():
         arch, suffix = key.rsplit("/", 1)
         if arch == "linux64" and loader is not None:

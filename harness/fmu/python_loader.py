@@ -5,9 +5,10 @@ not linked against libpython, so a C host had to preload it. A Python FMU theref
 ships two libraries in ``binaries/linux64/``: ``<modelIdentifier>.so``, compiled from
 ``c/python_loader.c``, which makes this interpreter's libpython available where the
 process has none (a C host) and forwards every FMI 2.0 function, and pythonfmu's own
-``libpythonfmu-export.so``. Where no C compiler is installed, or this Python has no
-shared libpython, the FMU ships pythonfmu's library alone under the model's name, and
-a C host preloads libpython (``docs/interface.md``).
+``libpythonfmu-export.so``. Where no C compiler is installed, the compiler fails on
+that file (one warning), or this Python has no shared libpython, the FMU ships
+pythonfmu's library alone under the model's name, and a C host preloads libpython
+(``docs/interface.md``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -90,7 +92,11 @@ def compile_loader(libpython: Path, out: Path) -> Path:
 
 
 def loader_binary() -> bytes | None:
-    """The compiled binary for this interpreter's libpython, or None (see the module)."""
+    """The compiled binary for this interpreter's libpython, or None (see the module).
+
+    None also when the compiler fails on it (with one warning on stderr): the FMU then
+    ships pythonfmu's loader alone, and records a hash that the next build finds stale.
+    """
     made_of, lib = identity(), _libpython()
     if made_of is None or lib is None:
         return None
@@ -98,6 +104,16 @@ def loader_binary() -> bytes | None:
 
 
 @functools.cache
-def _compiled(made_of: str, libpython: Path) -> bytes:
-    with tempfile.TemporaryDirectory(prefix="capsule_loader_") as tmp:
-        return compile_loader(libpython, Path(tmp) / "loader.so").read_bytes()
+def _compiled(made_of: str, libpython: Path) -> bytes | None:
+    # A compiler that cannot build it (no libc headers, say) leaves the FMUs usable:
+    # one warning per process, and pythonfmu's loader alone.
+    try:
+        with tempfile.TemporaryDirectory(prefix="capsule_loader_") as tmp:
+            return compile_loader(libpython, Path(tmp) / "loader.so").read_bytes()
+    except LoaderBuildError as exc:
+        print(
+            f"capsule-cosim: warning: {exc}; the Python FMUs ship pythonfmu's loader alone, "
+            "and a C host must preload libpython (docs/interface.md)",
+            file=sys.stderr,
+        )
+        return None
