@@ -304,3 +304,36 @@ def test_exit_guard_registers_each_library_once_in_a_python_host() -> None:
     )
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["1", "0", "0", "1"]
+
+
+WITHOUT_PYTHONFMU = """
+import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1])
+lib.fmi2Instantiate.restype = ctypes.c_void_p
+lib.fmi2DoStep.argtypes = (ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+lib.fmi2FreeInstance.argtypes = (ctypes.c_void_p,)
+lib.fmi2GetVersion.restype = ctypes.c_char_p
+c = lib.fmi2Instantiate(b"x", 1, b"{guid}", b"file:///nowhere", None, 0, 0)
+lib.fmi2FreeInstance(c)
+print(c, lib.fmi2DoStep(c, 0.0, 0.001, 1), lib.fmi2GetVersion().decode())
+"""
+
+
+@needs_cc
+def test_without_pythonfmus_loader_every_call_fails_cleanly(tmp_path: Path) -> None:
+    # the FMU binary alone: fmi2Instantiate returns NULL naming what is missing, and a
+    # host that goes on calling gets fmi2Error instead of a crash
+    binary = tmp_path / "Lonely.so"
+    compile_loader(LIBPYTHON, binary)
+    run = subprocess.run(
+        [sys.executable, "-c", WITHOUT_PYTHONFMU, str(binary)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["None", "3", "2.0"]
+    assert run.stderr.splitlines() == [
+        f"FMU Lonely: cannot load pythonfmu's loader ({tmp_path / PYTHONFMU_LOADER}: "
+        "cannot open shared object file: No such file or directory)"
+    ]

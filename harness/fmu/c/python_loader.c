@@ -143,11 +143,16 @@ FMI2_Export void finalizePythonInterpreter(void) {
     if (loader.finalize != NULL) loader.finalize();
 }
 
-/* Every other function is called with an instance, so after a successful load. */
+/* Every other function takes an instance, so it follows a successful load; a host that
+ * calls one without (after a failed fmi2Instantiate, say) gets fmi2Error. */
 #define FORWARD(name, params, args)                                                         \
-    FMI2_Export fmi2Status fmi2##name params { return loader.name args; }
+    FMI2_Export fmi2Status fmi2##name params {                                              \
+        return loader.name != NULL ? loader.name args : fmi2Error;                          \
+    }
 
-FMI2_Export void fmi2FreeInstance(fmi2Component c) { loader.FreeInstance(c); }
+FMI2_Export void fmi2FreeInstance(fmi2Component c) {
+    if (loader.FreeInstance != NULL) loader.FreeInstance(c);
+}
 
 FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
         (c, on, n, cat))
