@@ -410,6 +410,13 @@ CASES = [
         )
     ),
     Case(
+        "rt-factor-without-realtime",
+        good_folder,
+        run_args("inprocess", "--rt-factor", "2"),
+        2,
+        ("--rt-factor needs --realtime",),
+    ),
+    Case(
         "peer-controller-records-nothing",
         good_folder,
         lambda p, i: ["peer", "--role", "controller", "--listen", "127.0.0.1:0", "--out", "o"],

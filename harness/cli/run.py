@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rt-factor",
         type=float,
-        default=1.0,
+        default=None,
         help="with --realtime: simulated seconds per wall-clock second (default 1)",
     )
     parser.add_argument(
@@ -93,8 +93,11 @@ def _main(args: argparse.Namespace) -> int:
             stop = to_fraction(args.stop_time)
         except TimeError as exc:
             raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
-    if not (math.isfinite(args.rt_factor) and args.rt_factor > 0):
-        raise UserError(f"--rt-factor {args.rt_factor:g}: must be a positive number")
+    if args.rt_factor is not None and not args.realtime:
+        raise UserError("--rt-factor needs --realtime (without it the run is not paced)")
+    rt_factor = 1.0 if args.rt_factor is None else args.rt_factor
+    if not (math.isfinite(rt_factor) and rt_factor > 0):
+        raise UserError(f"--rt-factor {rt_factor:g}: must be a positive number")
     timeout = args.step_timeout
     if not (math.isfinite(timeout) and timeout > 0):
         raise UserError(f"--step-timeout {timeout:g}: must be a positive number of seconds")
@@ -115,7 +118,7 @@ def _main(args: argparse.Namespace) -> int:
             isolate=args.isolate,
             confirmed=args.yes or args.realtime,
             hard_stop=True,
-            realtime=args.rt_factor if args.realtime else None,
+            realtime=rt_factor if args.realtime else None,
             overrides=args.param,
         )
     finally:
