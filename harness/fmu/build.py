@@ -20,9 +20,10 @@ Archive layout (``<Model>.fmu``)::
 Module names inside the FMU carry content hashes, and ``components`` is imported as
 a private alias per extracted FMU (:func:`fmus.capsule_fmu_host.private_registry`),
 so FMUs loaded together never pick up each other's (possibly different) copy.
-Same sources give a byte-identical archive (sorted entries, fixed timestamps and
-permissions, GUID derived from the content); an FMU is rebuilt only when the hash of
-its sources differs from the one stored in the existing archive.
+Same sources, C compiler and Python give a byte-identical archive (sorted entries,
+fixed timestamps and permissions, GUID derived from the content; the binary and the
+build record name the building Python's libpython and site-packages); an FMU is rebuilt
+only when the hash of all these differs from the one stored in the existing archive.
 """
 
 from __future__ import annotations
