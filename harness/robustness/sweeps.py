@@ -163,7 +163,9 @@ def camera_rate_cases() -> Iterator[Case]:
     for rate in CAMERA_RATES_HZ:
         for seed in CAMERA_SEEDS:
             cfg = _with(paper_config("mpc_cam30", "0to30"), "camera", hold_rate_hz=rate, seed=seed)
-            yield Case("camera_rate", {"camera_hz": rate, "camera_seed": seed}, cfg)
+            labels = {"camera_hz": rate, "camera_seed": seed}
+            # the residual says what an aliased frame can carry into the feedback
+            yield Case("camera_rate", labels, cfg, loop_figures=True)
 
 
 def seed_cases() -> Iterator[Case]:
