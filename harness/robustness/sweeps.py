@@ -10,7 +10,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``jitter``: the MPC period drawn uniformly in 100-150 ms (the paper's loop time),
   both exchange orders;
 * ``mpc_rate``: the paper's MPC rates 6-10 Hz, each held over the trial, both orders;
-* ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds;
+* ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds,
+  with the residual oscillation and the lifted loop's radius at each rate;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
 * ``targets``: targets 10-60 deg from 0 and from 90 deg, camera 30 Hz and the EKF;
 * ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz held
