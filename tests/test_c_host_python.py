@@ -22,6 +22,7 @@ from fmpy import extract, read_model_description
 from test_fmu_support import FmuRun, built_fmus
 
 from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.fmus import capsule_fmu_host
 from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD, DEPENDENCIES, missing_dependency
 from capsule_cosim.harness.fmu.build import SCRIPTS
 from capsule_cosim.harness.fmu.hosts import (
@@ -337,3 +338,43 @@ def test_without_pythonfmus_loader_every_call_fails_cleanly(tmp_path: Path) -> N
         f"FMU Lonely: cannot load pythonfmu's loader ({tmp_path / PYTHONFMU_LOADER}: "
         "cannot open shared object file: No such file or directory)"
     ]
+
+
+def _record(resources: Path, version: str, folders: list[Path]) -> None:
+    resources.mkdir(parents=True, exist_ok=True)
+    python = {"version": version, "site_packages": [str(f) for f in folders]}
+    (resources / BUILD_RECORD).write_text(json.dumps({"python": python}))
+
+
+def test_the_building_pythons_folders_come_after_the_hosts(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(capsule_fmu_host, "EMBEDDED", True)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    here = tmp_path / "site"
+    here.mkdir()
+    (here / "extra.pth").write_text(str(tmp_path / "from_pth") + "\n")
+    (tmp_path / "from_pth").mkdir()
+    version = f"{sys.version_info.major}.{sys.version_info.minor}"
+    _record(tmp_path / "res", version, [here, tmp_path / "gone", Path(sys.path[-1])])
+    before = list(sys.path)
+    assert capsule_fmu_host.add_builder_site_packages(str(tmp_path / "res")) == [str(here)]
+    assert sys.path[: len(before)] == before  # the host's own path first, unchanged
+    assert sys.path[len(before) :] == [str(here), str(tmp_path / "from_pth")]
+
+
+def test_another_pythons_folders_or_a_python_host_add_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    here = tmp_path / "site"
+    here.mkdir()
+    _record(tmp_path / "other", "2.7", [here])
+    _record(tmp_path / "same", f"{sys.version_info.major}.{sys.version_info.minor}", [here])
+    before = list(sys.path)
+    monkeypatch.setattr(capsule_fmu_host, "EMBEDDED", True)
+    assert capsule_fmu_host.add_builder_site_packages(str(tmp_path / "other")) == []
+    assert capsule_fmu_host.add_builder_site_packages(str(tmp_path / "none")) == []
+    monkeypatch.setattr(capsule_fmu_host, "EMBEDDED", False)  # FMPy, this master
+    assert capsule_fmu_host.add_builder_site_packages(str(tmp_path / "same")) == []
+    assert sys.path == before
