@@ -103,9 +103,9 @@ static void load(void) {
     strcat(path, PYTHONFMU_LOADER);
     lib = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
     if (lib == NULL) {
-        const char *why = dlerror();
+        const char *err = dlerror();
         snprintf(load_error, sizeof load_error, "cannot load pythonfmu's loader (%s)",
-                 why ? why : path);
+                 err ? err : path);
         return;
     }
     loader.Instantiate = (fmi2InstantiateTYPE *)dlsym(lib, "fmi2Instantiate");
