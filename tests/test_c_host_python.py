@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from fmpy import extract, read_model_description
+from fmpy.model_description import ScalarVariable
 from test_fmu_support import FmuRun, built_fmus
 
 from capsule_cosim.components.registry import COMPONENTS
@@ -64,15 +65,20 @@ def host_env(pythonpath: str, preload: bool = False) -> dict[str, str]:
     return python_host_env(pythonpath, preload=preload)
 
 
+def real_outputs(folder: Path) -> list[ScalarVariable]:
+    """The Real outputs of the extracted FMU ``folder`` (FMPy's model variables)."""
+    md = read_model_description(str(folder))
+    return [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+
+
 def c_host_args(host: Path, folder: Path, name: str, **params: float) -> list[str]:
     """The host's command line for the extracted FMU ``folder``: every Real output printed,
     ``params`` (Integer parameters) and the fixed inputs of :data:`INPUTS` set."""
     md = read_model_description(str(folder))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     args = [str(host), str(folder), name, md.guid, str(STOP), str(H)]
-    for v in md.modelVariables:
-        if v.causality == "output" and v.type == "Real":
-            args += ["-o", str(v.valueReference)]
+    for v in real_outputs(folder):
+        args += ["-o", str(v.valueReference)]
     args += [a for p, value in params.items() for a in ("-i", f"{vr[p]}={value:.0f}")]
     args += [f"{vr[p]}={value!r}" for p, value in INPUTS[name].items()]
     return args
@@ -108,17 +114,22 @@ def test_libpython_to_preload_exists() -> None:
     assert LIBPYTHON.is_file(), f"{LIBPYTHON}: this Python has no shared libpython"
 
 
-def fmpy_outputs(fmu: Path, name: str, params: dict[str, float]) -> dict[str, float]:
-    """The outputs after STOP s of FMPy driving ``fmu`` in this process with INPUTS[name]."""
+def assert_prints_fmpy_outputs(
+    stdout: str, fmu: Path, folder: Path, name: str, params: dict[str, float]
+) -> None:
+    """The host printed (value reference, value) of every Real output, each equal to FMPy's
+    after STOP s of driving ``fmu`` in this process with INPUTS[name] and ``params``."""
     run_here = FmuRun(fmu, params=params)
     try:
         for port, value in INPUTS[name].items():
             run_here.set(port, value)
         for k in range(round(STOP / H)):
             assert run_here.step(k * H, H) == 0
-        return run_here.outputs()
+        reference = run_here.outputs()
     finally:
         run_here.close()
+    printed = {vr: float(value) for vr, value in (line.split() for line in stdout.splitlines())}
+    assert printed == {str(v.valueReference): reference[v.name] for v in real_outputs(folder)}
 
 
 @needs_cc
@@ -147,13 +158,7 @@ def test_c_host_runs_and_exits_cleanly(
     assert len(results) == 1
 
     # The numbers of fmpy driving the same FMU in this process, with the same input.
-    printed = dict(line.split() for line in results.pop().splitlines())
-    reference = fmpy_outputs(fmus[name], name, params)
-    md = read_model_description(str(folder))
-    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-    assert len(printed) == len(outs)
-    for v in outs:
-        assert float(printed[str(v.valueReference)]) == reference[v.name], v.name
+    assert_prints_fmpy_outputs(results.pop(), fmus[name], folder, name, params)
 
 
 @needs_cc
@@ -230,13 +235,7 @@ def test_on_the_building_machine_a_c_host_needs_no_setting(
         c_host_args(host, folder, name), env=env, capture_output=True, text=True, timeout=120
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    printed = dict(line.split() for line in proc.stdout.splitlines())
-    reference = fmpy_outputs(fmus[name], name, {})
-    md = read_model_description(str(folder))
-    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-    assert {str(v.valueReference): reference[v.name] for v in outs} == {
-        k: float(v) for k, v in printed.items()
-    }
+    assert_prints_fmpy_outputs(proc.stdout, fmus[name], folder, name, {})
 
 
 @needs_cc
