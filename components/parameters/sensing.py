@@ -106,7 +106,7 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         50.0, "Hz", "propagation rate (IMU rate)", "paper III-C", low=0.0, low_open=True
     )
     sigma_gyro: float = parameter(
-        1.3e-3,
+        ImuParams().gyro_noise,
         "rad/s",
         "gyro noise assumed by the filter",
         "= ImuParams.gyro_noise",
@@ -114,10 +114,10 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         low_open=True,
     )
     sigma_bias_walk: float = parameter(
-        2.0e-4,
+        ImuParams().gyro_bias_walk,
         "rad/s/sqrt(s)",
         "bias random walk assumed by the filter",
-        "= ImuParams",
+        "= ImuParams.gyro_bias_walk",
         low=0.0,
         low_open=True,
     )
@@ -132,7 +132,7 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         low_open=True,
     )
     sigma_cam: float = parameter(
-        math.radians(0.3),
+        CameraParams().noise,
         "rad",
         "camera noise assumed by the filter",
         "= CameraParams.noise",
@@ -190,7 +190,7 @@ class CameraOnlyParams(CameraOnlyFaultParams, FeedbackFilterParams):
         high=50,
     )
     sigma_cam: float = parameter(
-        math.radians(0.3),
+        CameraParams().noise,
         "rad",
         "camera noise, reported as var_theta",
         "= CameraParams.noise",
