@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from ..base import Parameters, parameter
 from ..faults import FallbackParams
 from ..governor import ReferenceParams
-from .plant import PlantParams
+from .plant import DriverParams, PlantParams
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,7 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
     )
     u_max: float = parameter(1.0, "A", "amplitude limit |u|", "paper III-B", low=0.0, low_open=True)
     tau_c: float = parameter(
-        0.03,
+        DriverParams.tau_c,
         "s",
         "driver time constant in the prediction model",
         "= DriverParams.tau_c",

@@ -106,7 +106,7 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         50.0, "Hz", "propagation rate (IMU rate)", "paper III-C", low=0.0, low_open=True
     )
     sigma_gyro: float = parameter(
-        ImuParams().gyro_noise,
+        ImuParams.gyro_noise,
         "rad/s",
         "gyro noise assumed by the filter",
         "= ImuParams.gyro_noise",
@@ -114,7 +114,7 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         low_open=True,
     )
     sigma_bias_walk: float = parameter(
-        ImuParams().gyro_bias_walk,
+        ImuParams.gyro_bias_walk,
         "rad/s/sqrt(s)",
         "bias random walk assumed by the filter",
         "= ImuParams.gyro_bias_walk",
@@ -132,7 +132,7 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
         low_open=True,
     )
     sigma_cam: float = parameter(
-        CameraParams().noise,
+        CameraParams.noise,
         "rad",
         "camera noise assumed by the filter",
         "= CameraParams.noise",
@@ -190,7 +190,7 @@ class CameraOnlyParams(CameraOnlyFaultParams, FeedbackFilterParams):
         high=50,
     )
     sigma_cam: float = parameter(
-        CameraParams().noise,
+        CameraParams.noise,
         "rad",
         "camera noise, reported as var_theta",
         "= CameraParams.noise",
