@@ -31,7 +31,7 @@ def test_contact_damping_gives_the_pitch_mode_its_damping_ratio(zeta: float) -> 
 
 def test_feedback_gain_cases_scale_the_pitch_weight_over_every_rate() -> None:
     cases = list(sweeps.feedback_gain_cases())
-    per_design = len(sweeps.GAIN_CAMERA_SEEDS) * (len(sweeps.GAIN_CAMERA_RATES_HZ) + 1)
+    per_design = len(sweeps.GAIN_CAMERA_SEEDS) * (len(sweeps.GAIN_CAMERA_RATES_HZ) + 1) + 1
     designs = (
         len(sweeps.CONTACT_DAMPING_RATIOS)
         * len(sweeps.FEEDBACK_CUTOFFS_HZ)
@@ -48,6 +48,11 @@ def test_feedback_gain_cases_scale_the_pitch_weight_over_every_rate() -> None:
         delayed = case.config.camera.latency_s > 0.0
         assert case.exchange == ("jacobi" if delayed else "gauss-seidel")
         assert not delayed or case.labels["camera_hz"] == 30.0
+        quiet = case.config.camera.noise == 0.0
+        assert case.labels["camera_noise_deg"] == (0.0 if quiet else pytest.approx(0.3))
+        assert not quiet or (case.labels["camera_hz"] == 30.0 and not delayed)
+    quiet_cases = [c for c in cases if c.config.camera.noise == 0.0]
+    assert len(quiet_cases) == designs
 
 
 def _write(
@@ -62,11 +67,18 @@ def _write(
         for rate, settles in rates.items():
             rows.append(_row(scale, rate, 0.0, "gauss-seidel", settles, settling_s))
         rows.append(_row(scale, 30.0, 0.033, "jacobi", delayed_settles, settling_s))
+        rows.append(_row(scale, 30.0, 0.0, "gauss-seidel", False, settling_s, noise_deg=0.0))
     return _table(path, list(rows[0]), [list(r.values()) for r in rows])
 
 
 def _row(
-    scale: str, rate: float, latency: float, exchange: str, settles: bool, settling_s: float
+    scale: str,
+    rate: float,
+    latency: float,
+    exchange: str,
+    settles: bool,
+    settling_s: float,
+    noise_deg: float = 0.3,
 ) -> dict[str, object]:
     return {
         "damping_ratio": "model",
@@ -74,6 +86,7 @@ def _row(
         "q_theta_scale": scale,
         "camera_hz": rate,
         "camera_latency_s": latency,
+        "camera_noise_deg": noise_deg,
         "exchange": exchange,
         "camera_seed": 2,
         "settling_time_s": settling_s if settles else "",
@@ -92,7 +105,8 @@ def test_feedback_gain_names_the_design_that_reaches_the_threshold(tmp_path: Pat
     assert "threshold reached by: ['zeta model low-pass 3 Hz Q_theta x1000']" in text
     assert (
         "zeta model low-pass 3 Hz Q_theta x1: settles at 3,5,10,30 Hz, 33 ms settles, 30 Hz 4.0-4.0 s"
-        in text
+        " (residual 0.5 deg, 7.0 deg without the camera's noise), 5 Hz rho 0.9950,"
+        " 30 Hz at 33 ms rho 0.9950" in text
     )
 
 

@@ -26,7 +26,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
   low-pass widened from 1 to 3 and 6 Hz, at the model's contact damping and at two from
   the upper part of the literature's range: whether any feedback strength or bandwidth
   gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does not) with camera
-  30 Hz in its band.
+  30 Hz in its band; and once per design at 30 Hz without the camera's noise, which
+  tells a residual the noise drives from one the climb leaves.
 """
 
 from __future__ import annotations
@@ -281,23 +282,36 @@ def feedback_gain_cases() -> Iterator[Case]:
                 "feedback_cutoff_hz": cutoff,
                 "q_theta_scale": scale,
             }
-            for seed in GAIN_CAMERA_SEEDS:
-                runs = [(rate, 0.0, "gauss-seidel") for rate in GAIN_CAMERA_RATES_HZ]
-                for rate, latency, exchange in [*runs, (30.0, 0.033, "jacobi")]:
-                    case = _with(cfg, "camera", hold_rate_hz=rate, latency_s=latency, seed=seed)
-                    yield Case(
-                        "feedback_gain",
-                        {
-                            **labels,
-                            "camera_hz": rate,
-                            "camera_latency_s": latency,
-                            "exchange": exchange,
-                            "camera_seed": seed,
-                        },
-                        case,
-                        exchange,
-                        loop_figures=True,
-                    )
+            noise = cfg.camera.noise
+            runs = [
+                (rate, latency, exchange, noise, seed)
+                for seed in GAIN_CAMERA_SEEDS
+                for rate, latency, exchange in [
+                    *((rate, 0.0, "gauss-seidel") for rate in GAIN_CAMERA_RATES_HZ),
+                    (30.0, 0.033, "jacobi"),
+                ]
+            ]
+            # Without the camera's noise the seed draws nothing: one run tells whether
+            # the 30 Hz residual is driven by the noise or left by the climb.
+            runs.append((30.0, 0.0, "gauss-seidel", 0.0, GAIN_CAMERA_SEEDS[0]))
+            for rate, latency, exchange, sigma, seed in runs:
+                case = _with(
+                    cfg, "camera", hold_rate_hz=rate, latency_s=latency, seed=seed, noise=sigma
+                )
+                yield Case(
+                    "feedback_gain",
+                    {
+                        **labels,
+                        "camera_hz": rate,
+                        "camera_latency_s": latency,
+                        "camera_noise_deg": round(math.degrees(sigma), 6),
+                        "exchange": exchange,
+                        "camera_seed": seed,
+                    },
+                    case,
+                    exchange,
+                    loop_figures=True,
+                )
 
 
 SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {

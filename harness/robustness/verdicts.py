@@ -245,8 +245,10 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
         groups[(r["damping_ratio"], r["feedback_cutoff_hz"], r["q_theta_scale"])].append(r)
     reached, parts = [], []
     for (zeta, cutoff, scale), rows in groups.items():
-        plain = [r for r in rows if float(r["camera_latency_s"]) == 0.0]
-        delayed = [r for r in rows if float(r["camera_latency_s"]) > 0.0]
+        noisy = [r for r in rows if float(r["camera_noise_deg"]) > 0.0]
+        quiet = [r for r in rows if float(r["camera_noise_deg"]) == 0.0]
+        plain = [r for r in noisy if float(r["camera_latency_s"]) == 0.0]
+        delayed = [r for r in noisy if float(r["camera_latency_s"]) > 0.0]
         frac = _settled_fraction(plain)
         delay_ok = all(_ts(r) is not None for r in delayed)
         at30 = [r for r in plain if float(r["camera_hz"]) == 30.0]
@@ -259,10 +261,13 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
         rates = ",".join(f"{f:g}" for f, x in frac.items() if x == 1.0) or "none"
         span = f"{min(known):.1f}-{max(known):.1f} s" if known else "not settled"
         residual = max(float(r["residual_p2p_deg"]) for r in at30)
+        quiet_residual = max(float(r["residual_p2p_deg"]) for r in quiet)
         rho5 = max(float(r["rho_per_sample"]) for r in plain if float(r["camera_hz"]) == 5.0)
+        rho33 = max(float(r["rho_per_sample"]) for r in delayed)
         parts.append(
             f"{name}: settles at {rates} Hz, 33 ms {'settles' if delay_ok else 'does not'}, "
-            f"30 Hz {span} (residual {residual:.1f} deg), 5 Hz rho {rho5:.4f}"
+            f"30 Hz {span} (residual {residual:.1f} deg, {quiet_residual:.1f} deg without "
+            f"the camera's noise), 5 Hz rho {rho5:.4f}, 30 Hz at 33 ms rho {rho33:.4f}"
         )
     return bool(reached), f"threshold reached by: {reached or 'none'}; " + "; ".join(parts)
 
