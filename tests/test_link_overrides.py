@@ -36,7 +36,7 @@ def load(folder: Path, name: str) -> LoadedScenario:
         ("pc2.port=5", "has no component 'pc2' (components: imu, camera, estimator, link"),
         ("link.hostname=10", "component link (LabviewLink) has no variable 'hostname'"),
         ("link.u1=0.5", "link.u1 is an output"),
-        ("link.port=50123.5", "'50123.5' is not a Integer"),
+        ("link.port=50123.5", "'50123.5' is not an Integer"),
         ("link.timeout_s=fast", "'fast' is not a Real"),
         ("plant.theta0=nan", "value nan is not finite"),
     ],

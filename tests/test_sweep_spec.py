@@ -184,7 +184,7 @@ def test_relative_values_scale_the_scenarios_start_value(tmp_path: Path) -> None
         ('parameter = "pump.rate_hz"\nvalues = [1.0]', "no component 'pump'"),
         ('parameter = "plant.mass"\nvalues = [1.0]', "component plant has no variable 'mass'"),
         ('parameter = "plant.theta"\nvalues = [1.0]', "plant.theta is an output"),
-        ('parameter = "imu.seed"\nvalues = [1.5]', "value 1.5 is not a Integer"),
+        ('parameter = "imu.seed"\nvalues = [1.5]', "value 1.5 is not an Integer"),
         (
             'parameter = "imu.seed"\nvalues = [4294967301]',
             re.escape("value 4294967301 is outside an FMI Integer's range [-2147483648"),

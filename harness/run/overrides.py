@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import with_start_values
 from capsule_cosim.harness.ssp import LoadedScenario
-from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range
+from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +63,7 @@ def _typed(text: str, value: str, kind: str) -> ParamValue:
                 raise ValueError(v)
             return v.lower() in ("true", "1")
     except ValueError:
-        raise UserError(f"--param {text}: {v!r} is not a {kind}") from None
+        raise UserError(f"--param {text}: {v!r} {not_of_type(kind)}") from None
     return value
 
 

@@ -26,6 +26,12 @@ def integer_out_of_range(value: int) -> str | None:
     return None if lo <= value <= hi else f"is outside an FMI Integer's range [{lo}, {hi}]"
 
 
+def not_of_type(kind: str) -> str:
+    """The phrase for a value that is no ``kind`` (an SSP/FMI type name): "is not an
+    Integer", "is not a Real"."""
+    return f"is not {'an' if kind[:1] in 'AEIOU' else 'a'} {kind}"
+
+
 @dataclass(frozen=True)
 class ConnectorSpec:
     """A connector of a component: one FMU variable exposed in the SSD.

@@ -32,7 +32,7 @@ from fmpy.ssp import ssd as fmpy_ssd
 from lxml import etree
 
 from capsule_cosim.harness.master import ParamValue, UserError
-from capsule_cosim.harness.ssp.model import ConnectionSpec
+from capsule_cosim.harness.ssp.model import ConnectionSpec, not_of_type
 from capsule_cosim.harness.ssp.osp import (
     BASE_STEP,
     CC_TYPE,
@@ -321,7 +321,7 @@ def _value(p: fmpy_ssd.Parameter, label: str) -> SsvParameter:
         else:
             value = text
     except ValueError:
-        raise UserError(f"file {label}: parameter {p.name}: {text!r} is not a {kind}") from None
+        raise UserError(f"file {label}: parameter {p.name}: {text!r} {not_of_type(kind)}") from None
     return SsvParameter(str(p.name), kind, text, value)
 
 

@@ -26,7 +26,7 @@ from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fra
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.scenarios.resolve import log_stderr, resolve
 from capsule_cosim.harness.ssp import load_scenario
-from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range
+from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
 
@@ -211,7 +211,7 @@ def typed(value: Any, kind: str, where: str) -> ParamValue:
         kind == "String" and isinstance(value, str)
     ):
         return value
-    raise UserError(f"{where}: value {value!r} is not a {kind}")
+    raise UserError(f"{where}: value {value!r} {not_of_type(kind)}")
 
 
 def find_event(events: Sequence[TimedEvent], target: str, where: str) -> int:
