@@ -102,7 +102,10 @@ def test_feedback_gain_names_the_design_that_reaches_the_threshold(tmp_path: Pat
     path = _write(tmp_path / "a.csv", {"1.0": everywhere, "1000.0": threshold}, True)
     ok, text = feedback_gain(path)
     assert ok
-    assert "threshold reached by: ['zeta model low-pass 3 Hz Q_theta x1000']" in text
+    assert text.startswith(
+        "threshold reached by: ['zeta model low-pass 3 Hz Q_theta x1000']; linear window"
+        " (5 Hz rho >= 1.0085, 30 Hz at 33 ms rho < 1): ['zeta model low-pass 3 Hz Q_theta x1000']"
+    )
     assert (
         "zeta model low-pass 3 Hz Q_theta x1: settles at 3,5,10,30 Hz, 33 ms settles, 30 Hz 4.0-4.0 s"
         " (residual 0.5 deg, 7.0 deg without the camera's noise), 5 Hz rho 0.9950,"
@@ -123,7 +126,8 @@ def test_feedback_gain_needs_the_delayed_camera_to_settle(tmp_path: Path) -> Non
     ok, text = feedback_gain(_write(tmp_path / "b.csv", {"1000.0": threshold}, False))
     assert not ok
     assert text.startswith(
-        "threshold reached by: none; zeta model low-pass 3 Hz Q_theta x1000: settles at 10,30"
+        "threshold reached by: none; linear window (5 Hz rho >= 1.0085, 30 Hz at 33 ms"
+        " rho < 1): none; zeta model low-pass 3 Hz Q_theta x1000: settles at 10,30"
     )
     assert "33 ms does not" in text
 

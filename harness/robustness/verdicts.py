@@ -12,11 +12,27 @@ from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
+from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
+
 CAM30_BAND_S = (2.0, 6.0)
 FUSION_COST_BAND_S = (0.0, 3.0)
 ENGINE_TOLERANCE_S = 1.0
 SUBSTEP_TOLERANCE_S = 0.3
 SEED_PAIRS_REQUIRED = 18
+
+RESIDUAL_P2P_DEG = 1.0
+"""Residual the 5 Hz camera's growth starts from, deg peak to peak: the design's, at
+every camera rate 0.6-1.5 deg (``camera_rate.csv``)."""
+TRIAL_AFTER_CONTROL_S = 19.0
+"""The trial's time after control starts, s (20 s, control from 1 s; paper IV-D)."""
+FEEDBACK_PERIOD_S = 0.1
+"""The MPC period of the ``feedback_gain`` designs (10 Hz), over which ``rho_per_sample``
+is taken, s."""
+LEAVE_BAND_RADIUS = (2.0 * SETTLING_BAND_DEG / RESIDUAL_P2P_DEG) ** (
+    FEEDBACK_PERIOD_S / TRIAL_AFTER_CONTROL_S
+)
+"""Lifted radius per MPC period that grows the residual to the band's width within the
+trial (1.0085): below it an unstable 5 Hz loop still settles."""
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -243,7 +259,7 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
     groups: dict[tuple[str, str, str], list[dict[str, str]]] = defaultdict(list)
     for r in _rows(path):
         groups[(r["damping_ratio"], r["feedback_cutoff_hz"], r["q_theta_scale"])].append(r)
-    reached, parts = [], []
+    reached, linear, parts = [], [], []
     for (zeta, cutoff, scale), rows in groups.items():
         noisy = [r for r in rows if float(r["camera_noise_deg"]) > 0.0]
         quiet = [r for r in rows if float(r["camera_noise_deg"]) == 0.0]
@@ -264,12 +280,20 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
         quiet_residual = max(float(r["residual_p2p_deg"]) for r in quiet)
         rho5 = max(float(r["rho_per_sample"]) for r in plain if float(r["camera_hz"]) == 5.0)
         rho33 = max(float(r["rho_per_sample"]) for r in delayed)
+        if rho5 >= LEAVE_BAND_RADIUS and rho33 < 1.0:
+            linear.append(name)
         parts.append(
             f"{name}: settles at {rates} Hz, 33 ms {'settles' if delay_ok else 'does not'}, "
             f"30 Hz {span} (residual {residual:.1f} deg, {quiet_residual:.1f} deg without "
             f"the camera's noise), 5 Hz rho {rho5:.4f}, 30 Hz at 33 ms rho {rho33:.4f}"
         )
-    return bool(reached), f"threshold reached by: {reached or 'none'}; " + "; ".join(parts)
+    window = (
+        f"linear window (5 Hz rho >= {LEAVE_BAND_RADIUS:.4f}, 30 Hz at 33 ms rho < 1): "
+        f"{linear or 'none'}"
+    )
+    return bool(reached), f"threshold reached by: {reached or 'none'}; {window}; " + "; ".join(
+        parts
+    )
 
 
 VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
