@@ -12,6 +12,8 @@ from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
+from capsule_cosim.components.parameters import MpcParams
+from capsule_cosim.harness.robustness.sweeps import STOP_TIME_S
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
 
 CAM30_BAND_S = (2.0, 6.0)
@@ -23,10 +25,10 @@ SEED_PAIRS_REQUIRED = 18
 RESIDUAL_P2P_DEG = 1.0
 """Residual the 5 Hz camera's growth starts from, deg peak to peak: the design's, at
 every camera rate 0.6-1.5 deg (``camera_rate.csv``)."""
-TRIAL_AFTER_CONTROL_S = 19.0
-"""The trial's time after control starts, s (20 s, control from 1 s; paper IV-D)."""
-FEEDBACK_PERIOD_S = 0.1
-"""The MPC period of the ``feedback_gain`` designs (10 Hz), over which ``rho_per_sample``
+TRIAL_AFTER_CONTROL_S = STOP_TIME_S - MpcParams.control_start_s
+"""The trial's time after control starts, s (19 s)."""
+FEEDBACK_PERIOD_S = 1.0 / MpcParams.rate_hz
+"""The MPC period of the ``feedback_gain`` designs (0.1 s), over which ``rho_per_sample``
 is taken, s."""
 LEAVE_BAND_RADIUS = (2.0 * SETTLING_BAND_DEG / RESIDUAL_P2P_DEG) ** (
     FEEDBACK_PERIOD_S / TRIAL_AFTER_CONTROL_S
