@@ -8,14 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from capsule_cosim.components.closed_loop import paper_config
+from capsule_cosim.components.closed_loop import operating_pattern, paper_config
 from capsule_cosim.components.dynamics import pitch_mode_hz
+from capsule_cosim.components.parameters import DIAGONAL
 from capsule_cosim.harness.analysis.loop_case import LoopCase
 from capsule_cosim.harness.robustness import sweeps
 from capsule_cosim.harness.robustness.verdicts import (
     camera_rate,
     feedback_gain,
     rate_targets,
+    stress,
     torque_scale,
 )
 
@@ -184,3 +186,47 @@ def test_rate_targets_lists_the_unsettled_and_the_slowest_rate(tmp_path: Path) -
         "at 6 Hz: 30.0 deg 4.5-4.5 s (1/1), 40.0 deg none (0/1); "
         "100-150 ms: 40.0 deg none (0/1), 30.0 deg 4.7-4.7 s (1/1)"
     )
+
+
+def test_stress_cases_draw_every_quantity_within_its_range_and_the_same_each_time() -> None:
+    cases = list(sweeps.stress_cases())
+    assert len(cases) == sweeps.STRESS_CASES
+    assert [c.labels for c in cases] == [c.labels for c in sweeps.stress_cases()]
+    lo, hi = sweeps.STRESS_TARGETS_DEG
+    for case in cases:
+        cfg, labels = case.config, case.labels
+        assert lo <= labels["target_deg"] <= hi
+        assert cfg.theta_ref == pytest.approx(math.radians(labels["target_deg"]), abs=1e-15)
+        assert case.exchange == labels["exchange"]
+        assert cfg.plant.substep_s == labels["substep_s"] in sweeps.STRESS_SUBSTEPS_S
+        assert 0.0 <= cfg.camera.latency_s == labels["camera_latency_s"] <= sweeps.STRESS_LATENCY_S
+        assert cfg.camera.seed == labels["camera_seed"] and cfg.imu.seed == labels["imu_seed"]
+        assert cfg.controller.rate_hz == labels["mpc_hz"]  # type: ignore[union-attr]
+        assert cfg.controller.jitter_s == labels["jitter_s"]  # type: ignore[union-attr]
+        assert labels["jitter_s"] == 0.0 or labels["mpc_hz"] == 10.0
+        diagonal = operating_pattern(cfg.controller, cfg.theta_ref) == DIAGONAL
+        assert labels["pattern"] == ("diagonal" if diagonal else "blend")
+    # every drawn quantity takes more than one value
+    for key in ("strategy", "maneuver", "pattern", "exchange", "substep_s", "mpc_hz", "jitter_s"):
+        assert len({c.labels[key] for c in cases}) > 1, key
+
+
+def test_stress_verdict_groups_by_pattern_and_names_the_unsettled(tmp_path: Path) -> None:
+    header = [
+        "strategy", "maneuver", "target_deg", "pattern", "exchange",
+        "camera_latency_s", "mpc_hz", "jitter_s", "settling_time_s",
+    ]  # fmt: skip
+    rows: list[list[object]] = [
+        ["mpc_cam30", "0to30", 12.5, "diagonal", "jacobi", 0.01, 10.0, 0.0, 3.0],
+        ["mpc_ekf_cam1", "90to30", 30.0, "diagonal", "gauss-seidel", 0.0, 10.0, 0.05, 6.5],
+        ["mpc_cam30", "0to30", 38.0, "blend", "jacobi", 0.0243, 6.0, 0.0, ""],
+    ]
+    ok, text = stress(_table(tmp_path / "s.csv", header, rows))
+    assert not ok
+    assert text == (
+        "diagonal (12.5-30 deg): 2/2 settle, 1 in 2-6 s, median 4.75 s, slowest 6.50 s "
+        "(mpc_ekf_cam1 90to30 30 deg 100-150 ms 0 ms gauss-seidel); blend (38-38 deg): 0/1 "
+        "settle; not settled: ['mpc_cam30 0to30 38 deg 6 Hz 24.3 ms jacobi']"
+    )
+    ok, _ = stress(_table(tmp_path / "t.csv", header, rows[:2]))
+    assert ok

@@ -27,7 +27,10 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
   the upper part of the literature's range: whether any feedback strength or bandwidth
   gives the paper's camera-rate threshold (30 Hz settles, 5 Hz does not) with camera
   30 Hz in its band; and once per design at 30 Hz without the camera's noise, which
-  tells a residual the noise drives from one the climb leaves.
+  tells a residual the noise drives from one the climb leaves;
+* ``stress``: camera 30 Hz and the EKF over 200 joint draws of target (10-40 deg),
+  maneuver, exchange order, plant sub-step, camera latency (0-33 ms), MPC rate or
+  jittered period, and seeds: what holds when everything varies at once.
 """
 
 from __future__ import annotations
@@ -44,8 +47,15 @@ from typing import Any
 
 import numpy as np
 
-from capsule_cosim.components.closed_loop import MANEUVERS, STRATEGIES, LoopConfig, paper_config
+from capsule_cosim.components.closed_loop import (
+    MANEUVERS,
+    STRATEGIES,
+    LoopConfig,
+    operating_pattern,
+    paper_config,
+)
 from capsule_cosim.components.dynamics import pitch_mode_hz
+from capsule_cosim.components.parameters import DIAGONAL
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import LoopCase
 from capsule_cosim.harness.robustness.cases import run_case
@@ -314,6 +324,57 @@ def feedback_gain_cases() -> Iterator[Case]:
                 )
 
 
+STRESS_CASES = 200
+"""Cases of ``stress``, each a joint draw of every quantity the other sweeps vary alone."""
+STRESS_SEED = 2026
+"""Seed of the ``stress`` draws: the same table on every run."""
+STRESS_TARGETS_DEG = (10.0, 40.0)
+"""Range of the drawn targets, deg: the operating points the paper's band must hold at."""
+STRESS_LATENCY_S = 0.033
+"""Largest drawn camera latency, s: one 30 fps frame (exposure, processing, transfer)."""
+STRESS_SUBSTEPS_S = SUBSTEPS_S[:3]
+"""Drawn plant sub-steps, s: the ``substep`` sweep's but 0.1 ms, which moves no settling
+time there and costs four times the run."""
+
+
+def stress_cases() -> Iterator[Case]:
+    """Camera 30 Hz and the EKF with every robustness quantity drawn at once: target,
+    maneuver, exchange order, plant sub-step, camera latency, MPC rate (6-10 Hz held, or
+    the period drawn in 100-150 ms) and the IMU's, camera's and period's seeds."""
+    rng = np.random.default_rng(STRESS_SEED)
+    periods = [(rate, 0.0) for rate in MPC_RATES_HZ] + [(10.0, JITTER_S)]
+    for _ in range(STRESS_CASES):
+        strategy = CLOSED_LOOP[int(rng.integers(len(CLOSED_LOOP)))]
+        maneuver = tuple(MANEUVERS)[int(rng.integers(len(MANEUVERS)))]
+        target = round(float(rng.uniform(*STRESS_TARGETS_DEG)), 2)
+        exchange = EXCHANGES[int(rng.integers(len(EXCHANGES)))]
+        substep = STRESS_SUBSTEPS_S[int(rng.integers(len(STRESS_SUBSTEPS_S)))]
+        latency = round(float(rng.uniform(0.0, STRESS_LATENCY_S)), 4)
+        rate, jitter = periods[int(rng.integers(len(periods)))]
+        jitter_seed, imu_seed, camera_seed = (int(v) for v in rng.integers(0, 10_000, 3))
+        cfg = paper_config(strategy, maneuver, theta_ref=math.radians(target))
+        cfg = _with(cfg, "plant", substep_s=substep)
+        cfg = _with(cfg, "camera", latency_s=latency, seed=camera_seed)
+        cfg = _with(cfg, "imu", seed=imu_seed)
+        cfg = _with(cfg, "controller", rate_hz=rate, jitter_s=jitter, jitter_seed=jitter_seed)
+        pattern = operating_pattern(cfg.controller, cfg.theta_ref)
+        labels = {
+            "strategy": strategy,
+            "maneuver": maneuver,
+            "target_deg": target,
+            "pattern": "diagonal" if pattern == DIAGONAL else "blend",
+            "exchange": exchange,
+            "substep_s": substep,
+            "camera_latency_s": latency,
+            "mpc_hz": rate,
+            "jitter_s": jitter,
+            "jitter_seed": jitter_seed,
+            "imu_seed": imu_seed,
+            "camera_seed": camera_seed,
+        }
+        yield Case("stress", labels, cfg, exchange)
+
+
 SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "exchange": exchange_cases,
     "substep": substep_cases,
@@ -327,6 +388,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "torque_scale": torque_scale_cases,
     "acc_offset": acc_offset_cases,
     "feedback_gain": feedback_gain_cases,
+    "stress": stress_cases,
 }
 """Sweep name -> its cases."""
 

@@ -12,6 +12,8 @@ from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness.robustness.sweeps import STOP_TIME_S
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
@@ -298,6 +300,43 @@ def feedback_gain(path: Path) -> tuple[bool, str]:
     )
 
 
+def _stress_case(r: dict[str, str]) -> str:
+    """One ``stress`` row, named by what was drawn."""
+    period = "100-150 ms" if float(r["jitter_s"]) > 0.0 else f"{float(r['mpc_hz']):g} Hz"
+    return (
+        f"{r['strategy']} {r['maneuver']} {float(r['target_deg']):g} deg {period} "
+        f"{float(r['camera_latency_s']) * 1e3:g} ms {r['exchange']}"
+    )
+
+
+def stress(path: Path) -> tuple[bool, str]:
+    """Every joint draw settles within the trial; by pattern (the diagonal pair within
+    its reach, the blend beyond): how many settle, in the 2-6 s band, the median and the
+    slowest settling time; the unsettled draws."""
+    rows = _rows(path)
+    missed = [_stress_case(r) for r in rows if _ts(r) is None]
+    parts = []
+    for pattern in ("diagonal", "blend"):
+        group = [r for r in rows if r["pattern"] == pattern]
+        if not group:
+            continue
+        known = sorted(((t, r) for r in group if (t := _ts(r)) is not None), key=lambda p: p[0])
+        targets = [float(r["target_deg"]) for r in group]
+        text = (
+            f"{pattern} ({min(targets):g}-{max(targets):g} deg): {len(known)}/{len(group)} settle"
+        )
+        if known:
+            times = [t for t, _ in known]
+            lo, hi = CAM30_BAND_S
+            band = sum(1 for t in times if lo <= t <= hi)
+            text += (
+                f", {band} in {lo:g}-{hi:g} s, median {float(np.median(times)):.2f} s, "
+                f"slowest {times[-1]:.2f} s ({_stress_case(known[-1][1])})"
+            )
+        parts.append(text)
+    return not missed, "; ".join(parts) + f"; not settled: {missed or 'none'}"
+
+
 VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "exchange": exchange,
     "substep": substep,
@@ -311,4 +350,5 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "torque_scale": torque_scale,
     "acc_offset": acc_offset,
     "feedback_gain": feedback_gain,
+    "stress": stress,
 }
