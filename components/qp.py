@@ -41,6 +41,7 @@ from __future__ import annotations
 import daqp
 import numpy as np
 import scipy.sparse as sp
+from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
@@ -148,10 +149,14 @@ def condense(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarr
         n += m
     Phi = stacked[1:].reshape(N * nx, nx)
     Psi = np.cumsum(stacked[:-1], axis=0).reshape(N * nx, nx)
-    AB = stacked[:-1] @ B[:, 0]  # A^m B, m = 0..N-1, shape (N, nx)
-    lag = np.subtract.outer(np.arange(N), np.arange(N))  # j - m
-    blocks = np.where((lag >= 0)[:, :, None], AB[np.maximum(lag, 0)], 0.0)  # (j, m, state)
-    return Phi, Psi, np.ascontiguousarray(blocks.transpose(0, 2, 1).reshape(N * nx, N))
+    # Gamma is block Toeplitz: row r = j nx + s, column m holds (A^(j-m) B)_s, that is
+    # element r - m nx of [0 (N-1 blocks); B; A B; ..; A^(N-1) B], flattened. A view with
+    # a negative column stride reads it off, and one copy makes it.
+    padded = np.zeros((2 * N - 1) * nx)
+    padded[(N - 1) * nx :] = (stacked[:-1] @ B[:, 0]).ravel()
+    size = padded.strides[0]
+    toeplitz = as_strided(padded[(N - 1) * nx :], (N * nx, N), (size, -nx * size), writeable=False)
+    return Phi, Psi, toeplitz.copy()
 
 
 class InputQp:
