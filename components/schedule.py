@@ -4,7 +4,9 @@ Every controller of the controller slot has the inputs ``theta_ref, theta_hat,
 omega_hat, i1..i4`` and the outputs ``u1..u4`` (coil current commands, A), and follows
 one schedule: zero command, then the open-loop pre-actuation of the diagonal pair
 during ``[control_start_s - preact_duration_s, control_start_s)``, then control at its
-own sample instants, each command published after its computation delay. The schedule
+own sample instants, each command published after its computation delay and held
+until the next (or, with ``MpcParams.command_ramp``, ramped to over the period until
+the next, so the coils see no staircase). The schedule
 is evaluated at each communication point, so it is exact to the communication step
 whatever the controller's own rate.
 """
@@ -26,6 +28,7 @@ CONTROLLER_INPUTS = (
     *(Port(f"i{k}", "A", f"measured current of coil {k}") for k in range(1, 5)),
 )
 CONTROLLER_OUTPUTS = tuple(Port(f"u{k}", "A", f"current command of coil {k}") for k in range(1, 5))
+COIL_COMMANDS = tuple(port.name for port in CONTROLLER_OUTPUTS)
 
 
 def controller_model(
@@ -65,8 +68,10 @@ class ScheduledController(Block):
         self.one_period = delay_s < 0.0
         delay_s = 1.0 / rate_hz if self.one_period else delay_s
         self.delay_s = delay_s
-        self.pending: deque[tuple[float, float]] = deque()
+        self.pending: deque[tuple[float, float, float]] = deque()
         self.command = 0.0
+        self.ramp: tuple[tuple[float, ...], float, float] | None = None
+        """(coil commands A at its start, from s, to s) of the ramp towards ``command``."""
         self.set_pattern_output(0.0, DIAGONAL)
 
     def check_target(self, t: float, reach: tuple[float, float], limit: float) -> None:
@@ -96,21 +101,42 @@ class ScheduledController(Block):
     def _step(self, t: float, h: float) -> None:
         p = self.params
         for instant in self.clock.due(t, h):
-            # A one-period computation delay publishes at the next sample instant.
-            if self.one_period and isinstance(self.clock, JitteredClock):
-                ready = self.clock.instant(self.clock.k + 1)
-            else:
-                ready = instant + self.delay_s
-            self.pending.append((ready, self.compute(instant)))
+            k = self.clock.k
+            ready = self._publication(k, instant)
+            # the instant the next command is published: where a ramp to this one ends
+            after = self._publication(k + 1, self.clock.instant(k + 1))
+            self.pending.append((ready, self.compute(instant), after))
         end = t + h
+        ramped = getattr(p, "command_ramp", 0)
         while self.pending and self.pending[0][0] <= end + 1e-9:
-            self.command = self.pending.popleft()[1]
+            ready, self.command, after = self.pending.popleft()
+            if ramped:  # from the coils' present commands to the new ones, by the next
+                self.ramp = (tuple(self.y[name] for name in COIL_COMMANDS), ready, after)
         if end < p.control_start_s - p.preact_duration_s - 1e-9:
             self.set_pattern_output(0.0, DIAGONAL)
         elif end < p.control_start_s - 1e-9:
             self.set_pattern_output(p.preact_current, DIAGONAL)
+        elif ramped and self.ramp is not None:
+            self.set_ramp_output(end)
         else:
             self.set_pattern_output(self.command, self.pattern)
+
+    def _publication(self, k: int, instant: float) -> float:
+        """When the command computed at sample ``k`` (at ``instant``, s) is published, s."""
+        # A one-period computation delay publishes at the next sample instant.
+        if self.one_period and isinstance(self.clock, JitteredClock):
+            return self.clock.instant(k + 1)
+        return instant + self.delay_s
+
+    def set_ramp_output(self, t: float) -> None:
+        """Write the coil commands at ``t`` (s) on the straight line from the ones in
+        force when the last command was published to ``p_k * command``, reached when
+        the next command is published (``command_ramp``): a pattern that changes is
+        ramped too."""
+        start, t0, t1 = self.ramp  # type: ignore[misc]
+        frac = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
+        for k, name in enumerate(COIL_COMMANDS):
+            self.y[name] = start[k] + (self.pattern[k] * self.command - start[k]) * frac
 
     def compute(self, t: float) -> float:
         """Pattern current command from the inputs sampled at ``t``."""

@@ -333,3 +333,10 @@ def test_an_unstable_loop_is_predicted_never_to_settle() -> None:
     pred = an.predict_settling(case)
     assert pred.settling_time == math.inf and not pred.settles_within(20.0, 1.0)
     assert math.isnan(an.delay_margin(case, "input"))
+
+
+def test_the_lifted_model_refuses_a_ramped_command_it_does_not_model() -> None:
+    base = an.paper_case("mpc_cam30")
+    ramped = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, command_ramp=1))
+    with pytest.raises(ValueError, match="command_ramp = 1 is not modelled"):
+        an.lifted_loop(ramped)

@@ -307,3 +307,54 @@ def test_a_target_beyond_the_reach_stops_with_one_line() -> None:
         c.compute(1.5)
     c.u["theta_ref"] = c.reach[1]
     assert math.isfinite(c.compute(1.6))
+
+
+class _Scripted(MpcController):
+    """An MPC whose commands are a fixed script: the schedule around them is under test."""
+
+    def __init__(self, params: MpcParams, script: list[float]) -> None:
+        super().__init__(params)
+        self.script, self.n = script, 0
+
+    def compute(self, t: float) -> float:
+        self.n += 1
+        return self.script[(self.n - 1) % len(self.script)]
+
+
+@pytest.mark.parametrize(("rate_hz", "jitter_s"), [(6.0, 0.0), (10.0, 0.05)])
+def test_a_ramped_command_runs_straight_from_one_command_to_the_next(
+    rate_hz: float, jitter_s: float
+) -> None:
+    """Held, the coil command steps at each publication; ramped (``command_ramp``), it is
+    the straight line through the commands, each reached when the next is published
+    (one period after its own), within one communication step of the line's slope."""
+    script = [0.3, 0.8, 0.5, 0.5, -0.2, 0.6]
+    h, stop = 1e-3, 3.0
+    outputs = {}
+    for ramp in (0, 1):
+        p = MpcParams(rate_hz=rate_hz, jitter_s=jitter_s, command_ramp=ramp)
+        c = _Scripted(p, script)
+        ends, u1 = [], []
+        for k in range(round(stop / h)):
+            c.do_step(k * h, h)
+            ends.append((k + 1) * h)
+            u1.append(c.y["u1"])
+        outputs[ramp] = (np.array(ends), np.array(u1), c.clock)
+    ends, held, clock = outputs[0]
+    ramped = outputs[1][1]
+    start = MpcParams().control_start_s
+    on = ends >= start
+    # the k-th command is computed at instant k and published one period later
+    n = clock.k
+    ready = np.array([clock.instant(k + 1) for k in range(n)])
+    values = np.array([script[k % len(script)] for k in range(n)])
+    # held: each command from the first communication point at or after its publication
+    idx = np.searchsorted(ready, ends[on] + 1e-9, side="right") - 1
+    assert held[on][idx >= 0] == pytest.approx(values[idx[idx >= 0]], abs=1e-12)
+    assert np.max(np.abs(np.diff(held[on]))) == pytest.approx(0.8)  # -0.2 -> 0.6 at once
+    # ramped: the line through (publication of command k + 1, command k)
+    inside = (ends[on] >= ready[1]) & (ends[on] <= ready[-1])
+    line = np.interp(ends[on][inside], ready[1:], values[:-1])
+    slope = np.max(np.abs(np.diff(values)) / np.diff(ready))
+    assert np.max(np.abs(ramped[on][inside] - line)) <= slope * h + 1e-12
+    assert np.max(np.abs(np.diff(ramped[on]))) <= slope * h + 1e-12

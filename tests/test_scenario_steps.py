@@ -56,6 +56,8 @@ def test_paper_steps() -> None:
         ("controller", {"rate_hz": 7.0}, {"controller": MS, "estimator": MS, "imu": MS}),
         ("controller", {"rate_hz": 8.0}, {"controller": 125 * MS, "estimator": 5 * MS}),
         ("controller", {"jitter_s": 0.05}, {"controller": MS, "estimator": MS, "imu": MS}),
+        # a ramped command moves between the MPC's instants
+        ("controller", {"command_ramp": 1}, {"controller": MS, "estimator": MS, "imu": MS}),
         ("imu", {"rate_hz": 60.0}, {"imu": MS}),
         ("imu", {"rate_hz": 40.0}, {"imu": 5 * MS, "estimator": 20 * MS}),
         # a latency that is not a whole number of periods is resolved by the step

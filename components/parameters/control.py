@@ -191,6 +191,16 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         low=0.0,
     )
     jitter_seed: int = parameter(3, "1", "seed of the control-period jitter", "scenario", low=0)
+    command_ramp: int = parameter(
+        0,
+        "1",
+        "0: each command held until the next (a staircase); 1: ramped linearly from the "
+        "last command to the new one over the period until the next",
+        "design option: the paper's loop writes one setpoint per QP (0); the ramp leaves "
+        "no staircase to kick a pitch mode near the MPC rate (docs/calibration.md)",
+        low=0,
+        high=1,
+    )
     contact_tol: float = parameter(
         math.radians(1.0),
         "rad",

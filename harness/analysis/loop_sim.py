@@ -122,6 +122,12 @@ class LinearLoopSim:
         input_gain: float = 1.0,
         input_delay: float = 0.0,
     ) -> None:
+        if case.mpc.command_ramp:
+            # the mirror holds each command over the period, as the default controller
+            raise ValueError(
+                "lifted model: controller command_ramp = 1 is not modelled (the linear "
+                "loop holds each command until the next); analyse the held command"
+            )
         self.case = case
         self.fb = fb
         self.input_gain = input_gain

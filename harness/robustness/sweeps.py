@@ -17,6 +17,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``rate_targets``: targets 10-40 deg at each of the paper's MPC rates 6-10 Hz held
   fixed, and with the period drawn in 100-150 ms, camera 30 Hz and the EKF, from 0 and
   from 90 deg;
+* ``command_ramp``: the ``rate_targets`` grid with the command ramped from one MPC
+  instant to the next (``MpcParams.command_ramp``) instead of held;
 * ``torque_scale``: the plant's torque-map scale alpha 0.9-1.1 against the controller's
   1.0 (paper III-A: remanence, tolerances, idealisations), camera 30 Hz and the EKF;
 * ``acc_offset``: the EKF with accelerometer zero-g offsets over the ICM-20948's
@@ -202,20 +204,30 @@ RATE_TARGETS_DEG = (10.0, 20.0, 30.0, 33.0, 35.0, 37.0, 40.0)
 mode (6.1-6.6 Hz at 33-40 deg) nears the MPC's 6-7 Hz."""
 
 
-def rate_target_cases() -> Iterator[Case]:
+def _rate_target_grid(sweep: str, command_ramp: int) -> Iterator[Case]:
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
             for target in RATE_TARGETS_DEG:
                 cfg = paper_config(strategy, maneuver, theta_ref=math.radians(target))
+                cfg = _with(cfg, "controller", command_ramp=command_ramp)
                 labels = {"strategy": strategy, "maneuver": maneuver, "target_deg": target}
                 for rate in MPC_RATES_HZ:
                     case = _with(cfg, "controller", rate_hz=rate)
-                    yield Case("rate_targets", {**labels, "mpc_hz": rate, "jitter_s": 0.0}, case)
+                    yield Case(sweep, {**labels, "mpc_hz": rate, "jitter_s": 0.0}, case)
                 # the paper's loop: the period drawn in 100-150 ms, not held at one rate
                 case = _with(
                     cfg, "controller", rate_hz=10.0, jitter_s=JITTER_S, jitter_seed=JITTER_SEEDS[0]
                 )
-                yield Case("rate_targets", {**labels, "mpc_hz": 10.0, "jitter_s": JITTER_S}, case)
+                yield Case(sweep, {**labels, "mpc_hz": 10.0, "jitter_s": JITTER_S}, case)
+
+
+def rate_target_cases() -> Iterator[Case]:
+    return _rate_target_grid("rate_targets", command_ramp=0)
+
+
+def command_ramp_cases() -> Iterator[Case]:
+    """The ``rate_targets`` grid with the command ramped between the MPC's instants."""
+    return _rate_target_grid("command_ramp", command_ramp=1)
 
 
 TORQUE_SCALES = (0.9, 0.95, 0.98, 0.99, 1.0, 1.01, 1.02, 1.03, 1.05, 1.1)
@@ -385,6 +397,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "seeds": seed_cases,
     "targets": target_cases,
     "rate_targets": rate_target_cases,
+    "command_ramp": command_ramp_cases,
     "torque_scale": torque_scale_cases,
     "acc_offset": acc_offset_cases,
     "feedback_gain": feedback_gain_cases,

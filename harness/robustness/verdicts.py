@@ -347,6 +347,7 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "seeds": seeds,
     "targets": targets,
     "rate_targets": rate_targets,
+    "command_ramp": rate_targets,
     "torque_scale": torque_scale,
     "acc_offset": acc_offset,
     "feedback_gain": feedback_gain,

@@ -22,7 +22,8 @@ Communication steps (OSP ``StepSizeHint``):
 * controller: the gcd of its period, the control start and the pre-actuation start
   (50 ms for the 10 Hz MPC with starts at 0.85 s and 1 s; 10 ms for the 100 Hz
   on-off logic), so the pre-actuation window [0.85, 1.0) s and the one-period
-  computation delay fall exactly on its communication points.
+  computation delay fall exactly on its communication points; 1 ms with a ramped
+  command (``MpcParams.command_ramp``), whose output moves between its instants.
 
 A sampled component whose instants are not whole milliseconds (a 6 Hz MPC, a
 jittered control period) steps at the base step and keeps its own exact clock inside
@@ -149,9 +150,12 @@ def _jittered(params: Any) -> bool:
 
 def controller_step(params: Any) -> Fraction:
     """gcd of the controller period, its delay, the control start and the pre-actuation
-    start (:func:`schedule_step`), s; the base step for a jittered period."""
+    start (:func:`schedule_step`), s; the base step for a jittered period or a ramped
+    command."""
     if _jittered(params):
         return BASE_STEP  # its instants are drawn at run time
+    if getattr(params, "command_ramp", 0):
+        return BASE_STEP  # its output moves between its instants
     parts = [rate_to_period(params.rate_hz)]
     delay = getattr(params, "delay_s", 0.0)
     if delay > 0:
@@ -246,6 +250,7 @@ SCHEDULE_PARAMETERS = frozenset(
         "preact_duration_s",
         "delay_s",
         "jitter_s",
+        "command_ramp",
     }
 )
 """Parameters the communication steps follow: those :func:`controller_step`,
