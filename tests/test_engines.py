@@ -8,12 +8,19 @@ scenarios, and settling times within 1 s of each other.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from capsule_cosim.components.closed_loop import paper_config
+from capsule_cosim.harness import workspace
 from capsule_cosim.harness.robustness.engines import ENGINES, pitch_record, settling_of
-from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES
-from capsule_cosim.harness.scenarios.resolve import resolve
+from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, scenario_from_config
+from capsule_cosim.harness.scenarios.resolve import pack_checked, resolve
+from capsule_cosim.harness.ssp.writer import write_sources
 
 pytest.importorskip("libcosimpy")
 
@@ -43,3 +50,19 @@ def test_every_engine_gives_the_same_verdict(archives: dict[str, object], name: 
     assert len(verdicts) == 1, times
     settled = [ts for ts in times.values() if ts is not None]
     assert not settled or max(settled) - min(settled) <= 1.0, times
+
+
+def test_a_ramped_command_settles_alike_in_every_engine(
+    archives: dict[str, object], tmp_path: Path
+) -> None:
+    """An archive written with the command ramp (its controller stepped at 1 ms) keeps
+    the ramp in every engine: 40 deg at 6 Hz, which the held staircase does not settle
+    (``archives`` builds the FMUs)."""
+    cfg = paper_config("mpc_cam30", "0to30", theta_ref=math.radians(40.0))
+    ctl = dataclasses.replace(cfg.controller, rate_hz=6.0, command_ramp=1)
+    scenario = scenario_from_config("ramp", dataclasses.replace(cfg, controller=ctl), "ramp")
+    write_sources(scenario, tmp_path / "ramp")
+    archive = pack_checked(tmp_path / "ramp", tmp_path / "ramp.ssp", workspace.fmu_dir())
+    times = {e: settling_of(archive, e, STOP_S) for e in ENGINES}
+    assert all(ts is not None and 2.0 <= ts <= 6.0 for ts in times.values()), times
+    assert max(times.values()) - min(times.values()) <= 0.1, times  # type: ignore[type-var,operator]
