@@ -171,9 +171,12 @@ class _ClosedFormMpc(MpcController):
         return self.u_prev
 
 
-def _quiet_config(strategy: str, camera_latency: float) -> LoopConfig:
+def _quiet_config(strategy: str, camera_latency: float, command_ramp: int = 0) -> LoopConfig:
     """The paper's 0 -> 30 deg loop with the noise off and control from t = 0."""
     cfg = paper_config(strategy, "0to30")
+    cfg = dataclasses.replace(
+        cfg, controller=dataclasses.replace(cfg.controller, command_ramp=command_ramp)
+    )
     return dataclasses.replace(
         cfg,
         camera=dataclasses.replace(cfg.camera, noise=0.0, latency_s=camera_latency),
@@ -216,9 +219,11 @@ def _nonlinear_from_steady_state(
     return theta - fb.theta_op
 
 
-def _relative_gap(strategy: str, latency: float, dtheta_deg: float, closed_form: bool) -> float:
+def _relative_gap(
+    strategy: str, latency: float, dtheta_deg: float, closed_form: bool, command_ramp: int = 0
+) -> float:
     stop = 4.0
-    cfg = _quiet_config(strategy, latency)
+    cfg = _quiet_config(strategy, latency, command_ramp)
     dtheta = math.radians(dtheta_deg)
     nl = _nonlinear_from_steady_state(cfg, dtheta, stop, closed_form)
     _, lin, _ = an.linear_response(an.LoopCase.from_loop_config(cfg), {"theta": dtheta}, stop)
@@ -335,8 +340,16 @@ def test_an_unstable_loop_is_predicted_never_to_settle() -> None:
     assert math.isnan(an.delay_margin(case, "input"))
 
 
-def test_the_lifted_model_refuses_a_ramped_command_it_does_not_model() -> None:
-    base = an.paper_case("mpc_cam30")
-    ramped = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, command_ramp=1))
-    with pytest.raises(ValueError, match="command_ramp = 1 is not modelled"):
-        an.lifted_loop(ramped)
+@pytest.mark.parametrize("strategy", ["mpc_cam30", "mpc_ekf_cam1"])
+def test_lifted_model_of_a_ramped_command_is_exact_in_the_linear_limit(strategy: str) -> None:
+    """With the command ramped between the MPC's instants (``command_ramp``) the linear
+    model follows the blocks as closely as with the held command."""
+    small = _relative_gap(strategy, 0.0, 1e-3, closed_form=True, command_ramp=1)
+    assert small < 2e-3
+    assert _relative_gap(strategy, 0.0, 1e-2, closed_form=True, command_ramp=1) > 3.0 * small
+    # and the ramp is in the model: the held command's response differs by more than that
+    cfg = _quiet_config(strategy, 0.0, 1)
+    ramped = an.linear_response(an.LoopCase.from_loop_config(cfg), {"theta": 1e-5}, 4.0)[1]
+    cfg = _quiet_config(strategy, 0.0, 0)
+    held = an.linear_response(an.LoopCase.from_loop_config(cfg), {"theta": 1e-5}, 4.0)[1]
+    assert np.max(np.abs(ramped - held)) > 10.0 * small * np.max(np.abs(held))

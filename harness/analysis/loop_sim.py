@@ -2,7 +2,8 @@
 
 :class:`LinearLoopSim` steps the blocks of :func:`components.closed_loop.run_closed_loop`
 in the same Gauss-Seidel order and with the same sample clocks, linearised at the
-loop's steady state: zero-order hold on the command, the computation delay, the
+loop's steady state: the command held over the period, or ramped from one publication
+to the next (``command_ramp``), the computation delay, the
 camera's frame acquisition, sample-and-hold and latency, the IMU's BLE latency (its
 samples in flight are slots of the lifted state), the camera-only estimator's 50 Hz
 polling, the EKF with given Kalman gains and its rigid-body accelerometer model, the
@@ -122,12 +123,6 @@ class LinearLoopSim:
         input_gain: float = 1.0,
         input_delay: float = 0.0,
     ) -> None:
-        if case.mpc.command_ramp:
-            # the mirror holds each command over the period, as the default controller
-            raise ValueError(
-                "lifted model: controller command_ramp = 1 is not modelled (the linear "
-                "loop holds each command until the next); analyse the held command"
-            )
         self.case = case
         self.fb = fb
         self.input_gain = input_gain
@@ -180,6 +175,11 @@ class LinearLoopSim:
         self.theta, self.omega, self.i = z, z, z
         self.command, self.u_prev, self.d_hat = z, z, z
         self.pending: deque[tuple[float, _Value]] = deque()
+        # a ramped command (command_ramp): the output written at the step's end, the
+        # output the ramp to the present command started from, and its (from, to) s
+        self.ramped = bool(case.mpc.command_ramp)
+        self.out, self.ramp_start = z, z
+        self.ramp_span: tuple[float, float] | None = None
         # extra input delay: (time the delayed command switches, value) in flight, and
         # the delayed command in force at the drivers
         self.input_delay = float(input_delay)
@@ -214,6 +214,8 @@ class LinearLoopSim:
         names = ["theta", "omega", "i", "command", "u_prev", "theta_cam", "theta_pub", "omega_pub"]
         if self.with_d:
             names.append("d_hat")
+        if self.ramped:
+            names += ["out", "ramp_start"]
         if self.filtered:
             names.append("lp_held")
         if self.notched:
@@ -506,9 +508,20 @@ class LinearLoopSim:
             self.pending.append((instant + fb.delay, cmd))
         end = t + h
         while self.pending and self.pending[0][0] <= end + 1e-9:
-            self.command = self.pending.popleft()[1]
-            if self.input_delay > 0.0:  # in force from t, at the drivers from t + delay
+            ready, self.command = self.pending.popleft()
+            if self.ramped:  # from the output in force to the command, by the next one
+                self.ramp_start = self.out
+                self.ramp_span = (ready, ready + 1.0 / self.case.mpc.rate_hz)
+            elif self.input_delay > 0.0:  # in force from t, at the drivers from t + delay
                 self.delayed.append((t + self.input_delay, self.command))
+        if self.ramped:
+            self.out = self.command
+            if self.ramp_span is not None:
+                t0, t1 = self.ramp_span
+                frac = min(max((end - t0) / (t1 - t0), 0.0), 1.0)
+                self.out = _Value(self.lin((1.0 - frac, self.ramp_start), (frac, self.command)))
+            if self.input_delay > 0.0:  # a new output every step, each delayed
+                self.delayed.append((t + self.input_delay, self.out))
 
     def _record(self, instant: float) -> None:
         if self.filtered:
@@ -534,7 +547,8 @@ class LinearLoopSim:
         d = self.decay
         g = self.input_gain
         if self.input_delay <= 0.0:
-            i_new = _Value(self.lin((d, self.i), ((1.0 - d) * g, self.command)))
+            command = self.out if self.ramped else self.command
+            i_new = _Value(self.lin((d, self.i), ((1.0 - d) * g, command)))
         else:
             # the delayed command in force from the step's start, and the one that
             # replaces it s into the step, if any (the drivers' lag is exact across it)
