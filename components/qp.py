@@ -38,10 +38,11 @@ IEEE TAC 67(8), 2022).
 
 from __future__ import annotations
 
+import functools
+
 import daqp
 import numpy as np
 import scipy.sparse as sp
-from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
@@ -128,6 +129,19 @@ class EqualityKkt:
         return z[: self.n]
 
 
+@functools.lru_cache(maxsize=8)
+def _toeplitz_index(N: int, nx: int) -> np.ndarray:
+    """Where Gamma's elements stand in ``[0; B; A B; ..; A^(N-1) B]`` flattened (element 0
+    is the zero), shape (N nx, N): row ``r = j nx + s``, column m reads ``(A^(j-m) B)_s``,
+    element ``1 + r - m nx`` if m <= j, else the zero."""
+    r = np.arange(N * nx)[:, None]
+    m = np.arange(N)[None, :]
+    k = r - m * nx
+    index = np.where(k >= 0, k + 1, 0)
+    index.setflags(write=False)
+    return index
+
+
 def condense(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The stacked prediction of ``x_{j+1} = A x_j + B u_j + d`` over N steps.
 
@@ -149,14 +163,10 @@ def condense(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarr
         n += m
     Phi = stacked[1:].reshape(N * nx, nx)
     Psi = np.cumsum(stacked[:-1], axis=0).reshape(N * nx, nx)
-    # Gamma is block Toeplitz: row r = j nx + s, column m holds (A^(j-m) B)_s, that is
-    # element r - m nx of [0 (N-1 blocks); B; A B; ..; A^(N-1) B], flattened. A view with
-    # a negative column stride reads it off, and one copy makes it.
-    padded = np.zeros((2 * N - 1) * nx)
-    padded[(N - 1) * nx :] = (stacked[:-1] @ B[:, 0]).ravel()
-    size = padded.strides[0]
-    toeplitz = as_strided(padded[(N - 1) * nx :], (N * nx, N), (size, -nx * size), writeable=False)
-    return Phi, Psi, toeplitz.copy()
+    # Gamma is block Toeplitz in the columns A^k B: one gather from them, led by a zero.
+    columns = np.zeros(N * nx + 1)
+    columns[1:] = (stacked[:-1] @ B[:, 0]).ravel()
+    return Phi, Psi, columns[_toeplitz_index(N, nx)]
 
 
 class InputQp:
