@@ -33,7 +33,11 @@ states are ``X = Phi x_0 + Psi d + Gamma u``, and a cost ``1/2 X' P_x X + q_x' X
 + q_x) + q_u``, ``X_free = Phi x_0 + Psi d``. Over N_p inputs with their amplitude
 bounds and slew rows this is a small dense QP, which a dual active-set method solves
 exactly, warm-started from the last active set (DAQP, Arnstrom, Bemporad and Axehill,
-IEEE TAC 67(8), 2022).
+IEEE TAC 67(8), 2022). Its answer is taken only when its set-up or update succeeded and
+the inputs meet their bounds: a model linearised where the pattern barely acts (near
+90 deg) makes H so badly conditioned that DAQP reports optima off the bounds, and its
+warm start then carries the error into the next, well conditioned problems; a refused
+answer leaves the step to OSQP and the next one to a new workspace.
 """
 
 from __future__ import annotations
@@ -129,6 +133,11 @@ class EqualityKkt:
         return z[: self.n]
 
 
+FEASIBILITY_TOL = 1e-6
+"""Largest violation of a bound, A, accepted in DAQP's answer: its default primal
+feasibility tolerance."""
+
+
 @functools.lru_cache(maxsize=8)
 def _toeplitz_index(N: int, nx: int) -> np.ndarray:
     """Where Gamma's elements stand in ``[0; B; A B; ..; A^(N-1) B]`` flattened (element 0
@@ -218,8 +227,9 @@ class InputQp:
     def solve(
         self, x0: np.ndarray, d: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
     ) -> tuple[np.ndarray | None, int]:
-        """The optimal inputs and DAQP's exit flag (1: optimal; else None inputs, and
-        flag 0 for a singular H).
+        """The optimal inputs and DAQP's exit flag (1: optimal). Else None inputs, with
+        DAQP's flag, a negative one for a failed set-up or update, or 0 for a singular H
+        or an answer off its bounds (:meth:`_decline`).
 
         Parameters
         ----------
@@ -241,17 +251,44 @@ class InputQp:
             np.array(lo, dtype=float),
         )
         if not self._ready:
-            self._solver.setup(self._H, f, self._D, up, low)
-            self._ready = True
+            status = int(self._solver.setup(self._H, f, self._D, up, low)[0])
+            ok = status >= 0
         elif self._h_new:
-            self._solver.update(H=self._H, f=f, bupper=up, blower=low)
+            status = int(self._solver.update(H=self._H, f=f, bupper=up, blower=low))
+            ok = status >= 0
         else:
-            self._solver.update(f=f, bupper=up, blower=low)
+            status = int(self._solver.update(f=f, bupper=up, blower=low))
+            ok = status >= 0
+        if not ok:
+            return self._decline(min(status, -1))
         self._h_new = False
         u, _, flag, _ = self._solver.solve()
+        u = np.asarray(u, dtype=float)
         if flag != 1 or not np.all(np.isfinite(u)):
-            return None, int(flag)
-        return np.asarray(u, dtype=float), 1
+            return self._decline(int(flag))
+        N, tol = self.N, FEASIBILITY_TOL
+        rows = self._D @ u
+        if (
+            np.any(u > up[:N] + tol)
+            or np.any(u < low[:N] - tol)
+            or np.any(rows > up[N:] + tol)
+            or np.any(rows < low[N:] - tol)
+        ):
+            return self._decline(0)  # "optimal" off its own bounds: a badly conditioned H
+        return u, 1
+
+    def _decline(self, flag: int) -> tuple[None, int]:
+        """Refuse the step's answer and start the next step on a new workspace.
+
+        With a badly conditioned H (a model linearised where the pattern barely acts)
+        DAQP's set-up or update fails, or its solve reports an optimum that misses the
+        bounds; its working set is then stale, and later solves on the same workspace,
+        of well conditioned problems too, report optima that miss their bounds or are not
+        optimal. A new workspace solves them as a first solve would.
+        """
+        self._ready = False
+        self._solver = daqp.Model()
+        return None, flag
 
 
 class SparseMpcQp:

@@ -170,6 +170,55 @@ def test_input_qp_declines_a_singular_cost() -> None:
     assert ctl.input_qp.singular and u is None and flag == 0
 
 
+def growing_model(rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """A model whose pitch grows by ``rate`` per step: badly conditioned H for rate >~ 3."""
+    A = np.array([[rate, 0.1, 0.01], [0.0, rate, 0.1], [0.0, 0.0, 0.04]])
+    return A, np.array([[0.0], [0.0], [1.0]])
+
+
+def test_input_qp_declines_an_answer_off_its_bounds_and_recovers() -> None:
+    # DAQP reports an optimum off the bounds for a badly conditioned H; solved on the
+    # same workspace, the next, well conditioned problem then came out off its bounds
+    # too (J = -119.3 against the optimum's -99.9). Declined, the next starts afresh.
+    ctl = MpcController(MpcParams())
+    N, nx = ctl.params.N_p, 3
+    lo, hi = ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy()
+    q = np.zeros(N * nx + N)
+    q[0 : N * nx : nx] = -50.0  # far from the prediction: bounds bind
+    x0, d = np.array([0.1, 0.0, 0.0]), np.zeros(3)
+    persistent = InputQp(ctl.qp.cost_upper, nx, ctl.qp.slew)
+    answers = []
+    for rate in (1.0, 3.0, 1.0):
+        persistent.set_model(rate, *growing_model(rate))
+        answers.append(persistent.solve(x0, d, q, lo, hi))
+    assert answers[1] == (None, 0) and not persistent.singular
+    fresh = InputQp(ctl.qp.cost_upper, nx, ctl.qp.slew)
+    fresh.set_model(1.0, *growing_model(1.0))
+    expected, flag = fresh.solve(x0, d, q, lo, hi)
+    u, flag_after = answers[2]
+    assert flag == flag_after == 1 and expected is not None and u is not None
+    np.testing.assert_array_equal(u, expected)
+    rows = np.concatenate([u, ctl.qp.slew @ u])
+    assert np.all(rows <= hi + 1e-9) and np.all(rows >= lo - 1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("horizon", [8, 10])
+def test_a_short_horizon_settles_from_90_deg(horizon: int) -> None:
+    # The fall after the pre-actuation is linearised near 90 deg, where the pattern
+    # barely acts and H is badly conditioned; before the declined answers, DAQP's
+    # poisoned workspace held the current below the lift-off current for good.
+    from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG, settling_time
+
+    cfg = paper_config("mpc_cam30", "90to30")
+    cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, N_p=horizon))
+    run = run_closed_loop(cfg, 20.0)
+    band = math.radians(SETTLING_BAND_DEG)
+    t0 = cfg.controller.control_start_s
+    t_settle = settling_time(run["time"], run["theta"], math.radians(30.0), band, t0)
+    assert t_settle is not None and t_settle < 6.0
+
+
 def test_input_qp_refuses_a_cost_with_state_input_terms() -> None:
     P = sp.triu(sp.csc_matrix(np.ones((8, 8)) + 8 * np.eye(8)), format="csc")
     with pytest.raises(ValueError, match="cross terms"):

@@ -16,6 +16,7 @@ from capsule_cosim.harness.robustness import sweeps
 from capsule_cosim.harness.robustness.verdicts import (
     camera_rate,
     feedback_gain,
+    horizon,
     rate_targets,
     stress,
     torque_scale,
@@ -166,6 +167,29 @@ def test_torque_scale_needs_every_alpha_in_the_band(tmp_path: Path) -> None:
     assert not ok
     assert text == "alpha 1.0: 4.20-4.30 s (2/2 settled); alpha 1.05: 6.50-6.50 s (1/2 settled)"
     ok, _ = torque_scale(_table(tmp_path / "u.csv", header, rows[:2]))
+    assert ok
+
+
+def test_horizon_cases_set_the_horizon_and_the_verdict_needs_every_case_settled(
+    tmp_path: Path,
+) -> None:
+    cases = list(sweeps.horizon_cases())
+    assert len(cases) == len(sweeps.HORIZONS) * 2 * 2 * 2
+    for case in cases:
+        assert case.config.controller.N_p == case.labels["N_p"]  # type: ignore[union-attr]
+        assert case.exchange == case.labels["exchange"]
+    header = ["strategy", "maneuver", "N_p", "exchange", "settling_time_s"]
+    rows: list[list[object]] = [
+        ["mpc_cam30", "0to30", 5, "jacobi", 6.5],
+        ["mpc_ekf_cam1", "90to30", 5, "jacobi", 5.5],
+        ["mpc_cam30", "90to30", 10, "jacobi", ""],
+    ]
+    ok, text = horizon(_table(tmp_path / "h.csv", header, rows))
+    assert not ok
+    assert text == (
+        "N_p 5: 5.50-6.50 s (2/2 settled, 1 in 2-6 s); N_p 10: none (0/1 settled, 0 in 2-6 s)"
+    )
+    ok, _ = horizon(_table(tmp_path / "g.csv", header, rows[:2]))
     assert ok
 
 

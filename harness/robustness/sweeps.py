@@ -10,6 +10,8 @@ trial). The verdicts are judged from these tables by :mod:`.verdicts`.
 * ``jitter``: the MPC period drawn uniformly in 100-150 ms (the paper's loop time),
   both exchange orders;
 * ``mpc_rate``: the paper's MPC rates 6-10 Hz, each held over the trial, both orders;
+* ``horizon``: the MPC's prediction horizon N_p from 0.5 to 4 s (the paper does not
+  state it), camera 30 Hz and the EKF, both maneuvers, both orders;
 * ``camera_rate``: camera-only MPC from 0 to 30 deg at 1-30 Hz over five camera seeds,
   with the residual oscillation and the lifted loop's radius at each rate;
 * ``seeds``: 20 (IMU, camera) seed pairs for the eight scenarios;
@@ -171,6 +173,20 @@ def mpc_rate_cases() -> Iterator[Case]:
                 for exchange in EXCHANGES:
                     labels = {"strategy": strategy, "maneuver": maneuver, "mpc_hz": rate}
                     yield Case("mpc_rate", {**labels, "exchange": exchange}, cfg, exchange)
+
+
+HORIZONS = (5, 8, 10, 12, 15, 20, 30, 40)
+"""Prediction horizons N_p of ``horizon``, steps of the design period T_d = 0.1 s."""
+
+
+def horizon_cases() -> Iterator[Case]:
+    for strategy in CLOSED_LOOP:
+        for maneuver in MANEUVERS:
+            for horizon in HORIZONS:
+                cfg = _with(paper_config(strategy, maneuver), "controller", N_p=horizon)
+                for exchange in EXCHANGES:
+                    labels = {"strategy": strategy, "maneuver": maneuver, "N_p": horizon}
+                    yield Case("horizon", {**labels, "exchange": exchange}, cfg, exchange)
 
 
 def camera_rate_cases() -> Iterator[Case]:
@@ -393,6 +409,7 @@ SWEEPS: dict[str, Callable[[], Iterator[Case]]] = {
     "latency": latency_cases,
     "jitter": jitter_cases,
     "mpc_rate": mpc_rate_cases,
+    "horizon": horizon_cases,
     "camera_rate": camera_rate_cases,
     "seeds": seed_cases,
     "targets": target_cases,

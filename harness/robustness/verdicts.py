@@ -199,6 +199,25 @@ def rate_targets(path: Path) -> tuple[bool, str]:
     return not missed, text
 
 
+def horizon(path: Path) -> tuple[bool, str]:
+    """Camera 30 Hz and the EKF settle within the trial at every horizon; the settling
+    times by horizon, and how many lie in the camera 30 Hz band."""
+    by: dict[str, list[float | None]] = defaultdict(list)
+    for r in _rows(path):
+        by[r["N_p"]].append(_ts(r))
+    parts, ok = [], True
+    for n_p, times in by.items():
+        known = [t for t in times if t is not None]
+        ok = ok and len(known) == len(times)
+        banded = sum(CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known)
+        span = f"{min(known):.2f}-{max(known):.2f} s" if known else "none"
+        parts.append(
+            f"N_p {n_p}: {span} ({len(known)}/{len(times)} settled, {banded} in "
+            f"{CAM30_BAND_S[0]:g}-{CAM30_BAND_S[1]:g} s)"
+        )
+    return ok, "; ".join(parts)
+
+
 def torque_scale(path: Path) -> tuple[bool, str]:
     """Camera 30 Hz and the EKF within the 2-6 s band at every plant alpha; the settling
     times by alpha."""
@@ -343,6 +362,7 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "latency": latency,
     "jitter": jitter,
     "mpc_rate": mpc_rate,
+    "horizon": horizon,
     "camera_rate": camera_rate,
     "seeds": seeds,
     "targets": targets,
