@@ -266,14 +266,8 @@ class InputQp:
         u = np.asarray(u, dtype=float)
         if flag != 1 or not np.all(np.isfinite(u)):
             return self._decline(int(flag))
-        N, tol = self.N, FEASIBILITY_TOL
-        rows = self._D @ u
-        if (
-            np.any(u > up[:N] + tol)
-            or np.any(u < low[:N] - tol)
-            or np.any(rows > up[N:] + tol)
-            or np.any(rows < low[N:] - tol)
-        ):
+        rows = np.concatenate((u, self._D @ u))  # the inputs, then the rows D
+        if np.any(rows > up + FEASIBILITY_TOL) or np.any(rows < low - FEASIBILITY_TOL):
             return self._decline(0)  # "optimal" off its own bounds: a badly conditioned H
         return u, 1
 
