@@ -165,14 +165,22 @@ def jitter_cases() -> Iterator[Case]:
                     )
 
 
-def mpc_rate_cases() -> Iterator[Case]:
+def _controller_cases(
+    sweep: str, column: str, field: str, values: tuple[float, ...]
+) -> Iterator[Case]:
+    """Camera 30 Hz and the EKF in both maneuvers and exchange orders, with the
+    controller's ``field`` set to each of ``values`` (labelled ``column``)."""
     for strategy in CLOSED_LOOP:
         for maneuver in MANEUVERS:
-            for rate in MPC_RATES_HZ:
-                cfg = _with(paper_config(strategy, maneuver), "controller", rate_hz=rate)
+            for value in values:
+                cfg = _with(paper_config(strategy, maneuver), "controller", **{field: value})
                 for exchange in EXCHANGES:
-                    labels = {"strategy": strategy, "maneuver": maneuver, "mpc_hz": rate}
-                    yield Case("mpc_rate", {**labels, "exchange": exchange}, cfg, exchange)
+                    labels = {"strategy": strategy, "maneuver": maneuver, column: value}
+                    yield Case(sweep, {**labels, "exchange": exchange}, cfg, exchange)
+
+
+def mpc_rate_cases() -> Iterator[Case]:
+    return _controller_cases("mpc_rate", "mpc_hz", "rate_hz", MPC_RATES_HZ)
 
 
 HORIZONS = (5, 8, 10, 12, 15, 20, 30, 40)
@@ -180,13 +188,7 @@ HORIZONS = (5, 8, 10, 12, 15, 20, 30, 40)
 
 
 def horizon_cases() -> Iterator[Case]:
-    for strategy in CLOSED_LOOP:
-        for maneuver in MANEUVERS:
-            for horizon in HORIZONS:
-                cfg = _with(paper_config(strategy, maneuver), "controller", N_p=horizon)
-                for exchange in EXCHANGES:
-                    labels = {"strategy": strategy, "maneuver": maneuver, "N_p": horizon}
-                    yield Case("horizon", {**labels, "exchange": exchange}, cfg, exchange)
+    return _controller_cases("horizon", "N_p", "N_p", HORIZONS)
 
 
 def camera_rate_cases() -> Iterator[Case]:

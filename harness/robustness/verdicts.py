@@ -168,16 +168,25 @@ def _period(r: dict[str, str]) -> str:
     return f"{1e3 / rate:g}-{1e3 / rate + 1e3 * jitter:g} ms"
 
 
-def _spans(rows: list[dict[str, str]]) -> str:
-    """The settling times of ``rows`` by target."""
+def _times_by(rows: list[dict[str, str]], column: str) -> dict[str, list[float | None]]:
+    """The settling times of ``rows`` grouped by the value of ``column``, in row order."""
     by: dict[str, list[float | None]] = defaultdict(list)
     for r in rows:
-        by[r["target_deg"]].append(_ts(r))
+        by[r[column]].append(_ts(r))
+    return by
+
+
+def _span(known: list[float], digits: int) -> str:
+    """The range of the settled times ``known``, or "none"."""
+    return f"{min(known):.{digits}f}-{max(known):.{digits}f} s" if known else "none"
+
+
+def _spans(rows: list[dict[str, str]]) -> str:
+    """The settling times of ``rows`` by target."""
     spans = []
-    for target, times in by.items():
+    for target, times in _times_by(rows, "target_deg").items():
         known = [t for t in times if t is not None]
-        span = f"{min(known):.1f}-{max(known):.1f} s" if known else "none"
-        spans.append(f"{target} deg {span} ({len(known)}/{len(times)})")
+        spans.append(f"{target} deg {_span(known, 1)} ({len(known)}/{len(times)})")
     return ", ".join(spans)
 
 
@@ -202,17 +211,13 @@ def rate_targets(path: Path) -> tuple[bool, str]:
 def horizon(path: Path) -> tuple[bool, str]:
     """Camera 30 Hz and the EKF settle within the trial at every horizon; the settling
     times by horizon, and how many lie in the camera 30 Hz band."""
-    by: dict[str, list[float | None]] = defaultdict(list)
-    for r in _rows(path):
-        by[r["N_p"]].append(_ts(r))
     parts, ok = [], True
-    for n_p, times in by.items():
+    for n_p, times in _times_by(_rows(path), "N_p").items():
         known = [t for t in times if t is not None]
         ok = ok and len(known) == len(times)
         banded = sum(CAM30_BAND_S[0] <= t <= CAM30_BAND_S[1] for t in known)
-        span = f"{min(known):.2f}-{max(known):.2f} s" if known else "none"
         parts.append(
-            f"N_p {n_p}: {span} ({len(known)}/{len(times)} settled, {banded} in "
+            f"N_p {n_p}: {_span(known, 2)} ({len(known)}/{len(times)} settled, {banded} in "
             f"{CAM30_BAND_S[0]:g}-{CAM30_BAND_S[1]:g} s)"
         )
     return ok, "; ".join(parts)
@@ -221,15 +226,11 @@ def horizon(path: Path) -> tuple[bool, str]:
 def torque_scale(path: Path) -> tuple[bool, str]:
     """Camera 30 Hz and the EKF within the 2-6 s band at every plant alpha; the settling
     times by alpha."""
-    by: dict[str, list[float | None]] = defaultdict(list)
-    for r in _rows(path):
-        by[r["plant_alpha"]].append(_ts(r))
     parts, ok = [], True
-    for alpha, times in by.items():
+    for alpha, times in _times_by(_rows(path), "plant_alpha").items():
         known = [t for t in times if t is not None]
         ok = ok and _in_cam30_band(times)
-        span = f"{min(known):.2f}-{max(known):.2f} s" if known else "none"
-        parts.append(f"alpha {alpha}: {span} ({len(known)}/{len(times)} settled)")
+        parts.append(f"alpha {alpha}: {_span(known, 2)} ({len(known)}/{len(times)} settled)")
     return ok, "; ".join(parts)
 
 
