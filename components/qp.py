@@ -252,16 +252,13 @@ class InputQp:
         )
         if not self._ready:
             status = int(self._solver.setup(self._H, f, self._D, up, low)[0])
-            ok = status >= 0
         elif self._h_new:
             status = int(self._solver.update(H=self._H, f=f, bupper=up, blower=low))
-            ok = status >= 0
         else:
             status = int(self._solver.update(f=f, bupper=up, blower=low))
-            ok = status >= 0
-        if not ok:
-            return self._decline(min(status, -1))
-        self._h_new = False
+        if status < 0:
+            return self._decline(status)
+        self._ready, self._h_new = True, False
         u, _, flag, _ = self._solver.solve()
         u = np.asarray(u, dtype=float)
         if flag != 1 or not np.all(np.isfinite(u)):

@@ -202,6 +202,36 @@ def test_input_qp_declines_an_answer_off_its_bounds_and_recovers() -> None:
     assert np.all(rows <= hi + 1e-9) and np.all(rows >= lo - 1e-9)
 
 
+def test_input_qp_sets_up_its_workspace_once_and_warm_starts_after() -> None:
+    # The active set of one step starts the next: a successful step keeps the
+    # workspace, and only a declined answer makes a new one.
+    ctl = MpcController(MpcParams())
+    N, nx = ctl.params.N_p, 3
+    lo, hi = ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy()
+    q = np.zeros(N * nx + N)
+    q[0 : N * nx : nx] = -50.0
+    qp = InputQp(ctl.qp.cost_upper, nx, ctl.qp.slew)
+    qp.set_model(1.0, *growing_model(1.0))
+    calls: list[str] = []
+
+    class Counted:
+        """DAQP's workspace, with its set-ups and updates counted."""
+
+        def __init__(self, model: object) -> None:
+            self.model = model
+
+        def __getattr__(self, name: str) -> object:
+            if name in ("setup", "update"):
+                calls.append(name)
+            return getattr(self.model, name)
+
+    workspace = qp._solver = Counted(qp._solver)  # type: ignore[assignment]
+    for x_pitch in (0.1, 0.05, 0.0):
+        u, flag = qp.solve(np.array([x_pitch, 0.0, 0.0]), np.zeros(3), q, lo, hi)
+        assert flag == 1 and u is not None
+    assert calls == ["setup", "update", "update"] and qp._solver is workspace
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("horizon", [8, 10])
 def test_a_short_horizon_settles_from_90_deg(horizon: int) -> None:
