@@ -176,15 +176,22 @@ def growing_model(rate: float) -> tuple[np.ndarray, np.ndarray]:
     return A, np.array([[0.0], [0.0], [1.0]])
 
 
+def binding_problem() -> tuple[MpcController, np.ndarray, np.ndarray, np.ndarray]:
+    """A controller, its input and slew bounds (lo, hi) and a cost q whose pitch
+    reference lies far from any prediction, so that the bounds bind."""
+    ctl = MpcController(MpcParams())
+    N, nx = ctl.params.N_p, 3
+    q = np.zeros(N * nx + N)
+    q[0 : N * nx : nx] = -50.0
+    return ctl, ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy(), q
+
+
 def test_input_qp_declines_an_answer_off_its_bounds_and_recovers() -> None:
     # DAQP reports an optimum off the bounds for a badly conditioned H; solved on the
     # same workspace, the next, well conditioned problem then came out off its bounds
     # too (J = -119.3 against the optimum's -99.9). Declined, the next starts afresh.
-    ctl = MpcController(MpcParams())
-    N, nx = ctl.params.N_p, 3
-    lo, hi = ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy()
-    q = np.zeros(N * nx + N)
-    q[0 : N * nx : nx] = -50.0  # far from the prediction: bounds bind
+    ctl, lo, hi, q = binding_problem()
+    nx = 3
     x0, d = np.array([0.1, 0.0, 0.0]), np.zeros(3)
     persistent = InputQp(ctl.qp.cost_upper, nx, ctl.qp.slew)
     answers = []
@@ -205,12 +212,8 @@ def test_input_qp_declines_an_answer_off_its_bounds_and_recovers() -> None:
 def test_input_qp_sets_up_its_workspace_once_and_warm_starts_after() -> None:
     # The active set of one step starts the next: a successful step keeps the
     # workspace, and only a declined answer makes a new one.
-    ctl = MpcController(MpcParams())
-    N, nx = ctl.params.N_p, 3
-    lo, hi = ctl.qp.lower[N * nx :].copy(), ctl.qp.upper[N * nx :].copy()
-    q = np.zeros(N * nx + N)
-    q[0 : N * nx : nx] = -50.0
-    qp = InputQp(ctl.qp.cost_upper, nx, ctl.qp.slew)
+    ctl, lo, hi, q = binding_problem()
+    qp = InputQp(ctl.qp.cost_upper, 3, ctl.qp.slew)
     qp.set_model(1.0, *growing_model(1.0))
     calls: list[str] = []
 
