@@ -45,6 +45,7 @@ from .link import (
     encode_values,
     handshake,
 )
+from .parameters import ScheduleParams
 from .schedule import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 
 LOCKSTEP, FREE_RUNNING = 0, 1
@@ -108,6 +109,13 @@ class LinkParams(Parameters):
         "design option (LabVIEW as TCP client uses TCP Open Connection)",
         low=0,
         high=1,
+    )
+    control_start_s: float = parameter(
+        ScheduleParams().control_start_s,
+        "s",
+        "when the controller on PC 2 starts control; a run counts settling from it",
+        "the controller's control_start_s (paper IV-C: t = 1 s); the link only states it",
+        low=0.0,
     )
 
     @property

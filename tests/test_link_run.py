@@ -39,6 +39,7 @@ from capsule_cosim.harness.link import (
 )
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
 from capsule_cosim.harness.run.overrides import apply_overrides
+from capsule_cosim.harness.run.session import record_run
 from capsule_cosim.harness.scenarios.catalogue import (
     LABVIEW_NAME,
     labview_scenario,
@@ -188,10 +189,13 @@ def test_cli_peer_and_run(sources: Path, tmp_path: Path) -> None:
         proc.kill()
     assert proc.returncode == 0 and "40 commands sent" in out
     res = read_csv(str(tmp_path / "out" / "results.csv"))
-    local = run_loaded(
-        load_scenario(sources / LOCAL, backend="inprocess"), "inprocess", Fraction(4)
-    )
-    assert max_diff_deg(res["plant.theta"], local.data["plant.theta"]) <= 1e-9
+    local = record_run(sources / LOCAL, "inprocess", tmp_path / "local", Fraction(4), plot=False)
+    assert max_diff_deg(res["plant.theta"], local.result.data["plant.theta"]) <= 1e-9
+    # Counted from PC 2's control start (1 s) and target, as the all-local run counts.
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    for key in ("control_start_s", "target_deg", "settling_time_s", "overshoot_deg", "iae_deg_s"):
+        assert metrics[key] == local.metrics[key], key
+    assert metrics["control_start_s"] == 1.0
 
 
 def test_cli_estimator_role_serves_a_controller(sources: Path, tmp_path: Path) -> None:
@@ -227,10 +231,10 @@ def test_cli_estimator_role_serves_a_controller(sources: Path, tmp_path: Path) -
     assert proc.returncode == 0, err
     assert report.answered == 30
     res = read_csv(str(tmp_path / "pc1" / "results.csv"))
-    local = run_loaded(
-        load_scenario(sources / LOCAL, backend="inprocess"), "inprocess", Fraction(3)
-    )
-    assert max_diff_deg(res["plant.theta"], local.data["plant.theta"]) <= 1e-9
+    local = record_run(sources / LOCAL, "inprocess", tmp_path / "local", Fraction(3), plot=False)
+    assert max_diff_deg(res["plant.theta"], local.result.data["plant.theta"]) <= 1e-9
+    metrics = json.loads((tmp_path / "pc1" / "metrics.json").read_text())
+    assert (metrics["control_start_s"], metrics["iae_deg_s"]) == (1.0, local.metrics["iae_deg_s"])
 
 
 FAULTS = {

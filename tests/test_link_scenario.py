@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.run.overrides import apply_overrides
+from capsule_cosim.harness.run.session import controller_settings
 from capsule_cosim.harness.scenarios.catalogue import (
     LABVIEW_NAME,
     SCENARIO_NAMES,
     labview_scenario,
     paper_scenario,
 )
-from capsule_cosim.harness.ssp import load_scenario, pack, source_files
+from capsule_cosim.harness.ssp import load_scenario, pack, source_files, write_sources
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
@@ -36,6 +39,7 @@ def test_the_link_takes_the_controller_slot() -> None:
     assert link.model == "LabviewLink" and link.step == ctl.step
     assert link.parameter("rate_hz") == 1 / ctl.step
     assert link.parameter("theta_ref") == ctl.parameter("theta_ref")
+    assert link.parameter("control_start_s") == ctl.parameter("control_start_s") == 1.0
     for c in local.components:
         if c.name != "controller":
             assert bridged.component(c.name) == c
@@ -59,6 +63,18 @@ def test_the_link_takes_the_controller_slot() -> None:
     }
     assert "link.age" in bridged.recorded and "link.u1" in bridged.recorded
     assert (bridged.base_step, bridged.stop_time) == (local.base_step, local.stop_time)
+
+
+def test_a_run_takes_target_and_control_start_from_the_link(tmp_path: Path) -> None:
+    """The metrics of a bridged run count from the control start of PC 2's controller."""
+    write_sources(labview_scenario(), tmp_path / "lv")
+    loaded = load_scenario(tmp_path / "lv", backend="inprocess")
+    try:
+        assert controller_settings(loaded) == (math.radians(30.0), 1.0)
+        changed = apply_overrides(loaded, ["link.theta_ref=0.35", "link.control_start_s=2.5"])
+        assert controller_settings(changed) == (0.35, 2.5)
+    finally:
+        loaded.cleanup()
 
 
 @pytest.mark.slow

@@ -37,6 +37,7 @@ from capsule_cosim.harness.run.control import RunControl, check_projection, pace
 from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
+from capsule_cosim.harness.scenarios.slots import slot_component
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 from capsule_cosim.harness.workspace import prepare_out
 
@@ -45,11 +46,11 @@ DEFAULT_TARGET_RAD = math.radians(30.0)
 
 
 def controller_settings(loaded: LoadedScenario) -> tuple[float, float]:
-    """(target theta_ref in rad, control start in s) from the controller's start values."""
-    s = loaded.scenario
+    """(target theta_ref in rad, control start in s) from the start values of the
+    component in the controller slot (a controller, or the link to one on PC 2)."""
     try:
-        ctl = s.component("controller")
-    except KeyError:
+        ctl = slot_component(loaded.scenario, "controller", loaded.label)
+    except UserError:
         return DEFAULT_TARGET_RAD, 0.0
     ref = ctl.parameter("theta_ref")
     start = ctl.parameter("control_start_s")

@@ -466,7 +466,8 @@ def labview_scenario() -> Scenario:
     connectors = tuple(
         ConnectorSpec(p.name, "input", p.kind) for p in LabviewLink.INPUTS if p.name in used_in
     ) + tuple(ConnectorSpec(p.name, "output", p.kind) for p in LabviewLink.OUTPUTS)
-    params = LinkParams(rate_hz=float(1 / ctl.step))
+    start = ctl.parameter("control_start_s")
+    params = LinkParams(rate_hz=float(1 / ctl.step), control_start_s=float(start))  # type: ignore[arg-type]
     spec = ComponentSpec(
         name="link",
         source=f"resources/{link}.fmu",
