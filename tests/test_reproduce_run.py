@@ -31,6 +31,7 @@ from capsule_cosim.harness.paper.report import (
     render_markdown,
 )
 from capsule_cosim.harness.paper.reproduce import reproduce
+from capsule_cosim.harness.run.session import record_run
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario
 from capsule_cosim.harness.scenarios.resolve import archive_is_current, stale_sources
 from capsule_cosim.harness.ssp import pack, write_sources
@@ -154,6 +155,40 @@ def test_same_seeds_same_metrics(
     )
     for name in ("metrics.json", "claims.json"):
         assert (out / name).read_bytes() == (short_run[0] / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_jacobi_exchange_reproduces_in_that_order(
+    short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
+) -> None:
+    """``--exchange jacobi``: every scenario as ``run --exchange jacobi`` runs it."""
+    out = tmp_path / "jacobi"
+    reproduce(
+        out,
+        backend="inprocess",
+        jobs=1,
+        stop_time=Fraction(STOP),
+        show_progress=False,
+        log=lambda _: None,
+        exchange="jacobi",
+    )
+    jacobi = {m["scenario"]: m for m in json.loads((out / "metrics.json").read_text())}
+    gauss = {m["scenario"]: m for m in json.loads((short_run[0] / "metrics.json").read_text())}
+    assert {m["exchange"] for m in jacobi.values()} == {"jacobi"}
+    assert {m["exchange"] for m in gauss.values()} == {"gauss-seidel"}
+    name = "mpc_cam30_0to30"
+    alone = record_run(
+        SCENARIO_SOURCES / name,
+        "inprocess",
+        tmp_path / "one",
+        Fraction(STOP),
+        False,
+        exchange="jacobi",
+    )
+    assert jacobi[name]["iae_deg_s"] == alone.metrics["iae_deg_s"]
+    assert jacobi[name]["iae_deg_s"] != gauss[name]["iae_deg_s"]  # one step of lag per link
+    assert "--exchange jacobi" in (out / "README.md").read_text()
+    assert json.loads((out / "timing.json").read_text())["exchange"] == "jacobi"
 
 
 @pytest.mark.slow

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from capsule_cosim.harness.master import EXCHANGES
 from capsule_cosim.harness.paper.document import summary_text
 from capsule_cosim.harness.paper.reproduce import parse_stop_time, reproduce
 from capsule_cosim.harness.run.assemble import BACKENDS
@@ -35,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="fmu", help="slave backend")
     parser.add_argument(
         "--stop-time", type=str, default=None, help="stop time, s (default: the scenarios', 20 s)"
+    )
+    parser.add_argument(
+        "--exchange",
+        choices=EXCHANGES,
+        default="gauss-seidel",
+        help="data-exchange order (jacobi: as libcosim and FMPy's SSP simulator)",
     )
     parser.add_argument(
         "--native",
@@ -58,6 +65,7 @@ def main(args: argparse.Namespace) -> int:
         stop_time=parse_stop_time(args.stop_time),
         regenerate=args.regenerate_sources,
         native=args.native,
+        exchange=args.exchange,
     )
     print(summary_text(done.metrics, done.claims))
     print(f"\nreport: {args.out / 'index.html'} (also README.md, metrics.json, claims.json)")

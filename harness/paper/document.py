@@ -78,6 +78,8 @@ class Settings:
         Control start ``t0``, s.
     notes : tuple of str
         Paragraphs about the inputs and failed runs.
+    exchange : str
+        Data-exchange order of the master.
     """
 
     backend: str
@@ -87,6 +89,7 @@ class Settings:
     band_deg: float = 2.5
     control_start: float = 1.0
     notes: tuple[str, ...] = ()
+    exchange: str = "gauss-seidel"
 
 
 def _fmt(v: Any, digits: int = 2, unit: str = "") -> str:
@@ -171,7 +174,8 @@ def build_document(
         para(
             "The eight scenarios of the paper (four control and sensing strategies, two "
             "maneuvers, section IV-B) simulated by the multi-rate FMI 2.0 co-simulation "
-            f"master with the {settings.backend} backend, {settings.stop_time:g} s each, "
+            f"master with the {settings.backend} backend in {settings.exchange} exchange, "
+            f"{settings.stop_time:g} s each, "
             f"control from t = {settings.control_start:g} s, settling band "
             f"±{settings.band_deg:g} deg. Every number below comes from these runs "
             "(",
@@ -184,8 +188,8 @@ def build_document(
             Strong(f"Claims: {n_pass} pass, {n_fail} fail, {n_inc} inconclusive"),
             f" of {len(claims)} testable claims. Regenerate with ",
             Code(
-                f"capsule-cosim reproduce --backend {settings.backend} --stop-time "
-                f"{settings.stop_time:g}"
+                f"capsule-cosim reproduce --backend {settings.backend} --exchange "
+                f"{settings.exchange} --stop-time {settings.stop_time:g}"
             ),
             f" ({settings.jobs} worker processes took {settings.wall_s:.1f} s).",
         ),
@@ -306,6 +310,7 @@ def write_report(
     _write_json(out / "claims.json", claims)
     timing = {
         "backend": settings.backend,
+        "exchange": settings.exchange,
         "jobs": settings.jobs,
         "wall_time_s": settings.wall_s,
         "scenarios": {

@@ -25,7 +25,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.harness.master import TimeError, UserError, to_fraction
+from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserError, to_fraction
 from capsule_cosim.harness.paper.document import Settings, write_report
 from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario
 from capsule_cosim.harness.run.assemble import BACKENDS
@@ -73,6 +73,7 @@ def run_all(
     stop_time: Fraction | None,
     jobs: int,
     bar: SimTimeBar | None = None,
+    exchange: Exchange = "gauss-seidel",
 ) -> dict[str, ScenarioRun]:
     """Run the scenarios, ``jobs`` at a time in worker processes (in-process if 1).
 
@@ -88,6 +89,8 @@ def run_all(
         Worker processes.
     bar : SimTimeBar or None
         Progress display.
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the master.
 
     Returns
     -------
@@ -98,7 +101,7 @@ def run_all(
     if jobs <= 1:
         for name, src in sources.items():
             results[name] = run_scenario(
-                name, str(src), backend, stop_time, bar.update if bar else None
+                name, str(src), backend, stop_time, bar.update if bar else None, exchange
             )
             if bar:
                 bar.finish(name)
@@ -128,7 +131,7 @@ def run_all(
             initargs=(q,),
         ) as pool:
             futures: dict[Future[ScenarioRun], str] = {
-                pool.submit(run_scenario, name, str(src), backend, stop_time): name
+                pool.submit(run_scenario, name, str(src), backend, stop_time, None, exchange): name
                 for name, src in sources.items()
             }
             pending = set(futures)
@@ -172,6 +175,7 @@ def reproduce(
     show_progress: bool | None = None,
     log: Callable[[str], None] = log_stderr,
     native: bool = False,
+    exchange: Exchange = "gauss-seidel",
 ) -> Reproduction:
     """Prepare, run the eight scenarios and write the report.
 
@@ -194,6 +198,8 @@ def reproduce(
     native : bool
         Run each paper scenario with native physics (``<name>_native``: the C plant,
         drivers, IMU and camera); the report keeps the paper's names and says so.
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the master (jacobi: as libcosim and FMPy).
 
     Returns
     -------
@@ -208,6 +214,8 @@ def reproduce(
     """
     if backend not in BACKENDS:
         raise UserError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+    if exchange not in EXCHANGES:
+        raise UserError(f"unknown exchange {exchange!r}; expected one of {', '.join(EXCHANGES)}")
     n_jobs = default_jobs() if jobs is None else jobs
     if n_jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
@@ -221,7 +229,7 @@ def reproduce(
     bar = SimTimeBar(list(sources), stop_f) if progress else None
     t0 = time.perf_counter()
     try:
-        runs = run_all(sources, backend, stop_time, n_jobs, bar)
+        runs = run_all(sources, backend, stop_time, n_jobs, bar, exchange)
     finally:
         if bar is not None:
             bar.close()
@@ -243,6 +251,7 @@ def reproduce(
         )
     settings = Settings(
         backend=backend,
+        exchange=exchange,
         stop_time=float(first.metrics.get("stop_time_s") or stop_f),
         jobs=min(n_jobs, len(sources)),
         wall_s=wall,

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from capsule_cosim.harness.master import Exchange
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
 from capsule_cosim.harness.run.session import controller_settings
@@ -89,6 +90,7 @@ def run_scenario(
     backend: str,
     stop_time: Fraction | None,
     progress: Callable[[str, float], None] | None = None,
+    exchange: Exchange = "gauss-seidel",
 ) -> ScenarioRun:
     """Run one paper scenario and compute its metrics.
 
@@ -104,6 +106,8 @@ def run_scenario(
         Stop time, s (default: the scenario's).
     progress : callable or None
         Called with (name, simulated time in s); default: the pool's queue, if any.
+    exchange : {'gauss-seidel', 'jacobi'}
+        Data-exchange order of the master.
 
     Returns
     -------
@@ -126,7 +130,9 @@ def run_scenario(
 
     loaded = load_scenario(source, backend=backend)
     try:
-        result = run_loaded(loaded, backend, stop_time=stop_time, progress=report)
+        result = run_loaded(
+            loaded, backend, stop_time=stop_time, progress=report, exchange=exchange
+        )
         ref, t0 = controller_settings(loaded)
         ctl = loaded.scenario.component("controller")
         pre_i = float(ctl.parameter("preact_current", 0.0) or 0.0)  # type: ignore[arg-type]
@@ -140,6 +146,7 @@ def run_scenario(
         "strategy": strategy,
         "maneuver": maneuver,
         "backend": backend,
+        "exchange": exchange,
         **computed,
         "completed": result.error is None,
         "error": None if result.error is None else str(result.error),
