@@ -276,6 +276,7 @@ class TorqueMap:
         self.theta_min = self._knots[0]
         self.theta_max = self._knots[-1]
         self._warned = False
+        self._grid: tuple[np.ndarray, np.ndarray] | None = None
         steps = np.diff(table.theta_rad)
         # A uniform grid is located by one division instead of a bisection.
         self._uniform_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-9) else 0.0
@@ -306,6 +307,15 @@ class TorqueMap:
             else:
                 hi = mid - 1
         return lo, theta - knots[lo]
+
+    def tau_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """The table range on a 0.05 deg grid and ``tau_k`` there: shapes (n,), rad, and
+        (n, 4), N m/A (before alpha). Evaluated once, for scans over the whole range."""
+        if self._grid is None:
+            n = max(1, math.ceil(math.degrees(self.theta_max - self.theta_min) / 0.05))
+            theta = np.linspace(self.theta_min, self.theta_max, n + 1)
+            self._grid = (theta, np.asarray(self._spline(theta)))
+        return self._grid
 
     def tau_per_amp(self, theta: float) -> tuple[float, float, float, float]:
         """tau_k(theta) for k = 1..4, N m/A (before the scale alpha)."""

@@ -116,8 +116,14 @@ class MpcController(ScheduledController):
         self.contact = (tm.theta_min, tm.theta_max, p.contact_tol)
         self.limit = p.reach_fraction * p.u_max if self.blended else p.u_max
         """The largest holding current of a pattern, A."""
-        self.reach = (tm.theta_min, holding_reach(self.model, self.limit, self.blended))
-        """The targets the patterns hold stably within ``limit``, rad."""
+        self.authority = p.u_max if self.blended else None
+        """The command the blended patterns must keep their equilibria up to, A."""
+        self.reach = (
+            tm.theta_min,
+            holding_reach(self.model, self.limit, self.blended, p.u_max),
+        )
+        """The targets the patterns hold stably within ``limit`` (and, blended, keep an
+        equilibrium at every command up to ``u_max``), rad."""
         self._steps = np.arange(1, p.N_p + 1, dtype=float)
         # The last discretisation and constraint values: with the QP linearised at the
         # reference equilibrium, the delay and the step share one point, and a held
@@ -356,7 +362,7 @@ class MpcController(ScheduledController):
 
     def compute(self, t: float) -> float:
         p = self.params
-        self.check_target(t, self.reach, self.limit)
+        self.check_target(t, self.reach, self.limit, self.authority)
         if self.estimate_unfit(t):
             return self.hold(t)
         N, nx = p.N_p, 3

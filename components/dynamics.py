@@ -135,12 +135,40 @@ def holding_pattern(
     return (1.0, share, 1.0, share)
 
 
-def holding_reach(model: PitchModel, limit: float, blended: bool) -> float:
+def fold_current(model: PitchModel) -> float:
+    """The largest pattern current (A) for which the static equilibria rising from the
+    lower stop still exist; ``inf`` where they reach a pitch at which the pattern's
+    moment vanishes (the holding current grows without bound there).
+
+    Along that branch the holding current ``i_eq(theta)`` rises (``K = tau_p
+    di_eq/dtheta > 0``, :func:`pitch_stiffness`) until it folds over into the saddles
+    above. A current held above the fold leaves no equilibrium below the upper stop,
+    where the gravity moment vanishes and the pattern pins the capsule. Scanned on
+    :meth:`TorqueMap.tau_grid`, whose largest value is a lower bound of the fold.
+    """
+    theta, tau = model.torque_map.tau_grid()
+    moment = model.alpha * (tau @ np.asarray(model.pattern, dtype=float))
+    held = moment > 0.0
+    end = len(theta) if held.all() else int(np.argmin(held))  # first pitch not held
+    if end == 0:
+        return 0.0
+    i_eq = model.mgL * np.cos(theta[:end]) / moment[:end]
+    falls = np.flatnonzero(np.diff(i_eq) < 0.0)
+    return float(i_eq[falls[0]]) if falls.size else math.inf
+
+
+def holding_reach(model: PitchModel, limit: float, blended: bool, authority: float = 0.0) -> float:
     """The highest pitch (rad) up to which every pitch from the lower stop is a stable
     static equilibrium (``K > 0``) with a current in ``[0, limit]`` (A): with the pattern
     of ``model``, or, ``blended``, with :func:`holding_pattern` (``model`` the diagonal
     pair's). Scanned on a 0.1 deg grid from the lower stop; the lower stop itself when
-    even it is not held."""
+    even it is not held.
+
+    ``blended``, each pitch's pattern must also keep its equilibria for every current up
+    to ``authority`` (A; the controller's amplitude bound, 0 for none):
+    :func:`fold_current` of the pattern at least ``authority``. A controller that may command more than the
+    fold of its target's pattern drives the pitch over the saddle onto the upper stop.
+    """
     tm = model.torque_map
     lo, hi = tm.theta_min, tm.theta_max
     n = max(1, math.ceil(math.degrees(hi - lo) / 0.1))
@@ -150,6 +178,8 @@ def holding_reach(model: PitchModel, limit: float, blended: bool) -> float:
         m = replace(model, pattern=holding_pattern(model, theta, limit)) if blended else model
         i0 = m.equilibrium_current(theta)
         if not (0.0 <= i0 <= limit * (1.0 + 1e-9) and pitch_stiffness(m, theta) > 0.0):
+            break
+        if blended and fold_current(m) < authority:
             break
         reach = theta
     return reach

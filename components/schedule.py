@@ -74,16 +74,28 @@ class ScheduledController(Block):
         """(coil commands A at its start, from s, to s) of the ramp towards ``command``."""
         self.set_pattern_output(0.0, DIAGONAL)
 
-    def check_target(self, t: float, reach: tuple[float, float], limit: float) -> None:
+    def check_target(
+        self,
+        t: float,
+        reach: tuple[float, float],
+        limit: float,
+        authority: float | None = None,
+    ) -> None:
         """Raise ValueError, naming the input, the time and the bounds, if ``theta_ref``
         is outside ``reach`` (rad): the pitches the controller's patterns hold stably
-        with at most ``limit`` (A)."""
+        with at most ``limit`` (A), keeping an equilibrium at every command up to
+        ``authority`` (A) if given."""
         ref = self.u["theta_ref"]
         if not reach[0] - 1e-12 <= ref <= reach[1] + 1e-12:
+            kept = (
+                ""
+                if authority is None
+                else f", keeping an equilibrium at every command up to {authority:.2f} A,"
+            )
             raise ValueError(
                 f"{type(self).__name__}: input theta_ref = {math.degrees(ref):.2f} deg at "
                 f"t = {t:.6f} s is beyond the coils' reach: its patterns hold a pitch stably "
-                f"within {limit:.2f} A only from {math.degrees(reach[0]):.1f} to "
+                f"within {limit:.2f} A{kept} only from {math.degrees(reach[0]):.1f} to "
                 f"{math.degrees(reach[1]):.1f} deg"
             )
 

@@ -298,6 +298,68 @@ def test_holding_reach_is_where_the_current_or_the_stiffness_runs_out() -> None:
     assert reach < blend < math.radians(90.0)
 
 
+def _single_coil_model(tau: object) -> object:
+    """A pitch model whose coil 1 alone has the per-ampere moment ``tau(theta)`` (N m/A)."""
+    from capsule_cosim.components.actuation import ActuationTable, TorqueMap
+    from capsule_cosim.components.dynamics import PitchModel
+
+    theta = np.radians(np.linspace(0.0, 90.0, 361))
+    table = np.zeros((theta.size, 4))
+    table[:, 0] = tau(theta)  # type: ignore[operator]
+    zeros = np.zeros((theta.size, 4, 2))
+    tm = TorqueMap(ActuationTable(theta, zeros, zeros, zeros, table))
+    return PitchModel(I_p=2e-6, mgL=1e-3, alpha=1.0, c_theta=0.0, torque_map=tm)
+
+
+def test_fold_current_is_the_top_of_the_rising_holding_current() -> None:
+    """tau = c cos / (1 + sin 2 theta): i_eq = (m g L / c)(1 + sin 2 theta) rises to its
+    fold 2 m g L / c at 45 deg; tau = c cos / (1 + theta): i_eq rises to the upper stop,
+    no fold; a moment that vanishes at 45 deg: i_eq grows without bound, no fold."""
+    from capsule_cosim.components.dynamics import fold_current
+
+    c = 2e-3
+    folded = _single_coil_model(lambda th: c * np.cos(th) / (1.0 + np.sin(2 * th)))
+    assert fold_current(folded) == pytest.approx(2 * 1e-3 / c, rel=1e-6)  # type: ignore[arg-type]
+    rising = _single_coil_model(lambda th: c * np.cos(th) / (1.0 + th))
+    assert fold_current(rising) == math.inf  # type: ignore[arg-type]
+    vanishing = _single_coil_model(lambda th: c * np.cos(2 * th))
+    assert fold_current(vanishing) == math.inf  # type: ignore[arg-type]
+
+
+def test_the_blended_reach_ends_where_u_max_passes_the_targets_fold() -> None:
+    """Beyond the blended reach a command at u_max would leave the target's pattern
+    without an equilibrium below the upper stop; the pair alone has no fold."""
+    from capsule_cosim.components.dynamics import fold_current, holding_reach
+    from capsule_cosim.components.parameters import DIAGONAL
+
+    c = _mpc()
+    pair, limit, u_max = c.models[DIAGONAL], c.limit, c.params.u_max
+    reach, step = c.reach[1], math.radians(0.1)
+
+    def fold_at(theta: float) -> float:
+        return fold_current(dataclasses.replace(pair, pattern=holding_pattern(pair, theta, limit)))
+
+    assert fold_at(reach) >= u_max > fold_at(reach + step)
+    assert fold_current(pair) == math.inf
+    static = holding_reach(pair, limit, True)  # stable within 0.9 A, whatever the command
+    assert math.degrees(reach) == pytest.approx(71.8, abs=0.05)
+    assert math.degrees(static) == pytest.approx(77.0, abs=0.05)
+
+
+@pytest.mark.slow
+def test_a_target_just_inside_the_reach_settles_and_one_past_it_is_refused() -> None:
+    """71.5 deg (0.3 deg inside) settles from 0 deg within 20 s; before the fold bound the
+    loop accepted 72-77 deg and ended each on the upper stop."""
+    from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
+    from capsule_cosim.harness.run.metrics import settling_time
+
+    out = run_closed_loop(paper_config("mpc_cam30", "0to30", theta_ref=math.radians(71.5)))
+    ts = settling_time(out["time"], out["theta"], math.radians(71.5), math.radians(2.5), 1.0)
+    assert ts is not None and ts < 19.0
+    with pytest.raises(ValueError, match=r"theta_ref = 72\.00 deg .* only from 0\.0 to 71\.8"):
+        run_closed_loop(paper_config("mpc_cam30", "0to30", theta_ref=math.radians(72.0)), 1.5)
+
+
 def test_a_target_beyond_the_reach_stops_with_one_line() -> None:
     c = _mpc()
     c.u["theta_ref"] = c.reach[1] + math.radians(1.0)
