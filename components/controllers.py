@@ -120,7 +120,7 @@ class MpcController(ScheduledController):
         """The command the blended patterns must keep their equilibria up to, A."""
         self.reach = (
             tm.theta_min,
-            holding_reach(self.model, self.limit, self.blended, p.u_max),
+            holding_reach(self.model, self.limit, self.blended, self.authority or 0.0),
         )
         """The targets the patterns hold stably within ``limit`` (and, blended, keep an
         equilibrium at every command up to ``u_max``), rad."""

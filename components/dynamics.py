@@ -165,22 +165,28 @@ def holding_reach(model: PitchModel, limit: float, blended: bool, authority: flo
     even it is not held.
 
     ``blended``, each pitch's pattern must also keep its equilibria for every current up
-    to ``authority`` (A; the controller's amplitude bound, 0 for none):
-    :func:`fold_current` of the pattern at least ``authority``. A controller that may command more than the
-    fold of its target's pattern drives the pitch over the saddle onto the upper stop.
+    to ``authority`` (A; the controller's amplitude bound, 0 for none): its
+    :func:`fold_current` at least ``authority``. A controller that may command more
+    than the fold of its target's pattern drives the pitch over the saddle onto the
+    upper stop.
     """
     tm = model.torque_map
     lo, hi = tm.theta_min, tm.theta_max
     n = max(1, math.ceil(math.degrees(hi - lo) / 0.1))
     reach = lo
+    folds: dict[tuple[float, ...], float] = {}  # the pair repeats up to its own reach
     for k in range(n + 1):
         theta = lo + (hi - lo) * k / n
         m = replace(model, pattern=holding_pattern(model, theta, limit)) if blended else model
         i0 = m.equilibrium_current(theta)
         if not (0.0 <= i0 <= limit * (1.0 + 1e-9) and pitch_stiffness(m, theta) > 0.0):
             break
-        if blended and fold_current(m) < authority:
-            break
+        if blended and authority > 0.0:
+            fold = folds.get(m.pattern)
+            if fold is None:
+                fold = folds[m.pattern] = fold_current(m)
+            if fold < authority:
+                break
         reach = theta
     return reach
 
