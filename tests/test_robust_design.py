@@ -348,8 +348,8 @@ def test_the_blended_reach_ends_where_u_max_passes_the_targets_fold() -> None:
 
 @pytest.mark.slow
 def test_a_target_just_inside_the_reach_settles_and_one_past_it_is_refused() -> None:
-    """71.5 deg (0.3 deg inside) settles from 0 deg within 20 s; before the fold bound the
-    loop accepted 72-77 deg and ended each on the upper stop."""
+    """71.5 deg (0.3 deg inside) settles from 0 deg within 20 s; 72 deg, held stably
+    within 0.9 A but past the fold at 1 A, would end on the upper stop and is refused."""
     from capsule_cosim.components.closed_loop import paper_config, run_closed_loop
     from capsule_cosim.harness.run.metrics import settling_time
 
