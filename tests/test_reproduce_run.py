@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 from capsule_cosim.harness.cli.main import main
+from capsule_cosim.harness.master import Exchange
 from capsule_cosim.harness.paper.claims import CLAIMS, MANEUVERS, STRATEGIES, evaluate_claims
 from capsule_cosim.harness.paper.document import FIGURES, OUTPUT_FILES
 from capsule_cosim.harness.paper.report import (
@@ -139,12 +140,8 @@ def test_claims_json_shape(short_run: tuple[Path, subprocess.CompletedProcess[st
     assert by_id["onoff_over_20s"]["status"] == "inconclusive"
 
 
-@pytest.mark.slow
-def test_same_seeds_same_metrics(
-    short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
-) -> None:
-    """A second run, in one process instead of two workers, writes identical files."""
-    out = tmp_path / "again"
+def _reproduce_in_process(out: Path, exchange: Exchange = "gauss-seidel") -> Path:
+    """The short reproduction in this process (one job, no progress bar); ``out``."""
     reproduce(
         out,
         backend="inprocess",
@@ -152,7 +149,17 @@ def test_same_seeds_same_metrics(
         stop_time=Fraction(STOP),
         show_progress=False,
         log=lambda _: None,
+        exchange=exchange,
     )
+    return out
+
+
+@pytest.mark.slow
+def test_same_seeds_same_metrics(
+    short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
+) -> None:
+    """A second run, in one process instead of two workers, writes identical files."""
+    out = _reproduce_in_process(tmp_path / "again")
     for name in ("metrics.json", "claims.json"):
         assert (out / name).read_bytes() == (short_run[0] / name).read_bytes(), name
 
@@ -162,16 +169,7 @@ def test_jacobi_exchange_reproduces_in_that_order(
     short_run: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
 ) -> None:
     """``--exchange jacobi``: every scenario as ``run --exchange jacobi`` runs it."""
-    out = tmp_path / "jacobi"
-    reproduce(
-        out,
-        backend="inprocess",
-        jobs=1,
-        stop_time=Fraction(STOP),
-        show_progress=False,
-        log=lambda _: None,
-        exchange="jacobi",
-    )
+    out = _reproduce_in_process(tmp_path / "jacobi", "jacobi")
     jacobi = {m["scenario"]: m for m in json.loads((out / "metrics.json").read_text())}
     gauss = {m["scenario"]: m for m in json.loads((short_run[0] / "metrics.json").read_text())}
     assert {m["exchange"] for m in jacobi.values()} == {"jacobi"}
