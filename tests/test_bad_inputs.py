@@ -386,7 +386,7 @@ CASES = [
             "--role",
             "estimator",
             "--listen",
-            "127.0.0.1:0",
+            "127.0.0.1:50999",  # refused before it listens: the port stays free
             "--out",
             str(p / "x"),
         ],
@@ -452,14 +452,16 @@ def test_a_value_an_fmu_refuses_at_initialisation_is_named_with_its_reason(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     """A cross-check of two parameters, which no declared range expresses, is the FMU's
-    to make: the run stops at its first step with the FMU's own reason."""
+    to make: the run stops during set-up, before any step, with the FMU's own reason
+    (which the Python FMU logs as an error and answers with fmi2OK)."""
     inputs = Inputs(*bad_input_base, tmp_path, monkeypatch)
     path = archive_ssv("plant", _param("theta_min", "0.0"), _param("theta_min", "2.0"))(inputs)
     rc = main(run_fmu()(path, inputs))
     err = capsys.readouterr().err
-    assert rc == 1 and "Traceback" not in err, err
+    assert rc == 2 and "Traceback" not in err, err
     (line,) = err.strip().splitlines()
-    assert "component plant failed at t = 0.000000 s" in line
+    assert "component plant failed during set-up" in line
+    assert not (tmp_path / "out" / "results.csv").exists()
     assert (
         "CapsulePlant initialization: ValueError: PlantParams: theta_min must be below theta_max"
         in line

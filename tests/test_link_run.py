@@ -247,10 +247,11 @@ FAULTS = {
     "wrong version": (hello_with(version=7), "fmu", "speaks protocol version 7"),
     "wrong hello fields": (hello_with(command_fields=("t", "u1")), "fmu", "expects command fields"),
 }
+SET_UP_FAULTS = ("not listening", "wrong version", "wrong hello fields")
 
 
 @pytest.mark.parametrize("fault", sorted(FAULTS))
-def test_cli_fault_gives_one_line_nonzero_exit_and_partial_results(
+def test_cli_fault_gives_one_line_nonzero_exit_and_keeps_what_ran(
     fault: str, sources: Path, tmp_path: Path
 ) -> None:
     script, backend, needle = FAULTS[fault]
@@ -284,13 +285,17 @@ def test_cli_fault_gives_one_line_nonzero_exit_and_partial_results(
         if peer is not None:
             peer.close()
     lines = run.stderr.strip().splitlines()
-    assert run.returncode == 1 and len(lines) == 1, run.stderr
+    assert len(lines) == 1, run.stderr
     assert needle in lines[0] and f"127.0.0.1:{port}" in lines[0] and "component link" in lines[0]
+    if fault in SET_UP_FAULTS:  # the run does not start: nothing to keep
+        assert run.returncode == 2 and "component link failed during set-up" in lines[0]
+        assert not (out / "results.csv").exists()
+        return
+    assert run.returncode == 1
     rows = read_csv(str(out / "results.csv"))
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["completed"] is False and needle in metrics["error"]
-    mid_run = backend == "inprocess" or "stall" in fault
-    assert bool(rows["time"][-1] >= 1.2) is mid_run  # twelve exchanges answered, then the fault
+    assert rows["time"][-1] >= 1.2  # twelve exchanges answered, then the fault
     assert rows["time"][-1] < 3.0
     assert all(math.isfinite(x) for x in rows["plant.theta"])
 
@@ -321,3 +326,4 @@ def test_cli_peer_bad_arguments_give_one_line(args: list[str], needle: str) -> N
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1, run.stderr
     assert lines[0].startswith("capsule-cosim peer: error: ") and needle in lines[0]
+    assert "listening" not in run.stdout  # refused before it claims to listen

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.cli.main import main
 from capsule_cosim.harness.master import to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.ssp import (
@@ -91,3 +92,33 @@ def test_reader_reads_what_the_writer_wrote(tmp_path: Path) -> None:
     base, hints = osp_step_hints(archive)
     assert base == float(s.base_step)
     assert hints == {c.name: float(c.step) for c in s.components}
+
+
+@pytest.mark.parametrize(
+    ("argv", "option", "what"),
+    [
+        (["build", "--regenerate-sources"], "--regenerate-sources", "ssp_scenarios/"),
+        (["reproduce", "--regenerate-sources"], "--regenerate-sources", "ssp_scenarios/"),
+        (["build", "--doc"], "--doc", "docs/interface.md"),
+    ],
+)
+def test_an_installed_package_keeps_its_sources(
+    argv: list[str],
+    option: str,
+    what: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """In a wheel the sources are site-packages: the options that rewrite them refuse
+    before anything is built or written."""
+    monkeypatch.setattr(workspace, "is_checkout", lambda root=workspace.SOURCE_ROOT: False)
+    before = {p: p.stat().st_mtime_ns for p in SCENARIO_DIR.rglob("*") if p.is_file()}
+    assert main([*argv, *(["--out", str(tmp_path / "r")] if argv[0] == "reproduce" else [])]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"capsule-cosim {argv[0]}: error: {option} rewrites {what} of a source checkout; "
+        "this is an installed package"
+    ]
+    assert {p: p.stat().st_mtime_ns for p in SCENARIO_DIR.rglob("*") if p.is_file()} == before
+    assert not (tmp_path / "r").exists()

@@ -42,7 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     parser.add_argument(
-        "--scenarios", type=Path, default=None, help="scenario folder (default: ssp_scenarios/)"
+        "--scenarios",
+        type=Path,
+        default=None,
+        help="folder of scenario sources, packed beside them (default: the package's "
+        "ssp_scenarios/, packed into the workspace)",
     )
     parser.add_argument(
         "--regenerate-sources",
@@ -82,6 +86,8 @@ def main(args: argparse.Namespace) -> int:
         return 0
     if args.name is not None:
         raise UserError("--name needs --component")
+    if args.regenerate_sources and args.scenarios is None and not args.no_ssp:
+        workspace.require_checkout("--regenerate-sources", "ssp_scenarios/")
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
@@ -97,10 +103,7 @@ def main(args: argparse.Namespace) -> int:
         for name, path in build_fmus(fmu_dir, python_names or None, args.force).items():
             print(f"{name}: {path}")
     if args.doc:
-        if not workspace.is_checkout():
-            raise UserError(
-                "--doc rewrites docs/interface.md of a source checkout; this is an installed package"
-            )
+        workspace.require_checkout("--doc", "docs/interface.md")
         print(f"interface: {write_interface_doc()}")
     native_built = False
     if args.native or native_names:

@@ -36,7 +36,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "lut": ("capsule_cosim.harness.cli.lut", "generate or import magnetic actuation lookup tables"),
     "build": (
         "capsule_cosim.harness.cli.build",
-        "build every FMU into fmus/ and pack the SSP scenarios",
+        "build every FMU and pack the SSP scenarios (a checkout's fmus/ and "
+        "ssp_scenarios/, the user cache when installed)",
     ),
     "run": ("capsule_cosim.harness.cli.run", "run one scenario (.ssp path or scenario name)"),
     "swap": (

@@ -22,6 +22,7 @@ from capsule_cosim.harness.link import (
     connect_with_retry,
     controller_factory,
     controller_handler,
+    listen_octets,
     parse_address,
     run_estimator,
 )
@@ -121,6 +122,7 @@ def _estimator(args: argparse.Namespace) -> int:
             raise UserError(f"--stop-time {args.stop_time}: {exc}") from None
         if stop <= 0:
             raise UserError(f"--stop-time {args.stop_time}: must be after the start (0 s)")
+    listen_octets(host, port)  # a bad address stops here, before saying it listens
     out = Path(args.out) if args.out else Path("results") / LABVIEW_NAME
     prepare_out(out)  # an unusable --out stops here, before listening
     _say(f"capsule-cosim peer: estimator (simulated PC 1) listening on {host}:{port}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from capsule_cosim.harness import workspace
 from capsule_cosim.harness.master import EXCHANGES
 from capsule_cosim.harness.paper.document import summary_text
 from capsule_cosim.harness.paper.reproduce import parse_stop_time, reproduce
@@ -58,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``capsule-cosim reproduce``; print the summary; 0 when everything was written."""
+    if args.regenerate_sources:
+        workspace.require_checkout("--regenerate-sources", "ssp_scenarios/")
     done = reproduce(
         args.out,
         backend=args.backend,

@@ -65,6 +65,8 @@ component, the parameter, its value and the accepted range. The native FMUs retu
 fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
 pythonfmu's loader turns any Python exception into fmi2Fatal, after which fmi2Terminate
 can crash the host; such an instance answers its first fmi2DoStep with fmi2Discard.
+This package's master reads an error message logged there as the failure of the set-up,
+as it reads fmi2Error from a native FMU: the run stops before its first step.
 A step that fails (an input that is not finite, an exception in the model) returns
 fmi2Discard with the reason logged, and every later fmi2DoStep returns fmi2Discard with
 "not stepped, instance failed before this step"; the instance can still be terminated

@@ -7,7 +7,11 @@ this project's MPC, :mod:`.estimator` plays PC 1 (the simulated capsule, sensors
 EKF) for a controller under test on the LabVIEW side.
 """
 
-from capsule_cosim.harness.link.estimator import estimator_overrides, run_estimator
+from capsule_cosim.harness.link.estimator import (
+    estimator_overrides,
+    listen_octets,
+    run_estimator,
+)
 from capsule_cosim.harness.link.peer import (
     DEFAULT_SCENARIO,
     ControllerSession,
@@ -28,6 +32,7 @@ __all__ = [
     "controller_factory",
     "controller_handler",
     "estimator_overrides",
+    "listen_octets",
     "parse_address",
     "run_estimator",
 ]

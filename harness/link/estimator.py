@@ -24,8 +24,8 @@ from capsule_cosim.harness.ssp import load_scenario, write_sources
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
 
 
-def estimator_overrides(host: str, port: int, timeout_s: float) -> list[str]:
-    """The ``link.*`` overrides that make the link listen on ``host:port``.
+def listen_octets(host: str, port: int) -> bytes:
+    """The four octets of the IPv4 address PC 1 listens on, ``host:port`` checked.
 
     Raises
     ------
@@ -36,9 +36,20 @@ def estimator_overrides(host: str, port: int, timeout_s: float) -> list[str]:
     if port == 0:
         raise UserError("--listen: PC 1 needs a fixed port (not 0) for the controller to connect")
     try:
-        octets = ipaddress.IPv4Address(socket.gethostbyname(host)).packed
+        return ipaddress.IPv4Address(socket.gethostbyname(host)).packed
     except (OSError, ValueError):
         raise UserError(f"--listen: {host!r} is not an IPv4 address or a known host name") from None
+
+
+def estimator_overrides(host: str, port: int, timeout_s: float) -> list[str]:
+    """The ``link.*`` overrides that make the link listen on ``host:port``.
+
+    Raises
+    ------
+    UserError
+        As :func:`listen_octets`.
+    """
+    octets = listen_octets(host, port)
     return [
         *(f"link.host{k + 1}={octet}" for k, octet in enumerate(octets)),
         f"link.port={port}",

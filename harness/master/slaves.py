@@ -37,6 +37,7 @@ from capsule_cosim.harness.master.variables import Variable, block_variables, re
 
 ParamValue = float | int | str | bool
 
+FMI2_ERROR = 3
 FMI2_FATAL = 4
 """fmi2Status fmi2Fatal."""
 
@@ -241,6 +242,7 @@ class FmuSlave(Slave):
             Path(tempfile.mkdtemp(prefix=f"cosim-{name}-")) if unzip_root is None else unzip_root
         )
         self.messages: list[str] = []
+        self.errors_logged = 0  # messages logged with status fmi2Error or fmi2Fatal
         self.fmu: Any = None
         self.exchange_library: Any = None
         """The binary as the exchange calls see it, once bound (:meth:`_exchange_library`)."""
@@ -298,6 +300,8 @@ class FmuSlave(Slave):
         # The message is a printf format: without arguments "%%" stands for "%".
         text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
         self.messages.append(" ".join(text.split()))
+        if status >= FMI2_ERROR:
+            self.errors_logged += 1
         if len(self.messages) > 50:
             del self.messages[:-50]
 
@@ -364,9 +368,14 @@ class FmuSlave(Slave):
             for k, v in start_values.items():
                 self._set_one(k, v)
             self.fmu.enterInitializationMode()
+            errors = self.errors_logged
             self.fmu.exitInitializationMode()
         except Exception as exc:
             raise self._fail("initialisation", exc) from exc
+        if self.errors_logged > errors:
+            # A pythonfmu FMU refuses its parameters with an error message and fmi2OK
+            # (an exception would be fmi2Fatal); the refusal is the set-up's failure.
+            raise self._fail("initialisation", RuntimeError("the FMU logged an error"))
         self._t = start_time
 
     def _set_one(self, name: str, value: ParamValue) -> None:

@@ -34,6 +34,18 @@ def is_checkout(root: Path = SOURCE_ROOT) -> bool:
     return (root / "pyproject.toml").is_file()
 
 
+def require_checkout(option: str, what: str) -> None:
+    """Refuse ``option``, which rewrites ``what`` among the sources, in an installed package.
+
+    The sources of an installed wheel belong to its ``site-packages``, which a command
+    never writes.
+    """
+    if not is_checkout():
+        raise UserError(
+            f"{option} rewrites {what} of a source checkout; this is an installed package"
+        )
+
+
 def output_root() -> Path:
     """Root of the build outputs: the checkout, or the user cache when installed."""
     if CACHE_ENV in os.environ:
