@@ -68,6 +68,7 @@ net acceleration at the output state (0 when resting on a stop).
         self.omega = p.omega0
         self.acc = 0.0
         self.publish((0.0, 0.0, 0.0, 0.0))
+        self._check_outputs("at the initial state (theta0, omega0)")
 
     def _acc_fn(self, moment: Callable[[float], float]) -> Callable[[float, float], float]:
         """theta'' (theta, omega) for the held currents, via :func:`pitch_acceleration`."""
@@ -131,6 +132,22 @@ net acceleration at the output state (0 when resting on a stop).
                     om = 0.0
             self.theta, self.omega = th, om
         self._publish(acc)
+        if not math.isfinite(self.omega + self.acc + self.y["f_x"]):
+            self._check_outputs(f"at t = {t + h!r} s")
+
+    def _check_outputs(self, when: str) -> None:
+        """Refuse outputs that are not finite, naming the state that gave them.
+
+        A rate too large for the model (the centripetal term L omega^2 overflows) would
+        otherwise reach the sensors as a non-finite input, and they would be blamed.
+        """
+        bad = {k: v for k, v in self.y.items() if not math.isfinite(v)}
+        if bad or not math.isfinite(self.acc):
+            shown = ", ".join(f"{k} = {v!r}" for k, v in bad.items()) or f"theta'' = {self.acc!r}"
+            raise ValueError(
+                f"{type(self).__name__}: outputs not finite {when}: {shown} "
+                f"(theta = {self.theta!r} rad, omega = {self.omega!r} rad/s)"
+            )
 
     def publish(self, currents: tuple[float, float, float, float]) -> None:
         """Outputs at the present state with the coil currents ``currents`` (A) flowing."""

@@ -410,6 +410,20 @@ CASES = [
         )
     ),
     Case(
+        "cache-variable-names-a-file",
+        lambda i: (i.monkeypatch.setenv(workspace.CACHE_ENV, str(a_file(i))), i.tmp)[1],
+        lambda p, i: ["build", "--no-ssp"],
+        2,
+        ("CAPSULE_COSIM_CACHE=", "taken'", "not a folder"),
+    ),
+    Case(
+        "check-slot-of-a-folder",
+        lambda i: i.tmp,
+        lambda p, i: ["check-slot", str(p), "--slot", "controller"],
+        2,
+        ("FMU ", "not a file"),
+    ),
+    Case(
         "rt-factor-without-realtime",
         good_folder,
         run_args("inprocess", "--rt-factor", "2"),

@@ -313,8 +313,25 @@ def test_noise_is_seeded(native: dict[str, Path], name: str) -> None:
 # --- FMI behaviour ------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        (
+            "substep_s",
+            0.02,
+            "CapsulePlantNative: parameter substep_s = 0.02 s is out of range: "
+            "accepted > 0.0 and <= 0.01",
+        ),
+        (  # in range, but the centripetal term of the outputs overflows
+            "omega0",
+            1e300,
+            "CapsulePlantNative: outputs not finite at the initial state (theta0, omega0): "
+            "omega = 1e+300 rad/s",
+        ),
+    ],
+)
 def test_bad_parameter_names_parameter_value_and_range(
-    native: dict[str, Path], tmp_path: Path
+    native: dict[str, Path], tmp_path: Path, name: str, value: float, message: str
 ) -> None:
     messages: list[str] = []
 
@@ -337,14 +354,11 @@ def test_bad_parameter_names_parameter_value_and_range(
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu.setReal([vr["substep_s"]], [0.02])
+    fmu.setReal([vr[name]], [value])
     status = fmu.dll.fmi2ExitInitializationMode(fmu.component)
     fmu.freeInstance()
     assert status == 3  # fmi2Error
-    assert messages == [
-        "CapsulePlantNative: parameter substep_s = 0.02 s is out of range: "
-        "accepted > 0.0 and <= 0.01"
-    ]
+    assert messages == [message]
 
 
 def test_non_finite_input_discards_step_with_reason(native: dict[str, Path]) -> None:

@@ -175,3 +175,14 @@ def test_nan_input_raises_naming_the_input() -> None:
     plant.u["i3"] = float("nan")
     with pytest.raises(ValueError, match=r"input i3 = nan at t = 0\.250000 s"):
         plant.do_step(0.25, 1e-3)
+
+
+def test_outputs_that_overflow_are_the_plants_error_not_the_sensors() -> None:
+    """The centripetal term L omega^2 overflows for an absurd rate: the plant names its
+    state, at set-up or at the step, before a sensor reads the infinity."""
+    with pytest.raises(ValueError, match=r"outputs not finite at the initial state .*f_x = -inf"):
+        Plant(PlantParams(omega0=1e300))
+    plant = Plant(PlantParams(theta0=0.5))
+    plant.omega = 1e160  # finite, but its square is not
+    with pytest.raises(ValueError, match=r"outputs not finite at t = 0\.001 s: f_x = -inf"):
+        plant.do_step(0.0, 1e-3)

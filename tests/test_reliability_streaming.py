@@ -242,12 +242,20 @@ def test_a_run_projected_over_an_hour_needs_confirming(
     assert confirmed.stop is None
 
 
-def _cli(out: Path, tmp: Path, scenario: str, backend: str) -> subprocess.Popen[str]:
+def _cli(out: Path, tmp: Path, scenario: str, backend: str, *extra: str) -> subprocess.Popen[str]:
     tmp.mkdir(exist_ok=True)
     env = dict(os.environ, TMPDIR=str(tmp))
     cmd = [sys.executable, "-m", "capsule_cosim.harness.cli.main", "run", scenario]
-    cmd += ["--backend", backend, "--out", str(out), "--no-plot"]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cmd += ["--backend", backend, "--out", str(out), "--no-plot", *extra]
+    # A session of its own: a signal to its process group reaches nothing of the tests'.
+    return subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _wait_for_rows(csv: Path, proc: subprocess.Popen[str], rows: int, timeout: float) -> None:
@@ -263,16 +271,28 @@ def _wait_for_rows(csv: Path, proc: subprocess.Popen[str], rows: int, timeout: f
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("signum", "code", "backend"),
-    [(signal.SIGTERM, 143, "fmu"), (signal.SIGINT, 130, "fmu"), (signal.SIGTERM, 143, "inprocess")],
+    [
+        (signal.SIGTERM, 143, "fmu"),
+        (signal.SIGINT, 130, "fmu"),
+        (signal.SIGTERM, 143, "inprocess"),
+        (signal.SIGINT, 130, "isolate"),  # as Ctrl-C in a terminal: to the whole group
+        (signal.SIGTERM, 143, "isolate"),
+    ],
 )
 def test_a_signal_during_a_20_s_run_keeps_every_row_and_the_metrics(
     signum: int, code: int, backend: str, sources: Path, tmp_path: Path
 ) -> None:
-    scenario = NAME if backend == "fmu" else str(sources)
+    scenario = str(sources) if backend == "inprocess" else NAME
     out, tmp = tmp_path / "out", tmp_path / "tmp"
-    proc = _cli(out, tmp, scenario, backend)
+    if backend == "isolate":
+        proc = _cli(out, tmp, scenario, "fmu", "--isolate")
+    else:
+        proc = _cli(out, tmp, scenario, backend)
     _wait_for_rows(out / "results.csv", proc, 2000, timeout=120)
-    proc.send_signal(signum)
+    if backend == "isolate":  # the signal reaches the process group, children too
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
     assert "Traceback" not in stderr

@@ -1,15 +1,24 @@
-"""``capsule-cosim run`` end to end on one scenario with a short stop time."""
+"""``capsule-cosim run`` end to end on one scenario with a short stop time; the command
+line's refusals and interruptions."""
 
 from __future__ import annotations
 
 import json
+import math
+import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
+import pytest
 from fmpy.util import read_csv
 
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.cli import main as cli_main
+from capsule_cosim.harness.master import SlaveError
+from capsule_cosim.harness.run import session
+from capsule_cosim.harness.run.control import Stop
 
 
 def test_run_end_to_end(tmp_path: Path) -> None:
@@ -51,3 +60,51 @@ def test_run_end_to_end(tmp_path: Path) -> None:
         assert key in m
     assert m["completed"] is True and m["backend"] == "fmu"
     assert (out / "trajectory.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["run", "mpc_cam30_0to30", "--exchange", "foo"], "argument --exchange: invalid choice"),
+        (["robustness", "--only", "nosuch"], "argument --only"),
+        (["sweep", "x.toml", "--out", "o", "--workers", "abc"], "argument --workers"),
+        (["nosuch"], "argument COMMAND: invalid choice: 'nosuch'"),
+        ([], "the following arguments are required: COMMAND"),
+    ],
+)
+def test_an_argument_the_parser_refuses_is_one_line(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        cli_main.main(argv)
+    assert exit_.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("capsule-cosim") and ": error: " in line and needle in line
+    assert line.endswith("--help)")
+
+
+def test_ctrl_c_while_the_libraries_load_is_an_interruption(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def interrupted(selected: str | None) -> Any:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_main, "build_parser", interrupted)
+    assert cli_main.main(["run", "mpc_cam30_0to30"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["capsule-cosim run: interrupted"]
+
+
+def test_a_second_signal_inside_an_fmus_set_up_is_an_interruption(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The FMU turns the exception the second signal raised in its code into its own
+    failure; the run reports the interruption, not a bad input."""
+
+    def set_up_interrupted(loaded: Any, backend: str, **kw: Any) -> Any:
+        kw["control"].request(Stop("signal", "SIGINT received", signal.SIGINT))
+        raise SlaveError("plant", math.nan, "initialisation: Fatal py exception: Interrupted")
+
+    monkeypatch.setattr(session, "run_loaded", set_up_interrupted)
+    argv = ["run", "mpc_cam30_0to30", "--backend", "inprocess", "--out", str(tmp_path / "o")]
+    assert cli_main.main(argv) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["capsule-cosim run: interrupted"]

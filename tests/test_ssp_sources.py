@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import zipfile
 from pathlib import Path
 
 import pytest
 
 from capsule_cosim.harness import workspace
 from capsule_cosim.harness.cli.main import main
-from capsule_cosim.harness.master import to_fraction
+from capsule_cosim.harness.master import UserError, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
+from capsule_cosim.harness.scenarios.resolve import pack_checked
 from capsule_cosim.harness.ssp import (
     SsdDocument,
     load_scenario,
@@ -122,3 +125,30 @@ def test_an_installed_package_keeps_its_sources(
     ]
     assert {p: p.stat().st_mtime_ns for p in SCENARIO_DIR.rglob("*") if p.is_file()} == before
     assert not (tmp_path / "r").exists()
+
+
+def test_a_refused_archive_is_not_written_and_an_old_one_stays(tmp_path: Path) -> None:
+    """An FMU without a binary for this platform fails the archive's load check: the
+    archive keeps its old content, and no half-written file is left beside it."""
+    from capsule_cosim.harness.fmu.build import build_fmus
+
+    fmus = tmp_path / "fmus"
+    shutil.copytree(build_fmus(workspace.fmu_dir())["MpcController"].parent, fmus)
+    plain = fmus / "MpcController.fmu"
+    stripped = tmp_path / "stripped.fmu"
+    with zipfile.ZipFile(plain) as src, zipfile.ZipFile(stripped, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item))
+    stripped.replace(plain)
+    archive = tmp_path / "out" / "mpc_cam30_0to30.ssp"
+    archive.parent.mkdir()
+    archive.write_bytes(b"the archive of an earlier build")
+    with pytest.raises(UserError) as refused:
+        pack_checked(SCENARIO_DIR / "mpc_cam30_0to30", archive, fmus)
+    text = str(refused.value)
+    assert text.startswith(f"file {archive}/SystemStructure.ssd: component controller: ")
+    assert "has no binary for this platform" in text
+    assert text.endswith("(mpc_cam30_0to30.ssp not written)")
+    assert archive.read_bytes() == b"the archive of an earlier build"
+    assert sorted(p.name for p in archive.parent.iterdir()) == ["mpc_cam30_0to30.ssp"]

@@ -18,6 +18,11 @@ VERTICAL = (1.0, 1.0, 1.0, 1.0)
 """Vertical excitation pattern (all four coils), paper section II-D mode (ii)."""
 PATTERNS = {"diagonal": DIAGONAL, "vertical": VERTICAL}
 
+MIN_SUBSTEP_S = 1e-6
+"""Shortest integration sub-step a model accepts, s: a thousand sub-steps per 1 ms base
+step, 500 times the plant's default work, where RK4's error is already 1e-7 deg at
+0.25 ms (the plant's ``substep_s``); shorter ones would only make a step take minutes."""
+
 
 @dataclass(frozen=True)
 class PlantParams(Parameters):
@@ -68,9 +73,9 @@ class PlantParams(Parameters):
         "s",
         "fixed RK4 sub-step inside a communication step",
         "derived: 6e-7 deg max error over a 10 s oscillation against solve_ivp, "
-        "0.01 deg required (tests/test_plant.py); 0.25 ms cost 1.6x the time for 1e-7 deg",
-        low=0.0,
-        low_open=True,
+        "0.01 deg required (tests/test_plant.py); 0.25 ms cost 1.6x the time for 1e-7 deg; "
+        "at least 1 us (MIN_SUBSTEP_S)",
+        low=MIN_SUBSTEP_S,
         high=0.01,
     )
     table_path: str = parameter(
@@ -147,5 +152,9 @@ class DriverParams(Parameters):
         low_open=True,
     )
     substep_s: float = parameter(
-        2.5e-4, "s", "R-L model sub-step", "derived: tau_c / 120 (PI loop)", low=0.0, low_open=True
+        2.5e-4,
+        "s",
+        "R-L model sub-step",
+        "derived: tau_c / 120 (PI loop); at least 1 us (MIN_SUBSTEP_S)",
+        low=MIN_SUBSTEP_S,
     )

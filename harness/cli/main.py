@@ -13,14 +13,12 @@ import importlib
 import os
 import signal
 import sys
+from typing import NoReturn
 
 # The models use tiny matrices: one BLAS thread (a thread pool oversubscribes the cores
 # and made a 5x5 expm 100x slower). Set before any subcommand imports numpy.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-from capsule_cosim.components.link import LinkError
-from capsule_cosim.harness.master import UserError
 
 USER_PATH_ERRORS = (
     FileNotFoundError,
@@ -73,9 +71,17 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose refusal is one line, as every other refusal is."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``PROG: error: MESSAGE`` (and where the usage is) and exit with status 2."""
+        self.exit(2, f"{self.prog}: error: {message} (usage: {self.prog} --help)\n")
+
+
 def build_parser(selected: str | None) -> argparse.ArgumentParser:
     """Parser with every subcommand listed; only ``selected`` gets its arguments."""
-    parser = argparse.ArgumentParser(prog="capsule-cosim", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="capsule-cosim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -84,28 +90,40 @@ def build_parser(selected: str | None) -> argparse.ArgumentParser:
     return parser
 
 
+def _run(argv: list[str], selected: str | None, prog: str) -> int:
+    """Parse ``argv`` and run its subcommand; a user's error is one line and a status."""
+    # Imported here, inside main's handler, so that Ctrl-C while the libraries load is
+    # an interruption like any other.
+    from capsule_cosim.components.link import LinkError
+    from capsule_cosim.harness.master import UserError
+
+    parser = build_parser(selected if selected in SUBCOMMANDS else None)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(SUBCOMMANDS[args.command][0])
+    try:
+        return int(module.main(args) or 0)
+    except UserError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except LinkError as exc:  # the other PC is not there, or left
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a path the user named is unusable, or the disk is full
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"{prog}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2 if isinstance(exc, USER_PATH_ERRORS) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script (``argv`` None: the process's own arguments)."""
     as_script = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     selected = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser(selected if selected in SUBCOMMANDS else None)
-    args = parser.parse_args(argv)
-    module = importlib.import_module(SUBCOMMANDS[args.command][0])
+    prog = f"capsule-cosim {selected}" if selected in SUBCOMMANDS else "capsule-cosim"
     try:
-        code = int(module.main(args) or 0)
-    except UserError as exc:
-        print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
-        code = 2
-    except LinkError as exc:  # the other PC is not there, or left
-        print(f"capsule-cosim {args.command}: error: {exc}", file=sys.stderr)
-        code = 1
-    except OSError as exc:  # a path the user named is unusable, or the disk is full
-        where = f"{exc.filename}: " if exc.filename is not None else ""
-        print(f"capsule-cosim {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        code = 2 if isinstance(exc, USER_PATH_ERRORS) else 1
+        code = _run(argv, selected, prog)
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM where a command asked for it
-        print(f"capsule-cosim {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         code = 128 + int(getattr(exc, "signum", signal.SIGINT))
     slaves = sys.modules.get("capsule_cosim.harness.master.slaves")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):

@@ -8,8 +8,9 @@ The master waits for an answer at most the step timeout (wall time); a child tha
 does not answer is killed, a child that dies (a segfault in the FMU's binary) is
 noticed at once, and either way the master gets a :class:`SlaveError` naming the
 component, the simulated time and what happened, and goes on to write what ran. The
-child ignores SIGINT (the master decides how a run ends) and ends when its socket
-closes.
+child runs in a process group of its own and ignores SIGINT, so that a signal to the
+master's group (Ctrl-C in a terminal, ``kill -- -PGID``) reaches the master alone, which
+decides how a run ends; the child ends when its socket closes.
 A round trip costs some tens of microseconds, so an isolated run is slower than an
 in-process one.
 """
@@ -129,7 +130,9 @@ class ProcessSlave(Slave):
         with child:
             args = [str(child.fileno()), name, str(self.fmu_path), str(self._root)]
             self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
-                [sys.executable, "-c", CHILD, *args], pass_fds=(child.fileno(),)
+                [sys.executable, "-c", CHILD, *args],
+                pass_fds=(child.fileno(),),
+                process_group=0,
             )
         self._conn: Connection | None = Connection(parent.detach())
         self._inputs: list[float] | None = None

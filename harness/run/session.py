@@ -33,7 +33,12 @@ from capsule_cosim.harness.master import (
 from capsule_cosim.harness.master.pacing import RealTimePacer
 from capsule_cosim.harness.run.accumulate import MetricsSink, SparseRecord
 from capsule_cosim.harness.run.assemble import RunResult, run_loaded
-from capsule_cosim.harness.run.control import RunControl, check_projection, pace_guard
+from capsule_cosim.harness.run.control import (
+    Interrupted,
+    RunControl,
+    check_projection,
+    pace_guard,
+)
 from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
@@ -239,6 +244,10 @@ def _record(
             observers=() if pacer is None else (pacer,),
         )
     except SlaveError as exc:  # set-up: a parameter the component refuses, an unloadable FMU
+        if control.stop is not None and control.stop.signum is not None:
+            # A second signal raised inside an FMU's set-up code, which the FMU reports
+            # as its own failure: the run was interrupted, the input is not at fault.
+            raise Interrupted(control.stop.signum) from None
         raise UserError(f"file {loaded.label}: {exc}") from None
     finally:
         if bar is not None:

@@ -17,6 +17,7 @@ FMU backend only, and where no C compiler exists it stops with one line saying s
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import tempfile
@@ -279,10 +280,26 @@ def _mtime(p: Path) -> float | None:
 
 
 def pack_checked(source: Path, archive: Path, fmu_dir: Path) -> Path:
-    """Pack ``source`` into ``archive`` with the FMUs of ``fmu_dir``, then load it once."""
+    """Pack ``source`` into ``archive`` with the FMUs of ``fmu_dir``, then load it once.
+
+    The archive is packed beside ``archive`` under a temporary name and takes its name
+    only once it loads: a refused archive leaves nothing behind, and an archive already
+    there stays as it was.
+    """
     archive.parent.mkdir(parents=True, exist_ok=True)
-    pack(source, archive, fmu_dir)
-    load_scenario(archive, backend="fmu").cleanup()
+    fd, name = tempfile.mkstemp(prefix=f".{archive.stem}-", suffix=".ssp", dir=archive.parent)
+    os.close(fd)
+    packed = Path(name)
+    try:
+        pack(source, packed, fmu_dir)
+        try:
+            load_scenario(packed, backend="fmu").cleanup()
+        except UserError as exc:  # named as the archive it was to be
+            text = str(exc).replace(str(packed), str(archive))
+            raise UserError(f"{text} ({archive.name} not written)") from None
+        os.replace(packed, archive)
+    finally:
+        packed.unlink(missing_ok=True)
     return archive
 
 

@@ -208,7 +208,7 @@ def check_slot(fmu: Path | str, slot: str) -> SlotFit:
     fmu = Path(fmu)
     contract = slot_contract(slot)
     if not fmu.is_file():
-        raise UserError(f"FMU {fmu}: no such file")
+        raise UserError(f"FMU {fmu}: {'not a file' if fmu.exists() else 'no such file'}")
     try:
         md, _, _ = read_fmu_variables(fmu)
     except Exception as exc:

@@ -49,7 +49,10 @@ def require_checkout(option: str, what: str) -> None:
 def output_root() -> Path:
     """Root of the build outputs: the checkout, or the user cache when installed."""
     if CACHE_ENV in os.environ:
-        return Path(os.environ[CACHE_ENV])
+        root = Path(os.environ[CACHE_ENV])
+        if not os.environ[CACHE_ENV] or (root.exists() and not root.is_dir()):
+            raise UserError(f"{CACHE_ENV}={os.environ[CACHE_ENV]!r}: not a folder")
+        return root
     if is_checkout():
         return SOURCE_ROOT
     return Path(platformdirs.user_cache_dir(APP_NAME))

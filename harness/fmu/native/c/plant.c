@@ -122,6 +122,12 @@ static void publish(Instance *inst, const double cur[4]) {
     inst->v[VR_f_z] = GRAVITY * cos(th) + PLANT_L * s->acc;
 }
 
+/* The outputs a sensor reads are finite (Plant._check_outputs): an absurd rate makes the
+ * centripetal term L theta'^2 overflow, and the plant, not the sensor, is at fault. */
+static int outputs_finite(const Instance *inst) {
+    return isfinite(inst->v[VR_omega]) && isfinite(inst->v[VR_f_x]) && isfinite(inst->v[VR_f_z]);
+}
+
 int model_init(Instance *inst) {
     static const double zero[4] = {0.0, 0.0, 0.0, 0.0};
     ModelState *s = inst->state;
@@ -131,6 +137,12 @@ int model_init(Instance *inst) {
     s->theta = hi < th0 ? hi : th0;
     s->omega = inst->v[VR_omega0];
     publish(inst, zero);
+    if (!outputs_finite(inst)) {
+        fmu_log(inst, fmi2Error,
+                "%s: outputs not finite at the initial state (theta0, omega0): omega = %g rad/s",
+                MODEL_IDENTIFIER, s->omega);
+        return 1;
+    }
     return 0;
 }
 
@@ -184,6 +196,11 @@ int model_step(Instance *inst, double t, double h) {
     if (s->not_finite) {
         fmu_log(inst, fmi2Error, "%s: pitch angle is not finite in the step from t = %.6f s",
                 MODEL_IDENTIFIER, t);
+        return 1;
+    }
+    if (!outputs_finite(inst)) {
+        fmu_log(inst, fmi2Error, "%s: outputs not finite at t = %.6f s: omega = %g rad/s",
+                MODEL_IDENTIFIER, t + h, s->omega);
         return 1;
     }
     return 0;
