@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -191,3 +192,62 @@ def test_bad_mapping_and_cli_error(
     assert len(err) == 1 and "capsule-cosim lut: error:" in err[0]
     rc = cli.main(["lut", "import", str(tmp_path / "none.csv"), "--out", str(out)])
     assert rc == 2
+
+
+def _cli_error(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """The one stderr line of a ``capsule-cosim lut`` refused with exit status 2."""
+    assert cli.main(["lut", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("capsule-cosim lut: error: "), err
+    return err[0]
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (b"\xff\xfe\x00\x01garbage\x00", "not UTF-8 text (it starts with the UTF-16 byte-order"),
+        (b"theta [deg],a\n0,\xff\n", ":2: not UTF-8 text (byte 0xff at offset 16)"),
+        (b"\xef\xbb\xbftheta [deg],a\n0,\xfe\n", ":2: not UTF-8 text (byte 0xfe at offset 19)"),
+        (b"theta [deg],a\n0\x00,1\n", ":2: NUL character: not a text file"),
+    ],
+    ids=["utf16-bom", "bad-byte", "bad-byte-after-bom", "nul"],
+)
+def test_an_export_that_is_not_text_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], data: bytes, message: str
+) -> None:
+    path, out = tmp_path / "m.csv", tmp_path / "t.csv"
+    path.write_bytes(data)
+    with pytest.raises(MaxwellFormatError, match=re.escape(message)):
+        read_maxwell_csv(path, MAP)
+    args = ["import", str(path), "--map", "F_magnet1.Force_x=coils13.magnet1.Fx"]
+    line = _cli_error([*args, "--out", str(out)], capsys)
+    assert str(path) in line and message in line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("mapping", "message"),
+    [
+        ("", "the mapping is empty; give a mapping"),
+        (" , ,", "the mapping is empty; give a mapping"),
+        ("F_magnet1.Force_x=coil1.magnet1.Fx*0", "scale '0' must be a finite, non-zero number"),
+        ("F_magnet1.Force_x=coil1.magnet1.Fx*1.2.3", "scale '1.2.3' must be a finite"),
+        (
+            "F_magnet1.Force_x=coil1.magnet1.Fx,F_magnet1.Force_x=coil2.magnet1.Fx",
+            "column 'F_magnet1.Force_x' is mapped twice",
+        ),
+        ("zero=coil1.magnet1.Fx", "give zero force and torque at every angle"),
+    ],
+    ids=["empty", "separators", "zero-scale", "bad-scale", "twice", "zero-columns"],
+)
+def test_a_mapping_that_maps_nothing_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], mapping: str, message: str
+) -> None:
+    header = [*HEADER, "zero [mNewton]"]
+    path = _write(tmp_path / "maxwell.csv", header, [[*r, "0"] for r in _rows()])
+    out = tmp_path / "t.csv"
+    with pytest.raises(MaxwellFormatError, match=re.escape(message)):
+        read_maxwell_csv(path, mapping)
+    line = _cli_error(["import", str(path), "--map", mapping, "--out", str(out)], capsys)
+    assert str(path) in line and message in line
+    assert not out.exists()

@@ -18,11 +18,16 @@ valid when they are always driven together with equal currents (the paper's diag
 pair). As text (the CLI's ``--map``): ``COL=TARGET,COL=TARGET,...``. Without a mapping,
 columns named like the table's own (``coil1_magnet1_Fx``) are taken. Unmapped
 quantities are zero (a coil the export does not describe contributes nothing); they
-are listed in the provenance. ``tau`` is computed from ``Fx, Fz, Ty`` and the magnet
+are listed in the provenance; a mapping that gives no load at all (no entry, or only
+columns of zeros) is refused. ``tau`` is computed from ``Fx, Fz, Ty`` and the magnet
 positions of the capsule geometry, as the table defines it.
 
 The values are divided by ``current`` (A, the excitation current of the export) to
 give per-ampere values; the angle is the first column with an angle unit unless named.
+
+The export is read as UTF-8 text (ASCII included), with or without a byte-order mark,
+as Maxwell writes it; other bytes (a UTF-16 file re-saved by an editor, a binary file)
+are refused.
 
 Errors are :class:`MaxwellFormatError` (a :class:`components.actuation.TableError`,
 hence a ``ValueError``); the message names the file, the line and the column.
@@ -30,6 +35,7 @@ hence a ``ValueError``); the message names the file, the line and the column.
 
 from __future__ import annotations
 
+import codecs
 import csv
 import math
 import re
@@ -132,29 +138,56 @@ class Target:
 def parse_mapping(spec: str | Mapping[str, str]) -> dict[str, Target]:
     """Parse a mapping ``COL=TARGET,...`` (or a dict) into targets.
 
+    Parameters
+    ----------
+    spec : str or mapping
+        ``COL=TARGET,...`` or ``{COL: TARGET}`` (see the module docstring).
+
+    Returns
+    -------
+    dict
+        Column name -> :class:`Target`, in the order given.
+
     Raises
     ------
     ValueError
-        Malformed entry (the entry is named).
+        Malformed entry, a column mapped twice, a scale that is zero or not finite (the
+        entry is named), or no entry at all.
     """
     items = (
         list(spec.items())
         if isinstance(spec, Mapping)
         else [tuple(e.split("=", 1)) for e in _split_spec(spec)]
     )
+    if not items:
+        # An empty mapping would import every quantity as zero: a table that
+        # actuates nothing, written without complaint.
+        raise ValueError("the mapping is empty; give a mapping (--map COLUMN=coil1.magnet1.Fx,...)")
     out: dict[str, Target] = {}
     for item in items:
-        if len(item) != 2 or not item[0].strip():
-            raise ValueError(f"mapping entry {'='.join(item)!r} is not COLUMN=TARGET")
-        col, target = item[0].strip(), item[1]
-        m = _TARGET.match(target)
+        if len(item) != 2 or not str(item[0]).strip():
+            raise ValueError(f"mapping entry {'='.join(map(str, item))!r} is not COLUMN=TARGET")
+        col, target = str(item[0]).strip(), item[1]
+        m = _TARGET.match(target) if isinstance(target, str) else None
         if m is None:
             raise ValueError(
                 f"mapping entry {col}={target}: target must look like coil1.magnet2.Fx, "
                 "-coil1.magnet1.Ty, coils13.magnet1.Fz or coil2.magnet1.Fx*0.5"
             )
+        if col in out:
+            raise ValueError(f"mapping entry {col}={target}: column {col!r} is mapped twice")
         coils = tuple(sorted({int(c) - 1 for c in m["coils"]}))
-        scale = float(m["scale"]) if m["scale"] else 1.0
+        scale = 1.0
+        if m["scale"]:
+            try:
+                scale = float(m["scale"])
+            except ValueError:
+                scale = math.nan
+            if not math.isfinite(scale) or scale == 0:
+                raise ValueError(
+                    f"mapping entry {col}={target}: scale {m['scale']!r} must be a finite, "
+                    "non-zero number"
+                )
         if m["sign"]:
             scale = -scale
         out[col] = Target(coils, int(m["magnet"]) - 1, m["q"], scale / len(coils))
@@ -173,6 +206,63 @@ def default_mapping() -> dict[str, Target]:
         for j in range(N_MAGNETS)
         for q in ("Fx", "Fz", "Ty")
     }
+
+
+def read_export_text(path: str | Path) -> str:
+    """The text of a Maxwell export: UTF-8 (ASCII included), a byte-order mark dropped.
+
+    Parameters
+    ----------
+    path : str or Path
+        The export.
+
+    Returns
+    -------
+    str
+        Its text.
+
+    Raises
+    ------
+    MaxwellFormatError
+        The file cannot be read, starts with a UTF-16 or UTF-32 byte-order mark, is not
+        UTF-8 (the first bad byte, its line and its offset named) or holds a NUL
+        character (binary data).
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MaxwellFormatError(f"{path}: cannot read ({exc.strerror})") from exc
+    # UTF-32-LE's mark begins with UTF-16-LE's, so the longer marks are tested first.
+    for bom, name in (
+        (codecs.BOM_UTF32_LE, "UTF-32"),
+        (codecs.BOM_UTF32_BE, "UTF-32"),
+        (codecs.BOM_UTF16_LE, "UTF-16"),
+        (codecs.BOM_UTF16_BE, "UTF-16"),
+    ):
+        if data.startswith(bom):
+            raise MaxwellFormatError(
+                f"{path}: not UTF-8 text (it starts with the {name} byte-order mark "
+                f"{bom.hex(' ').upper()}); save the export as UTF-8 or ASCII "
+                "comma-separated values"
+            )
+    skip = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    try:
+        text = data[skip:].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        offset = skip + exc.start
+        line = data.count(b"\n", 0, offset) + 1
+        raise MaxwellFormatError(
+            f"{path}:{line}: not UTF-8 text (byte 0x{data[offset]:02x} at offset {offset}); "
+            "save the export as UTF-8 or ASCII comma-separated values"
+        ) from None
+    nul = text.find("\x00")
+    if nul >= 0:
+        # csv reads a NUL as part of a cell, so binary data would otherwise surface
+        # as a puzzling missing column.
+        line = text.count("\n", 0, nul) + 1
+        raise MaxwellFormatError(f"{path}:{line}: NUL character: not a text file")
+    return text
 
 
 def read_maxwell_csv(
@@ -205,17 +295,15 @@ def read_maxwell_csv(
     Raises
     ------
     MaxwellFormatError
-        Missing column, unknown unit, unsorted or repeated angles, NaN, non-numeric cell,
-        bad mapping; the message names the file, line and column.
+        A file that is not UTF-8 text, missing column, unknown unit, unsorted or
+        repeated angles, NaN, non-numeric cell, bad or empty mapping, a table that is
+        zero at every angle; the message names the file, line and column.
     """
     path = Path(path)
     capsule = capsule or CapsuleGeometry()
     if not (math.isfinite(current) and current != 0):
         raise MaxwellFormatError(f"{path}: excitation current must be finite and non-zero")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise MaxwellFormatError(f"{path}: cannot read ({exc.strerror})") from exc
+    text = read_export_text(path)
     rows = [(n, r) for n, r in enumerate(csv.reader(text.splitlines()), start=1) if r]
     if not rows:
         raise MaxwellFormatError(f"{path}: empty file, no header row")
@@ -317,6 +405,13 @@ def read_maxwell_csv(
         for k in tgt.coils:
             arrays[tgt.quantity][:, k, tgt.magnet] += tgt.scale * values[:, c] / current
             filled.add(f"coil{k + 1}.magnet{tgt.magnet + 1}.{tgt.quantity}")
+    if not any(a.any() for a in arrays.values()):
+        # Zero everywhere (mapped columns of zeros, or scales that cancel): such a
+        # table actuates nothing, so it is refused rather than written.
+        raise MaxwellFormatError(
+            f"{path}: the mapped columns ({', '.join(targets)}) give zero force and torque "
+            "at every angle; map the columns that hold the magnets' loads"
+        )
     s = np.asarray(capsule.magnet_axial_positions)
     rx = s[None, :] * np.cos(theta)[:, None]
     rz = s[None, :] * np.sin(theta)[:, None]

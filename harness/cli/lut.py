@@ -3,8 +3,8 @@
 ``capsule-cosim lut generate [--coarse] --out TABLE.csv`` solves the 3-D magnetostatic
 model (:mod:`components.magnetics.fe_model`, needs the ``fea`` extra: NGSolve).
 ``capsule-cosim lut import MAXWELL.csv --out TABLE.csv [--map SPEC]`` converts an ANSYS
-Maxwell CSV export (:mod:`components.magnetics.maxwell`); the export must be
-comma-separated and span the pitch range 0 to 90 deg.
+Maxwell CSV export (:mod:`components.magnetics.maxwell`); the export must be UTF-8
+text, comma-separated, and span the pitch range 0 to 90 deg.
 """
 
 from __future__ import annotations
@@ -113,9 +113,12 @@ def _write(table: object, out: Path) -> None:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from capsule_cosim.components.magnetics.maxwell import read_maxwell_csv
+    from capsule_cosim.components.magnetics.maxwell import read_export_text, read_maxwell_csv
 
     try:
+        # The encoding first: the layout check reads the header with undecodable
+        # bytes replaced, and would name a separator inside a UTF-16 file.
+        read_export_text(args.maxwell_csv)
         check_import_layout(args.maxwell_csv)
         table = read_maxwell_csv(
             args.maxwell_csv, args.mapping, angle_column=args.angle_column, current=args.current

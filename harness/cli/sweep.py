@@ -1,26 +1,45 @@
 """``capsule-cosim sweep SPEC.toml --out DIR``: a design-space sweep or Monte-Carlo on Dask.
 
-Runs every cell of the spec not yet in DIR (on a local cluster of worker processes, or
-on the cluster at ``--scheduler``), writes ``results.parquet`` and ``results.csv`` as
-the cells complete, then the figures. See ``docs/sweeps.md``.
+Checks the options, the spec and every cell's values and stop time first, then runs
+every cell of the spec not yet in DIR (on a local cluster of worker processes, or on
+the cluster at ``--scheduler``), writes ``results.parquet`` and ``results.csv`` as the
+cells complete, then the figures. See ``docs/sweeps.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
 from pathlib import Path
 
 from capsule_cosim.harness.link import parse_address
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
-from capsule_cosim.harness.sweep.figures import write_figures
+from capsule_cosim.harness.sweep.figures import read_stability_map, write_figures
+from capsule_cosim.harness.sweep.runner import check_cluster
 from capsule_cosim.harness.sweep.table import CSV, TABLE
-from capsule_cosim.harness.workspace import prepare_out
 
 
 def _log(line: str) -> None:
     print(line, file=sys.stderr)
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an output folder that cannot be made, without making it.
+
+    :func:`~capsule_cosim.harness.sweep.run_sweep` makes the folder only once the cells
+    are checked, so that a bad spec leaves nothing behind; a folder that could never be
+    made is refused here, before the scenarios are loaded.
+    """
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file, not a folder")
+    parent = next(p for p in out.absolute().parents if p.exists())
+    if not out.exists() and not parent.is_dir():
+        raise UserError(f"--out {out}: cannot write there ({os.strerror(errno.ENOTDIR)})")
+    if not os.access(out if out.exists() else parent, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: cannot write there ({os.strerror(errno.EACCES)})")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,15 +74,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="stability_map.csv of capsule-cosim analyze, drawn beside the simulated map",
     )
     parser.add_argument("--no-figures", action="store_true", help="write the table only")
+    parser.add_argument(
+        "--yes",
+        action="store_true",
+        help="run even if a cell's projected wall time exceeds 1 h",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the sweep, draw the figures, print a summary; 1 if a cell failed."""
     parse_address(args.dashboard_address, "--dashboard-address", host_required=False)
-    if args.stability_map is not None and not Path(args.stability_map).is_file():
-        raise UserError(f"--stability-map {args.stability_map}: no such file")
+    check_cluster(args.scheduler, args.workers)
+    if args.stability_map is not None:
+        if not Path(args.stability_map).is_file():
+            raise UserError(f"--stability-map {args.stability_map}: no such file")
+        # read now, so that a bad map stops the command before the cells run
+        read_stability_map(args.stability_map)
+    _check_out(args.out)
     spec = load_spec(args.spec)
-    prepare_out(args.out)
     outcome = run_sweep(
         spec,
         args.out,
@@ -73,6 +101,7 @@ def main(args: argparse.Namespace) -> int:
         retry_failed=args.retry_failed,
         dashboard_address=args.dashboard_address,
         log=_log,
+        confirmed=args.yes,
     )
     rows = read_results(args.out).to_pylist()
     figures = []

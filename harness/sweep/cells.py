@@ -25,7 +25,7 @@ from typing import Any
 from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.scenarios.resolve import log_stderr, resolve
-from capsule_cosim.harness.ssp import load_scenario
+from capsule_cosim.harness.ssp import Scenario, load_scenario
 from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
@@ -62,6 +62,36 @@ class Payload:
 
 
 @dataclass(frozen=True)
+class Timing:
+    """When a scenario runs: what its stop time is checked against.
+
+    Attributes
+    ----------
+    start_time, stop_time : Fraction
+        ``DefaultExperiment``, s.
+    base_step : Fraction
+        Base step of the master, s.
+    steps : tuple of Fraction
+        Communication step of each component, s.
+    """
+
+    start_time: Fraction
+    stop_time: Fraction
+    base_step: Fraction
+    steps: tuple[Fraction, ...]
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> Timing:
+        """The timing of ``scenario``."""
+        return cls(
+            scenario.start_time,
+            scenario.stop_time,
+            scenario.base_step,
+            tuple(c.step for c in scenario.components),
+        )
+
+
+@dataclass(frozen=True)
 class Base:
     """A base scenario, loaded where the sweep starts.
 
@@ -83,6 +113,8 @@ class Base:
         ``component -> parameter names`` of the generated paper scenario (empty if not paper).
     payload : Payload
         What the workers receive.
+    timing : Timing
+        Its start and stop times and its steps.
     """
 
     name: str
@@ -93,6 +125,7 @@ class Base:
     events: tuple[TimedEvent, ...]
     generated: Mapping[str, frozenset[str]]
     payload: Payload
+    timing: Timing
 
 
 @dataclass(frozen=True)
@@ -168,6 +201,7 @@ def prepare_bases(spec: SweepSpec, log: Callable[[str], None] = log_stderr) -> d
             variables = {c: dict(v) for c, v in loaded.variables.items()}
             parameters = {c.name: dict(c.parameters) for c in s.components}
             events = s.events
+            timing = Timing.of(s)
         finally:
             loaded.cleanup()
         data = source.read_bytes() if source.is_file() else _zip_folder(source)
@@ -186,6 +220,7 @@ def prepare_bases(spec: SweepSpec, log: Callable[[str], None] = log_stderr) -> d
             events,
             generated,
             Payload(hashlib.sha256(data).hexdigest(), data),
+            timing,
         )
     return bases
 

@@ -8,9 +8,13 @@ address the tasks run on that cluster. The base scenarios travel to the workers 
 bytes (scattered once to every worker) and are extracted in each worker's own folder,
 so a worker needs the package installed but not this machine's files.
 
-Results are gathered as they complete and written at once
-(:class:`capsule_cosim.harness.sweep.table.ResultStore`); cells already in the output
-folder are skipped, a failed cell is recorded with its error and the sweep goes on.
+The cluster options (:func:`check_cluster`), the cells' values
+(:func:`capsule_cosim.harness.sweep.cells.expand`) and each cell's stop time
+(:func:`check_stop_times`) are checked first, before the cluster starts and before the
+output folder is touched. Results are gathered as they
+complete and written at once (:class:`capsule_cosim.harness.sweep.table.ResultStore`);
+cells already in the output folder are skipped, a failed cell is recorded with its
+error and the sweep goes on.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import os
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,12 +34,21 @@ import dask
 from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
-from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.master import UserError, format_seconds
+from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
 from capsule_cosim.harness.scenarios.resolve import log_stderr
-from capsule_cosim.harness.sweep.cells import Cell, columns, expand, prepare_bases
+from capsule_cosim.harness.sweep.cells import (
+    Base,
+    Cell,
+    Timing,
+    columns,
+    expand,
+    prepare_bases,
+)
 from capsule_cosim.harness.sweep.spec import SweepSpec
 from capsule_cosim.harness.sweep.table import ResultStore
-from capsule_cosim.harness.sweep.worker import CellSettings, run_cell
+from capsule_cosim.harness.sweep.worker import CellSettings, generated_variant, run_cell
+from capsule_cosim.harness.workspace import prepare_out
 
 WORKER_TIMEOUT_S = 60.0
 """How long to wait for a worker to join a cluster given by address, s."""
@@ -94,6 +107,117 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def check_cluster(scheduler: str | None = None, workers: int | None = None) -> None:
+    """Refuse cluster options that cannot work (before anything starts or is written).
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running scheduler (None: a local cluster).
+    workers : int, optional
+        Worker processes of the local cluster.
+
+    Raises
+    ------
+    UserError
+        ``workers`` below 1, or given with ``scheduler``.
+    """
+    if scheduler is not None and workers is not None:
+        raise UserError("--workers applies to the local cluster; omit it with --scheduler")
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers {workers}: must be at least 1")
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.3g} h" if seconds >= 3600 else f"{seconds:.0f} s"
+
+
+def _check_timing(
+    spec: SweepSpec, cell: Cell, timing: Timing, varied: bool, confirmed: bool
+) -> None:
+    """Refuse the stop time for one cell's timing, as ``capsule-cosim run`` would."""
+    stop = timing.stop_time if spec.stop_time is None else spec.stop_time
+    what = "stop time (the scenario's)" if spec.stop_time is None else "stop_time"
+    where = f"file {spec.path}: {what} {float(stop):g} s"
+    cell_of = f"scenario {cell.scenario}"
+    if varied:
+        # the generated variant's steps follow its values: name them
+        cell_of += " with " + ", ".join(f"{t} = {v!r}" for t, v in cell.values)
+    span = stop - timing.start_time
+    if span <= 0:
+        raise UserError(
+            f"{where} is not after the start time {format_seconds(timing.start_time)} s "
+            f"of {cell_of}"
+        )
+    if (span / timing.base_step).denominator != 1:
+        raise UserError(
+            f"{where} is not a whole number of base steps of {float(timing.base_step):g} s "
+            f"after the start of {cell_of}"
+        )
+    steps = sum(-(-span // step) for step in timing.steps)
+    wall = steps * STEP_COST_S.get(spec.backend, min(STEP_COST_S.values()))
+    if wall > MAX_WALL_S and not confirmed:
+        raise UserError(
+            f"{where} means {steps:.3g} component steps in a cell of {cell_of}, at least "
+            f"{_hours(wall)} of wall time for that cell alone; add --yes to run it"
+        )
+
+
+def check_stop_times(
+    spec: SweepSpec,
+    bases: Mapping[str, Base],
+    cells: Sequence[Cell],
+    confirmed: bool = False,
+) -> None:
+    """Refuse a stop time that a cell's run would refuse, before any cell runs.
+
+    Each cell's scenario is checked as ``capsule-cosim run`` checks its own: the stop
+    time after the start, a whole number of base steps after it, and the run's least
+    wall time (its component steps times the least cost of one) within
+    :data:`~capsule_cosim.harness.run.control.MAX_WALL_S` unless ``confirmed``. A
+    generated variant's steps follow its rates, so its scenario is generated here; one
+    whose configuration refuses its values is left to fail in its own run, where the
+    sweep records the error as it records any failed cell.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+    bases : mapping
+        Its base scenarios (:func:`capsule_cosim.harness.sweep.cells.prepare_bases`).
+    cells : sequence of Cell
+        Its cells (:func:`capsule_cosim.harness.sweep.cells.expand`).
+    confirmed : bool
+        Accept cells projected over the wall-time limit.
+
+    Raises
+    ------
+    UserError
+        Naming the spec, the stop time, and the cell's scenario (and, for a generated
+        variant whose steps differ from its base's, the cell's values).
+    """
+    seeds = set() if spec.seeds is None else set(spec.seeds.targets)
+    checked: set[tuple[str, Timing]] = set()
+    variants: dict[tuple[str, tuple[tuple[str, Any], ...]], Timing | None] = {}
+    for cell in cells:
+        base = bases[cell.scenario]
+        timing: Timing | None = base.timing
+        if cell.mode == "generate":
+            # The seeds axis sets noise seeds, which do not enter the communication
+            # steps: cells that differ only by their seeds share one generated timing.
+            memo = (cell.scenario, tuple((t, v) for t, v in cell.values if t not in seeds))
+            if memo not in variants:
+                try:
+                    variants[memo] = Timing.of(generated_variant(cell.scenario, cell.values))
+                except ValueError:
+                    variants[memo] = None
+            timing = variants[memo]
+        if timing is None or (cell.scenario, timing) in checked:
+            continue
+        checked.add((cell.scenario, timing))
+        _check_timing(spec, cell, timing, timing != base.timing, confirmed)
+
+
 @contextlib.contextmanager
 def dask_client(
     scheduler: str | None = None,
@@ -117,9 +241,8 @@ def dask_client(
         ``workers`` below 1 or given with ``scheduler``; a scheduler that cannot be
         reached or has no worker within :data:`WORKER_TIMEOUT_S`.
     """
+    check_cluster(scheduler, workers)
     if scheduler is not None:
-        if workers is not None:
-            raise UserError("--workers applies to the local cluster; omit it with --scheduler")
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
@@ -136,8 +259,6 @@ def dask_client(
             client.close()
         return
     n = available_cores() if workers is None else workers
-    if n < 1:
-        raise UserError(f"--workers {n}: must be at least 1")
     with (
         dask.config.set(LOCAL_WORKER_CONFIG),
         LocalCluster(
@@ -188,8 +309,13 @@ def run_sweep(
     retry_failed: bool = False,
     dashboard_address: str = ":8787",
     log: Callable[[str], None] = log_stderr,
+    confirmed: bool = False,
 ) -> SweepOutcome:
     """Run the cells of ``spec`` not yet in ``out`` and write the results table there.
+
+    Every check comes first (:func:`check_cluster`, the cells' values, their stop time
+    by :func:`check_stop_times`); only then is ``out`` made and written and the cluster
+    started.
 
     Parameters
     ----------
@@ -211,17 +337,24 @@ def run_sweep(
         Dashboard address of the local cluster.
     log : callable
         Receives the lines to show (the counts, the dashboard's address).
+    confirmed : bool
+        Run cells whose wall time is projected over an hour (``--yes``).
 
     Raises
     ------
     UserError
-        A bad spec entry, a scenario that does not load, a value a cell cannot take,
-        or an output folder holding a sweep with other settings.
+        Bad cluster options, a bad spec entry, a scenario that does not load, a value or
+        stop time a cell cannot take, an output folder that cannot be written or holds
+        a sweep with other settings.
     """
     t0 = time.perf_counter()
+    if client is None:
+        check_cluster(scheduler, workers)
     bases = prepare_bases(spec, log)
     cells = expand(spec, bases)
+    check_stop_times(spec, bases, cells, confirmed)
     store = ResultStore(out, columns(spec, bases), _settings(spec))
+    prepare_out(Path(out))
     digests = {name: b.payload.digest for name, b in bases.items()}
     done = store.open(digests)
     changed = [n for n, d in store.previous.get("scenarios", {}).items() if digests.get(n, d) != d]

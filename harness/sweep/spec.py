@@ -198,13 +198,23 @@ def load_spec(path: Path | str) -> SweepSpec:
     Raises
     ------
     UserError
-        The file is missing or not TOML, or an entry is malformed (the message names it).
+        The file is missing, not UTF-8 or not TOML, or an entry is malformed (the
+        message names it).
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
     except OSError as exc:
         raise UserError(f"file {path}: cannot be read: {exc.strerror or exc}") from None
+    try:
+        # TOML is UTF-8 by definition, whatever the locale's encoding.
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(
+            f"file {path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"file {path}: not valid TOML: {exc}") from None
     return spec_from_dict(data, path)
