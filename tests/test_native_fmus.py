@@ -320,7 +320,7 @@ def test_noise_is_seeded(native: dict[str, Path], name: str) -> None:
             "substep_s",
             0.02,
             "CapsulePlantNative: parameter substep_s = 0.02 s is out of range: "
-            "accepted > 0.0 and <= 0.01",
+            "accepted >= 1e-06 and <= 0.01",
         ),
         (  # in range, but the centripetal term of the outputs overflows
             "omega0",

@@ -1,8 +1,8 @@
 """The variables of a component's model: an FMU's (modelDescription.xml) or a registry Block's.
 
 :class:`Variable` is what the loader and the slaves need of one variable: name,
-causality, type, declared start value and declared range (FMI ``min``/``max``, or a
-registry parameter's accepted range).
+causality, type, declared start value, declared range (FMI ``min``/``max``, or a
+registry parameter's accepted range), unit and variability.
 """
 
 from __future__ import annotations
@@ -34,6 +34,11 @@ class Variable:
         Declared range (FMI ``min``/``max``, inclusive; None: unbounded).
     min_open : bool
         The lower bound itself is refused (registry parameters declared ``low_open``).
+    unit : str or None
+        Declared unit of a Real (FMI ``unit``, or the ``unit`` of its declared type);
+        None: none declared.
+    variability : str or None
+        FMI 2.0 variability ('fixed', 'tunable', 'continuous', ...); None: not known.
     """
 
     name: str
@@ -43,6 +48,8 @@ class Variable:
     min: float | None = None
     max: float | None = None
     min_open: bool = False
+    unit: str | None = None
+    variability: str | None = None
 
     def range_error(self, value: float) -> str | None:
         """Why ``value`` is outside the declared range (None when it is inside)."""
@@ -56,12 +63,17 @@ class Variable:
 
 
 def block_variables(ctype: ComponentType) -> dict[str, Variable]:
-    """The variables of a registry component (inputs, outputs, FMI parameters)."""
+    """The variables of a registry component (inputs, outputs, FMI parameters).
+
+    Units are those its FMU declares (:mod:`fmus.capsule_fmu_adapter`): a Real's own,
+    '1' for a parameter without one, none for an Integer. Its parameters are fixed, as
+    in its FMU.
+    """
     out: dict[str, Variable] = {}
-    for p in ctype.block.INPUTS:
-        out[p.name] = Variable(p.name, "input", p.kind, float(p.start))
-    for p in ctype.block.OUTPUTS:
-        out[p.name] = Variable(p.name, "output", p.kind, float(p.start))
+    for causality, ports in (("input", ctype.block.INPUTS), ("output", ctype.block.OUTPUTS)):
+        for p in ports:
+            unit = p.unit if p.kind == "Real" else None
+            out[p.name] = Variable(p.name, causality, p.kind, float(p.start), unit=unit)
     for f in ctype.fmi_parameters():
         kind = "Integer" if f.type in ("int", int) else "Real"
         default = f.default
@@ -75,6 +87,8 @@ def block_variables(ctype: ComponentType) -> dict[str, Variable]:
             None if low is None else float(low),
             None if high is None else float(high),
             bool(f.metadata.get("low_open", False)),
+            str(f.metadata.get("unit") or "1") if kind == "Real" else None,
+            "fixed",
         )
     return out
 
@@ -101,7 +115,7 @@ def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[s
     variables : dict of str to Variable
         Every model variable by name; ``start`` is the declared start value of a Real,
         Integer or Boolean variable (Boolean as 0.0 or 1.0), else None; ``min`` and
-        ``max`` its declared range (or its declared type's).
+        ``max`` its declared range (or its declared type's), ``unit`` likewise.
     value_references : dict of str to int
         The FMI value reference of each variable.
     """
@@ -118,6 +132,16 @@ def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[s
         declared = getattr(v, "declaredType", None)
         low = _bound(v.min if v.min is not None else getattr(declared, "min", None))
         high = _bound(v.max if v.max is not None else getattr(declared, "max", None))
-        variables[v.name] = Variable(v.name, v.causality, v.type, start, low, high)
+        unit = v.unit if v.unit is not None else getattr(declared, "unit", None)
+        variables[v.name] = Variable(
+            v.name,
+            v.causality,
+            v.type,
+            start,
+            low,
+            high,
+            unit=None if unit is None else str(unit),
+            variability=v.variability,
+        )
         value_references[v.name] = v.valueReference
     return md, variables, value_references

@@ -10,8 +10,12 @@ shared library of this platform's format, and no member too large to extract. Ev
 ``.ssv`` value is checked against its variable's declared range (``min``/``max`` in the
 FMU's ``modelDescription.xml``, the parameter's accepted range in process) and a
 parameter may be given once per component, so a bad value is refused here, before any
-FMU starts. Every bad input stops with one :class:`UserError` naming the file, the
-component and the connector or parameter (and the value).
+FMU starts. A unit given on a connector or a value must be its variable's (no unit
+conversion is done), and a connection must join variables of one unit. The master
+annotation's events are checked like the ``.ssv`` values (their variable's type and
+range) and against what their action may write; a variable is recorded once. Every bad
+input stops with one :class:`UserError` naming the file, the component and the
+connector or parameter (and the value).
 """
 
 from __future__ import annotations
@@ -39,7 +43,14 @@ from capsule_cosim.harness.master import (
     to_fraction,
 )
 from capsule_cosim.harness.ssp.archive import check_sizes, safe_extract
-from capsule_cosim.harness.ssp.model import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
+from capsule_cosim.harness.ssp.model import (
+    ComponentSpec,
+    ConnectionSpec,
+    ConnectorSpec,
+    Scenario,
+    integer_out_of_range,
+    not_of_type,
+)
 from capsule_cosim.harness.ssp.reader import MasterAnnotation, SsdComponent, SsdDocument, read_ssp
 
 DEFAULT_START = "0"
@@ -212,6 +223,11 @@ def _model_variables(
     return found
 
 
+def _unit_of(var: Variable) -> str:
+    """The variable's unit as a message names it."""
+    return "none declared" if var.unit is None else var.unit
+
+
 def _connectors(
     comp: SsdComponent, where: str, variables: Mapping[str, Variable]
 ) -> tuple[ConnectorSpec, ...]:
@@ -236,6 +252,10 @@ def _connectors(
             )
         if typ not in ("Real", "Integer"):
             raise UserError(f"{kw}: type {typ} is not supported (Real or Integer)")
+        # The master passes values unconverted, so a connector in another unit than
+        # its variable's would carry numbers in the wrong unit.
+        if k.unit is not None and k.unit != var.unit:
+            raise UserError(f"{kw}: declared in {k.unit}, the variable's unit is {_unit_of(var)}")
         out.append(ConnectorSpec(k.name, k.kind, typ))  # type: ignore[arg-type]
     return tuple(out)
 
@@ -267,6 +287,12 @@ def _parameters(
                 raise UserError(
                     f"{pw}: type mismatch: {p.type} value for {article} {var.type} variable"
                 )
+            # The value is handed to the model as written: one in another unit than the
+            # variable's would be taken as a number in the variable's unit.
+            if p.unit is not None and p.unit != var.unit:
+                raise UserError(
+                    f"{pw}: value given in {p.unit}, the variable's unit is {_unit_of(var)}"
+                )
             if isinstance(p.value, float) and not math.isfinite(p.value):
                 raise UserError(f"{pw}: value {p.value} is not finite")
             if isinstance(p.value, (int, float)) and not isinstance(p.value, bool):
@@ -277,7 +303,7 @@ def _parameters(
     return tuple(out)
 
 
-def _step(comp: SsdComponent, base: Fraction, label: str) -> Fraction:
+def _step(comp: SsdComponent, base: Fraction, label: str, run: Fraction) -> Fraction:
     hint = comp.step_size_hint
     if hint is None:
         return base
@@ -287,11 +313,20 @@ def _step(comp: SsdComponent, base: Fraction, label: str) -> Fraction:
             f"file {label}: component {comp.name}: StepSizeHint {hint} s is not a multiple of "
             f"the base step {format_seconds(base)} s (unrepresentable rate)"
         )
+    # A component whose first step ends after the stop time never publishes an
+    # output within the run.
+    if 0 < run < step:
+        raise UserError(
+            f"file {label}: component {comp.name}: StepSizeHint {hint} s is longer than the "
+            f"run ({format_seconds(run)} s)"
+        )
     return step
 
 
 def _connections(
-    doc: SsdDocument, by_name: Mapping[str, ComponentSpec]
+    doc: SsdDocument,
+    by_name: Mapping[str, ComponentSpec],
+    variables: Mapping[str, Mapping[str, Variable]],
 ) -> dict[tuple[str, str], ConnectionSpec]:
     """Each connected input ``(component, connector)`` -> its connection, in order."""
     driven: dict[tuple[str, str], ConnectionSpec] = {}
@@ -327,6 +362,15 @@ def _connections(
                 f"is {a.type}, "
                 f"component {spec.end_element} connector {b.name} is {b.type}"
             )
+        # The master copies values unconverted, so both ends must be in one unit; a
+        # variable without a declared unit cannot be compared and is taken as it is.
+        ua = variables[spec.start_element][a.name].unit
+        ub = variables[spec.end_element][b.name].unit
+        if ua is not None and ub is not None and ua != ub:
+            raise UserError(
+                f"{cw}: unit mismatch: {spec.start_element}.{a.name} is in {ua}, "
+                f"{spec.end_element}.{b.name} is in {ub}"
+            )
         key = (spec.end_element, spec.end_connector)
         if key in driven:
             raise UserError(
@@ -359,12 +403,12 @@ def _check(
             fmus[comp.name] = root / comp.source
         connectors = _connectors(comp, where, vars_)
         parameters = _parameters(comp, vars_, backend)
-        step = _step(comp, base, doc.label)
+        step = _step(comp, base, doc.label, stop - start)
         components.append(
             ComponentSpec(comp.name, comp.source, step, connectors, parameters, comp.description)
         )
 
-    driven = _connections(doc, {c.name: c for c in components})
+    driven = _connections(doc, {c.name: c for c in components}, variables)
     for c in components:
         bound = {k for k, _ in c.parameters}
         declared = {k.name for k in c.connectors if k.kind == "input"}
@@ -377,7 +421,7 @@ def _check(
                     "connected nor given a start value"
                 )
 
-    events, recorded, record_step = _master(doc.master, doc.label, variables, driven, start)
+    events, recorded, record_step = _master(doc.master, doc.label, variables, driven, start, stop)
     scenario = Scenario(
         name=doc.name,
         description=doc.description,
@@ -393,17 +437,60 @@ def _check(
     return LoadedScenario(scenario, root, label, variables, fmus)
 
 
+def _event_value(text: str, var: Variable, where: str) -> float:
+    """An event's ``value`` as a number its variable takes (the checks of ``.ssv`` values).
+
+    Raises
+    ------
+    UserError
+        The variable is no Real, Integer or Boolean, the text is not of its type (a
+        finite Real, an Integer of 32 bits, a Boolean true/false/1/0) or it lies outside
+        its declared range; ``where`` names the event.
+    """
+    v = text.strip()
+    kind = var.type
+    if kind not in ("Real", "Integer", "Boolean"):
+        raise UserError(f"{where}: {var.name} is a {kind} variable; an event value is a number")
+    try:
+        if kind == "Boolean":
+            if v.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(v)
+            return float(v.lower() in ("true", "1"))
+        number = float(v)
+    except ValueError:
+        raise UserError(f"{where}: value {text!r} {not_of_type(kind)}") from None
+    if not math.isfinite(number):
+        raise UserError(f"{where}: value {text!r} is not finite")
+    if kind == "Integer":
+        if not number.is_integer():
+            raise UserError(f"{where}: value {text!r} {not_of_type(kind)}")
+        outside = integer_out_of_range(int(number))
+        if outside:
+            raise UserError(f"{where}: value {text!r} {outside}")
+    reason = var.range_error(number)
+    if reason is not None:
+        raise UserError(f"{where}: value {text!r} is {reason} declared for {var.name}")
+    return number
+
+
 def _master(
     master: MasterAnnotation | None,
     label: str,
     variables: Mapping[str, Mapping[str, Variable]],
     driven: Mapping[tuple[str, str], ConnectionSpec],
     start: Fraction,
+    stop: Fraction,
 ) -> tuple[tuple[TimedEvent, ...], tuple[str, ...], Fraction]:
     """Timed events, recorded outputs and recording period of the master annotation."""
     if master is None:
         return (), (), Fraction(1, 1000)
     record_step = _fraction(master.record_step, "recordStep", label)
+    # A period longer than the run records the start alone.
+    if 0 < stop - start < record_step:
+        raise UserError(
+            f"file {label}: recordStep {master.record_step} s is longer than the run "
+            f"({format_seconds(stop - start)} s)"
+        )
 
     def check_var(full: str, what: str) -> tuple[str, str, Variable]:
         comp, _, var = full.partition(".")
@@ -415,11 +502,14 @@ def _master(
             )
         return comp, var, variables[comp][var]
 
-    recorded = []
+    recorded: list[str] = []
     for full in master.records:
         _, _, v = check_var(full, "recorded variable")
         if v.causality != "output":
             raise UserError(f"file {label}: recorded variable {full!r} is not an output")
+        # results.csv has one column per recorded variable, named by it.
+        if full in recorded:
+            raise UserError(f"file {label}: {full} is recorded twice")
         recorded.append(full)
     events = []
     for ev in master.events:
@@ -432,16 +522,9 @@ def _master(
             raise UserError(
                 f"file {label}: event on {full!r}: time {float(t)} s is before the start"
             )
-        value = None
-        if ev.value is not None:
-            try:
-                value = float(ev.value)
-            except ValueError:
-                raise UserError(
-                    f"file {label}: event on {full!r}: value {ev.value!r} is not a number"
-                ) from None
+        at = f"file {label}: event at t = {format_seconds(t)} s"
         if action == "set":
-            if value is None:
+            if ev.value is None:
                 raise UserError(f"file {label}: event set {full!r}: needs a value")
             if (comp, var) in driven:
                 raise UserError(
@@ -452,6 +535,20 @@ def _master(
                 raise UserError(
                     f"file {label}: event set {full!r}: cannot set an output; use 'override'"
                 )
+            # FMI 2.0 lets a running slave be given a new value only on an input or a
+            # tunable parameter; a fixed one is taken at initialisation alone.
+            if v.causality != "input" and not (
+                v.causality == "parameter" and v.variability == "tunable"
+            ):
+                what = (
+                    f"a {v.variability or 'fixed'} parameter"
+                    if v.causality == "parameter"
+                    else f"a {v.causality} variable"
+                )
+                raise UserError(
+                    f"{at} sets {full}, {what} (set writes an unconnected input or a "
+                    "tunable parameter)"
+                )
         elif v.causality not in ("input", "output") or (
             v.causality == "input" and (comp, var) not in driven
         ):
@@ -459,5 +556,6 @@ def _master(
                 f"file {label}: event {action} {full!r}: only connected inputs and outputs "
                 "can be overridden"
             )
+        value = None if ev.value is None else _event_value(ev.value, v, f"{at} {action}s {full}")
         events.append(TimedEvent(t, full, action, value))  # type: ignore[arg-type]
     return tuple(events), tuple(recorded), record_step

@@ -16,8 +16,10 @@ its ``SystemStructure.ssd`` and bound ``.ssv`` files.
 
 Refused here, each with the file and the element named: a component that is not an
 FMU (``type`` other than ``application/x-fmu-sharedlibrary``, e.g. a nested
-``application/x-ssp-definition``), a parameter given twice in one ``.ssv``, and an
-SSD or SSV file larger than :data:`MAX_XML_BYTES`.
+``application/x-ssp-definition``), a connector declared twice in one component, a
+parameter given twice in one ``.ssv``, an OSP ``StepSizeHint`` or
+``FixedStepAlgorithm`` without its value, and an SSD or SSV file larger than
+:data:`MAX_XML_BYTES`.
 """
 
 from __future__ import annotations
@@ -55,11 +57,22 @@ MAX_XML_BYTES = 64 * 2**20
 
 @dataclass(frozen=True)
 class SsdConnector:
-    """A connector as declared: ``name``, ``kind`` and its SSC type element (None if none)."""
+    """A connector as declared.
+
+    Attributes
+    ----------
+    name, kind : str
+        Its ``name`` and ``kind`` attributes.
+    type : str or None
+        Its SSC type element ('Real', 'Integer', ...; None if none).
+    unit : str or None
+        That element's ``unit`` attribute (None if absent).
+    """
 
     name: str
     kind: str
     type: str | None
+    unit: str | None = None
 
 
 @dataclass(frozen=True)
@@ -76,12 +89,15 @@ class SsvParameter:
         The ``value`` attribute as written.
     value : float, int, bool or str
         The value (float for Real, int for Integer, bool for Boolean, else the text).
+    unit : str or None
+        The unit the value is given in (a Real's ``unit`` attribute; None if absent).
     """
 
     name: str
     type: str
     text: str
     value: ParamValue
+    unit: str | None = None
 
 
 @dataclass(frozen=True)
@@ -251,8 +267,15 @@ def _validate(root: etree._Element, schema_file: str, label: str) -> None:
         )
 
 
-def _annotation_value(el: etree._Element | None, where: tuple[str, str]) -> str | None:
-    """``where = (path, attribute)`` inside the OSP annotation of ``el`` (None if absent)."""
+def _annotation_value(el: etree._Element | None, where: tuple[str, str], label: str) -> str | None:
+    """``where = (path, attribute)`` inside the OSP annotation of ``el`` (None if absent).
+
+    Raises
+    ------
+    UserError
+        The element is there without the attribute: the step it stands for is unknown,
+        and taking the default instead would run at a rate nobody asked for.
+    """
     if el is None:
         return None
     path, attr = where
@@ -260,7 +283,10 @@ def _annotation_value(el: etree._Element | None, where: tuple[str, str]) -> str 
         if a.get("type") == OSP_TYPE:
             hit = a.find(path, NS)
             if hit is not None:
-                return hit.get(attr)
+                value = hit.get(attr)
+                if value is None:
+                    raise UserError(f"{label}: {path.split(':')[-1]} has no {attr}")
+                return value
     return None
 
 
@@ -283,8 +309,22 @@ def _master_annotation(system: etree._Element) -> MasterAnnotation | None:
     )
 
 
-def _connector_type(el: etree._Element) -> str | None:
-    return next((t for t in VALUE_TYPES if el.find(f"ssc:{t}", NS) is not None), None)
+def _connector(name: str, kind: str, el: etree._Element) -> SsdConnector:
+    """The connector ``el`` with its type element and unit."""
+    for t in VALUE_TYPES:
+        typed = el.find(f"ssc:{t}", NS)
+        if typed is not None:
+            return SsdConnector(name, kind, t, typed.get("unit"))
+    return SsdConnector(name, kind, None)
+
+
+def _no_repeated_connectors(connectors: tuple[SsdConnector, ...], where: str) -> None:
+    """Refuse a connector name declared twice: the master binds each name once."""
+    seen: set[str] = set()
+    for c in connectors:
+        if c.name in seen:
+            raise UserError(f"{where}: connector {c.name} is declared twice")
+        seen.add(c.name)
 
 
 def _check_bindings(el: etree._Element, where: str, members: _Members) -> list[str]:
@@ -322,7 +362,8 @@ def _value(p: fmpy_ssd.Parameter, label: str) -> SsvParameter:
             value = text
     except ValueError:
         raise UserError(f"file {label}: parameter {p.name}: {text!r} {not_of_type(kind)}") from None
-    return SsvParameter(str(p.name), kind, text, value)
+    unit = getattr(p, "unit", None)
+    return SsvParameter(str(p.name), kind, text, value, None if unit is None else str(unit))
 
 
 def _no_repeats(values: tuple[SsvParameter, ...], where: str) -> None:
@@ -386,12 +427,14 @@ def read_ssp(path: Path | str) -> SsdDocument:
     read = [e for e in ssd.system.elements if isinstance(e, fmpy_ssd.Component)]
     components = []
     for el, comp, sources in zip(elements, read, bound, strict=True):
+        where = f"file {ssd_label}: component {comp.name}"
         connectors = tuple(
-            SsdConnector(str(c.name or ""), str(c.kind or ""), _connector_type(k))
+            _connector(str(c.name or ""), str(c.kind or ""), k)
             for c, k in zip(
                 comp.connectors, el.findall("ssd:Connectors/ssd:Connector", NS), strict=True
             )
         )
+        _no_repeated_connectors(connectors, where)
         sets = []
         for binding, src in zip(comp.parameterBindings, sources, strict=True):
             ssv_label = f"{label}/{src}"
@@ -405,7 +448,7 @@ def read_ssp(path: Path | str) -> SsdDocument:
                 description=el.get("description", ""),
                 connectors=connectors,
                 parameter_sets=tuple(sets),
-                step_size_hint=_annotation_value(el, STEP_SIZE_HINT),
+                step_size_hint=_annotation_value(el, STEP_SIZE_HINT, where),
             )
         )
     connections = tuple(
@@ -423,6 +466,6 @@ def read_ssp(path: Path | str) -> SsdDocument:
         connections=connections,
         start_time=de.get("startTime") if de is not None else None,
         stop_time=de.get("stopTime") if de is not None else None,
-        base_step=_annotation_value(de, BASE_STEP),
+        base_step=_annotation_value(de, BASE_STEP, f"file {ssd_label}: DefaultExperiment"),
         master=_master_annotation(system),
     )
