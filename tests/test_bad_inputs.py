@@ -306,6 +306,13 @@ CASES = [
         ("component controller: rate_hz = 1000 Hz", "N_p = 2000", "<= 200"),
     ),
     Case(
+        "param-digits-grouped-as-in-python",
+        good_folder,
+        run_args("inprocess", "--param", "plant.alpha=1_0"),
+        2,
+        ("--param plant.alpha=1_0", "'1_0'"),
+    ),
+    Case(
         "param-integer-beyond-32-bits",
         good_folder,
         run_args("inprocess", "--param", "camera.seed=4294967301"),

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import textwrap
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,7 @@ from capsule_cosim.harness.scenarios.slots import (
     contract_table,
     slot_contract,
 )
+from capsule_cosim.harness.scenarios.swap import swap
 from capsule_cosim.harness.ssp import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -233,6 +235,49 @@ def test_swap_refuses_a_misfit_and_writes_nothing(misfits: dict[str, Path], tmp_
     result = cli("swap", SCENARIO, "--slot", "controller", "--fmu", fmu, "--out", out, cwd=tmp_path)
     assert refusal_lines(result) == MISFITS["NoOmegaHat"][3]
     assert not out.exists()
+
+
+def _rewritten(fmu: Path, dest: Path, keep: Callable[[str], bool], xml: bytes = b"") -> Path:
+    """A copy of ``fmu`` with the members ``keep`` accepts, ``fmiVersion="2.0"`` in its
+    model description replaced by ``xml`` when given."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(dest, "w") as out:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml" and xml:
+                data = data.replace(b'fmiVersion="2.0"', xml)
+            if keep(item.filename):
+                out.writestr(item, data)
+    return dest
+
+
+def test_an_fmu_without_a_binary_here_fits_but_is_not_swapped_in(
+    tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    """The contract holds whatever the platform; the swapped archive must run here."""
+    mpc = built_fmus(tmp_path_factory.getbasetemp())["MpcController"]
+    fmu = _rewritten(mpc, tmp_path / "elsewhere.fmu", lambda n: not n.startswith("binaries/"))
+    fit = check_slot(fmu, "controller")
+    assert fit.fits
+    (note,) = fit.notes
+    assert note.startswith("FMU elsewhere.fmu has no binary for this platform (binaries/")
+    assert note.endswith("it has no binaries (it cannot run on this machine)")
+    out = tmp_path / "new.ssp"
+    with pytest.raises(UserError, match=r"^--fmu: FMU .*elsewhere.fmu has no binary"):
+        swap(SCENARIO, "controller", fmu, out, log=lambda line: None)
+    assert not out.exists()
+
+
+def test_an_fmu_of_another_fmi_version_is_named_so(
+    tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    mpc = built_fmus(tmp_path_factory.getbasetemp())["MpcController"]
+    fmu = _rewritten(mpc, tmp_path / "v3.fmu", lambda n: True, b'fmiVersion="3.0"')
+    with pytest.raises(UserError) as refused:
+        check_slot(fmu, "controller")
+    assert str(refused.value) == (
+        f"FMU {fmu}: cannot read its model description: it is an FMI 3.0 FMU; "
+        "FMI 2.0 co-simulation FMUs are supported"
+    )
 
 
 def test_check_slot_refuses_unknown_slot_and_missing_file(tmp_path: Path) -> None:

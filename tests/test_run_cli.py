@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -108,3 +109,20 @@ def test_a_second_signal_inside_an_fmus_set_up_is_an_interruption(
     argv = ["run", "mpc_cam30_0to30", "--backend", "inprocess", "--out", str(tmp_path / "o")]
     assert cli_main.main(argv) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["capsule-cosim run: interrupted"]
+
+
+def test_a_run_from_a_later_start_time_reports_its_own_span(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """SSP's startTime may be after 0: the summary and the real-time factor count the
+    simulated span from it."""
+    folder = tmp_path / "late"
+    shutil.copytree(workspace.SCENARIO_SOURCES / "mpc_cam30_0to30", folder)
+    ssd = folder / "SystemStructure.ssd"
+    ssd.write_text(ssd.read_text().replace('startTime="0.0"', 'startTime="1.5"', 1))
+    argv = ["run", str(folder), "--backend", "inprocess", "--stop-time", "2", "--no-plot"]
+    assert cli_main.main([*argv, "--out", str(tmp_path / "o")]) == 0
+    summary = capsys.readouterr().out.strip().splitlines()[-1]
+    assert " 0.5 s simulated in " in summary
+    rows = read_csv(str(tmp_path / "o" / "results.csv"))
+    assert (rows["time"][0], rows["time"][-1]) == (1.5, 2.0)

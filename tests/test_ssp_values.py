@@ -144,6 +144,21 @@ CASES: list[tuple[str, Edit, tuple[str, ...]]] = [
         (SSD_NAME, '<osp:FixedStepAlgorithm baseStepSize="0.001"/>', "<osp:FixedStepAlgorithm/>"),
         (f"{SSD_NAME}: DefaultExperiment: FixedStepAlgorithm has no baseStepSize",),
     ),
+    (
+        "connection-transformation",
+        (
+            SSD_NAME,
+            '<ssd:Connection startElement="plant" startConnector="omega" endElement="imu" '
+            'endConnector="omega"/>',
+            '<ssd:Connection startElement="plant" startConnector="omega" endElement="imu" '
+            'endConnector="omega"><ssc:LinearTransformation factor="2.0" offset="0.0"/>'
+            "</ssd:Connection>",
+        ),
+        (
+            f"{SSD_NAME}: connection plant.omega -> imu.omega: a LinearTransformation is "
+            "not supported (values are passed unchanged)",
+        ),
+    ),
 ]
 FMU_CASES = ("set-fixed-parameter", "ssv-unit-deg", "connector-unit", "connection-units")
 """The cases the FMU's model description decides, run on the FMU backend too."""

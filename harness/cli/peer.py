@@ -134,5 +134,5 @@ def _estimator(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
-    _say(f"{run.name}: {run.result.sim_s:.1f} s simulated; results in {run.out}")
+    _say(f"{run.name}: {run.result.simulated_s:.1f} s simulated; results in {run.out}")
     return 0

@@ -145,7 +145,7 @@ def _main(args: argparse.Namespace) -> int:
     settle = "not settled" if ts is None else f"settles in {ts:.2f} s"
     print(
         f"{run.name}: {settle}, overshoot {metrics['overshoot_deg']:.1f} deg, "
-        f"{result.sim_s:.1f} s simulated in {result.wall_s:.2f} s "
+        f"{result.simulated_s:.1f} s simulated in {result.wall_s:.2f} s "
         f"({result.real_time_factor:.1f}x real time); results in {run.out}"
     )
     return 0

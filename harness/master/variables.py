@@ -7,9 +7,11 @@ registry parameter's accepted range), unit and variability.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 from fmpy import read_model_description
 
@@ -100,6 +102,22 @@ def _bound(text: Any) -> float | None:
         return None
 
 
+def _declared_version(fmu_path: Path) -> str | None:
+    """The ``fmiVersion`` attribute of an FMU's ``modelDescription.xml`` (None: not found)."""
+    try:
+        with zipfile.ZipFile(fmu_path) as zf, zf.open("modelDescription.xml") as fh:
+            _, root = next(ElementTree.iterparse(fh, events=("start",)))  # the root only
+    except (OSError, KeyError, StopIteration, zipfile.BadZipFile, ElementTree.ParseError):
+        return None
+    return root.get("fmiVersion")
+
+
+def _require_fmi2(version: str | None) -> None:
+    """Refuse an FMU that declares another FMI version than 2.0."""
+    if version is not None and version != "2.0":
+        raise ValueError(f"it is an FMI {version} FMU; FMI 2.0 co-simulation FMUs are supported")
+
+
 def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[str, int]]:
     """The variables of an FMU, read from its ``modelDescription.xml``.
 
@@ -118,8 +136,20 @@ def read_fmu_variables(fmu_path: Path) -> tuple[Any, dict[str, Variable], dict[s
         ``max`` its declared range (or its declared type's), ``unit`` likewise.
     value_references : dict of str to int
         The FMI value reference of each variable.
+
+    Raises
+    ------
+    ValueError
+        The FMU declares another FMI version than 2.0.
     """
-    md = read_model_description(str(fmu_path), validate=False)
+    try:
+        md = read_model_description(str(fmu_path), validate=False)
+    except Exception:
+        # A description of another FMI version may not even parse as FMI 2.0 does:
+        # the version it declares is the reason then.
+        _require_fmi2(_declared_version(fmu_path))
+        raise
+    _require_fmi2(md.fmiVersion)
     variables: dict[str, Variable] = {}
     value_references: dict[str, int] = {}
     for v in md.modelVariables:

@@ -177,6 +177,8 @@ class RunResult:
         wall-time projection).
     rows : int
         Rows recorded.
+    start_s : float
+        Start time of the run, s (the SSD's ``startTime``).
     """
 
     data: dict[str, np.ndarray]
@@ -186,11 +188,17 @@ class RunResult:
     steps: dict[str, int] = field(default_factory=dict)
     stop: Stop | None = None
     rows: int = 0
+    start_s: float = 0.0
+
+    @property
+    def simulated_s(self) -> float:
+        """Simulated time span of the run, s (from its start to :attr:`sim_s`)."""
+        return self.sim_s - self.start_s
 
     @property
     def real_time_factor(self) -> float:
         """Simulated seconds per wall-clock second."""
-        return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
+        return self.simulated_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
 def run_loaded(
@@ -313,4 +321,6 @@ def run_loaded(
     data = obs.arrays() if keep else {"time": np.empty(0)}
     early = ex.halt is not None and ex.time < float(stop)  # a request after the end is moot
     halted = control.stop if control is not None and early and err is None else None
-    return RunResult(data, wall, ex.time, err, steps, halted, obs.rows_seen)
+    return RunResult(
+        data, wall, ex.time, err, steps, halted, obs.rows_seen, float(loaded.scenario.start_time)
+    )

@@ -44,6 +44,8 @@ def _typed(text: str, value: str, kind: str) -> ParamValue:
     """``value`` parsed as an FMI ``kind``; UserError naming the override if it does not."""
     v = value.strip()
     try:
+        if "_" in v and kind in ("Real", "Integer", "Enumeration"):
+            raise ValueError(v)  # Python's digit grouping; not a number in an .ssv either
         if kind == "Real":
             number = float(v)
             if not math.isfinite(number):

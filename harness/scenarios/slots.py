@@ -29,6 +29,7 @@ from capsule_cosim.components.base import Port
 from capsule_cosim.components.registry import COMPONENTS, ComponentType
 from capsule_cosim.harness.master import UserError, read_fmu_variables
 from capsule_cosim.harness.ssp import ComponentSpec, Scenario
+from capsule_cosim.harness.ssp.loader import check_fmu_binary
 
 SLOTS: tuple[str, ...] = tuple(dict.fromkeys(c.role for c in COMPONENTS.values()))
 """The slots, in the registry's order."""
@@ -233,6 +234,11 @@ def check_slot(fmu: Path | str, slot: str) -> SlotFit:
             mismatch, note = _unit_check(v, port)
             bad.extend([mismatch] if mismatch else [])
             notes.extend([note] if note else [])
+    if md.coSimulation is not None:
+        try:  # a binary for another platform fits the slot, but runs elsewhere only
+            check_fmu_binary(fmu, str(md.coSimulation.modelIdentifier), "binary", fmu.name)
+        except UserError as exc:
+            notes.append(f"{str(exc).removeprefix('binary: ')} (it cannot run on this machine)")
     names = {p.name for p in contract}
     extra = tuple(
         v.name

@@ -29,6 +29,7 @@ from capsule_cosim.harness.scenarios.slots import (
     slot_component,
 )
 from capsule_cosim.harness.ssp import load_scenario, write_sources
+from capsule_cosim.harness.ssp.loader import check_fmu_binary
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,9 @@ def swap(
     if out.suffix != ".ssp":
         raise UserError(f"--out {out}: the new scenario must be a .ssp file")
     fit = check_slot(fmu, slot).require()
+    # The new archive is loaded before it is written: an FMU that cannot run here stops
+    # the swap now, naming the FMU.
+    check_fmu_binary(fmu, fit.model, "--fmu", str(fmu))
     archive = resolve(scenario, "fmu", log)
     loaded = load_scenario(archive, backend="fmu")
     try:

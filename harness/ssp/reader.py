@@ -290,6 +290,22 @@ def _annotation_value(el: etree._Element | None, where: tuple[str, str], label: 
     return None
 
 
+def _no_transformations(system: etree._Element, label: str) -> None:
+    """Refuse a connection that transforms its value (SSP's linear or mapping
+    transformations): the master copies each value unchanged, so the transformation
+    would be silently lost."""
+    for el in system.iterfind("ssd:Connections/ssd:Connection", NS):
+        for child in el:
+            name = etree.QName(child).localname
+            if name.endswith("Transformation"):
+                start = f"{el.get('startElement')}.{el.get('startConnector')}"
+                end = f"{el.get('endElement')}.{el.get('endConnector')}"
+                raise UserError(
+                    f"file {label}: connection {start} -> {end}: a {name} is not supported "
+                    "(values are passed unchanged)"
+                )
+
+
 def _master_annotation(system: etree._Element) -> MasterAnnotation | None:
     master = None
     for a in system.iterfind("ssd:Annotations/ssc:Annotation", NS):
@@ -457,6 +473,7 @@ def read_ssp(path: Path | str) -> SsdDocument:
         )
         for c in ssd.system.connections
     )
+    _no_transformations(system, ssd_label)
     de = root.find("ssd:DefaultExperiment", NS)
     return SsdDocument(
         label=ssd_label,
