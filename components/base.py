@@ -269,6 +269,13 @@ class Block(ABC):
                 raise KeyError(f"{type(self).__name__} has no input {name!r}")
             self.u[name] = float(value)
 
+    def check_start(self, t: float) -> None:  # noqa: B027 (a hook; most Blocks accept any)
+        """Refuse start values of the inputs that no step could accept (ValueError).
+
+        Called once the start values are set, at initialisation, so that a bad value
+        known before the run stops its set-up; a Block without such inputs accepts any.
+        """
+
     def check_inputs(self, t: float) -> None:
         """Raise ValueError if an input is NaN or infinite, naming it and the time."""
         for name, value in self.u.items():

@@ -56,6 +56,11 @@ class OnOffController(ScheduledController):
         sample, whatever the communication step (the switching logic's cycle)."""
         self._init_schedule(self.params.rate_hz, -1.0)
 
+    def check_start(self, t: float) -> None:
+        """A target beyond the coils' reach stops the set-up (a fixed current has none)."""
+        if self.params.current < 0.0:
+            self.check_target(t, self.reach, 1.0)
+
     def compute(self, t: float) -> float:
         p = self.params
         if p.current >= 0.0:
@@ -359,6 +364,10 @@ class MpcController(ScheduledController):
         self.last_status = "hold"
         self.u_prev = cmd
         return cmd
+
+    def check_start(self, t: float) -> None:
+        """A target beyond the coils' reach stops the set-up."""
+        self.check_target(t, self.reach, self.limit, self.authority)
 
     def compute(self, t: float) -> float:
         p = self.params

@@ -268,6 +268,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self.failed: str | None = None
         self._u = {p.name: float(p.start) for p in block_cls.INPUTS}
         self._y = {p.name: float(p.start) for p in block_cls.OUTPUTS}
+        self._start_time = 0.0
         self._plans: tuple[dict[tuple[int, ...], Any], ...] = ({}, {}, {}, {})
         """Exchange plans of get_real, set_real, get_integer, set_integer (:meth:`_plan`)."""
         for f in self.param_fields:
@@ -401,9 +402,16 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
     def _make_block(self) -> None:
         block = self.ctype.make(**self.params)
         block.u.update(self._u)
+        block.check_start(self._start_time)
         self._u = block.u
         self._y = block.y
         self.block = block
+
+    def setup_experiment(
+        self, start_time: float, stop_time: float | None = None, tolerance: float | None = None
+    ) -> None:
+        """Keep the start time (s): the Block checks its start inputs at that instant."""
+        self._start_time = float(start_time)
 
     def exit_initialization_mode(self) -> None:
         """Build the Block from the parameter values (errors are logged, not raised)."""

@@ -8,6 +8,7 @@ printed. The scenario cases stop before any FMU steps: no results.csv is written
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -417,6 +418,20 @@ CASES = [
         )
     ),
     Case(
+        "reproduce-stops-before-control-starts",
+        lambda i: i.tmp,
+        lambda p, i: ["reproduce", "--stop-time", "0.5", "--out", str(p / "r")],
+        2,
+        ("--stop-time 0.5", "control starts at 1 s"),
+    ),
+    Case(
+        "reproduce-projected-over-an-hour",
+        lambda i: i.tmp,
+        lambda p, i: ["reproduce", "--stop-time", "1e7", "--jobs", "1", "--out", str(p / "r")],
+        2,
+        ("--stop-time 1e+07", "h of wall time on 1 worker(s); add --yes to run it"),
+    ),
+    Case(
         "cache-variable-names-a-file",
         lambda i: (i.monkeypatch.setenv(workspace.CACHE_ENV, str(a_file(i))), i.tmp)[1],
         lambda p, i: ["build", "--no-ssp"],
@@ -489,14 +504,35 @@ def test_a_value_an_fmu_refuses_at_initialisation_is_named_with_its_reason(
     )
 
 
-def test_a_target_beyond_the_table_stops_at_control_start_in_one_line(
+def test_a_target_beyond_the_table_given_for_the_run_stops_its_set_up(
     bad_input_base: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """114.6 deg lies beyond the FE table (0-90 deg): no warning of the table's clamp
-    precedes the controller's one line, and the second of results before it is kept."""
+    """114.6 deg lies beyond the FE table (0-90 deg): a target known before the run is
+    refused before its first step, with no warning of the table's clamp before the line."""
     out = tmp_path / "out"
     args = ["run", str(bad_input_base[0]), "--backend", "inprocess", "--out", str(out)]
     rc = main([*args, "--stop-time", "1.5", "--param", "controller.theta_ref=2.0"])
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert "component controller failed during set-up" in line
+    assert "theta_ref = 114.59 deg at t = 0.000000 s is beyond the coils' reach" in line
+    assert not (out / "results.csv").exists()
+
+
+def test_a_target_beyond_the_table_set_during_the_run_stops_it_at_control_start(
+    bad_input_base: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Set by an event at 0.5 s, the target is refused when the controller first reads
+    it, and the second of results before it is kept."""
+    folder = tmp_path / "late_target"
+    shutil.copytree(bad_input_base[0], folder)
+    ssd = folder / "SystemStructure.ssd"
+    record = '<cc:Record variable="driver.i4"/>'
+    event = '<cc:Event time="0.5" action="set" variable="controller.theta_ref" value="2.0"/>'
+    ssd.write_text(ssd.read_text().replace(record, record + event, 1))
+    out = tmp_path / "out"
+    args = ["run", str(folder), "--backend", "inprocess", "--out", str(out)]
+    rc = main([*args, "--stop-time", "1.5"])
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert rc == 1
     assert "theta_ref = 114.59 deg at t = 1.000000 s is beyond the coils' reach" in line

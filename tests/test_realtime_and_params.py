@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from capsule_cosim.harness.master.pacing import RealTimePacer
+from capsule_cosim.harness.master.pacing import WAKE_S, RealTimePacer
 
 
 def _run(tmp_path: Path, *extra: str) -> tuple[subprocess.CompletedProcess[str], dict]:
@@ -48,6 +49,33 @@ def test_pacer_counts_late_instants_as_overruns() -> None:
     assert p.overruns == sum(1 for x in p.lateness if x > 1e-5)
     with pytest.raises(ValueError, match="finite positive"):
         RealTimePacer(0.0)
+
+
+def test_a_stop_request_ends_the_pacers_wait() -> None:
+    """At 1e-6 times real time the next instant is due in hours; a stop ends the wait
+    within a slice of the sleep."""
+    p = RealTimePacer(1e-6)
+    p.observe(0.0, None)  # type: ignore[arg-type]
+    asked = time.monotonic() + 0.2
+    p.stopped = lambda: time.monotonic() >= asked
+    p.observe(0.01, None)  # type: ignore[arg-type]
+    assert asked <= time.monotonic() < asked + 5 * WAKE_S
+
+
+@pytest.mark.parametrize(
+    ("extra", "code", "needle"),
+    [
+        (["--rt-factor", "0.001"], 2, "at 0.001 times real time takes 5.56 h of wall time"),
+        (["--rt-factor", "1e-9"], 2, "add --yes to run it"),
+    ],
+)
+def test_a_paced_run_projected_over_an_hour_needs_confirming(
+    tmp_path: Path, extra: list[str], code: int, needle: str
+) -> None:
+    proc, _ = _run(tmp_path, "--stop-time", "20", "--realtime", *extra)
+    assert proc.returncode == code
+    (line,) = proc.stderr.strip().splitlines()
+    assert needle in line
 
 
 @pytest.mark.slow

@@ -375,11 +375,11 @@ def test_progress_bar_across_worker_processes(
         tmp_path / "r",
         backend="inprocess",
         jobs=2,
-        stop_time=Fraction(1, 2),
+        stop_time=Fraction(3, 2),  # the shortest stop the claims accept: after control start
         show_progress=True,
         log=lambda _: None,
     )
     err = capsys.readouterr().err
     assert err.count("\n") == 1  # one bar, redrawn in place
-    assert "100%" in err and "4.0/4.0 s simulated" in err
+    assert "100%" in err and "12.0/12.0 s simulated" in err
     assert " 0%" in err

@@ -50,6 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the scenarios with native physics (C plant, drivers, IMU and camera)",
     )
     parser.add_argument(
+        "--yes",
+        action="store_true",
+        help="run even if the eight runs are projected over an hour of wall time",
+    )
+    parser.add_argument(
         "--regenerate-sources",
         action="store_true",
         help="rewrite ssp_scenarios/<name>/ from components/parameters/ when they differ "
@@ -69,6 +74,7 @@ def main(args: argparse.Namespace) -> int:
         regenerate=args.regenerate_sources,
         native=args.native,
         exchange=args.exchange,
+        confirmed=args.yes,
     )
     print(summary_text(done.metrics, done.claims))
     print(f"\nreport: {args.out / 'index.html'} (also README.md, metrics.json, claims.json)")

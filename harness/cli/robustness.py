@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim robustness``."""
     parser.add_argument("--out", type=Path, default=Path("robustness"), help="output folder")
     parser.add_argument(
-        "--only", nargs="*", default=None, choices=sorted(SWEEPS), help="sweeps to run"
+        "--only", nargs="+", default=None, choices=sorted(SWEEPS), help="sweeps to run"
     )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
 
@@ -33,13 +33,20 @@ def main(args: argparse.Namespace) -> int:
     for name in args.only or list(SWEEPS):
         ok, text = VERDICTS[name](run_sweep(name, args.out, args.jobs))
         print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)
-    # the summary judges every sweep's table in the folder, so a partial re-run keeps
-    # the verdicts of the sweeps it did not repeat
+        write_summary(args.out)  # after each sweep: an interruption keeps what finished
+    return 0
+
+
+def write_summary(out: Path) -> None:
+    """``out/summary.md``: the verdict of every sweep table in ``out``.
+
+    Every table in the folder is judged, so a partial re-run keeps the verdicts of the
+    sweeps it did not repeat.
+    """
     lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
     for name in SWEEPS:
-        path = args.out / f"{name}.csv"
+        path = out / f"{name}.csv"
         if path.is_file():
             ok, text = VERDICTS[name](path)
             lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
-    (args.out / "summary.md").write_text("\n".join(lines) + "\n")
-    return 0
+    (out / "summary.md").write_text("\n".join(lines) + "\n")

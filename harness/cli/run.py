@@ -116,7 +116,7 @@ def _main(args: argparse.Namespace) -> int:
             show_progress=sys.stderr.isatty(),
             step_timeout=timeout,
             isolate=args.isolate,
-            confirmed=args.yes or args.realtime,
+            confirmed=args.yes,
             hard_stop=True,
             realtime=rt_factor if args.realtime else None,
             overrides=args.param,

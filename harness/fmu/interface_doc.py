@@ -61,8 +61,9 @@ Python in the process) with the same variables.
 
 A parameter outside its accepted range is refused when the model is built, in
 fmi2ExitInitializationMode, with one message at category `logStatusError` naming the
-component, the parameter, its value and the accepted range. The native FMUs return
-fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
+component, the parameter, its value and the accepted range; so is a start value of an
+input that no step could accept (a controller's `theta_ref` beyond the coils' reach).
+The native FMUs return fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
 pythonfmu's loader turns any Python exception into fmi2Fatal, after which fmi2Terminate
 can crash the host; such an instance answers its first fmi2DoStep with fmi2Discard.
 This package's master reads an error message logged there as the failure of the set-up,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from fractions import Fraction
 
 import numpy as np
@@ -20,6 +21,8 @@ from capsule_cosim.harness.master.observers import Observer
 
 PACING_PERIOD_S = Fraction(1, 100)
 """Pacing instants every 10 ms of simulated time."""
+WAKE_S = 0.05
+"""Longest single sleep while waiting for an instant, s: a stop acts within it."""
 
 
 class RealTimePacer(Observer):
@@ -40,6 +43,8 @@ class RealTimePacer(Observer):
         self.period = Fraction(period)
         self._start: tuple[float, float] | None = None
         self.lateness: list[float] = []
+        self.stopped: Callable[[], bool] = lambda: False
+        """Asked while waiting: True ends the wait (the run is to stop at this instant)."""
 
     def observe(self, t: float, algorithm: MultiRateAlgorithm, tick: int = 0) -> None:
         now = time.monotonic()
@@ -49,7 +54,10 @@ class RealTimePacer(Observer):
         wall0, sim0 = self._start
         due = wall0 + (t - sim0) / self.factor
         if due > now:
-            time.sleep(due - now)
+            # In slices: a run paced slower than real time can wait minutes for one
+            # instant, and a stop request (a signal) must not wait with it.
+            while (left := due - time.monotonic()) > 0 and not self.stopped():
+                time.sleep(min(left, WAKE_S))
             self.lateness.append(0.0)
         else:
             self.lateness.append(now - due)

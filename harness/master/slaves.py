@@ -172,6 +172,10 @@ class BlockSlave(Slave):
         for k, v in start_values.items():
             if self._variables[k].causality == "input":
                 self.block.u[k] = float(v)
+        try:
+            self.block.check_start(start_time)
+        except ValueError as exc:
+            raise SlaveError(self.name, math.nan, str(exc)) from exc
 
     def set_inputs(self, values: Sequence[float]) -> None:
         u = self._block.u

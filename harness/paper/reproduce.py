@@ -25,12 +25,14 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from capsule_cosim.components.parameters import ScheduleParams
 from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserError, to_fraction
 from capsule_cosim.harness.paper.document import Settings, write_report
 from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario
 from capsule_cosim.harness.run.assemble import BACKENDS
+from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
 from capsule_cosim.harness.run.progress import SimTimeBar
-from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME
+from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME, paper_scenario
 from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
 from capsule_cosim.harness.scenarios.resolve import log_stderr, prepare_inputs
 from capsule_cosim.harness.workspace import prepare_out
@@ -166,6 +168,37 @@ def parse_stop_time(text: str | None) -> Fraction | None:
     return stop
 
 
+def check_stop_time(stop_time: Fraction, backend: str, jobs: int, confirmed: bool) -> None:
+    """Refuse a stop time that leaves the claims nothing to compare, or the runs hours.
+
+    The claims compare the controlled parts of the runs, which begin at the controller's
+    control start; the projection is each run's component steps times the least cost of
+    one (:func:`capsule_cosim.harness.run.control.check_projection`'s bound), shared
+    among ``jobs`` workers.
+
+    Raises
+    ------
+    UserError
+        ``stop_time`` not after the control start, or projected over
+        :data:`~capsule_cosim.harness.run.control.MAX_WALL_S` and not ``confirmed``.
+    """
+    start = ScheduleParams().control_start_s
+    if stop_time <= start:
+        raise UserError(
+            f"--stop-time {float(stop_time):g}: the claims compare the controlled runs, "
+            f"and control starts at {start:g} s"
+        )
+    steps = sum(
+        -(-stop_time // c.step) for n in SCENARIO_NAMES for c in paper_scenario(n).components
+    )
+    wall = steps * STEP_COST_S[backend] / jobs
+    if wall > MAX_WALL_S and not confirmed:
+        raise UserError(
+            f"--stop-time {float(stop_time):g}: {steps:.3g} component steps in the eight runs, "
+            f"at least {wall / 3600:.3g} h of wall time on {jobs} worker(s); add --yes to run it"
+        )
+
+
 def reproduce(
     out: Path,
     backend: str = "fmu",
@@ -176,6 +209,7 @@ def reproduce(
     log: Callable[[str], None] = log_stderr,
     native: bool = False,
     exchange: Exchange = "gauss-seidel",
+    confirmed: bool = False,
 ) -> Reproduction:
     """Prepare, run the eight scenarios and write the report.
 
@@ -200,6 +234,8 @@ def reproduce(
         drivers, IMU and camera); the report keeps the paper's names and says so.
     exchange : {'gauss-seidel', 'jacobi'}
         Data-exchange order of the master (jacobi: as libcosim and FMPy).
+    confirmed : bool
+        Run even if the eight runs are projected over an hour of wall time.
 
     Returns
     -------
@@ -219,6 +255,8 @@ def reproduce(
     n_jobs = default_jobs() if jobs is None else jobs
     if n_jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
+    if stop_time is not None:
+        check_stop_time(stop_time, backend, n_jobs, confirmed)
     prepare_out(out)
     names = [f"{n}{NATIVE_SUFFIX}" for n in SCENARIO_NAMES] if native else None
     inputs = prepare_inputs(backend, names, regenerate=regenerate, log=log)

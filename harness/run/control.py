@@ -139,12 +139,17 @@ def slave_steps(loaded: LoadedScenario, stop_time: Fraction) -> int:
 
 
 def check_projection(
-    loaded: LoadedScenario, stop_time: Fraction, backend: str, confirmed: bool
+    loaded: LoadedScenario,
+    stop_time: Fraction,
+    backend: str,
+    confirmed: bool,
+    realtime: float | None = None,
 ) -> None:
     """Refuse a run whose wall time is sure to exceed :data:`MAX_WALL_S` (unless confirmed).
 
-    The bound is the number of slave steps times the least cost of one step, so a run
-    refused here would take longer still.
+    The bound is the number of slave steps times the least cost of one step, and for a
+    run paced to ``realtime`` times real time the simulated span divided by that factor
+    if it is longer, so a run refused here would take longer still.
 
     Raises
     ------
@@ -155,6 +160,13 @@ def check_projection(
         return
     steps = slave_steps(loaded, stop_time)
     wall = steps * STEP_COST_S.get(backend, min(STEP_COST_S.values()))
+    if realtime is not None:
+        paced = float(stop_time - loaded.scenario.start_time) / realtime
+        if paced > max(wall, MAX_WALL_S):
+            raise UserError(
+                f"file {loaded.label}: stop time {float(stop_time):g} s at {realtime:g} times "
+                f"real time takes {_hours(paced)} of wall time; add --yes to run it"
+            )
     if wall > MAX_WALL_S:
         raise UserError(
             f"file {loaded.label}: stop time {float(stop_time):g} s means {steps:.3g} "

@@ -195,7 +195,15 @@ def _record(
     stop = s.stop_time if stop_time is None else stop_time
     if stop <= s.start_time:
         raise UserError(f"stop time {float(stop)} s is not after the start time")
-    check_projection(loaded, stop, "isolate" if isolate else backend, confirmed)
+    check_projection(
+        loaded,
+        stop,
+        "isolate" if isolate else backend,
+        confirmed,
+        None if pacer is None else pacer.factor,
+    )
+    if pacer is not None:
+        pacer.stopped = lambda: control.stop is not None  # a stop ends the wait at once
     ref, t0 = controller_settings(loaded)
     sinks: dict[str, Any] = {}
 
