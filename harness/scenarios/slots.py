@@ -29,7 +29,7 @@ from capsule_cosim.components.base import Port
 from capsule_cosim.components.registry import COMPONENTS, ComponentType
 from capsule_cosim.harness.master import UserError, read_fmu_variables
 from capsule_cosim.harness.ssp import ComponentSpec, Scenario
-from capsule_cosim.harness.ssp.loader import check_fmu_binary
+from capsule_cosim.harness.ssp.models import check_fmu_binary
 
 SLOTS: tuple[str, ...] = tuple(dict.fromkeys(c.role for c in COMPONENTS.values()))
 """The slots, in the registry's order."""

@@ -29,7 +29,7 @@ from capsule_cosim.harness.scenarios.slots import (
     slot_component,
 )
 from capsule_cosim.harness.ssp import load_scenario, write_sources
-from capsule_cosim.harness.ssp.loader import check_fmu_binary
+from capsule_cosim.harness.ssp.models import check_fmu_binary
 
 
 @dataclass(frozen=True)

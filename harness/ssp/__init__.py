@@ -3,7 +3,8 @@
 A scenario is data (:mod:`.model`); the sources are SSD/SSV files (:mod:`.writer`),
 packed with the FMUs into an ``.ssp`` archive (:mod:`.archive`); :mod:`.reader` reads
 an archive or a source folder and :mod:`.loader` checks it against the components'
-models into a :class:`LoadedScenario` ready for the master. :mod:`.osp` names the XML
+models (:mod:`.models`: an FMU that runs here, or a registry model) into a
+:class:`LoadedScenario` ready for the master. :mod:`.osp` names the XML
 namespaces and annotations.
 """
 

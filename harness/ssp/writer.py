@@ -22,8 +22,8 @@ from typing import Any
 from lxml import etree
 
 from capsule_cosim.harness.master import Variable, format_seconds
-from capsule_cosim.harness.ssp.loader import registry_variables
 from capsule_cosim.harness.ssp.model import ComponentSpec, Scenario
+from capsule_cosim.harness.ssp.models import registry_variables
 from capsule_cosim.harness.ssp.osp import (
     CC_NS,
     CC_TYPE,
