@@ -11,13 +11,12 @@ given). Ranges are checked where the ``.ssv`` values are, when the component is 
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.scenarios.catalogue import with_start_values
 from capsule_cosim.harness.ssp import LoadedScenario
-from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
+from capsule_cosim.harness.ssp.model import ParamValue, TypedValueError, parse_typed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,31 +41,14 @@ class Override:
 
 def _typed(text: str, value: str, kind: str) -> ParamValue:
     """``value`` parsed as an FMI ``kind``; UserError naming the override if it does not."""
+    if kind not in ("Real", "Integer", "Enumeration", "Boolean"):
+        return value
     v = value.strip()
     try:
-        if "_" in v and kind in ("Real", "Integer", "Enumeration"):
-            raise ValueError(v)  # Python's digit grouping; not a number in an .ssv either
-        if kind == "Real":
-            number = float(v)
-            if not math.isfinite(number):
-                raise UserError(f"--param {text}: value {v} is not finite")
-            return number
-        if kind in ("Integer", "Enumeration"):
-            number = float(v)
-            if not number.is_integer():
-                raise ValueError(v)
-            integer = int(v) if v.lstrip("+-").isdigit() else int(number)
-            outside = integer_out_of_range(integer)
-            if outside:
-                raise UserError(f"--param {text}: {v} {outside}")
-            return integer
-        if kind == "Boolean":
-            if v.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(v)
-            return v.lower() in ("true", "1")
-    except ValueError:
-        raise UserError(f"--param {text}: {v!r} {not_of_type(kind)}") from None
-    return value
+        return parse_typed(v, kind)
+    except TypedValueError as exc:
+        shown = {"finite": f"value {v}", "range": v}.get(exc.reason, repr(v))
+        raise UserError(f"--param {text}: {shown} {exc}") from None
 
 
 def parse_overrides(loaded: LoadedScenario, items: Sequence[str]) -> list[Override]:

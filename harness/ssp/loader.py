@@ -42,8 +42,8 @@ from capsule_cosim.harness.ssp.model import (
     ConnectionSpec,
     ConnectorSpec,
     Scenario,
-    integer_out_of_range,
-    not_of_type,
+    TypedValueError,
+    parse_typed,
 )
 from capsule_cosim.harness.ssp.models import model_variables
 from capsule_cosim.harness.ssp.reader import MasterAnnotation, SsdComponent, SsdDocument, read_ssp
@@ -360,26 +360,13 @@ def _event_value(text: str, var: Variable, where: str) -> float:
         finite Real, an Integer of 32 bits, a Boolean true/false/1/0) or it lies outside
         its declared range; ``where`` names the event.
     """
-    v = text.strip()
     kind = var.type
     if kind not in ("Real", "Integer", "Boolean"):
         raise UserError(f"{where}: {var.name} is a {kind} variable; an event value is a number")
     try:
-        if kind == "Boolean":
-            if v.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(v)
-            return float(v.lower() in ("true", "1"))
-        number = float(v)
-    except ValueError:
-        raise UserError(f"{where}: value {text!r} {not_of_type(kind)}") from None
-    if not math.isfinite(number):
-        raise UserError(f"{where}: value {text!r} is not finite")
-    if kind == "Integer":
-        if not number.is_integer():
-            raise UserError(f"{where}: value {text!r} {not_of_type(kind)}")
-        outside = integer_out_of_range(int(number))
-        if outside:
-            raise UserError(f"{where}: value {text!r} {outside}")
+        number = float(parse_typed(text, kind))
+    except TypedValueError as exc:
+        raise UserError(f"{where}: value {text!r} {exc}") from None
     reason = var.range_error(number)
     if reason is not None:
         raise UserError(f"{where}: value {text!r} is {reason} declared for {var.name}")

@@ -7,6 +7,7 @@ see :mod:`capsule_cosim.harness.ssp.reader`, :mod:`capsule_cosim.harness.ssp.wri
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import PurePosixPath
@@ -30,6 +31,61 @@ def not_of_type(kind: str) -> str:
     """The phrase for a value that is no ``kind`` (an SSP/FMI type name): "is not an
     Integer", "is not a Real"."""
     return f"is not {'an' if kind[:1] in 'AEIOU' else 'a'} {kind}"
+
+
+class TypedValueError(ValueError):
+    """A value's text that its FMI type refuses.
+
+    ``reason`` is 'type' (not of the type), 'finite' (NaN or infinite) or 'range' (an
+    Integer beyond 32 bits); the message is the phrase that follows the value.
+    """
+
+    def __init__(self, reason: str, phrase: str) -> None:
+        super().__init__(phrase)
+        self.reason = reason
+
+
+def parse_typed(text: str, kind: str) -> float | int | bool:
+    """``text`` as a value of the FMI ``kind``, by the rules of every value given as text.
+
+    A Real is finite, an Integer (or Enumeration) is a whole number within 32 bits, a
+    Boolean is true/false/1/0; Python's digit grouping (``1_0``) is no number, as in an
+    ``.ssv`` file.
+
+    Parameters
+    ----------
+    text : str
+        The value as written (surrounding blanks ignored).
+    kind : {'Real', 'Integer', 'Enumeration', 'Boolean'}
+        The variable's FMI type.
+
+    Raises
+    ------
+    TypedValueError
+        Naming why the text is no such value.
+    """
+    v = text.strip()
+    if kind == "Boolean":
+        if v.lower() not in ("true", "false", "1", "0"):
+            raise TypedValueError("type", not_of_type(kind))
+        return v.lower() in ("true", "1")
+    try:
+        if "_" in v:
+            raise ValueError(v)
+        number = float(v)
+    except ValueError:
+        raise TypedValueError("type", not_of_type(kind)) from None
+    if not math.isfinite(number):
+        raise TypedValueError("finite", "is not finite")
+    if kind == "Real":
+        return number
+    if not number.is_integer():
+        raise TypedValueError("type", not_of_type(kind))
+    integer = int(v) if v.lstrip("+-").isdigit() else int(number)
+    outside = integer_out_of_range(integer)
+    if outside:
+        raise TypedValueError("range", outside)
+    return integer
 
 
 @dataclass(frozen=True)
