@@ -95,6 +95,10 @@ class MpcController(ScheduledController):
     when the model changed. A failed solve keeps the previous command (bounded,
     slew-feasible) and records the status in :attr:`last_status`.
 
+    A target on the lower stop (within ``contact_tol``) is held by the stop: once the
+    reference has reached it, the command falls to 0 A within the slew limit and no QP
+    is solved (status ``"rest"``).
+
     Safe hold (:class:`components.faults.FallbackParams`): while ``var_theta`` exceeds
     ``fallback_var`` or ``age`` exceeds ``fallback_age_s``, the estimate is not fit for
     feedback and the MPC commands the feed-forward current that holds its last
@@ -312,6 +316,24 @@ class MpcController(ScheduledController):
             self.d_hat += gain * (current - self._hold_current(theta) - self.d_hat)
         self.d_hat = min(max(self.d_hat, -p.u_max), p.u_max)
 
+    def _resting_target(self) -> bool:
+        """Is ``theta_ref`` on the lower stop (within ``contact_tol``)?
+
+        Every current below lift-off holds a pitch there, on the stop; the linear model,
+        which does not know the stop, would hold it at the lift-off current, where the
+        pitch balances between the stop and a few degrees above it.
+        """
+        return self.u["theta_ref"] <= self.model.torque_map.theta_min + self.params.contact_tol
+
+    def _rest(self) -> float:
+        """Lay the pitch on the lower stop: the command falls to 0 A within the slew
+        limit (the stop holds the target without current), A."""
+        p = self.params
+        cmd = min(max(0.0, self.u_prev - p.du_max), self.u_prev + p.du_max)
+        self.last_status = "rest"
+        self.u_prev = cmd
+        return cmd
+
     def _hold_current(self, theta: float) -> float:
         """The pattern current that holds ``theta`` (rad) statically, within [0, u_max], A."""
         i0 = self.model.equilibrium_current(float(theta))
@@ -388,6 +410,8 @@ class MpcController(ScheduledController):
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))
         ref = self.reference(t)
+        if self._resting_target() and (self.ref_now is None or self.ref_now <= target):
+            return self._rest()
         if p.ref_rate > 0.0:
             # Linearise at the equilibrium that holds the reference now: the prediction
             # is of the deviation from the planned trajectory, well conditioned even while

@@ -222,6 +222,34 @@ def test_mpc_respects_amplitude_and_slew_limits_in_closed_loop() -> None:
     assert all(th <= p.contact_tol for th in failed_at), failed_at
 
 
+def test_mpc_lays_a_target_on_the_lower_stop_down_at_the_slew_limit() -> None:
+    ctl = MpcController()
+    p = ctl.params  # per step: du_max is the slew per 0.1 s
+    ctl.u.update(theta_ref=0.0, theta_hat=0.0, omega_hat=0.0)
+    ctl.u_prev = 0.46  # the lift-off current flowing
+    commands = [ctl.compute(1.0 + 0.1 * k) for k in range(12)]
+    expected = [max(0.46 - (k + 1) * p.du_max, 0.0) for k in range(12)]
+    assert commands == pytest.approx(expected, abs=1e-12)
+    assert ctl.last_status == "rest" and commands[-1] == 0.0
+    # A target just above the tolerance is regulated by the QP.
+    ctl = MpcController()
+    ctl.u.update(theta_ref=p.contact_tol + math.radians(0.5), theta_hat=0.0, omega_hat=0.0)
+    ctl.compute(1.0)
+    assert ctl.last_status == "solved"
+
+
+@pytest.mark.parametrize("strategy", ["mpc_cam30", "mpc_ekf_cam1"])
+def test_a_target_on_the_lower_stop_rests_there_without_current(strategy: str) -> None:
+    # From 90 deg the capsule falls to the stop; held at the lift-off current it would
+    # balance between the stop and a few degrees above it (0.1-2.9 deg at 0.47 A).
+    cfg = paper_config(strategy, "90to30", theta_ref=0.0)
+    run = run_closed_loop(cfg, 20.0)
+    last = run["time"] >= 15.0
+    assert np.max(np.abs(run["theta"][last])) < math.radians(0.05)
+    assert np.max(np.abs(run["u1"][last])) == 0.0
+    assert np.max(run["theta"][run["time"] >= 2.0]) < math.radians(2.5)
+
+
 def test_mpc_failed_solve_returns_bounded_command_and_status() -> None:
     ctl = MpcController(MpcParams(max_iter=1, exact_solve=0))  # OSQP alone, stopped at once
     ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(10.0), omega_hat=2.0)

@@ -125,6 +125,14 @@ CASES: list[tuple[str, Edit, tuple[str, ...]]] = [
         ("event at t = 1.5 s overrides camera.frame: value '1e10' is outside an FMI Integer",),
     ),
     (
+        "event-after-stop",
+        _after_records(_event("25", "set", "controller.theta_ref", "0.5")),
+        (
+            f"{SSD_NAME}: event at t = 25.0 s on controller.theta_ref: after the stop time "
+            "(20.0 s); it would never happen",
+        ),
+    ),
+    (
         "record-step-longer-than-run",
         (SSD_NAME, 'recordStep="0.001"', 'recordStep="100"'),
         (f"{SSD_NAME}: recordStep 100 s is longer than the run (20.0 s)",),

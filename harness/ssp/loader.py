@@ -13,9 +13,9 @@ parameter may be given once per component, so a bad value is refused here, befor
 FMU starts. A unit given on a connector or a value must be its variable's (no unit
 conversion is done), and a connection must join variables of one unit. The master
 annotation's events are checked like the ``.ssv`` values (their variable's type and
-range) and against what their action may write; a variable is recorded once. Every bad
-input stops with one :class:`UserError` naming the file, the component and the
-connector or parameter (and the value).
+range), against the run's span and against what their action may write; a variable
+is recorded once. Every bad input stops with one :class:`UserError` naming the file,
+the component and the connector or parameter (and the value).
 """
 
 from __future__ import annotations
@@ -423,6 +423,12 @@ def _master(
                 f"file {label}: event on {full!r}: time {float(t)} s is before the start"
             )
         at = f"file {label}: event at t = {format_seconds(t)} s"
+        # The file's own run never reaches it (a shorter --stop-time drops it instead).
+        if t > stop:
+            raise UserError(
+                f"{at} on {full}: after the stop time ({format_seconds(stop)} s); "
+                "it would never happen"
+            )
         if action == "set":
             if ev.value is None:
                 raise UserError(f"file {label}: event set {full!r}: needs a value")
