@@ -71,6 +71,19 @@ def test_run_end_to_end(tmp_path: Path) -> None:
         (["sweep", "x.toml", "--out", "o", "--workers", "abc"], "argument --workers"),
         (["nosuch"], "argument COMMAND: invalid choice: 'nosuch'"),
         ([], "the following arguments are required: COMMAND"),
+        *(
+            (argv, f"argument {named}: an empty path (use . for the current folder)")
+            for named, argv in (
+                ("--out", ["run", "mpc_cam30_0to30", "--out", ""]),
+                ("--out", ["analyze", "--out", ""]),
+                ("--out", ["reproduce", "--out", " "]),
+                ("--out", ["sweep", "x.toml", "--out", ""]),
+                ("--out", ["lut", "generate", "--out", ""]),
+                ("--out", ["peer", "--role", "estimator", "--out", ""]),
+                ("--fmu", ["swap", "x", "--slot", "camera", "--out", "x.ssp", "--fmu", ""]),
+                ("fmu", ["check-slot", "--slot", "camera", ""]),
+            )
+        ),
     ],
 )
 def test_an_argument_the_parser_refuses_is_one_line(

@@ -17,12 +17,13 @@ from pathlib import Path
 from capsule_cosim.harness.analysis.outputs import run_analysis
 from capsule_cosim.harness.analysis.stability_map import DEFAULT_CAMERA_RATES, DEFAULT_MPC_RATES
 from capsule_cosim.harness.analysis.tables import paper_case_summary
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim analyze``."""
-    parser.add_argument("--out", type=Path, default=Path("analysis"), help="output folder")
+    parser.add_argument("--out", type=path_arg, default=Path("analysis"), help="output folder")
     parser.add_argument(
         "--step-deg",
         type=float,

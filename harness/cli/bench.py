@@ -18,6 +18,7 @@ from capsule_cosim.harness.bench.suite import (
     BenchConfig,
     run_bench,
 )
+from capsule_cosim.harness.cli.paths import path_arg
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help=f"1 repetition and a {QUICK_STOP_S:g} s stop time (a smoke run, not figures)",
     )
-    parser.add_argument("--out", type=Path, default=Path("bench"), help="output folder")
+    parser.add_argument("--out", type=path_arg, default=Path("bench"), help="output folder")
     parser.add_argument(
         "--scenario",
         default=DEFAULT_SCENARIO,

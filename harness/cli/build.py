@@ -19,9 +19,9 @@ of a checkout from ``components/registry.py`` (:func:`capsule_cosim.harness.fmu.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.fmu.build import SCRIPTS, build_fmus
 from capsule_cosim.harness.fmu.custom import build_component
 from capsule_cosim.harness.fmu.interface_doc import write_interface_doc
@@ -36,14 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("names", nargs="*", help="components to build (default: all)")
     parser.add_argument(
         "--dest",
-        type=Path,
+        type=path_arg,
         default=None,
         help="output folder of the FMUs and archives (default: the workspace's)",
     )
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     parser.add_argument(
         "--scenarios",
-        type=Path,
+        type=path_arg,
         default=None,
         help="folder of scenario sources, packed beside them (default: the package's "
         "ssp_scenarios/, packed into the workspace)",

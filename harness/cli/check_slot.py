@@ -9,14 +9,14 @@ accepted deviations and the extra variables.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.scenarios.slots import SLOTS, check_slot
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim check-slot``."""
-    parser.add_argument("fmu", type=Path, help="the .fmu to check")
+    parser.add_argument("fmu", type=path_arg, help="the .fmu to check")
     parser.add_argument("--slot", required=True, choices=SLOTS, help="the slot it should fill")
 
 

@@ -18,6 +18,7 @@ from capsule_cosim.components.actuation import (
     check_import_layout,
     check_pitch_coverage,
 )
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 
 
@@ -26,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="lut_command", metavar="ACTION", required=True)
     gen = sub.add_parser("generate", help="solve the FE model and write the table")
     gen.add_argument("--coarse", action="store_true", help="coarse mesh (about a minute)")
-    gen.add_argument("--out", required=True, type=Path, help="output table CSV")
+    gen.add_argument("--out", required=True, type=path_arg, help="output table CSV")
     gen.add_argument(
         "--step-deg", type=float, default=5.0, help="pitch grid step over 0..90 deg (default 5)"
     )
@@ -39,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fine-h-mm", type=float, default=None, help="element size around the magnets, mm"
     )
     imp = sub.add_parser("import", help="convert an ANSYS Maxwell CSV export")
-    imp.add_argument("maxwell_csv", type=Path, help="Maxwell CSV export")
-    imp.add_argument("--out", required=True, type=Path, help="output table CSV")
+    imp.add_argument("maxwell_csv", type=path_arg, help="Maxwell CSV export")
+    imp.add_argument("--out", required=True, type=path_arg, help="output table CSV")
     imp.add_argument(
         "--map",
         dest="mapping",

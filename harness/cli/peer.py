@@ -15,6 +15,7 @@ import math
 import sys
 from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.link import (
     DEFAULT_SCENARIO,
     ControllerSession,
@@ -60,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-time", default=None, help="estimator role: stop time, s")
     parser.add_argument(
         "--out",
+        type=path_arg,
         default=None,
         help=f"estimator role: output folder (default results/{LABVIEW_NAME})",
     )

@@ -17,6 +17,7 @@ import argparse
 from pathlib import Path
 
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import EXCHANGES
 from capsule_cosim.harness.paper.document import summary_text
 from capsule_cosim.harness.paper.reproduce import parse_stop_time, reproduce
@@ -26,7 +27,7 @@ from capsule_cosim.harness.run.assemble import BACKENDS
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim reproduce``."""
     parser.add_argument(
-        "--out", type=Path, default=Path("report"), help="output folder (default report/)"
+        "--out", type=path_arg, default=Path("report"), help="output folder (default report/)"
     )
     parser.add_argument(
         "--jobs",

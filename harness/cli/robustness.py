@@ -10,6 +10,7 @@ import argparse
 import os
 from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.robustness.sweeps import SWEEPS, run_sweep
 from capsule_cosim.harness.robustness.verdicts import VERDICTS
@@ -18,7 +19,7 @@ from capsule_cosim.harness.workspace import prepare_out
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim robustness``."""
-    parser.add_argument("--out", type=Path, default=Path("robustness"), help="output folder")
+    parser.add_argument("--out", type=path_arg, default=Path("robustness"), help="output folder")
     parser.add_argument(
         "--only", nargs="+", default=None, choices=sorted(SWEEPS), help="sweeps to run"
     )

@@ -19,6 +19,7 @@ import tempfile
 from fractions import Fraction
 from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import (
     DEFAULT_STEP_TIMEOUT_S,
     EXCHANGES,
@@ -44,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="data-exchange order (jacobi: as libcosim and FMPy's SSP simulator)",
     )
     parser.add_argument(
-        "--out", type=Path, default=None, help="output folder (default results/<name>)"
+        "--out", type=path_arg, default=None, help="output folder (default results/<name>)"
     )
     parser.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
     parser.add_argument(

@@ -10,8 +10,8 @@ with ``capsule-cosim run NEW.ssp``.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.scenarios.slots import SLOTS
 from capsule_cosim.harness.scenarios.swap import swap
 
@@ -20,8 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim swap``."""
     parser.add_argument("scenario", help="a .ssp archive or a paper scenario name")
     parser.add_argument("--slot", required=True, choices=SLOTS, help="the slot to fill")
-    parser.add_argument("--fmu", type=Path, required=True, help="the FMU to put in it")
-    parser.add_argument("--out", type=Path, required=True, help="the new .ssp")
+    parser.add_argument("--fmu", type=path_arg, required=True, help="the FMU to put in it")
+    parser.add_argument("--out", type=path_arg, required=True, help="the new .ssp")
     parser.add_argument(
         "--step",
         default=None,

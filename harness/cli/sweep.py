@@ -14,6 +14,7 @@ import os
 import sys
 from pathlib import Path
 
+from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.link import parse_address
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
@@ -44,8 +45,8 @@ def _check_out(out: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim sweep``."""
-    parser.add_argument("spec", type=Path, help="the sweep specification (.toml)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
+    parser.add_argument("spec", type=path_arg, help="the sweep specification (.toml)")
+    parser.add_argument("--out", type=path_arg, required=True, help="output folder (resumable)")
     parser.add_argument(
         "--scheduler",
         default=None,
@@ -68,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--stability-map",
-        type=Path,
+        type=path_arg,
         default=None,
         metavar="CSV",
         help="stability_map.csv of capsule-cosim analyze, drawn beside the simulated map",
