@@ -110,6 +110,22 @@ def test_same_settling_verdict_as_python_over_the_trial(name: str, tmp_path: Pat
 
 @needs_compiler
 @pytest.mark.slow
+def test_a_rate_given_for_the_run_moves_the_native_scenarios_steps_too(tmp_path: Path) -> None:
+    # At 12.5 Hz the controller steps every 80 ms; kept at the scenario's 100 ms, it
+    # published a new command only every other period and settled in 10 s.
+    stop, rate = 6.0, ("controller.rate_hz=12.5",)
+    rows = {}
+    for variant in ("mpc_cam30_0to30", "mpc_cam30_0to30_native"):
+        done = run(variant, tmp_path / variant, stop, NOISE_OFF + rate)
+        assert done.metrics["completed"] is True
+        rows[variant] = read_csv(str(tmp_path / variant / "results.csv"))
+    py, nat = rows["mpc_cam30_0to30"], rows["mpc_cam30_0to30_native"]
+    assert float(np.max(np.abs(py["plant.theta"] - nat["plant.theta"]))) <= math.radians(1e-9)
+    assert list(py["controller.u1"]) == list(nat["controller.u1"])
+
+
+@needs_compiler
+@pytest.mark.slow
 def test_noise_free_plant_and_driver_path_equals_python(tmp_path: Path) -> None:
     name = "mpc_ekf_cam1_90to30"  # the fall from the upper stop, pre-actuation, the EKF
     stop = 8.0

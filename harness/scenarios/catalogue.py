@@ -58,6 +58,7 @@ from capsule_cosim.components.closed_loop import (
 from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
+from capsule_cosim.harness.fmu.native.codegen import NATIVE_MODELS
 from capsule_cosim.harness.master import UserError, gcd, rate_to_period, to_fraction
 from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.ssp.model import ParamValue
@@ -310,8 +311,11 @@ def _with_parameters(c: ComponentSpec, values: Mapping[str, ParamValue]) -> Comp
 
 def _own_params(c: ComponentSpec) -> Any | None:
     """The parameters of ``c`` when it is this package's component in its own slot
-    (its FMU's model's role is the component's name); else None."""
-    ct = COMPONENTS.get(Path(c.source).stem)
+    (its FMU's model's role is the component's name; a native FMU counts as its Python
+    twin, whose variables and behaviour it has); else None."""
+    stem = Path(c.source).stem
+    native = NATIVE_MODELS.get(stem)
+    ct = COMPONENTS.get(native.component if native is not None else stem)
     if ct is None or ct.role != c.name:
         return None
     fields = {f.name for f in dataclasses.fields(ct.params)}
