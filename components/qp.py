@@ -384,7 +384,9 @@ class SparseMpcQp:
         kinds = [k for k, _, _ in slots]
         self._fixed = np.array([{"one": 1.0, "minus_one": -1.0}.get(k, 0.0) for k in kinds])
         self._a_pos = np.array([n for n, k in enumerate(kinds) if k == "A"], dtype=int)
-        self._a_rc = tuple(np.array([slots[n][i] for n in self._a_pos]) for i in (1, 2))
+        self._a_rc = tuple(
+            np.array([slots[n][i] for n in self._a_pos], dtype=int) for i in (1, 2)
+        )  # no A entry at N = 1: an empty index, still of integers
         self._b_pos = np.array([n for n, k in enumerate(kinds) if k == "B"], dtype=int)
         self._b_row = np.array([slots[n][1] for n in self._b_pos], dtype=int)
         csc.data = self.constraint_values(np.eye(nx), np.zeros((nx, 1)))

@@ -64,6 +64,18 @@ def test_kkt_equals_osqp_when_no_bound_is_active() -> None:
     assert np.allclose(z, res.x, atol=1e-7)
 
 
+def test_a_one_step_horizon_is_solved_as_osqp_solves_it() -> None:
+    # N_p = 1 has no dynamics row with A_k (x_1 = A x_0 + B u_0 + d is the first row).
+    commands = []
+    for exact in (2, 0):
+        ctl = MpcController(MpcParams(N_p=1, exact_solve=exact))
+        ctl.u.update(theta_ref=math.radians(30.0), theta_hat=math.radians(10.0), omega_hat=0.0)
+        commands.append(ctl.compute(1.0))
+        assert ctl.last_status == "solved"
+    assert commands[0] == pytest.approx(commands[1], abs=1e-4)
+    assert 0.0 < commands[0] <= MpcParams().du_max + 1e-12  # a slew-limited first move
+
+
 def test_kkt_refuses_to_solve_before_it_is_factorised() -> None:
     P_upper, q, A, n_eq, b = random_qp(4)
     with pytest.raises(RuntimeError, match="before factor"):

@@ -150,6 +150,9 @@ def test_a_rate_given_for_a_run_moves_the_steps_and_runs_as_the_reference(
     [
         ("camera.latency_s=0.033", "camera", {"latency_s": 0.033}),
         ("imu.latency_s=0.01", "imu", {"latency_s": 0.01}),
+        # No p/q with q <= 1e6 is this latency: the sensor keeps it on its own clock.
+        ("camera.latency_s=0.0333333", "camera", {"latency_s": 0.0333333}),
+        ("imu.latency_s=0.0200001", "imu", {"latency_s": 0.0200001}),
     ],
 )
 def test_a_latency_given_for_a_run_moves_the_sensor_steps_and_runs_as_the_reference(

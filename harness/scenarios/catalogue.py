@@ -59,7 +59,13 @@ from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.harness.fmu.native.codegen import NATIVE_MODELS
-from capsule_cosim.harness.master import UserError, gcd, rate_to_period, to_fraction
+from capsule_cosim.harness.master import (
+    TimeError,
+    UserError,
+    gcd,
+    rate_to_period,
+    to_fraction,
+)
 from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.ssp.model import ParamValue
 from capsule_cosim.harness.workspace import SCENARIO_SOURCES
@@ -136,11 +142,31 @@ def _param_values(model: str, params: Any) -> list[tuple[str, float | int]]:
     return out
 
 
-def schedule_step(instants: list[Fraction]) -> Fraction:
+def _instant(value: float) -> Fraction | None:
+    """A component's period, delay or start (s) as an exact time; None where no p/q
+    with q <= 1e6 is one (``0.0333333``): no step divides it, and the component
+    keeps it on its own clock within the base step."""
+    try:
+        return to_fraction(value)
+    except TimeError:
+        return None
+
+
+def _period(rate_hz: float) -> Fraction | None:
+    """The exact period 1/rate (s) of a positive rate, or None (see :func:`_instant`)."""
+    try:
+        return rate_to_period(rate_hz)
+    except TimeError:
+        return None
+
+
+def schedule_step(instants: list[Fraction | None]) -> Fraction:
     """The largest step dividing every instant a sampled component acts at (s), when it
-    is a whole number of base steps; else the base step, within which the component
-    keeps its own exact clock."""
-    g = gcd(instants)
+    is a whole number of base steps; else (or when an instant is not an exact time) the
+    base step, within which the component keeps its own exact clock."""
+    if any(t is None for t in instants):
+        return BASE_STEP
+    g = gcd([t for t in instants if t is not None])
     return g if g % BASE_STEP == 0 else BASE_STEP
 
 
@@ -157,13 +183,14 @@ def controller_step(params: Any) -> Fraction:
         return BASE_STEP  # its instants are drawn at run time
     if getattr(params, "command_ramp", 0):
         return BASE_STEP  # its output moves between its instants
-    parts = [rate_to_period(params.rate_hz)]
+    parts = [_period(params.rate_hz)]
     delay = getattr(params, "delay_s", 0.0)
     if delay > 0:
-        parts.append(to_fraction(delay))
-    start = to_fraction(params.control_start_s)
-    pre = start - to_fraction(params.preact_duration_s)
-    parts += [t for t in (start, pre) if t > 0]
+        parts.append(_instant(delay))
+    start, duration = _instant(params.control_start_s), _instant(params.preact_duration_s)
+    if start is None or duration is None:
+        return BASE_STEP
+    parts += [t for t in (start, start - duration) if t > 0]
     return schedule_step(parts)
 
 
@@ -175,15 +202,14 @@ def sensor_step(params: Any) -> Fraction:
     if getattr(params, "latency_jitter_s", 0.0) > 0.0:
         return BASE_STEP
     hold = getattr(params, "hold_rate_hz", None)
-    if hold is None:
-        parts = [rate_to_period(params.rate_hz)]
-    else:
-        parts = [rate_to_period(hold)]
-        if parts[0] % rate_to_period(params.frame_rate_hz) != 0:
+    parts = [_period(params.rate_hz if hold is None else hold)]
+    if hold is not None:
+        frame = _period(params.frame_rate_hz)
+        if parts[0] is None or frame is None or parts[0] % frame != 0:
             return BASE_STEP
     latency = getattr(params, "latency_s", 0.0)
     if latency > 0:
-        parts.append(to_fraction(latency))
+        parts.append(_instant(latency))
     return schedule_step(parts)
 
 
@@ -198,10 +224,11 @@ def sampling_instants(role: str, params: Any) -> list[Fraction]:
     base step for a jittered controller, whose instants are drawn at run time."""
     if _jittered(params):
         return [BASE_STEP]
-    period = rate_to_period(params.rate_hz)
-    if role == "controller":
-        return [period, to_fraction(params.control_start_s)]
-    return [period]
+    period = _period(params.rate_hz)
+    start = _instant(params.control_start_s) if role == "controller" else BASE_STEP
+    if period is None or start is None:
+        return [BASE_STEP]
+    return [period, start] if role == "controller" else [period]
 
 
 def fresh_source_step(source: Fraction, consumer: Fraction, instants: list[Fraction]) -> Fraction:
