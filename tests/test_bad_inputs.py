@@ -386,6 +386,22 @@ CASES = [
         2,
         ("--step-deg 0", "(0, 90]"),
     ),
+    *(
+        Case(
+            f"analyze-{option.lstrip('-')}-{rate}",
+            lambda i: i.tmp,
+            lambda p, i, option=option, rate=rate: [
+                *("analyze", "--no-margins", option, rate, "--out", str(i.tmp / "a")),
+            ],
+            2,
+            needles,
+        )
+        for option, rate, needles in (
+            ("--mpc-rates", "0.33333333", ("--mpc-rates: rate = 0.33333333 Hz", "no exact period")),
+            ("--mpc-rates", "150", ("--mpc-rates: rate = 150 Hz", "N_p = 300 is out of range")),
+            ("--camera-rates", "2000", ("--camera-rates: rate = 2000 Hz", "at most 1000 Hz")),
+        )
+    ),
     Case(
         "peer-estimator-out-under-a-file",
         a_file,

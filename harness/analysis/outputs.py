@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness.analysis import figures
 from capsule_cosim.harness.analysis.envelope import envelope_summary, operating_envelope
 from capsule_cosim.harness.analysis.linearise import operating_points
@@ -31,7 +32,8 @@ from capsule_cosim.harness.analysis.tables import (
     paper_case_rows,
     write_csv,
 )
-from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.master import TimeError, UserError, rate_to_period
+from capsule_cosim.harness.scenarios.catalogue import check_mpc_rate, check_sample_rate
 from capsule_cosim.harness.workspace import prepare_out
 
 README = """# Linear analysis of the capsule pitch loop
@@ -127,6 +129,32 @@ def theta_grid(step_deg: float | None) -> np.ndarray | None:
     return np.radians(np.arange(0.0, 90.0 + 1e-9, step_deg))
 
 
+def check_map_rates(mpc_rates: Sequence[float], camera_rates: Sequence[float]) -> None:
+    """Refuse, as a run refuses them, rates of the stability map no scenario could run:
+    a camera or an MPC sampling more than once per base step, an MPC rate at which the
+    design's horizon is out of range; and rates with no exact period (p/q s with
+    q <= 1e6), whose clocks have no common period for the lifted model.
+
+    Raises
+    ------
+    UserError
+        Naming the option and the rate.
+    """
+    for option, rates in (("--mpc-rates", mpc_rates), ("--camera-rates", camera_rates)):
+        for rate in rates:
+            if not (math.isfinite(rate) and rate > 0.0):
+                raise UserError(f"{option}: rate {rate:.10g}: expected a positive rate in Hz")
+            check_sample_rate(f"{option}: rate", rate)
+            try:
+                rate_to_period(rate)
+            except TimeError as exc:
+                raise UserError(
+                    f"{option}: rate = {rate:.10g} Hz: no exact period for the lifted model: {exc}"
+                ) from None
+            if option == "--mpc-rates":
+                check_mpc_rate(f"{option}: rate", MpcParams(rate_hz=rate))
+
+
 def run_analysis(
     out: Path,
     step_deg: float | None = None,
@@ -166,10 +194,12 @@ def run_analysis(
     Raises
     ------
     UserError
-        If the folder cannot be created, ``step_deg`` is out of range, or ``jobs`` or
-        ``max_delay_s`` is not positive.
+        If the folder cannot be created, ``step_deg`` is out of range, a rate is one no
+        run could have (:func:`check_map_rates`), or ``jobs`` or ``max_delay_s`` is not
+        positive.
     """
     thetas = theta_grid(step_deg)
+    check_map_rates(mpc_rates, camera_rates)
     if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0.0):
         raise UserError(f"--max-delay-s {max_delay_s}: expected a positive delay in s")
     if jobs < 1:

@@ -352,6 +352,25 @@ def _own_params(c: ComponentSpec) -> Any | None:
         raise UserError(f"component {c.name}: {exc}") from None
 
 
+def check_sample_rate(where: str, rate: float) -> None:
+    """Raise UserError, naming ``where``, if ``rate`` (Hz) samples more than once per
+    base step: only the latest sample of a base step reaches a consumer."""
+    if rate * BASE_STEP > 1:
+        raise UserError(
+            f"{where} = {rate:g} Hz samples more than once per base step of "
+            f"{float(BASE_STEP):g} s (at most {float(1 / BASE_STEP):g} Hz)"
+        )
+
+
+def check_mpc_rate(where: str, params: MpcParams) -> None:
+    """Raise UserError, naming ``where``, if the design's horizon, stated per 0.1 s, is
+    out of its range in steps at ``params.rate_hz`` (:meth:`MpcParams.per_step`)."""
+    try:
+        params.per_step()
+    except ValueError as exc:
+        raise UserError(f"{where} = {params.rate_hz:g} Hz: {exc}") from None
+
+
 def rederive_steps(scenario: Scenario) -> Scenario:
     """``scenario`` with the steps :func:`communication_steps` gives its parameters, when
     it is the loop of this package's components in their own slots; else unchanged (a
@@ -370,19 +389,10 @@ def rederive_steps(scenario: Scenario) -> Scenario:
         return scenario
     for role, params in roles.items():
         for f in dataclasses.fields(params):
-            rate = getattr(params, f.name)
-            if f.name.endswith("rate_hz") and rate * BASE_STEP > 1:
-                # Only the latest sample of a base step reaches a consumer.
-                raise UserError(
-                    f"component {role}: {f.name} = {rate:g} Hz samples more than once per "
-                    f"base step of {float(BASE_STEP):g} s (at most {float(1 / BASE_STEP):g} Hz)"
-                )
+            if f.name.endswith("rate_hz"):
+                check_sample_rate(f"component {role}: {f.name}", getattr(params, f.name))
     if isinstance(roles["controller"], MpcParams):
-        try:
-            roles["controller"].per_step()
-        except ValueError as exc:  # the design's horizon in steps at this rate
-            rate = roles["controller"].rate_hz
-            raise UserError(f"component controller: rate_hz = {rate:g} Hz: {exc}") from None
+        check_mpc_rate("component controller: rate_hz", roles["controller"])
     steps = communication_steps(roles)
     components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
     base = gcd([BASE_STEP, *(c.step for c in components)])
