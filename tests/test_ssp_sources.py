@@ -58,6 +58,25 @@ def test_every_archive_validates_with_fmpy(tmp_path: Path) -> None:
         loaded.cleanup()
 
 
+def test_an_archive_depends_on_its_contents_alone(tmp_path: Path) -> None:
+    # Packed again after its files were touched (a rebuild that rewrote equal FMUs, a
+    # fresh checkout), an archive keeps its bytes: a sweep then sees no change.
+    import os
+
+    from capsule_cosim.harness.fmu.build import build_fmus
+
+    build_fmus(workspace.fmu_dir())
+    folder, fmus = tmp_path / "s", tmp_path / "fmus"
+    write_sources(paper_scenario("mpc_cam30_0to30"), folder)
+    shutil.copytree(workspace.fmu_dir(), fmus)
+    first = pack(folder, tmp_path / "a.ssp", fmus).read_bytes()
+    for path in [*folder.rglob("*"), *fmus.iterdir()]:
+        os.utime(path, (1.7e9, 1.7e9))
+    assert pack(folder, tmp_path / "b.ssp", fmus).read_bytes() == first
+    with zipfile.ZipFile(tmp_path / "b.ssp") as zf:
+        assert {i.date_time for i in zf.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+
+
 def _without_paths(doc: SsdDocument) -> SsdDocument:
     """The document with the file paths (which name the folder or archive) blanked."""
     comps = tuple(

@@ -48,12 +48,12 @@ from fmpy.validation import validate_fmu
 from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD
 from capsule_cosim.harness.fmu import python_loader
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.ssp.archive import write_member
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
 BUILDER_VERSION = "1"
 BUNDLE_DIR = "capsule-cosim-bundle"
 MANIFEST = f"resources/{BUILD_RECORD}"
-ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_units")
 """Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
 
@@ -297,11 +297,8 @@ def _write_zip(path: Path, entries: dict[str, bytes]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with zipfile.ZipFile(tmp, "w") as zf:
         for arcname in sorted(entries):
-            info = zipfile.ZipInfo(arcname, date_time=ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = (0o755 if arcname.startswith("binaries/") else 0o644) << 16
-            info.create_system = 3
-            zf.writestr(info, entries[arcname], compresslevel=9)
+            mode = 0o755 if arcname.startswith("binaries/") else 0o644
+            write_member(zf, arcname, entries[arcname], mode=mode)
     tmp.replace(path)
 
 

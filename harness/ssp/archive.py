@@ -2,7 +2,7 @@
 
 An archive holds the sources (``SystemStructure.ssd``, ``resources/<component>.ssv``)
 and the FMUs at the members the components name (``resources/<Model>.fmu``), stored
-uncompressed.
+uncompressed. Its bytes follow from its contents alone (:func:`write_member`).
 
 Extraction is bounded: a member larger than :data:`MAX_MEMBER_BYTES`, an archive
 larger than :data:`MAX_TOTAL_BYTES` in all, or a member that expands more than
@@ -26,6 +26,8 @@ MAX_TOTAL_BYTES = 4 * 2**30
 """Largest sum of the extracted members, bytes."""
 MAX_RATIO = 200
 """Largest ratio of a member's size to its compressed size (members over 1 MiB)."""
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+"""The time stamp of every member this package writes (the earliest a zip holds)."""
 
 
 def pack(source_dir: Path, archive: Path, fmu_dir: Path) -> Path:
@@ -62,14 +64,30 @@ def pack(source_dir: Path, archive: Path, fmu_dir: Path) -> Path:
             )
         fmus[comp.source] = fmu
     tmp = archive.with_suffix(".ssp.tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(tmp, "w") as zf:
         for path in sorted(source_dir.rglob("*")):
             if path.is_file():
-                zf.write(path, path.relative_to(source_dir).as_posix())
+                write_member(zf, path.relative_to(source_dir).as_posix(), path.read_bytes())
         for member, fmu in sorted(fmus.items()):
-            zf.write(fmu, member, compress_type=zipfile.ZIP_STORED)
+            write_member(zf, member, fmu.read_bytes(), zipfile.ZIP_STORED)
     os.replace(tmp, archive)
     return archive
+
+
+def write_member(
+    zf: zipfile.ZipFile,
+    member: str,
+    data: bytes,
+    compress_type: int = zipfile.ZIP_DEFLATED,
+    mode: int = 0o644,
+) -> None:
+    """Write ``data`` as ``member`` of ``zf`` with :data:`ZIP_DATE` and a Unix ``mode``:
+    the archive's bytes depend on its contents alone, not on when its files were made."""
+    info = zipfile.ZipInfo(member, date_time=ZIP_DATE)
+    info.compress_type = compress_type
+    info.external_attr = mode << 16
+    info.create_system = 3
+    zf.writestr(info, data, compresslevel=9 if compress_type == zipfile.ZIP_DEFLATED else None)
 
 
 def safe_extract(archive: Path, dest: Path) -> None:
