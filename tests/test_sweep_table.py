@@ -83,10 +83,22 @@ def test_a_folder_of_another_sweep_is_refused(tmp_path: Path) -> None:
 
 
 def test_scenario_digests_are_recorded_and_kept(tmp_path: Path) -> None:
-    ResultStore(tmp_path, COLUMNS, SETTINGS).open({"a": "1"})
-    store = ResultStore(tmp_path, COLUMNS, SETTINGS)
-    store.open({"a": "2"})
-    assert store.previous["scenarios"] == {"a": "1"}
+    # No rows yet: the digest of the latest run is the folder's.
+    ResultStore(tmp_path / "empty", COLUMNS, SETTINGS).open({"a": "1"})
+    ResultStore(tmp_path / "empty", COLUMNS, SETTINGS).open({"a": "2"})
+    store = ResultStore(tmp_path / "empty", COLUMNS, SETTINGS)
+    store.open()
+    assert store.previous["scenarios"] == {"a": "2"}
+    # With rows, the digests they ran with stay, through every later run; a scenario new
+    # to the folder is added.
+    first = ResultStore(tmp_path, COLUMNS, SETTINGS)
+    first.open({"a": "1"})
+    first.add(row("c1", 1.0, 0.5))
+    first.finish()
+    for _ in range(2):
+        later = ResultStore(tmp_path, COLUMNS, SETTINGS)
+        later.open({"a": "2", "b": "3"})
+        later.finish()
     final = ResultStore(tmp_path, COLUMNS, SETTINGS)
     final.open()
-    assert final.previous["scenarios"] == {"a": "2"}
+    assert final.previous["scenarios"] == {"a": "1", "b": "3"}

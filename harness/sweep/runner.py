@@ -361,7 +361,8 @@ def run_sweep(
     if changed and done:
         log(
             f"note: {', '.join(changed)} changed since earlier cells in {out} ran (other "
-            "FMU or scenario bytes); those cells are kept, use another --out to run them again"
+            "FMU or scenario bytes); those cells are kept and new cells run with the "
+            "present bytes: use another --out to run them all again"
         )
     todo = [
         c

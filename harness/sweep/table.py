@@ -103,8 +103,9 @@ class ResultStore:
         Parameters
         ----------
         scenarios : mapping, optional
-            Scenario -> digest of what this run ships; recorded in ``sweep.json`` (the
-            previous record stays readable as :attr:`previous`).
+            Scenario -> digest of what this run ships; recorded in ``sweep.json`` for a
+            scenario the folder's rows did not run yet (the digests its rows ran with
+            stay; the previous record is readable as :attr:`previous`).
 
         Raises
         ------
@@ -123,9 +124,6 @@ class ResultStore:
             if {k: held.get(k) for k in self.settings} != self.settings:
                 raise UserError(f"--out {self.out}: {_difference(held, self.settings)}")
             self.previous = held
-        digests = {**self.previous.get("scenarios", {}), **(scenarios or {})}
-        record = {**self.settings, "scenarios": digests}
-        path.write_text(json.dumps(record, indent=2) + "\n")
         files = [self.out / TABLE] if (self.out / TABLE).is_file() else []
         parts = sorted(self.parts.glob("part-*.parquet"))
         for f in [*files, *parts]:
@@ -135,6 +133,12 @@ class ResultStore:
                 raise UserError(f"file {f}: unreadable results: {exc}") from None
             for row in table.to_pylist():
                 self.rows[row["cell"]] = row
+        # The digests of the bytes the folder's first rows ran with stay recorded while
+        # those rows are in it, so that every later run notes a change, not just the first.
+        held_digests, given = self.previous.get("scenarios", {}), dict(scenarios or {})
+        digests = {**given, **held_digests} if self.rows else {**held_digests, **given}
+        record = {**self.settings, "scenarios": digests}
+        path.write_text(json.dumps(record, indent=2) + "\n")
         numbers = [int(p.stem.split("-")[1]) for p in parts]
         self._part = max(numbers, default=0)
         _write_atomic_csv(self.table(), self.out / CSV)
