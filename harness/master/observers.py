@@ -38,7 +38,8 @@ class Observer(ABC):
 
     @abstractmethod
     def observe(self, t: float, algorithm: MultiRateAlgorithm, tick: int = 0) -> None:
-        """Record the system at time ``t`` s (= ``tick``): each slave's latest outputs."""
+        """Record the system at time ``t`` s (= ``tick``): each slave's latest outputs
+        (within a slave's step, those after the step in progress)."""
 
 
 class RowSink(Protocol):
