@@ -162,6 +162,35 @@ values = [[1, 2], [3, 7]]
     assert cols["tol"] == "int64" and cols["settled"] == "bool" and cols["error"] == "string"
 
 
+def test_any_scenario_name_run_knows_is_a_sweeps_scenario(tmp_path: Path) -> None:
+    head = 'scenario = "fault_imu_freeze_ekf"\n'
+    spec = load_spec(
+        spec_file(tmp_path, '[[axes]]\nparameter = "plant.alpha"\nvalues = [1.0]\n', head)
+    )
+    bases = prepare_bases(spec, log=lambda _: None)
+    cell = expand(spec, bases)[0]
+    assert cell.scenario == "fault_imu_freeze_ekf" and cell.mode == "override"
+
+
+def test_a_folder_scenarios_digest_ignores_its_files_time_stamps(tmp_path: Path) -> None:
+    import os
+
+    folder = tmp_path / "scen"
+    write_sources(paper_scenario(NAME), folder)
+    spec = load_spec(
+        spec_file(
+            tmp_path, '[[axes]]\nparameter = "plant.alpha"\nvalues = [1.0]\n', 'scenario = "scen"\n'
+        )
+    )
+    before = prepare_bases(spec, log=lambda _: None)["scen"].payload.digest
+    for path in folder.rglob("*"):
+        os.utime(path, (1.7e9, 1.7e9))
+    assert prepare_bases(spec, log=lambda _: None)["scen"].payload.digest == before
+    ssv = folder / "resources" / "plant.ssv"
+    ssv.write_text(ssv.read_text().replace('"1.0"', '"1.00"', 1))
+    assert prepare_bases(spec, log=lambda _: None)["scen"].payload.digest != before
+
+
 def test_relative_values_scale_the_scenarios_start_value(tmp_path: Path) -> None:
     spec = load_spec(
         spec_file(

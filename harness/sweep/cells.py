@@ -24,8 +24,9 @@ from typing import Any
 
 from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
-from capsule_cosim.harness.scenarios.resolve import log_stderr, resolve
+from capsule_cosim.harness.scenarios.resolve import KNOWN_NAMES, log_stderr, resolve
 from capsule_cosim.harness.ssp import Scenario, load_scenario
+from capsule_cosim.harness.ssp.archive import write_member
 from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
@@ -159,22 +160,22 @@ class Cell:
 
 def _zip_folder(folder: Path) -> bytes:
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(buf, "w") as zf:
         for p in sorted(folder.rglob("*")):
             if p.is_file():
-                zf.write(p, p.relative_to(folder).as_posix())
+                write_member(zf, p.relative_to(folder).as_posix(), p.read_bytes())
     return buf.getvalue()
 
 
 def _source(name: str, spec: SweepSpec, log: Callable[[str], None]) -> tuple[Path, bool]:
     """(archive or folder, is a paper scenario) of a scenario the spec names."""
     path = Path(name) if Path(name).is_absolute() else spec.path.parent / name
-    if name in SCENARIO_NAMES and not path.exists():
-        return resolve(name, spec.backend, log), True
+    if name in KNOWN_NAMES and not path.exists():
+        return resolve(name, spec.backend, log), name in SCENARIO_NAMES
     if not path.exists():
         raise UserError(
-            f"file {spec.path}: scenario {name!r} is neither a paper scenario "
-            f"({', '.join(SCENARIO_NAMES)}) nor an archive or folder ({path} does not exist)"
+            f"file {spec.path}: scenario {name!r} is neither a scenario name "
+            f"({', '.join(KNOWN_NAMES)}) nor an archive or folder ({path} does not exist)"
         )
     return path, False
 
