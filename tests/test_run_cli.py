@@ -139,3 +139,12 @@ def test_a_run_from_a_later_start_time_reports_its_own_span(
     assert " 0.5 s simulated in " in summary
     rows = read_csv(str(tmp_path / "o" / "results.csv"))
     assert (rows["time"][0], rows["time"][-1]) == (1.5, 2.0)
+
+
+def test_a_run_without_a_figure_leaves_none_from_an_earlier_run(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    base = ["run", "mpc_cam30_0to30", "--backend", "inprocess", "--stop-time", "2"]
+    assert cli_main.main([*base, "--out", str(out)]) == 0
+    assert (out / "trajectory.png").is_file()
+    assert cli_main.main([*base, "--out", str(out), "--no-plot"]) == 0
+    assert (out / "results.csv").is_file() and not (out / "trajectory.png").exists()

@@ -155,6 +155,14 @@ def test_missing_fmu(good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "FMU resources/Imu.fmu is missing from the archive" in err
 
 
+def test_a_source_folder_on_the_fmu_backend_names_the_backend_it_runs_on(
+    good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = _run(good, tmp_path, capsys, backend="fmu")
+    assert "component imu: FMU resources/Imu.fmu is missing" in err
+    assert "(a source folder without FMUs runs with --backend inprocess)" in err
+
+
 def test_unknown_scenario_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["run", "no_such_scenario", "--out", str(tmp_path)])
     assert rc == 2 and "unknown scenario 'no_such_scenario'" in capsys.readouterr().err

@@ -204,6 +204,8 @@ def _record(
     )
     if pacer is not None:
         pacer.stopped = lambda: control.stop is not None  # a stop ends the wait at once
+    # A figure left by an earlier run into this folder would sit beside other results.
+    (out / "trajectory.png").unlink(missing_ok=True)
     ref, t0 = controller_settings(loaded)
     sinks: dict[str, Any] = {}
 

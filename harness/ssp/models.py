@@ -82,7 +82,11 @@ def model_variables(
         if not fmu.is_file():
             raise UserError(
                 f"{where}: FMU {comp.source} is missing"
-                + (" from the archive" if is_archive else "")
+                + (
+                    " from the archive"
+                    if is_archive
+                    else " (a source folder without FMUs runs with --backend inprocess)"
+                )
             )
         try:
             md, variables, _ = read_fmu_variables(fmu)
