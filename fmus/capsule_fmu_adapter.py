@@ -531,10 +531,16 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
 
         model_vars = root.find("ModelVariables")
         assert model_vars is not None
+        starts = {v.name: getattr(v, "start", None) for v in self.vars.values()}
         for sv, info in zip(model_vars, self.info, strict=True):
             assert sv.get("name") == info.name
             typed = sv[0]
             if info.kind == "Real":
+                # pythonfmu writes 16 significant digits; a double needs up to 17 to
+                # read back as itself (0.17453292519943295 is 0.1745329251994329 in 16).
+                start = starts.get(info.name)
+                if typed.get("start") is not None and start is not None:
+                    typed.set("start", repr(float(start)))
                 typed.set("unit", info.unit)
                 if info.display_unit:
                     typed.set("displayUnit", info.display_unit)

@@ -112,6 +112,24 @@ def test_model_description_is_complete(fmus: dict[str, Path], name: str) -> None
 
 
 @pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_every_parameter_start_value_reads_back_as_the_components_default(
+    fmus: dict[str, Path], name: str
+) -> None:
+    # A scenario that takes the defaults from the model description (a swapped slot)
+    # runs as the component's own defaults, bit for bit.
+    import dataclasses
+
+    defaults = {f.name: f.default for f in dataclasses.fields(COMPONENTS[name].params)}
+    md = read_model_description(str(fmus[name]))
+    checked = 0
+    for v in md.modelVariables:
+        if v.causality == "parameter" and v.type == "Real" and v.name in defaults:
+            assert float(v.start) == float(defaults[v.name]), v.name  # type: ignore[arg-type]
+            checked += 1
+    assert checked >= 1
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
 def test_capability_flags_match_implementation(fmus: dict[str, Path], name: str) -> None:
     cs = read_model_description(str(fmus[name])).coSimulation
     assert cs.canSerializeFMUstate is False
