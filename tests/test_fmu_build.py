@@ -54,6 +54,27 @@ def test_build_all_fast_deterministic_incremental(tmp_path: Path) -> None:
     assert {n: p.stat().st_mtime_ns for n, p in first.items()} == stamps
 
 
+def test_two_writers_of_one_archive_never_share_a_file(tmp_path: Path) -> None:
+    # Two runs building one cache at once each write every FMU; with one temporary name
+    # they wrote into one file and renamed it from under each other.
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from capsule_cosim.harness.fmu.build import _write_zip
+
+    path = tmp_path / "Model.fmu"
+    entries = {f"resources/{k}.bin": os.urandom(1 << 20) for k in range(4)}
+    with ProcessPoolExecutor(2) as pool:
+        jobs = [pool.submit(_write_zip, path, entries) for _ in range(16)]
+        for job in jobs:
+            job.result()  # raises what the writer raised
+    with zipfile.ZipFile(path) as zf:
+        assert zf.testzip() is None
+        assert {n: zf.read(n) for n in zf.namelist()} == entries
+    assert [p.name for p in tmp_path.iterdir()] == ["Model.fmu"]
+    assert (path.stat().st_mode & 0o777) == 0o644
+
+
 def test_only_changed_fmu_is_rebuilt(tmp_path: Path) -> None:
     src = temp_copy_of_sources()
     try:

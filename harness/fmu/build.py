@@ -48,7 +48,7 @@ from fmpy.validation import validate_fmu
 from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD
 from capsule_cosim.harness.fmu import python_loader
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.ssp.archive import write_member
+from capsule_cosim.harness.ssp.archive import atomic_zip, write_member
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
 BUILDER_VERSION = "1"
@@ -294,12 +294,10 @@ def _model_description(name: str, resources: Path, module: str) -> bytes:
 
 def _write_zip(path: Path, entries: dict[str, bytes]) -> None:
     """Deterministic archive: sorted names, fixed time stamps, permissions, compression."""
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w") as zf:
+    with atomic_zip(path) as zf:
         for arcname in sorted(entries):
             mode = 0o755 if arcname.startswith("binaries/") else 0o644
             write_member(zf, arcname, entries[arcname], mode=mode)
-    tmp.replace(path)
 
 
 def stored_hash(fmu: Path) -> str | None:

@@ -13,7 +13,10 @@ written. The sizes are those the archive declares; the extraction stops at them.
 from __future__ import annotations
 
 import os
+import tempfile
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 
 from capsule_cosim.harness.master import UserError
@@ -63,15 +66,30 @@ def pack(source_dir: Path, archive: Path, fmu_dir: Path) -> Path:
                 f"FMU {fmu} not found (run `capsule-cosim build`)"
             )
         fmus[comp.source] = fmu
-    tmp = archive.with_suffix(".ssp.tmp")
-    with zipfile.ZipFile(tmp, "w") as zf:
+    with atomic_zip(archive) as zf:
         for path in sorted(source_dir.rglob("*")):
             if path.is_file():
                 write_member(zf, path.relative_to(source_dir).as_posix(), path.read_bytes())
         for member, fmu in sorted(fmus.items()):
             write_member(zf, member, fmu.read_bytes(), zipfile.ZIP_STORED)
-    os.replace(tmp, archive)
     return archive
+
+
+@contextmanager
+def atomic_zip(path: Path) -> Iterator[zipfile.ZipFile]:
+    """A zip written beside ``path`` under a name of its own, which takes ``path`` once
+    complete (mode 0644): two processes writing one archive (two runs building one
+    cache) never write into one file, and a failed write leaves ``path`` as it was."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp", dir=path.parent)
+    tmp = Path(name)
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w") as zf:
+            yield zf
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_member(
