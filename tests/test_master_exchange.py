@@ -13,6 +13,7 @@ from capsule_cosim.harness.master import (
     MultiRateAlgorithm,
     ScheduledEvents,
     Slave,
+    SlaveError,
     TimedEvent,
     TimeError,
     TimeSeriesObserver,
@@ -111,3 +112,51 @@ def test_event_before_the_start_is_a_clear_error() -> None:
     )
     with pytest.raises(TimeError, match=r"event time 0\.5 s is before the start time 1(\.0)? s"):
         ex.run(Fraction(2))
+
+
+class NanAfter(Counter):
+    """A Counter whose output turns NaN after three steps."""
+
+    def get_outputs(self) -> list[float]:
+        return [float("nan") if self.n > 3 else float(self.n)]
+
+
+class RefusesNan(Counter):
+    """A consumer that refuses a non-finite input, as the package's components do."""
+
+    def do_step(self, t: float, h: float) -> None:
+        if self._x != self._x:
+            raise SlaveError(self.name, t, f"input x = {self._x} at t = {t} s is not finite")
+        super().do_step(t, h)
+
+
+@pytest.mark.parametrize("exchange", ["gauss-seidel", "jacobi"])
+def test_a_non_finite_value_is_blamed_on_the_slave_that_produced_it(exchange: str) -> None:
+    a, b = NanAfter("src"), RefusesNan("dst")
+    a.bind([], ["y"])
+    b.bind(["x"], ["y"])
+    alg = MultiRateAlgorithm(  # type: ignore[arg-type]
+        [a, b], [Fraction(1, 100)] * 2, [Link(0, 0, 1, 0)], exchange
+    )
+    with pytest.raises(SlaveError) as err:
+        Execution(alg).run(Fraction(1, 10))
+    assert err.value.component == "src"
+    assert "output y = nan is not finite (read by dst.x)" in str(err.value)
+
+
+def test_a_consumers_own_failure_stays_its_own() -> None:
+    class FailsAtThree(Counter):
+        def do_step(self, t: float, h: float) -> None:
+            if self.n == 3:
+                raise SlaveError(self.name, t, "its own fault")
+            super().do_step(t, h)
+
+    a, b = Counter("src"), FailsAtThree("dst")
+    a.bind([], ["y"])
+    b.bind(["x"], ["y"])
+    alg = MultiRateAlgorithm(  # type: ignore[arg-type]
+        [a, b], [Fraction(1, 100)] * 2, [Link(0, 0, 1, 0)]
+    )
+    with pytest.raises(SlaveError) as err:
+        Execution(alg).run(Fraction(1, 10))
+    assert err.value.component == "dst" and "its own fault" in str(err.value)

@@ -49,6 +49,7 @@ give the same trajectory bit for bit (tests/test_master_execution.py).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -56,7 +57,7 @@ from math import lcm
 from typing import Literal
 
 from capsule_cosim.harness.master.manipulators import TimedEvent
-from capsule_cosim.harness.master.slaves import Slave
+from capsule_cosim.harness.master.slaves import Slave, SlaveError
 from capsule_cosim.harness.master.timebase import TimeBase
 
 Exchange = Literal["gauss-seidel", "jacobi"]
@@ -246,6 +247,23 @@ class MultiRateAlgorithm:
             return -1, 0, 0
         return a, b0, b0 + len(srcs)
 
+    def _blame_source(self, i: int, vals: Sequence[float], t: float) -> SlaveError | None:
+        """The error of the slave that produced a non-finite value slave ``i`` was given
+        at ``t`` (s), when its failure may be that value's; else None. A consumer that
+        refuses the value names only the input: the source is what failed."""
+        for j, v in enumerate(vals):
+            if math.isfinite(v) or j in self.input_overrides[i]:
+                continue
+            a, b = self.sources[i][j]
+            src, dst = self.slaves[a], self.slaves[i]
+            return SlaveError(
+                src.name,
+                t,
+                f"output {src.outputs[b]} = {v!r} is not finite "
+                f"(read by {dst.name}.{dst.inputs[j]})",
+            )
+        return None
+
     def _stepper(
         self, periods: Sequence[int], tb: TimeBase, stop: int
     ) -> Callable[[int, Sequence[int], float], None]:
@@ -299,10 +317,13 @@ class MultiRateAlgorithm:
                         vals[j] = v
                 if keeps_previous and stale[i]:
                     read(i)  # they become the previous outputs a consumer may read
-                if vals != sent[i]:
-                    s.set_inputs(vals)
-                    sent[i] = vals
-                s.do_step(t, h_s)
+                try:
+                    if vals != sent[i]:
+                        s.set_inputs(vals)
+                        sent[i] = vals
+                    s.do_step(t, h_s)
+                except SlaveError as exc:
+                    raise self._blame_source(i, vals, t) or exc from exc
                 prev[i] = values[i]
                 stale[i] = True
                 t_end[i] = limit
