@@ -327,3 +327,38 @@ def test_cli_peer_bad_arguments_give_one_line(args: list[str], needle: str) -> N
     assert run.returncode == 2 and len(lines) == 1, run.stderr
     assert lines[0].startswith("capsule-cosim peer: error: ") and needle in lines[0]
     assert "listening" not in run.stdout  # refused before it claims to listen
+
+
+def test_cli_peer_estimator_on_a_port_in_use_says_so_before_it_claims_to_listen() -> None:
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        args = ["peer", "--role", "estimator", "--listen", f"127.0.0.1:{port}", "--timeout", "5"]
+        run = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1, run.stderr
+    assert f"--listen 127.0.0.1:{port}: cannot listen there: Address already in use" in lines[0]
+    assert "listening" not in run.stdout + run.stderr
+
+
+def test_cli_peer_estimator_names_its_scenario_when_no_controller_connects(
+    tmp_path: Path,
+) -> None:
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as probe:
+        port = probe.getsockname()[1]
+    args = ["--role", "estimator", "--listen", f"127.0.0.1:{port}", "--timeout", "1"]
+    run = subprocess.run(
+        [*CLI, "peer", *args, "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1, run.stderr
+    assert lines[0].startswith(
+        "capsule-cosim peer: error: scenario labview_mpc_ekf_cam1_0to30: component link "
+        "failed during set-up: no peer connected"
+    ), lines[0]

@@ -36,9 +36,20 @@ def listen_octets(host: str, port: int) -> bytes:
     if port == 0:
         raise UserError("--listen: PC 1 needs a fixed port (not 0) for the controller to connect")
     try:
-        return ipaddress.IPv4Address(socket.gethostbyname(host)).packed
+        octets = ipaddress.IPv4Address(socket.gethostbyname(host)).packed
     except (OSError, ValueError):
         raise UserError(f"--listen: {host!r} is not an IPv4 address or a known host name") from None
+    # The address must be free to listen on before PC 1 says it listens (the link binds
+    # it again at set-up; SO_REUSEADDR, as the link's socket, ignores a closed one).
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise UserError(
+                f"--listen {host}:{port}: cannot listen there: {exc.strerror or exc}"
+            ) from None
+    return octets
 
 
 def estimator_overrides(host: str, port: int, timeout_s: float) -> list[str]:
@@ -94,6 +105,11 @@ def run_estimator(
         with tempfile.TemporaryDirectory(prefix="capsule-cosim-pc1-") as tmp:
             folder = Path(tmp) / loaded.scenario.name
             write_sources(loaded.scenario, folder)
-            return record_run(folder, "inprocess", out, stop_time)
+            try:
+                return record_run(folder, "inprocess", out, stop_time)
+            except UserError as exc:  # named by the scenario, not the passing folder
+                name = loaded.scenario.name
+                text = str(exc).replace(f"file {folder}", f"scenario {name}")
+                raise UserError(text.replace(str(folder), name)) from None
     finally:
         loaded.cleanup()
