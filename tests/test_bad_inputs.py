@@ -491,6 +491,29 @@ CASES = [
 test_bad_input_is_one_line_naming_the_culprit = refusal_test(CASES)
 
 
+def test_an_unwritable_build_output_is_named_with_the_folder_that_moves_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # As root a chmod does not stop this process: the refusal is made where the build
+    # outputs are written, as a read-only cache would refuse it.
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(workspace.CACHE_ENV, str(cache))
+
+    def refused(*_: object, **__: object) -> None:
+        raise PermissionError(13, "Permission denied", str(cache / "fmus" / "Imu.fmu"))
+
+    monkeypatch.setattr("capsule_cosim.harness.fmu.build.build_fmus", refused)
+    monkeypatch.setattr("capsule_cosim.harness.scenarios.resolve.build_fmus", refused)
+    rc = main(["run", "mpc_cam30_0to30", "--out", str(tmp_path / "o"), "--stop-time", "1"])
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert line == (
+        f"capsule-cosim run: error: {cache / 'fmus' / 'Imu.fmu'}: Permission denied (the "
+        f"build outputs are in {cache.resolve()}; CAPSULE_COSIM_CACHE may name another folder)"
+    )
+    assert workspace.build_output_hint(str(tmp_path / "elsewhere")) == ""
+
+
 def test_there_are_at_least_forty_cases() -> None:
     every = CASES + ARCHIVE_CASES
     assert len(every) >= 40

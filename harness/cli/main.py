@@ -109,8 +109,11 @@ def _run(argv: list[str], selected: str | None, prog: str) -> int:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # a path the user named is unusable, or the disk is full
+        from capsule_cosim.harness.workspace import build_output_hint
+
         where = f"{exc.filename}: " if exc.filename is not None else ""
-        print(f"{prog}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        hint = build_output_hint(exc.filename)
+        print(f"{prog}: error: {where}{exc.strerror or exc}{hint}", file=sys.stderr)
         return 2 if isinstance(exc, USER_PATH_ERRORS) else 1
 
 

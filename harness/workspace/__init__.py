@@ -58,6 +58,19 @@ def output_root() -> Path:
     return Path(platformdirs.user_cache_dir(APP_NAME))
 
 
+def build_output_hint(path: str | os.PathLike[str] | None) -> str:
+    """A note for an error on ``path``: where the build outputs are and how to move
+    them, if ``path`` is among them (a read-only cache or checkout); else ''."""
+    if path is None:
+        return ""
+    try:
+        root = output_root().resolve()
+        Path(os.fsdecode(path)).resolve().relative_to(root)
+    except (UserError, OSError, ValueError):
+        return ""
+    return f" (the build outputs are in {root}; {CACHE_ENV} may name another folder)"
+
+
 def prepare_out(out: Path, option: str = "--out") -> Path:
     """Make sure the output folder ``out`` exists and this process can write into it.
 
