@@ -324,6 +324,15 @@ def test_component_name_must_not_shadow_a_builtin(tmp_path: Path) -> None:
     assert "MpcController is a built-in component" in result.stderr
 
 
+@pytest.mark.parametrize("name", ["MyCtrlé", "2Ctrl", "class", "my-ctrl"])
+def test_component_name_must_be_an_ascii_identifier(name: str) -> None:
+    from capsule_cosim.harness.fmu.custom import check_name
+
+    with pytest.raises(UserError, match=f"--name {name}: the model name must be an ASCII"):
+        check_name(name)
+    assert check_name("My_Ctrl2") == "My_Ctrl2"
+
+
 # --- the two worked examples --------------------------------------------------------------
 ISOLATED_RUN = """
 import importlib.abc, sys

@@ -80,9 +80,14 @@ def parse_component(text: str) -> tuple[Path, str]:
 
 
 def check_name(name: str) -> str:
-    """A model identifier for a user's component: a Python identifier, not a registry name."""
-    if not name.isidentifier() or keyword.iskeyword(name):
-        raise UserError(f"--name {name}: the model name must be a Python identifier")
+    """A model identifier for a user's component: an ASCII Python identifier (so also the
+    C identifier FMI 2.0 asks of ``modelIdentifier``, the binary's name), not a registry
+    name."""
+    if not (name.isascii() and name.isidentifier()) or keyword.iskeyword(name):
+        raise UserError(
+            f"--name {name}: the model name must be an ASCII identifier "
+            "(letters, digits and _, not starting with a digit)"
+        )
     if name in COMPONENTS:
         raise UserError(f"--name {name}: {name} is a built-in component; give the FMU another name")
     return name
