@@ -324,6 +324,21 @@ def test_component_name_must_not_shadow_a_builtin(tmp_path: Path) -> None:
     assert "MpcController is a built-in component" in result.stderr
 
 
+def test_a_parameter_the_fmu_cannot_expose_is_named_at_build(tmp_path: Path) -> None:
+    src = write_block(tmp_path, "Gain", CONTROLLER_PORTS["inputs"], CONTROLLER_PORTS["outputs"])
+    text = src.read_text()
+    gain = '    gain: float = parameter(1.0, "1", "a gain", "test", low=0.0, high=10.0)\n'
+    assert gain in text
+    src.write_text(text.replace(gain, gain + "    verbose: bool = False\n"))
+    result = cli("build", "--component", f"{src}:Gain", "--dest", str(tmp_path), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (
+        "note: Gain.verbose (bool) is not an FMU parameter (only float and int fields are); "
+        "it keeps its default"
+    ) in result.stderr
+    assert "gain" not in result.stderr
+
+
 @pytest.mark.parametrize("name", ["MyCtrlé", "2Ctrl", "class", "my-ctrl"])
 def test_component_name_must_be_an_ascii_identifier(name: str) -> None:
     from capsule_cosim.harness.fmu.custom import check_name

@@ -22,8 +22,11 @@ the importing interpreter, as for every pythonfmu FMU.
 from __future__ import annotations
 
 import ast
+import dataclasses
 import hashlib
 import keyword
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from capsule_cosim.components import registry
@@ -183,8 +186,16 @@ def block_source(path: Path, class_name: str, name: str) -> FmuSource:
     )
 
 
+def _note(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
 def build_component(
-    component: str, name: str | None = None, dest: Path | None = None, force: bool = False
+    component: str,
+    name: str | None = None,
+    dest: Path | None = None,
+    force: bool = False,
+    log: Callable[[str], None] | None = None,
 ) -> Path:
     """Build the FMU ``dest/<name>.fmu`` of a user's Block ``PATH.py:ClassName``.
 
@@ -198,6 +209,10 @@ def build_component(
         Output folder (default: the current folder).
     force : bool
         Rebuild even when an up-to-date FMU exists.
+    log : callable, optional
+        Receives a note for each parameter field the FMU does not expose (a ``bool`` or
+        ``str``: FMI parameters here are Real or Integer), which keeps its default
+        (default: standard error).
 
     Returns
     -------
@@ -206,5 +221,13 @@ def build_component(
     """
     path, class_name = parse_component(component)
     name = check_name(name or class_name)
-    load_block(path, class_name, name)
+    ctype = load_block(path, class_name, name)
+    exposed = {f.name for f in ctype.fmi_parameters()}
+    for f in dataclasses.fields(ctype.params):
+        if f.metadata.get("fmi", True) and f.name not in exposed:
+            kind = getattr(f.type, "__name__", f.type)
+            (log or _note)(
+                f"note: {class_name}.{f.name} ({kind}) is not an FMU parameter (only float and "
+                "int fields are); it keeps its default"
+            )
     return build_source(block_source(path, class_name, name), Path(dest or "."), force=force)
