@@ -249,12 +249,15 @@ class MultiRateAlgorithm:
 
     def _blame_source(self, i: int, vals: Sequence[float], t: float) -> SlaveError | None:
         """The error of the slave that produced a non-finite value slave ``i`` was given
-        at ``t`` (s), when its failure may be that value's; else None. A consumer that
-        refuses the value names only the input: the source is what failed."""
+        at ``t`` (s), when its failure may be that value's; else None (also for a value
+        an override wrote). A consumer that refuses the value names only the input: the
+        source is what failed."""
         for j, v in enumerate(vals):
             if math.isfinite(v) or j in self.input_overrides[i]:
                 continue
             a, b = self.sources[i][j]
+            if b in self.output_overrides[a]:
+                continue  # an event wrote it: the consumer's refusal is the news
             src, dst = self.slaves[a], self.slaves[i]
             return SlaveError(
                 src.name,
