@@ -400,6 +400,8 @@ CASES = [
             ("--mpc-rates", "0.33333333", ("--mpc-rates: rate = 0.33333333 Hz", "no exact period")),
             ("--mpc-rates", "150", ("--mpc-rates: rate = 150 Hz", "N_p = 300 is out of range")),
             ("--camera-rates", "2000", ("--camera-rates: rate = 2000 Hz", "at most 1000 Hz")),
+            ("--camera-rates", "-1", ("--camera-rates: rate -1: expected a positive rate",)),
+            ("--mpc-rates", "nan", ("--mpc-rates: rate nan: expected a positive rate",)),
         )
     ),
     Case(

@@ -9,7 +9,6 @@ lifted margins and settling predictions unless ``--no-margins``), ``pole_map.png
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -56,15 +55,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _rates(text: str, default: Sequence[float]) -> list[float]:
-    """Comma-separated positive rates, Hz (``default`` when empty)."""
+    """Comma-separated rates, Hz (``default`` when empty); the analysis checks each
+    (:func:`capsule_cosim.harness.analysis.outputs.check_map_rates`)."""
     if not text:
         return list(default)
     try:
         vals = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise UserError(f"rates {text!r}: expected comma-separated numbers") from None
-    if not vals or any(not (math.isfinite(v) and v > 0) for v in vals):
-        raise UserError(f"rates {text!r}: expected positive rates in Hz")
+    if not vals:
+        raise UserError(f"rates {text!r}: expected at least one rate in Hz")
     return vals
 
 
