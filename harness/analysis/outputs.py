@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from capsule_cosim.harness.analysis.tables import (
 )
 from capsule_cosim.harness.master import TimeError, UserError, rate_to_period
 from capsule_cosim.harness.scenarios.catalogue import check_mpc_rate, check_sample_rate
-from capsule_cosim.harness.workspace import prepare_out
+from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
 README = """# Linear analysis of the capsule pitch loop
 
@@ -109,10 +108,6 @@ map's nonlinearity.
 """Text of the output folder's ``README.md``."""
 
 
-def _log_stderr(message: str) -> None:
-    print(message, file=sys.stderr)
-
-
 def theta_grid(step_deg: float | None) -> np.ndarray | None:
     """Pitch grid 0..90 deg every ``step_deg``, rad (None for None: the actuation
     table's grid).
@@ -163,7 +158,7 @@ def run_analysis(
     margins: bool = True,
     jobs: int = 1,
     max_delay_s: float | None = None,
-    log: Callable[[str], None] = _log_stderr,
+    log: Callable[[str], None] = log_stderr,
 ) -> PaperCaseTable:
     """Run the linear analysis and write every output into ``out``.
 

@@ -25,7 +25,6 @@ import ast
 import dataclasses
 import hashlib
 import keyword
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from capsule_cosim.components.registry import COMPONENTS, ComponentType
 from capsule_cosim.fmus import capsule_block_loader as loader
 from capsule_cosim.harness.fmu.build import FmuSource, build_source
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.workspace import SOURCE_ROOT
+from capsule_cosim.harness.workspace import SOURCE_ROOT, log_stderr
 
 SCRIPT = '''"""FMU slave script of the user component {name}: the Block {cls} of {file}.
 
@@ -186,10 +185,6 @@ def block_source(path: Path, class_name: str, name: str) -> FmuSource:
     )
 
 
-def _note(line: str) -> None:
-    print(line, file=sys.stderr)
-
-
 def build_component(
     component: str,
     name: str | None = None,
@@ -226,7 +221,7 @@ def build_component(
     for f in dataclasses.fields(ctype.params):
         if f.metadata.get("fmi", True) and f.name not in exposed:
             kind = getattr(f.type, "__name__", f.type)
-            (log or _note)(
+            (log or log_stderr)(
                 f"note: {class_name}.{f.name} ({kind}) is not an FMU parameter (only float and "
                 "int fields are); it keeps its default"
             )

@@ -34,8 +34,8 @@ from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME, paper_scenario
 from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
-from capsule_cosim.harness.scenarios.resolve import log_stderr, prepare_inputs
-from capsule_cosim.harness.workspace import prepare_out
+from capsule_cosim.harness.scenarios.resolve import prepare_inputs
+from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
 
 @dataclass(frozen=True)

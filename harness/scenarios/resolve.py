@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import tempfile
 import zipfile
 from collections.abc import Callable, Sequence
@@ -51,7 +50,7 @@ from capsule_cosim.harness.ssp import (
     source_files,
     write_sources,
 )
-from capsule_cosim.harness.workspace import SCENARIO_SOURCES
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES, log_stderr
 
 KNOWN_NAMES = (*SCENARIO_NAMES, LABVIEW_NAME, *FAULT_NAMES, *NATIVE_NAMES)
 """The scenario names that resolve: the eight paper scenarios, the LabVIEW-bridged one,
@@ -157,11 +156,6 @@ class Inputs:
         if self.tmp is not None:
             self.tmp.cleanup()
             self.tmp = None
-
-
-def log_stderr(line: str) -> None:
-    """Print one line to stderr (the default log)."""
-    print(line, file=sys.stderr)
 
 
 def prepare_inputs(

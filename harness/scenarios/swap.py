@@ -21,7 +21,7 @@ from fractions import Fraction
 from pathlib import Path, PurePosixPath
 
 from capsule_cosim.harness.master import TimeError, UserError, to_fraction
-from capsule_cosim.harness.scenarios.resolve import log_stderr, pack_checked, resolve
+from capsule_cosim.harness.scenarios.resolve import pack_checked, resolve
 from capsule_cosim.harness.scenarios.slots import (
     SlotFit,
     check_slot,
@@ -30,6 +30,7 @@ from capsule_cosim.harness.scenarios.slots import (
 )
 from capsule_cosim.harness.ssp import load_scenario, write_sources
 from capsule_cosim.harness.ssp.models import check_fmu_binary
+from capsule_cosim.harness.workspace import log_stderr
 
 
 @dataclass(frozen=True)

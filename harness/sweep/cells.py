@@ -24,12 +24,13 @@ from typing import Any
 
 from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
-from capsule_cosim.harness.scenarios.resolve import KNOWN_NAMES, log_stderr, resolve
+from capsule_cosim.harness.scenarios.resolve import KNOWN_NAMES, resolve
 from capsule_cosim.harness.ssp import Scenario, load_scenario
 from capsule_cosim.harness.ssp.archive import write_member
 from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
+from capsule_cosim.harness.workspace import log_stderr
 
 COLUMN_TYPES = {"Real": "float64", "Integer": "int64", "Boolean": "bool", "String": "string"}
 """Table column type of a variable of each FMI type."""

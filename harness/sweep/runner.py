@@ -36,7 +36,6 @@ from tqdm import tqdm
 
 from capsule_cosim.harness.master import UserError, format_seconds
 from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
-from capsule_cosim.harness.scenarios.resolve import log_stderr
 from capsule_cosim.harness.sweep.cells import (
     Base,
     Cell,
@@ -48,7 +47,7 @@ from capsule_cosim.harness.sweep.cells import (
 from capsule_cosim.harness.sweep.spec import SweepSpec
 from capsule_cosim.harness.sweep.table import ResultStore
 from capsule_cosim.harness.sweep.worker import CellSettings, generated_variant, run_cell
-from capsule_cosim.harness.workspace import prepare_out
+from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
 WORKER_TIMEOUT_S = 60.0
 """How long to wait for a worker to join a cluster given by address, s."""

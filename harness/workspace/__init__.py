@@ -11,6 +11,7 @@ cache folder.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -56,6 +57,11 @@ def output_root() -> Path:
     if is_checkout():
         return SOURCE_ROOT
     return Path(platformdirs.user_cache_dir(APP_NAME))
+
+
+def log_stderr(line: str) -> None:
+    """Print one line to stderr (the commands' default log)."""
+    print(line, file=sys.stderr)
 
 
 def build_output_hint(path: str | os.PathLike[str] | None) -> str:
