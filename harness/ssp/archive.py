@@ -67,9 +67,7 @@ def pack(source_dir: Path, archive: Path, fmu_dir: Path) -> Path:
             )
         fmus[comp.source] = fmu
     with atomic_zip(archive) as zf:
-        for path in sorted(source_dir.rglob("*")):
-            if path.is_file():
-                write_member(zf, path.relative_to(source_dir).as_posix(), path.read_bytes())
+        write_folder(zf, source_dir)
         for member, fmu in sorted(fmus.items()):
             write_member(zf, member, fmu.read_bytes(), zipfile.ZIP_STORED)
     return archive
@@ -90,6 +88,14 @@ def atomic_zip(path: Path) -> Iterator[zipfile.ZipFile]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_folder(zf: zipfile.ZipFile, folder: Path) -> None:
+    """Write every file under ``folder`` into ``zf`` (:func:`write_member`), in name
+    order, each as its path relative to ``folder``."""
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            write_member(zf, path.relative_to(folder).as_posix(), path.read_bytes())
 
 
 def write_member(

@@ -26,7 +26,7 @@ from capsule_cosim.harness.master import TimedEvent, UserError, Variable, to_fra
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, paper_scenario
 from capsule_cosim.harness.scenarios.resolve import KNOWN_NAMES, resolve
 from capsule_cosim.harness.ssp import Scenario, load_scenario
-from capsule_cosim.harness.ssp.archive import write_member
+from capsule_cosim.harness.ssp.archive import write_folder
 from capsule_cosim.harness.ssp.model import ParamValue, integer_out_of_range, not_of_type
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX, SCENARIO, SweepSpec
 from capsule_cosim.harness.sweep.values import Scaled
@@ -162,9 +162,7 @@ class Cell:
 def _zip_folder(folder: Path) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
-        for p in sorted(folder.rglob("*")):
-            if p.is_file():
-                write_member(zf, p.relative_to(folder).as_posix(), p.read_bytes())
+        write_folder(zf, folder)
     return buf.getvalue()
 
 
