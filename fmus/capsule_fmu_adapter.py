@@ -60,7 +60,7 @@ from functools import partial
 from pathlib import Path
 from types import ModuleType
 from typing import Any, ClassVar
-from xml.etree.ElementTree import Element, SubElement, tostring
+from xml.etree.ElementTree import Element, tostring
 
 import pythonfmu
 from pythonfmu import DefaultExperiment, Fmi2Slave
@@ -79,8 +79,8 @@ def _glue(module: str) -> ModuleType:
 
 _host = _glue("capsule_fmu_host")
 """The process glue (:mod:`fmus.capsule_fmu_host`)."""
-_units = _glue("capsule_fmu_units")
-"""The description's units (:mod:`fmus.capsule_fmu_units`)."""
+_desc = _glue("capsule_fmu_description")
+"""The description's shared encodings (:mod:`fmus.capsule_fmu_description`)."""
 
 BUNDLE_DIR = _host.BUNDLE_DIR
 _GUARD_EACH_STEP = _host.EMBEDDED
@@ -225,6 +225,9 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
     """
 
     component: ClassVar[str] = ""
+    preview_initial_outputs: ClassVar[bool] = True
+    """In Initialization Mode, read the outputs off a Block built from the parameters set
+    so far (False for a Block whose construction reaches outside the process)."""
     author = AUTHOR
     license = LICENSE
     version = VERSION
@@ -269,6 +272,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self._u = {p.name: float(p.start) for p in block_cls.INPUTS}
         self._y = {p.name: float(p.start) for p in block_cls.OUTPUTS}
         self._start_time = 0.0
+        self._initializing = False
+        self._preview_key: tuple[tuple[str, Any], ...] | None = None
         self._plans: tuple[dict[tuple[int, ...], Any], ...] = ({}, {}, {}, {})
         """Exchange plans of get_real, set_real, get_integer, set_integer (:meth:`_plan`)."""
         for f in self.param_fields:
@@ -304,7 +309,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             setter=setter,
         )
         self.register_variable(var, nested=False)
-        disp = _units.display_unit(unit)
+        disp = _desc.display_unit(unit)
         low, high = f.metadata.get("low"), f.metadata.get("high")
         self.info.append(VarInfo(name, cls.__name__, unit, "parameter", disp, low, high))
 
@@ -334,7 +339,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         )
         self.register_variable(var, nested=False)
         unit = "" if integer else p.unit
-        disp = p.display_unit or _units.display_unit(unit)
+        disp = p.display_unit or _desc.display_unit(unit)
         self.info.append(VarInfo(name, cls.__name__, unit, causality.name, disp))
 
     # --- exchange -------------------------------------------------------------------
@@ -369,6 +374,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         return self._plan(which, key) if names is _UNPLANNED else names
 
     def get_real(self, vrs: list[int]) -> list[float]:
+        if self._initializing and self._state.block is None:
+            self._preview_outputs()
         names = self._names(0, vrs)
         if names is None:
             return super().get_real(vrs)
@@ -382,6 +389,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             self._state.u.update(zip(names, map(float, values), strict=True))
 
     def get_integer(self, vrs: list[int]) -> list[int]:
+        if self._initializing and self._state.block is None:
+            self._preview_outputs()
         names = self._names(2, vrs)
         if names is None:
             return super().get_integer(vrs)
@@ -413,8 +422,34 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         """Keep the start time (s): the Block checks its start inputs at that instant."""
         self._start_time = float(start_time)
 
+    def enter_initialization_mode(self) -> None:
+        """Initialization Mode: the outputs read from now on are the initial ones."""
+        self._initializing = True
+
+    def _preview_outputs(self) -> None:
+        """The initial outputs (InitialUnknowns: they depend on the parameters only) of a
+        Block built from the parameters set so far, as fmi2GetReal/fmi2GetInteger must
+        give them in Initialization Mode; the start values where the Block refuses the
+        parameters (the refusal is reported at fmi2ExitInitializationMode)."""
+        if not self.preview_initial_outputs:
+            return
+        key = tuple(self.params.items())
+        if key == self._preview_key:
+            return
+        self._preview_key = key
+        outputs = {p.name: float(p.start) for p in self.ctype.block.OUTPUTS}
+        try:
+            block = self.ctype.make(**self.params)
+            outputs.update((name, block.y[name]) for name in outputs)
+        except Exception:
+            pass
+        finally:
+            _host.guard_exit()
+        self._state.y.update(outputs)
+
     def exit_initialization_mode(self) -> None:
         """Build the Block from the parameter values (errors are logged, not raised)."""
+        self._initializing = False
         try:
             self._make_block()
         except BaseException as exc:
@@ -526,7 +561,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         children = list(root)
         cosim = root.find("CoSimulation")
         assert cosim is not None
-        units = _units.unit_definitions(v.unit for v in self.info if v.kind == "Real")
+        units = _desc.unit_definitions(v.unit for v in self.info if v.kind == "Real")
         root.insert(children.index(cosim) + 1, units)
 
         model_vars = root.find("ModelVariables")
@@ -536,34 +571,21 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             assert sv.get("name") == info.name
             typed = sv[0]
             if info.kind == "Real":
-                # pythonfmu writes 16 significant digits; a double needs up to 17 to
-                # read back as itself (0.17453292519943295 is 0.1745329251994329 in 16).
+                # pythonfmu writes 16 significant digits, short of a double's 17.
                 start = starts.get(info.name)
                 if typed.get("start") is not None and start is not None:
-                    typed.set("start", repr(float(start)))
+                    typed.set("start", _desc.value_text("Real", start))
                 typed.set("unit", info.unit)
                 if info.display_unit:
                     typed.set("displayUnit", info.display_unit)
-            for attr, bound in (("min", info.low), ("max", info.high)):
-                if bound is not None:
-                    typed.set(
-                        attr, str(int(bound)) if info.kind == "Integer" else repr(float(bound))
-                    )
+            for attr, text in _desc.range_attributes(info.kind, info.low, info.high).items():
+                typed.set(attr, text)
 
         structure = root.find("ModelStructure")
         assert structure is not None
         for child in list(structure):
             structure.remove(child)
-        outs = [i + 1 for i, v in enumerate(self.info) if v.causality == "output"]
-        params = " ".join(str(i + 1) for i, v in enumerate(self.info) if v.causality == "parameter")
-        out_node = SubElement(structure, "Outputs")
-        for index in outs:
-            # No direct feedthrough: outputs change only in doStep.
-            SubElement(out_node, "Unknown", index=str(index), dependencies="")
-        init_node = SubElement(structure, "InitialUnknowns")
-        for index in outs:
-            # Initial output values are computed from the parameters only.
-            SubElement(init_node, "Unknown", index=str(index), dependencies=params)
+        _desc.model_structure(structure, [v.causality for v in self.info])
 
         digest = hashlib.sha256(tostring(root, encoding="utf-8")).hexdigest()
         root.set("guid", "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, digest)) + "}")

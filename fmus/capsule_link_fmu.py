@@ -37,6 +37,7 @@ class LabviewLink(BlockSlave):
     """FMI 2.0 co-simulation slave of ``components.registry.COMPONENTS["LabviewLink"]``."""
 
     component = "LabviewLink"
+    preview_initial_outputs = False  # building the Block opens the connection
 
     @classmethod
     def supports_state(cls, registry: ModuleType) -> bool:

@@ -120,6 +120,8 @@ def test_same_interface_as_python_twin(
         for attr in ("name", "valueReference", "causality", "variability", "initial", "type"):
             assert getattr(a, attr) == getattr(b, attr), (a.name, attr)
         assert (a.unit, a.displayUnit, a.description) == (b.unit, b.displayUnit, b.description)
+        # the accepted range the binary enforces is declared as the Python twin declares it
+        assert (a.min, a.max) == (b.min, b.max), a.name
         if b.start is None:
             assert a.start is None, a.name
         else:

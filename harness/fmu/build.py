@@ -10,7 +10,7 @@ Archive layout (``<Model>.fmu``)::
     resources/<script>_<fmu hash>.py           the adapter script (fmus/<script>.py)
     resources/capsule_fmu_adapter_<bundle hash>.py   fmus/capsule_fmu_adapter.py
     resources/capsule_fmu_host_<bundle hash>.py      fmus/capsule_fmu_host.py (process glue)
-    resources/capsule_fmu_units_<bundle hash>.py     fmus/capsule_fmu_units.py (description units)
+    resources/capsule_fmu_description_<bundle hash>.py fmus/capsule_fmu_description.py (description encodings)
     resources/capsule-cosim-bundle/components/...    the components package and its data
     resources/capsule-cosim-block/<file>.py    a user's Block (user components only), and
     resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
@@ -54,7 +54,7 @@ from capsule_cosim.harness.workspace import SOURCE_ROOT
 BUILDER_VERSION = "1"
 BUNDLE_DIR = "capsule-cosim-bundle"
 MANIFEST = f"resources/{BUILD_RECORD}"
-GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_units")
+GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_description")
 """Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
 
 SCRIPTS: dict[str, str] = {
@@ -279,7 +279,7 @@ def _model_description(name: str, resources: Path, module: str) -> bytes:
                 (
                     "capsule_fmu_adapter_",
                     "capsule_fmu_host_",
-                    "capsule_fmu_units_",
+                    "capsule_fmu_description_",
                     "capsule_block_loader_",
                     "_capsule_components_",
                     "_capsule_block_",

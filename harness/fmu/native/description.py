@@ -1,9 +1,9 @@
 """``modelDescription.xml`` of a native FMU: the Python twin's variables, Python-free flags.
 
-Variables, value references, units, display units, start values, the default
-experiment and the model structure (no direct feedthrough; initial outputs depend on
-the parameters only) are those of the Python FMU of the same component. The
-capability flags differ: no execution tool is needed, and ``SourceFiles`` lists the C
+Variables, value references, units, display units, start values, accepted ranges
+(``min``/``max``), the default experiment and the model structure are those of the
+Python FMU of the same component, in the same encoding
+(:mod:`fmus.capsule_fmu_description`). The capability flags differ: no execution tool is needed, and ``SourceFiles`` lists the C
 files in ``sources/`` so an importer can rebuild the binary for its platform.
 """
 
@@ -16,8 +16,13 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.fmus.capsule_fmu_adapter import AUTHOR, LICENSE, VERSION, BlockSlave
-from capsule_cosim.fmus.capsule_fmu_units import unit_definitions
-from capsule_cosim.harness.fmu.native.codegen import NativeModel, Variable, variables
+from capsule_cosim.fmus.capsule_fmu_description import (
+    model_structure,
+    range_attributes,
+    unit_definitions,
+    value_text,
+)
+from capsule_cosim.harness.fmu.native.codegen import NativeModel, variables
 
 GENERATION_TOOL = "capsule-cosim native"
 NO_GUID = "{00000000-0000-0000-0000-000000000000}"
@@ -28,10 +33,6 @@ LOG_CATEGORIES = (
     ("logStatusFatal", "Log messages with fmi2Fatal status."),
     ("logAll", "Log all messages."),
 )
-
-
-def _start_text(v: Variable) -> str:
-    return str(int(v.start)) if v.kind == "Integer" else repr(v.start)
 
 
 def model_description(model: NativeModel, source_files: list[str], guid: str = NO_GUID) -> str:
@@ -111,21 +112,14 @@ def model_description(model: NativeModel, source_files: list[str], guid: str = N
         sv = SubElement(model_vars, "ScalarVariable", attrs)
         typed: dict[str, str] = {}
         if v.causality != "output":
-            typed["start"] = _start_text(v)
+            typed["start"] = value_text(v.kind, v.start)
         if v.kind == "Real":
             typed["unit"] = v.unit
             if v.display_unit:
                 typed["displayUnit"] = v.display_unit
+        typed.update(range_attributes(v.kind, v.low, v.high))
         SubElement(sv, v.kind, typed)
-    structure = SubElement(root, "ModelStructure")
-    outs = [str(i + 1) for i, v in enumerate(vs) if v.causality == "output"]
-    params = " ".join(str(i + 1) for i, v in enumerate(vs) if v.causality == "parameter")
-    out_node = SubElement(structure, "Outputs")
-    for index in outs:
-        SubElement(out_node, "Unknown", index=index, dependencies="")
-    init_node = SubElement(structure, "InitialUnknowns")
-    for index in outs:
-        SubElement(init_node, "Unknown", index=index, dependencies=params)
+    model_structure(SubElement(root, "ModelStructure"), [v.causality for v in vs])
     pretty = minidom.parseString(tostring(root, encoding="utf-8")).toprettyxml(indent="  ")
     return pretty.replace('<?xml version="1.0" ?>', '<?xml version="1.0" encoding="UTF-8"?>', 1)
 

@@ -5,6 +5,8 @@
  *    ignored with a warning;
  *  - the model is built from the parameters in fmi2ExitInitializationMode (a value out
  *    of its accepted range is an error naming the parameter, its value and the range);
+ *  - in initialization mode the outputs read are the initial ones computed from the
+ *    parameters set so far (fmi2GetReal/fmi2GetInteger initialise a scratch copy);
  *  - outputs change only in fmi2DoStep; a failed step (an input that is not finite,
  *    an invalid step) returns fmi2Discard with the reason logged, and the instance then
  *    refuses further steps but can still be terminated and freed; it then answers
@@ -192,6 +194,28 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
 
 /* --- variable access --------------------------------------------------------- */
 
+/* In initialization mode the outputs (InitialUnknowns, depending on the parameters
+ * only) are those of the model initialised from the parameters set so far, on a
+ * scratch state and silently: parameters it refuses leave the start values, and the
+ * refusal is reported by fmi2ExitInitializationMode. */
+static void preview_outputs(Instance *inst) {
+    Instance probe = *inst;
+    size_t k;
+    for (k = 0; k < N_VARIABLES; k++) {
+        if (MODEL_VARIABLES[k].causality == CAUSALITY_OUTPUT) probe.v[k] = MODEL_VARIABLES[k].start;
+    }
+    probe.cb.logger = NULL;
+    probe.state = model_new();
+    if (probe.state == NULL) return;
+    if (check_parameters(&probe) != 0 || model_init(&probe) != 0) {
+        for (k = 0; k < N_VARIABLES; k++) probe.v[k] = MODEL_VARIABLES[k].start;
+    }
+    for (k = 0; k < N_VARIABLES; k++) {
+        if (MODEL_VARIABLES[k].causality == CAUSALITY_OUTPUT) inst->v[k] = probe.v[k];
+    }
+    model_free(probe.state);
+}
+
 static int check_vr(const Instance *inst, fmi2ValueReference vr, VarType type, const char *what) {
     if (vr >= N_VARIABLES) {
         fmu_log(inst, fmi2Error, "%s: %s: no variable with value reference %u", MODEL_IDENTIFIER,
@@ -227,6 +251,7 @@ FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[
     Instance *inst = (Instance *)c;
     size_t k;
     if (inst == NULL) return fmi2Error;
+    if (inst->mode == MODE_INITIALIZATION) preview_outputs(inst);
     for (k = 0; k < nvr; k++) {
         if (check_vr(inst, vr[k], VAR_REAL, "fmi2GetReal")) return fmi2Error;
         value[k] = inst->v[vr[k]];
@@ -239,6 +264,7 @@ FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference 
     Instance *inst = (Instance *)c;
     size_t k;
     if (inst == NULL) return fmi2Error;
+    if (inst->mode == MODE_INITIALIZATION) preview_outputs(inst);
     for (k = 0; k < nvr; k++) {
         if (check_vr(inst, vr[k], VAR_INTEGER, "fmi2GetInteger")) return fmi2Error;
         value[k] = (fmi2Integer)inst->v[vr[k]];

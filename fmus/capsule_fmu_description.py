@@ -1,14 +1,16 @@
-"""The units of every FMU's model description: SI base-unit exponents and display units.
+"""What every FMU's model description encodes the same way: units, values, structure.
 
+SI base-unit exponents and display units, the text of a start value or bound, and the
+model structure (no direct feedthrough; initial outputs depend on the parameters only).
 One encoding for the Python FMUs' descriptions (:mod:`fmus.capsule_fmu_adapter`) and the
 native FMUs' (``harness/fmu/native/description.py``). Inside an FMU this module is stored
-beside the adapter as ``resources/capsule_fmu_units_<bundle hash>.py``.
+beside the adapter as ``resources/capsule_fmu_description_<bundle hash>.py``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 DEG_PER_RAD = 180.0 / math.pi
@@ -19,6 +21,7 @@ UNIT_BASE: dict[str, dict[str, int]] = {
     "rad2": {"rad": 2},
     "rad/s": {"rad": 1, "s": -1},
     "rad2/s2": {"rad": 2, "s": -2},
+    "m": {"m": 1},
     "m/s2": {"m": 1, "s": -2},
     "A": {"A": 1},
     "s": {"s": 1},
@@ -60,3 +63,35 @@ def unit_definitions(units: Iterable[str]) -> Element:
             name, factor = DISPLAY_UNITS[unit]
             SubElement(u, "DisplayUnit", name=name, factor=repr(factor))
     return node
+
+
+def value_text(kind: str, value: float) -> str:
+    """The text of a start value or a bound of a variable of type ``kind``: an Integer's
+    digits, or the shortest text that reads back as the same double (``repr``: up to 17
+    significant digits, where 16 can round 0.17453292519943295 to 0.1745329251994329)."""
+    return str(int(value)) if kind == "Integer" else repr(float(value))
+
+
+def range_attributes(kind: str, low: float | None, high: float | None) -> dict[str, str]:
+    """``min``/``max`` of the accepted range (None: unbounded). FMI 2.0 has no exclusive
+    bound: one the component refuses itself (a rate above 0) is declared as ``min``, and
+    the FMU refuses the bound at initialization."""
+    return {
+        attr: value_text(kind, bound)
+        for attr, bound in (("min", low), ("max", high))
+        if bound is not None
+    }
+
+
+def model_structure(structure: Element, causalities: Sequence[str]) -> None:
+    """Fill ``ModelStructure`` for variables of these causalities (in value-reference
+    order): every output without direct feedthrough (it changes only in doStep), and as
+    an InitialUnknown depending on every parameter."""
+    outs = [str(i + 1) for i, c in enumerate(causalities) if c == "output"]
+    params = " ".join(str(i + 1) for i, c in enumerate(causalities) if c == "parameter")
+    out_node = SubElement(structure, "Outputs")
+    for index in outs:
+        SubElement(out_node, "Unknown", index=index, dependencies="")
+    init_node = SubElement(structure, "InitialUnknowns")
+    for index in outs:
+        SubElement(init_node, "Unknown", index=index, dependencies=params)
