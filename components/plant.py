@@ -64,7 +64,7 @@ net acceleration at the output state (0 when resting on a stop).
     def reset(self) -> None:
         """Initial pitch and rate from the parameters."""
         p = self.params
-        self.theta = min(max(p.theta0, p.theta_min), p.theta_max)
+        self.theta = p.theta0
         self.omega = p.omega0
         self.acc = 0.0
         self.publish((0.0, 0.0, 0.0, 0.0))

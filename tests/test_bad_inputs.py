@@ -123,6 +123,19 @@ CASES = [
         ("component plant", "set-up", "theta_min must be below theta_max"),
     ),
     Case(
+        "ssv-start-beyond-a-stop",
+        ssv(  # each value in its range, the start beyond the upper stop
+            "plant",
+            _param("theta_max", "1.5707963267948966")
+            + "\n    </ssv:Parameter>\n    "
+            + _param("theta0", "0.0"),
+            _param("theta_max", "1.0") + "\n    </ssv:Parameter>\n    " + _param("theta0", "1.25"),
+        ),
+        run_args(),
+        2,
+        ("component plant", "set-up", "theta0 = 1.25 rad is outside the stops"),
+    ),
+    Case(
         "ssv-bound-twice",
         ssd(
             '<ssd:ParameterBinding source="resources/driver.ssv"/>',

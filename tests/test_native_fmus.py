@@ -316,24 +316,27 @@ def test_noise_is_seeded(native: dict[str, Path], name: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "value", "message"),
+    ("params", "message"),
     [
         (
-            "substep_s",
-            0.02,
+            {"substep_s": 0.02},
             "CapsulePlantNative: parameter substep_s = 0.02 s is out of range: "
             "accepted >= 1e-06 and <= 0.01",
         ),
         (  # in range, but the centripetal term of the outputs overflows
-            "omega0",
-            1e300,
+            {"omega0": 1e300},
             "CapsulePlantNative: outputs not finite at the initial state (theta0, omega0): "
             "omega = 1e+300 rad/s",
+        ),
+        (  # each in range, but the start is beyond the upper stop
+            {"theta_max": 1.0, "theta0": 1.25},
+            "CapsulePlantNative: parameter theta0 = 1.25 rad is outside the stops "
+            "[theta_min, theta_max] = [0, 1] rad",
         ),
     ],
 )
 def test_bad_parameter_names_parameter_value_and_range(
-    native: dict[str, Path], tmp_path: Path, name: str, value: float, message: str
+    native: dict[str, Path], tmp_path: Path, params: dict[str, float], message: str
 ) -> None:
     messages: list[str] = []
 
@@ -356,7 +359,7 @@ def test_bad_parameter_names_parameter_value_and_range(
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu.setReal([vr[name]], [value])
+    fmu.setReal([vr[name] for name in params], list(params.values()))
     status = fmu.dll.fmi2ExitInitializationMode(fmu.component)
     fmu.freeInstance()
     assert status == 3  # fmi2Error

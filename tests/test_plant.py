@@ -102,6 +102,18 @@ def test_rests_on_the_surface_until_the_current_lifts_it(model: PitchModel) -> N
     assert traj[-1, 0] > math.radians(1.0)
 
 
+@pytest.mark.parametrize(("theta0", "stops"), [(1.25, (0.0, 1.0)), (0.25, (0.5, 1.5))])
+def test_start_beyond_a_stop_is_refused(theta0: float, stops: tuple[float, float]) -> None:
+    # No state of the capsule lies beyond a stop: the start is refused, not moved onto it.
+    with pytest.raises(ValueError, match=rf"theta0 = {theta0} rad is outside the stops"):
+        PlantParams(theta0=theta0, theta_min=stops[0], theta_max=stops[1])
+
+
+def test_start_on_a_stop_is_a_state() -> None:
+    p = PlantParams(theta0=math.pi / 2)
+    assert Plant(p).y["theta"] == p.theta_max
+
+
 def test_impact_at_the_stop_uses_the_restitution() -> None:
     p = PlantParams(theta0=math.radians(1.0), omega0=-2.0, restitution=0.5)
     plant = Plant(p)

@@ -92,6 +92,12 @@ class PlantParams(Parameters):
         super().__post_init__()
         if not self.theta_min < self.theta_max:
             raise ValueError("PlantParams: theta_min must be below theta_max")
+        if not self.theta_min <= self.theta0 <= self.theta_max:
+            # A start beyond a stop is no state of the capsule: refused, not moved.
+            raise ValueError(
+                f"PlantParams: theta0 = {self.theta0!r} rad is outside the stops "
+                f"[theta_min, theta_max] = [{self.theta_min!r}, {self.theta_max!r}] rad"
+            )
 
     @property
     def m(self) -> float:

@@ -45,6 +45,13 @@ int model_check(Instance *inst) {
                 MODEL_IDENTIFIER);
         return 1;
     }
+    if (!(inst->v[VR_theta_min] <= inst->v[VR_theta0] && inst->v[VR_theta0] <= inst->v[VR_theta_max])) {
+        fmu_log(inst, fmi2Error,
+                "%s: parameter theta0 = %.17g rad is outside the stops [theta_min, theta_max] = "
+                "[%.17g, %.17g] rad",
+                MODEL_IDENTIFIER, inst->v[VR_theta0], inst->v[VR_theta_min], inst->v[VR_theta_max]);
+        return 1;
+    }
     return 0;
 }
 
@@ -131,10 +138,8 @@ static int outputs_finite(const Instance *inst) {
 int model_init(Instance *inst) {
     static const double zero[4] = {0.0, 0.0, 0.0, 0.0};
     ModelState *s = inst->state;
-    double th0 = inst->v[VR_theta0], lo = inst->v[VR_theta_min], hi = inst->v[VR_theta_max];
     memset(s, 0, sizeof *s);
-    th0 = th0 < lo ? lo : th0;
-    s->theta = hi < th0 ? hi : th0;
+    s->theta = inst->v[VR_theta0];
     s->omega = inst->v[VR_omega0];
     publish(inst, zero);
     if (!outputs_finite(inst)) {
