@@ -23,6 +23,7 @@ from .dynamics import holding_pattern, pitch_mode_hz
 from .estimators import CameraOnlyEstimator, Ekf
 from .parameters import (
     DIAGONAL,
+    THETA_REF,
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -53,7 +54,7 @@ class LoopConfig:
     camera: CameraParams = field(default_factory=CameraParams)
     estimator: EkfParams | CameraOnlyParams = field(default_factory=CameraOnlyParams)
     controller: MpcParams | OnOffParams = field(default_factory=MpcParams)
-    theta_ref: float = math.radians(30.0)
+    theta_ref: float = THETA_REF
 
 
 def operating_pattern(

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .actuation import TorqueMap, load_table
-from .parameters import DIAGONAL, VERTICAL, G, PlantParams
+from .parameters import DIAGONAL, VERTICAL, DriverParams, G, PlantParams
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class PitchModel:
     c_theta: float
     torque_map: TorqueMap
     pattern: tuple[float, float, float, float] = DIAGONAL
-    tau_c: float = 0.03
+    tau_c: float = DriverParams.tau_c
 
     @classmethod
     def from_params(
@@ -61,7 +61,7 @@ class PitchModel:
         plant: PlantParams,
         *,
         pattern: tuple[float, float, float, float] = DIAGONAL,
-        tau_c: float = 0.03,
+        tau_c: float = DriverParams.tau_c,
         torque_map: TorqueMap | None = None,
     ) -> PitchModel:
         """Build from :class:`PlantParams` (loads the actuation table unless given)."""

@@ -9,8 +9,9 @@ from .base import Block, Port
 from .dynamics import PitchModel, contact_acceleration, pitch_acceleration
 from .parameters import G, PlantParams
 
-_REST_SPEED = 1e-3
-"""rad/s: a rebound slower than this ends in rest at the stop."""
+REST_SPEED = 1e-3
+"""rad/s: a rebound slower than this ends in rest at the stop (the native plant takes it
+as ``PLANT_REST_SPEED``)."""
 
 
 class Plant(Block):
@@ -98,10 +99,10 @@ net acceleration at the output state (0 when resting on a stop).
         and this ends them where the sub-step can no longer resolve them."""
         e = self.params.restitution
         if e >= 1.0:
-            return _REST_SPEED  # elastic: the bounces do not die out
+            return REST_SPEED  # elastic: the bounces do not die out
         a = acc(stop, 0.0)
         into = -a if stop == self.params.theta_min else a
-        return max(_REST_SPEED, e / (1.0 - e) * into * dt)
+        return max(REST_SPEED, e / (1.0 - e) * into * dt)
 
     def _step(self, t: float, h: float) -> None:
         u = self.u

@@ -19,10 +19,17 @@ from collections import deque
 from .actuation import TorqueMap, load_table
 from .base import Block, JitteredClock, Port, SampleClock
 from .dynamics import PitchModel
-from .parameters import DIAGONAL, MpcParams, OnOffParams, PlantParams, ScheduleParams
+from .parameters import (
+    DIAGONAL,
+    THETA_REF,
+    MpcParams,
+    OnOffParams,
+    PlantParams,
+    ScheduleParams,
+)
 
 CONTROLLER_INPUTS = (
-    Port("theta_ref", "rad", "pitch reference theta_ref", math.radians(30.0), display_unit="deg"),
+    Port("theta_ref", "rad", "pitch reference theta_ref", THETA_REF, display_unit="deg"),
     Port("theta_hat", "rad", "pitch estimate", display_unit="deg"),
     Port("omega_hat", "rad/s", "pitch-rate estimate"),
     *(Port(f"i{k}", "A", f"measured current of coil {k}") for k in range(1, 5)),

@@ -293,6 +293,8 @@ def test_check_slot_refuses_unknown_slot_and_missing_file(tmp_path: Path) -> Non
     [
         ("x = (\n", "line 1"),
         ("import not_a_module_anywhere\n", "import fails: ModuleNotFoundError"),
+        ("import sys\nsys.exit()\n", r"import exits \(SystemExit: None\)"),
+        ("raise SystemExit(3)\n", r"import exits \(SystemExit: 3\)"),
         ("class Other:\n    pass\n", "no class Thing"),
         (
             "class Thing:\n    pass\n",

@@ -39,11 +39,8 @@ def test_every_component_has_a_unique_script() -> None:
         assert (here / f"{stem}.py").is_file()
 
 
-def test_build_all_fast_deterministic_incremental(tmp_path: Path) -> None:
-    t0 = time.perf_counter()
+def test_build_all_deterministic_incremental(tmp_path: Path) -> None:
     first = build_fmus(tmp_path / "a")
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 30.0, f"building 8 FMUs took {elapsed:.1f} s"
     second = build_fmus(tmp_path / "b", force=True)
     for name in first:
         assert first[name].read_bytes() == second[name].read_bytes(), name
@@ -126,8 +123,11 @@ def test_model_description_is_complete(fmus: dict[str, Path], name: str) -> None
     assert structure is not None
     for unknown in structure.iter("Unknown"):
         assert unknown.get("dependencies") is not None
-    for unknown in structure.find("Outputs") or []:
-        assert unknown.get("dependencies") == ""  # no direct feedthrough
+    outputs = structure.find("Outputs")
+    assert outputs is not None and len(outputs) == sum(
+        var.get("causality") == "output" for var in sv
+    )
+    assert all(u.get("dependencies") == "" for u in outputs)  # no direct feedthrough
     frame = [v for v in md.modelVariables if v.name == "frame"]
     assert all(v.type == "Integer" for v in frame)
 

@@ -101,3 +101,17 @@ def test_generate_without_ngsolve_is_one_line(
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install .[fea]" in err[0]
+
+
+@pytest.mark.parametrize("threads", ["0", "-3"])
+def test_generate_refuses_threads_below_one(
+    threads: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A thread count below one is refused in one line before NGSolve meshes: NGSolve
+    fails on a negative count with a traceback, and 0 would silently mean the default."""
+    out = tmp_path / "t.csv"
+    rc = cli.main(["lut", "generate", "--coarse", "--threads", threads, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and f"--threads {threads}" in err[0] and "Traceback" not in err[0]
+    assert not out.exists()

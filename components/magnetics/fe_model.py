@@ -106,8 +106,10 @@ COARSE = MeshSettings(fine_h=4e-3, iron_h=6e-3, coil_h=10e-3, air_h=100e-3, orde
 #: Default model for the committed table.
 FULL = MeshSettings()
 
-#: Pitch grid of the paper, 0..90 deg in 5 deg steps, rad.
-PAPER_GRID = np.radians(np.arange(0.0, 90.0 + 1e-9, 5.0))
+#: Pitch step of the paper's grid, deg.
+PAPER_STEP_DEG = 5.0
+#: Pitch grid of the paper, 0..90 deg in PAPER_STEP_DEG steps, rad.
+PAPER_GRID = np.radians(np.arange(0.0, 90.0 + 1e-9, PAPER_STEP_DEG))
 
 
 @dataclass

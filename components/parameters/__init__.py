@@ -13,13 +13,22 @@ gyro bias; ``docs/calibration.md`` says where each of those values comes from.
 All values are SI: m, kg, s, rad, A, V, ohm, H.
 """
 
-from .control import ModelKnowledge, MpcParams, OnOffParams, ScheduleParams
+from .control import (
+    SETTLING_BAND_DEG,
+    THETA_REF,
+    ModelKnowledge,
+    MpcParams,
+    OnOffParams,
+    ScheduleParams,
+)
 from .plant import DIAGONAL, PATTERNS, VERTICAL, DriverParams, G, PlantParams
 from .sensing import CameraOnlyParams, CameraParams, EkfParams, ImuParams
 
 __all__ = [
     "DIAGONAL",
     "PATTERNS",
+    "SETTLING_BAND_DEG",
+    "THETA_REF",
     "VERTICAL",
     "CameraOnlyParams",
     "CameraParams",

@@ -11,6 +11,11 @@ from ..faults import FallbackParams
 from ..governor import ReferenceParams
 from .plant import DriverParams, PlantParams
 
+THETA_REF = math.radians(30.0)
+"""Target pitch theta_ref of the paper's trials, rad: 30 deg (paper IV-B, both manoeuvres)."""
+SETTLING_BAND_DEG = 2.5
+"""Settling band: enter and stay within +-2.5 deg of the target, deg (paper IV-B)."""
+
 
 @dataclass(frozen=True)
 class ScheduleParams(Parameters):
@@ -22,8 +27,8 @@ class ScheduleParams(Parameters):
         "A",
         "pre-actuation current on the diagonal pair",
         "paper IV-B: 0.3 A (90->30)",
-        low=-1.0,
-        high=1.0,
+        low=-DriverParams.i_max,
+        high=DriverParams.i_max,
     )
     rate_hz: float = parameter(
         100.0, "Hz", "switching-logic rate", "assumed (LabVIEW loop)", low=0.0, low_open=True
@@ -257,6 +262,6 @@ class OnOffParams(ScheduleParams, ModelKnowledge):
         "A",
         "fixed current on the diagonal pair; negative: from the table, static equilibrium at theta_ref",
         "paper IV-B: fixed current until quasi-steady",
-        low=-1.0,
-        high=1.0,
+        low=-DriverParams.i_max,
+        high=DriverParams.i_max,
     )

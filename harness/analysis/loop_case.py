@@ -7,13 +7,13 @@ communication step of the simulation being modelled.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from capsule_cosim.components.closed_loop import LoopConfig, operating_pattern, paper_config
 from capsule_cosim.components.dynamics import PitchModel
 from capsule_cosim.components.parameters import (
+    THETA_REF,
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -66,7 +66,7 @@ class LoopCase:
     imu: ImuParams = field(default_factory=ImuParams)
     plant: PlantParams = field(default_factory=PlantParams)
     driver: DriverParams = field(default_factory=DriverParams)
-    theta_ref: float = math.radians(30.0)
+    theta_ref: float = THETA_REF
     step: float = COMM_STEP_S
 
     @property

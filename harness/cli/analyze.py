@@ -15,9 +15,18 @@ from pathlib import Path
 
 from capsule_cosim.harness.analysis.outputs import run_analysis
 from capsule_cosim.harness.analysis.stability_map import DEFAULT_CAMERA_RATES, DEFAULT_MPC_RATES
-from capsule_cosim.harness.analysis.tables import paper_case_summary
+from capsule_cosim.harness.analysis.tables import (
+    MAP_DELAY_SEARCH_S,
+    PAPER_DELAY_SEARCH_S,
+    paper_case_summary,
+)
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
+
+
+def _span(rates: Sequence[float]) -> str:
+    """``'2..25'``: the first and last of ``rates``, Hz."""
+    return f"{rates[0]:g}..{rates[-1]:g}"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,13 +39,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="theta0 grid step, deg, in (0, 90] (default: the actuation table's grid)",
     )
     parser.add_argument(
-        "--mpc-rates", type=str, default="", help="comma-separated MPC rates, Hz (default: 2..25)"
+        "--mpc-rates",
+        type=str,
+        default="",
+        help=f"comma-separated MPC rates, Hz (default: {_span(DEFAULT_MPC_RATES)})",
     )
     parser.add_argument(
         "--camera-rates",
         type=str,
         default="",
-        help="comma-separated camera hold rates, Hz (default: 1..30)",
+        help=f"comma-separated camera hold rates, Hz (default: {_span(DEFAULT_CAMERA_RATES)})",
     )
     parser.add_argument(
         "--no-margins",
@@ -50,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-delay-s",
         type=float,
         default=None,
-        help="delay-margin search limit, s (default: 5.12 for the paper cases, 0.64 for the map)",
+        help=f"delay-margin search limit, s (default: {PAPER_DELAY_SEARCH_S:g} for the paper "
+        f"cases, {MAP_DELAY_SEARCH_S:g} for the map)",
     )
 
 

@@ -18,6 +18,8 @@ from capsule_cosim.components.actuation import (
     check_import_layout,
     check_pitch_coverage,
 )
+from capsule_cosim.components.geometry import CoilGeometry, MagnetGeometry
+from capsule_cosim.components.magnetics.fe_model import PAPER_STEP_DEG
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 
@@ -29,13 +31,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gen.add_argument("--coarse", action="store_true", help="coarse mesh (about a minute)")
     gen.add_argument("--out", required=True, type=path_arg, help="output table CSV")
     gen.add_argument(
-        "--step-deg", type=float, default=5.0, help="pitch grid step over 0..90 deg (default 5)"
+        "--step-deg",
+        type=float,
+        default=PAPER_STEP_DEG,
+        help=f"pitch grid step over 0..90 deg (default {PAPER_STEP_DEG:g})",
     )
     gen.add_argument("--threads", type=int, default=None, help="solver threads")
     gen.add_argument(
-        "--mu-r", type=float, default=None, help="core relative permeability (default 1000)"
+        "--mu-r",
+        type=float,
+        default=None,
+        help=f"core relative permeability (default {CoilGeometry.core_relative_permeability:g})",
     )
-    gen.add_argument("--remanence", type=float, default=None, help="magnet Br, T (default 1.45)")
+    gen.add_argument(
+        "--remanence",
+        type=float,
+        default=None,
+        help=f"magnet Br, T (default {MagnetGeometry.remanence:g})",
+    )
     gen.add_argument(
         "--fine-h-mm", type=float, default=None, help="element size around the magnets, mm"
     )
@@ -60,12 +73,14 @@ def _generate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from capsule_cosim.components.geometry import CapsuleGeometry, CoilGeometry, MagnetGeometry
+    from capsule_cosim.components.geometry import CapsuleGeometry
     from capsule_cosim.components.magnetics import fe_model
 
     step = float(args.step_deg)
     if not (math.isfinite(step) and 0 < step <= 30):
         raise UserError(f"--step-deg must be in (0, 30], got {args.step_deg}")
+    if args.threads is not None and args.threads < 1:
+        raise UserError(f"--threads {args.threads}: must be at least 1")
     try:
         capsule = CapsuleGeometry()
         if args.remanence is not None:

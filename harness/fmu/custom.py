@@ -123,6 +123,11 @@ def load_block(path: Path, class_name: str, name: str) -> ComponentType:
         module = loader.import_block_module(path, registry)
     except SyntaxError as exc:
         raise UserError(f"file {path}: line {exc.lineno}: {exc.msg}") from None
+    except SystemExit as exc:  # sys.exit() at import would end the command, silently
+        raise UserError(
+            f"file {path}: import exits (SystemExit: {exc.code!r}); a component's module "
+            "must not exit when imported"
+        ) from None
     except Exception as exc:
         raise UserError(f"file {path}: import fails: {type(exc).__name__}: {exc}") from None
     if not hasattr(module, class_name):

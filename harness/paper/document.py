@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from capsule_cosim.components.parameters import ScheduleParams
 from capsule_cosim.harness.paper import claims as claims_mod
 from capsule_cosim.harness.paper import figures as report_plots
 from capsule_cosim.harness.paper.parameters import parameter_tables
@@ -45,6 +46,7 @@ from capsule_cosim.harness.paper.report import (
     render_markdown,
 )
 from capsule_cosim.harness.paper.worker import ScenarioRun
+from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
 
 TITLE = "capsule-cosim: reproduction of the paper's pitch-control experiments"
 FIGURES = {
@@ -86,8 +88,8 @@ class Settings:
     stop_time: float
     jobs: int
     wall_s: float
-    band_deg: float = 2.5
-    control_start: float = 1.0
+    band_deg: float = SETTLING_BAND_DEG
+    control_start: float = ScheduleParams.control_start_s
     notes: tuple[str, ...] = ()
     exchange: str = "gauss-seidel"
 

@@ -21,6 +21,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
+
 COLORS = {
     "onoff": "#7f7f7f",
     "mpc_cam30": "#1f77b4",
@@ -55,7 +57,7 @@ def plot_maneuver(
     labels: Mapping[str, str],
     ref: float,
     control_start: float,
-    band_deg: float = 2.5,
+    band_deg: float = SETTLING_BAND_DEG,
     preact: tuple[float, float] | None = None,
 ) -> Path:
     """Pitch of the four strategies for one maneuver (paper Figs. 8, 9).
@@ -173,7 +175,7 @@ def plot_estimate(
     labels: Mapping[str, str],
     ref: float,
     control_start: float,
-    band_deg: float = 2.5,
+    band_deg: float = SETTLING_BAND_DEG,
 ) -> Path:
     """Estimate against truth with the camera samples, and the estimation error.
 

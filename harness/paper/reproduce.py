@@ -31,6 +31,7 @@ from capsule_cosim.harness.paper.document import Settings, write_report
 from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
+from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME, paper_scenario
 from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
@@ -293,7 +294,7 @@ def reproduce(
         stop_time=float(first.metrics.get("stop_time_s") or stop_f),
         jobs=min(n_jobs, len(sources)),
         wall_s=wall,
-        band_deg=float(first.metrics.get("settling_band_deg", 2.5)),
+        band_deg=float(first.metrics.get("settling_band_deg", SETTLING_BAND_DEG)),
         control_start=first.control_start,
         notes=tuple(notes),
     )

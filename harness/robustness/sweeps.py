@@ -59,13 +59,14 @@ from capsule_cosim.components.closed_loop import (
     paper_config,
 )
 from capsule_cosim.components.dynamics import pitch_mode_hz
-from capsule_cosim.components.parameters import DIAGONAL
+from capsule_cosim.components.parameters import DIAGONAL, G
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import LoopCase
 from capsule_cosim.harness.robustness.cases import run_case
+from capsule_cosim.harness.scenarios.catalogue import STOP_TIME
 
-STOP_TIME_S = 20.0
-"""Trial length, s (paper IV-D)."""
+STOP_TIME_S = float(STOP_TIME)
+"""Trial length, s: the paper scenarios' (paper IV-D)."""
 CAMERA_RATES_HZ = (1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0)
 CAMERA_SEEDS = (2, 7, 11, 13, 17)
 SEED_PAIRS = tuple((imu, cam) for imu, cam in zip(range(1, 21), range(101, 121), strict=True))
@@ -263,8 +264,8 @@ def torque_scale_cases() -> Iterator[Case]:
 
 ACC_OFFSETS_MG = (-50.0, -25.0, 0.0, 25.0, 50.0)
 """Accelerometer zero-g offsets per axis, mg: the ICM-20948's board-level tolerance."""
-MG = 9.81e-3
-"""m/s2 per mg."""
+MG = G * 1e-3
+"""m/s2 per mg (standard gravity G per thousand)."""
 
 
 def acc_offset_cases() -> Iterator[Case]:

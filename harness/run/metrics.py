@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-SETTLING_BAND_DEG = 2.5
-"""Settling band: enter and stay within +-2.5 deg of the target (paper IV-B)."""
+from capsule_cosim.components.parameters import SETTLING_BAND_DEG
+
 SETTLING_DWELL_S = 1.0
 """Evidence of staying, s: a record counts as settled only if its final stretch inside
 the band lasts this long (paper IV-D ends a trial at a "sustained oscillation within a

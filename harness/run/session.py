@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -23,6 +22,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from capsule_cosim.components.parameters import THETA_REF
 from capsule_cosim.harness.master import (
     DEFAULT_STEP_TIMEOUT_S,
     Exchange,
@@ -46,7 +46,7 @@ from capsule_cosim.harness.scenarios.slots import slot_component
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 from capsule_cosim.harness.workspace import prepare_out
 
-DEFAULT_TARGET_RAD = math.radians(30.0)
+DEFAULT_TARGET_RAD = THETA_REF
 """Target when a scenario has no controller (the paper's 30 deg)."""
 
 

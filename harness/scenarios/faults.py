@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from capsule_cosim.components.closed_loop import LoopConfig, paper_config
-from capsule_cosim.components.parameters import EkfParams
+from capsule_cosim.components.parameters import SETTLING_BAND_DEG, EkfParams
 from capsule_cosim.harness.master.manipulators import TimedEvent
 from capsule_cosim.harness.scenarios.catalogue import DESCRIPTIONS, RECORDED, scenario_from_config
 from capsule_cosim.harness.ssp import (
@@ -48,8 +48,6 @@ FAULT_DURATION = Fraction(5)
 """Length of every fault, s."""
 MANEUVER = "0to30"
 """The manoeuvre of the fault scenarios."""
-SETTLING_BAND_DEG = 2.5
-"""The band the pitch must be back in after the fault, deg (the paper's settling band)."""
 FAULT_BAND_DEG = 5.0
 """The band the pitch must stay in after first settling, fault included, deg."""
 RECOVERY_S = 3.0

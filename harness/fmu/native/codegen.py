@@ -27,6 +27,7 @@ from scipy.interpolate import CubicSpline
 from capsule_cosim.components.actuation import N_COILS, TorqueMap, load_table
 from capsule_cosim.components.base import accepted_range
 from capsule_cosim.components.parameters import G, PlantParams
+from capsule_cosim.components.plant import REST_SPEED
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.fmus.capsule_fmu_description import display_unit
 
@@ -187,11 +188,18 @@ def constants(model: NativeModel) -> dict[str, float]:
 
     The plant's I_p (kg m^2), m g L (N m) and L (m) come from the capsule geometry of
     :class:`components.parameters.PlantParams`, computed as
-    :meth:`components.dynamics.PitchModel.from_params` does.
+    :meth:`components.dynamics.PitchModel.from_params` does; its rest speed at the stops
+    (rad/s) is :data:`components.plant.REST_SPEED`.
     """
     if model.component == "CapsulePlant":
         p = PlantParams()
-        return {"PLANT_I_P": p.I_p, "PLANT_MGL": p.m * G * p.L, "PLANT_L": p.L, "GRAVITY": G}
+        return {
+            "PLANT_I_P": p.I_p,
+            "PLANT_MGL": p.m * G * p.L,
+            "PLANT_L": p.L,
+            "PLANT_REST_SPEED": REST_SPEED,
+            "GRAVITY": G,
+        }
     if model.component == "Imu":
         return {"GRAVITY": G}
     return {}

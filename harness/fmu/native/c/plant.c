@@ -20,7 +20,6 @@
 #include "capsule_fmu.h"
 #include "spline.h"
 
-#define REST_SPEED 1e-3 /* rad/s: a rebound slower than this ends in rest at the stop */
 #define DEG_PER_RAD (180.0 / 3.14159265358979323846)
 
 struct ModelState {
@@ -151,16 +150,16 @@ int model_init(Instance *inst) {
     return 0;
 }
 
-/* The rebound speed below which an impact at stop ends in rest: REST_SPEED, or
+/* The rebound speed below which an impact at stop ends in rest: PLANT_REST_SPEED, or
  * e / (1 - e) a dt with a the net acceleration into the stop at rest (Plant._rest_speed:
  * the clamp adds up to a dt of impact speed, so slower rebounds would repeat). */
 static double rest_speed(Instance *inst, double stop, double dt, const double cur[4]) {
     double e = inst->v[VR_restitution], a, into, slow;
-    if (e >= 1.0) return REST_SPEED;
+    if (e >= 1.0) return PLANT_REST_SPEED;
     a = acceleration(inst, stop, 0.0, cur);
     into = stop == inst->v[VR_theta_min] ? -a : a;
     slow = e / (1.0 - e) * into * dt;
-    return slow > REST_SPEED ? slow : REST_SPEED;
+    return slow > PLANT_REST_SPEED ? slow : PLANT_REST_SPEED;
 }
 
 int model_step(Instance *inst, double t, double h) {
