@@ -53,4 +53,4 @@ demo: $(STAMP)
 	$(BIN)/capsule-cosim reproduce --out report
 
 clean:
-	rm -rf $(VENV) fmus/*.fmu fmus/.build ssp_scenarios/*.ssp report analysis bench
+	rm -rf $(VENV) fmus/*.fmu fmus/.build ssp_scenarios/*.ssp report analysis bench robustness

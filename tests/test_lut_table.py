@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
+import re
 import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from packaging.requirements import Requirement
 
 from capsule_cosim.components.actuation import TorqueMap, load_table
 from capsule_cosim.components.geometry import CapsuleGeometry
@@ -100,7 +103,20 @@ def test_generate_without_ngsolve_is_one_line(
     rc = cli.main(["lut", "generate", "--coarse", "--out", str(tmp_path / "t.csv")])
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "pip install .[fea]" in err[0]
+    assert len(err) == 1 and "pip install -e '.[fea]'" in err[0]
+    # An installed wheel has no checkout to install '.[fea]' from: the hint names the
+    # requirement itself, the fea extra's own.
+    fea = [
+        r.split(";")[0].strip()
+        for r in importlib.metadata.requires("capsule-cosim") or []
+        if 'extra == "fea"' in r and r.startswith("ngsolve")
+    ]
+    assert len(fea) == 1
+    wanted = Requirement(fea[0])
+    named = re.search(r"pip install '(ngsolve[^']*)'", err[0])
+    assert named is not None, err[0]
+    got = Requirement(named.group(1))
+    assert (got.name, got.specifier) == (wanted.name, wanted.specifier)
 
 
 @pytest.mark.parametrize("threads", ["0", "-3"])

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
 
 from capsule_cosim.harness.cli import main as cli
 from capsule_cosim.harness.master import UserError
-from capsule_cosim.harness.sweep import load_spec, run_sweep
+from capsule_cosim.harness.sweep import load_spec, run_sweep, runner
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "mpc_cam30_0to30"
@@ -108,6 +109,20 @@ def test_bad_cluster_options_are_refused_before_anything_is_written(
     with pytest.raises(UserError, match=message):
         run_sweep(load_spec(path), out, scheduler=scheduler, workers=workers, log=print)
     assert capsys.readouterr().out == ""  # refused before the first log line
+    assert not out.exists()
+
+
+def test_a_scheduler_out_of_reach_is_refused_before_anything_is_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(runner, "CONNECT_TIMEOUT_S", 1.0)
+    path, out = _spec(tmp_path), tmp_path / "out"
+    with socket.socket() as probe:  # a port that nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    line = _refused([str(path), "--out", str(out), "--scheduler", address], capsys)
+    assert line.startswith(f"capsule-cosim sweep: error: --scheduler {address}: cannot connect")
     assert not out.exists()
 
 

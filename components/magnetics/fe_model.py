@@ -45,8 +45,10 @@ NGSolve is imported inside the functions, so this module imports without it.
 from __future__ import annotations
 
 import datetime as _dt
+import importlib.metadata
 import math
 import os
+import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -64,6 +66,17 @@ from ..geometry import (
     workspace_center,
 )
 from ..magnetics.loads import MagnetLoads, magnet_loads
+
+
+def fea_requirements() -> list[str]:
+    """The requirements of the package's ``fea`` extra, as installed (its metadata, from
+    ``pyproject.toml``), for the hint when NGSolve is missing: an installed wheel has no
+    ``.[fea]`` to install. Empty where the package's metadata is not installed."""
+    try:
+        requires = importlib.metadata.requires("capsule-cosim") or []
+    except importlib.metadata.PackageNotFoundError:
+        return []
+    return [r.split(";")[0].strip() for r in requires if re.search(r"extra\s*==\s*.fea.", r)]
 
 
 class SolverMissingError(RuntimeError):
@@ -137,8 +150,10 @@ def _import_ngsolve() -> tuple[Any, Any]:
         import ngsolve
         from netgen import occ
     except ImportError as exc:  # pragma: no cover - depends on the environment
+        named = " ".join(f"'{r}'" for r in fea_requirements()) or "'ngsolve'"
         raise SolverMissingError(
-            "the FE solver NGSolve is not installed; install it with: pip install .[fea]"
+            f"the FE solver NGSolve is not installed; install it with: pip install {named} "
+            "(from a checkout: pip install -e '.[fea]')"
         ) from exc
     return ngsolve, occ
 

@@ -1,8 +1,9 @@
 """``capsule-cosim analyze [--out analysis/]``: linear analysis of every operating point.
 
 Writes ``operating_points.csv``, ``stability_map.csv``, ``paper_cases.csv`` (with the
-lifted margins and settling predictions unless ``--no-margins``), ``pole_map.png``,
-``bode_30deg.png``, ``stability_map.png`` and a ``README.md`` explaining them (see
+lifted margins and settling predictions unless ``--no-margins``), ``envelope.csv`` (with
+the margins), ``pole_map.png``, ``bode_30deg.png``, ``stability_map.png`` and a
+``README.md`` explaining them (see
 :func:`capsule_cosim.harness.analysis.outputs.run_analysis`).
 """
 
@@ -31,7 +32,12 @@ def _span(rates: Sequence[float]) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim analyze``."""
-    parser.add_argument("--out", type=path_arg, default=Path("analysis"), help="output folder")
+    parser.add_argument(
+        "--out",
+        type=path_arg,
+        default=Path("analysis"),
+        help="output folder (default %(default)s/)",
+    )
     parser.add_argument(
         "--step-deg",
         type=float,

@@ -28,7 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help=f"1 repetition and a {QUICK_STOP_S:g} s stop time (a smoke run, not figures)",
     )
-    parser.add_argument("--out", type=path_arg, default=Path("bench"), help="output folder")
+    parser.add_argument(
+        "--out", type=path_arg, default=Path("bench"), help="output folder (default %(default)s/)"
+    )
     parser.add_argument(
         "--scenario",
         default=DEFAULT_SCENARIO,

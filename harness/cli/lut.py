@@ -64,7 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     imp.add_argument("--angle-column", default=None, help="name of the pitch angle column")
     imp.add_argument(
-        "--current", type=float, default=1.0, help="excitation current of the export, A"
+        "--current",
+        type=float,
+        default=1.0,
+        help="excitation current of the export, A (default %(default)g)",
     )
 
 

@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=60.0,
         help="longest wait for the other PC to connect (and, as estimator, for each command), "
-        "s; a listening controller waits this long for each link (inf: no limit)",
+        "s; a listening controller waits this long for each link (default %(default)g; inf: no limit)",
     )
     parser.add_argument("--stop-time", default=None, help="estimator role: stop time, s")
     parser.add_argument(

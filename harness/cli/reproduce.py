@@ -35,7 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="worker processes (default: the number of cores; 1 runs in this process)",
     )
-    parser.add_argument("--backend", choices=BACKENDS, default="fmu", help="slave backend")
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="fmu", help="slave backend (default %(default)s)"
+    )
     parser.add_argument(
         "--stop-time", type=str, default=None, help="stop time, s (default: the scenarios', 20 s)"
     )
@@ -43,7 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--exchange",
         choices=EXCHANGES,
         default="gauss-seidel",
-        help="data-exchange order (jacobi: as libcosim and FMPy's SSP simulator)",
+        help="data-exchange order (default %(default)s; jacobi: as libcosim and FMPy's SSP "
+        "simulator)",
     )
     parser.add_argument(
         "--native",

@@ -19,11 +19,21 @@ from capsule_cosim.harness.workspace import prepare_out
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim robustness``."""
-    parser.add_argument("--out", type=path_arg, default=Path("robustness"), help="output folder")
+    parser.add_argument(
+        "--out",
+        type=path_arg,
+        default=Path("robustness"),
+        help="output folder (default %(default)s/)",
+    )
     parser.add_argument(
         "--only", nargs="+", default=None, choices=sorted(SWEEPS), help="sweeps to run"
     )
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: the number of cores)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:

@@ -36,13 +36,18 @@ from capsule_cosim.harness.scenarios.resolve import resolve
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim run``."""
     parser.add_argument("scenario", help="a .ssp path, a scenario folder or a scenario name")
-    parser.add_argument("--backend", choices=BACKENDS, default="fmu", help="slave backend")
-    parser.add_argument("--stop-time", type=str, default=None, help="stop time, s")
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="fmu", help="slave backend (default %(default)s)"
+    )
+    parser.add_argument(
+        "--stop-time", type=str, default=None, help="stop time, s (default: the scenario's)"
+    )
     parser.add_argument(
         "--exchange",
         choices=EXCHANGES,
         default="gauss-seidel",
-        help="data-exchange order (jacobi: as libcosim and FMPy's SSP simulator)",
+        help="data-exchange order (default %(default)s; jacobi: as libcosim and FMPy's SSP "
+        "simulator)",
     )
     parser.add_argument(
         "--out", type=path_arg, default=None, help="output folder (default results/<name>)"

@@ -49,6 +49,8 @@ from capsule_cosim.harness.sweep.table import ResultStore
 from capsule_cosim.harness.sweep.worker import CellSettings, generated_variant, run_cell
 from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
+CONNECT_TIMEOUT_S = 20.0
+"""Longest wait for a running scheduler to answer, s."""
 WORKER_TIMEOUT_S = 60.0
 """How long to wait for a worker to join a cluster given by address, s."""
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
@@ -243,7 +245,7 @@ def dask_client(
     check_cluster(scheduler, workers)
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         try:
@@ -313,8 +315,8 @@ def run_sweep(
     """Run the cells of ``spec`` not yet in ``out`` and write the results table there.
 
     Every check comes first (:func:`check_cluster`, the cells' values, their stop time
-    by :func:`check_stop_times`); only then is ``out`` made and written and the cluster
-    started.
+    by :func:`check_stop_times`, and a running scheduler's reach); only then is ``out``
+    made and written and a local cluster started (only if a cell is left to run).
 
     Parameters
     ----------
@@ -352,40 +354,46 @@ def run_sweep(
     bases = prepare_bases(spec, log)
     cells = expand(spec, bases)
     check_stop_times(spec, bases, cells, confirmed)
-    store = ResultStore(out, columns(spec, bases), _settings(spec))
-    prepare_out(Path(out))
-    digests = {name: b.payload.digest for name, b in bases.items()}
-    done = store.open(digests)
-    changed = [n for n, d in store.previous.get("scenarios", {}).items() if digests.get(n, d) != d]
-    if changed and done:
+    with contextlib.ExitStack() as clients:
+        if client is None and scheduler is not None:
+            # A scheduler out of reach refuses the sweep before its folder is written.
+            client = clients.enter_context(dask_client(scheduler, None, dashboard_address))
+        store = ResultStore(out, columns(spec, bases), _settings(spec))
+        prepare_out(Path(out))
+        digests = {name: b.payload.digest for name, b in bases.items()}
+        done = store.open(digests)
+        changed = [
+            n for n, d in store.previous.get("scenarios", {}).items() if digests.get(n, d) != d
+        ]
+        if changed and done:
+            log(
+                f"note: {', '.join(changed)} changed since earlier cells in {out} ran (other "
+                "FMU or scenario bytes); those cells are kept and new cells run with the "
+                "present bytes: use another --out to run them all again"
+            )
+        todo = [
+            c
+            for c in cells
+            if c.key not in done or (retry_failed and done[c.key].get("status") != "ok")
+        ]
         log(
-            f"note: {', '.join(changed)} changed since earlier cells in {out} ran (other "
-            "FMU or scenario bytes); those cells are kept and new cells run with the "
-            "present bytes: use another --out to run them all again"
+            f"sweep {spec.path.name}: {len(cells)} cells, {len(cells) - len(todo)} already in "
+            f"{out}, {len(todo)} to run"
         )
-    todo = [
-        c
-        for c in cells
-        if c.key not in done or (retry_failed and done[c.key].get("status") != "ok")
-    ]
-    log(
-        f"sweep {spec.path.name}: {len(cells)} cells, {len(cells) - len(todo)} already in "
-        f"{out}, {len(todo)} to run"
-    )
-    order = [c.key for c in cells]
-    n_workers, dashboard = 0, None
-    t_prepared = time.perf_counter()
-    try:
-        if todo:
-            settings = CellSettings(spec.stop_time, spec.backend, spec.exchange, spec.metrics)
-            context = contextlib.nullcontext(client) if client is not None else None
-            with context or dask_client(scheduler, workers, dashboard_address) as c:
-                dashboard = str(c.dashboard_link)
-                n_workers = len(c.scheduler_info(n_workers=-1).get("workers", {}))
-                log(f"{dashboard_line(c)}; {n_workers} worker(s)")
-                _gather(c, todo, settings, bases, store, progress)
-    finally:
-        table = store.finish(order)
+        order = [c.key for c in cells]
+        n_workers, dashboard = 0, None
+        t_prepared = time.perf_counter()
+        try:
+            if todo:
+                settings = CellSettings(spec.stop_time, spec.backend, spec.exchange, spec.metrics)
+                if client is None:
+                    client = clients.enter_context(dask_client(None, workers, dashboard_address))
+                dashboard = str(client.dashboard_link)
+                n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+                log(f"{dashboard_line(client)}; {n_workers} worker(s)")
+                _gather(client, todo, settings, bases, store, progress)
+        finally:
+            table = store.finish(order)
     t_end = time.perf_counter()
     statuses = table.column("status").to_pylist()
     return SweepOutcome(
