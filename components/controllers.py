@@ -401,11 +401,15 @@ class MpcController(ScheduledController):
         # model is linearised (before the first plan, which starts at the estimate: the
         # estimate), but no higher than the target: a plan from above runs through
         # pitches no pattern holds stably (saddles above the reach), so it is flown with
-        # the target's pattern. One pattern per step: d is observed in its current.
+        # the target's pattern. A plan within the reach (a reference step down from a
+        # target past the pair's, say) follows its planned pitch down as it does up:
+        # switching to the target's pattern at once would drop coils 2 and 4 in one step.
+        # One pattern per step: d is observed in its current.
         target = self.u["theta_ref"]
         ref_now = self.ref_now
         planned = self.u["theta_hat"] if ref_now is None else self._planned_ahead(ref_now, target)
-        self.choose_pattern(min(planned, target))
+        within = ref_now is not None and planned <= self.reach[1]
+        self.choose_pattern(planned if within else min(planned, target))
         x0 = np.array([self.u["theta_hat"], self.u["omega_hat"], self.measured_current()])
         if p.disturbance_time_s > 0.0:
             self._observe_disturbance(float(x0[0]), float(x0[1]), float(x0[2]))
