@@ -22,6 +22,7 @@ from capsule_cosim.harness.master import EXCHANGES
 from capsule_cosim.harness.paper.document import summary_text
 from capsule_cosim.harness.paper.reproduce import parse_stop_time, reproduce
 from capsule_cosim.harness.run.assemble import BACKENDS
+from capsule_cosim.harness.run.control import interruptible
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,16 +71,17 @@ def main(args: argparse.Namespace) -> int:
     """Run ``capsule-cosim reproduce``; print the summary; 0 when everything was written."""
     if args.regenerate_sources:
         workspace.require_checkout("--regenerate-sources", "ssp_scenarios/")
-    done = reproduce(
-        args.out,
-        backend=args.backend,
-        jobs=args.jobs,
-        stop_time=parse_stop_time(args.stop_time),
-        regenerate=args.regenerate_sources,
-        native=args.native,
-        exchange=args.exchange,
-        confirmed=args.yes,
-    )
+    with interruptible():  # SIGTERM, like Ctrl-C, stops the workers and says so
+        done = reproduce(
+            args.out,
+            backend=args.backend,
+            jobs=args.jobs,
+            stop_time=parse_stop_time(args.stop_time),
+            regenerate=args.regenerate_sources,
+            native=args.native,
+            exchange=args.exchange,
+            confirmed=args.yes,
+        )
     print(summary_text(done.metrics, done.claims))
     print(f"\nreport: {args.out / 'index.html'} (also README.md, metrics.json, claims.json)")
     return 0

@@ -17,6 +17,7 @@ from pathlib import Path
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.link import parse_address
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.run.control import interruptible
 from capsule_cosim.harness.sweep import load_spec, read_results, run_sweep
 from capsule_cosim.harness.sweep.figures import read_stability_map, write_figures
 from capsule_cosim.harness.sweep.runner import check_cluster
@@ -93,17 +94,20 @@ def main(args: argparse.Namespace) -> int:
         read_stability_map(args.stability_map)
     _check_out(args.out)
     spec = load_spec(args.spec)
-    outcome = run_sweep(
-        spec,
-        args.out,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        progress=sys.stderr.isatty(),
-        retry_failed=args.retry_failed,
-        dashboard_address=args.dashboard_address,
-        log=_log,
-        confirmed=args.yes,
-    )
+    # SIGTERM, like Ctrl-C, ends the sweep through its clean-up: the rows that arrived
+    # are merged into the table before the command exits.
+    with interruptible():
+        outcome = run_sweep(
+            spec,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=sys.stderr.isatty(),
+            retry_failed=args.retry_failed,
+            dashboard_address=args.dashboard_address,
+            log=_log,
+            confirmed=args.yes,
+        )
     rows = read_results(args.out).to_pylist()
     figures = []
     if not args.no_figures:

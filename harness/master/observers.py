@@ -76,6 +76,7 @@ class CsvSink:
         # The sink owns the file until close(): rows are appended chunk by chunk.
         self._fh: IO[str] | None = open(self.path, "w", newline="")  # noqa: SIM115
         self._whole = 0  # bytes of whole rows in the file
+        self._last: float | None = None  # time of the last row on disk
         self._buf = io.StringIO()
         self._writer = csv.writer(self._buf)
         self._writer.writerow(["time", *variables])
@@ -90,14 +91,18 @@ class CsvSink:
             self._fh.write(self._buf.getvalue())
             self._fh.flush()
             self._whole = self._fh.tell()
-        except OSError:
+        except OSError as exc:
             # A full disk may take part of a chunk: keep the whole rows before it.
             fh, self._fh = self._fh, None
             with contextlib.suppress(OSError):
                 fh.close()
             with contextlib.suppress(OSError):
                 os.truncate(self.path, self._whole)
-            raise
+            # A failed write() names no file: name it, and what it keeps.
+            kept = "no row" if self._last is None else f"the rows up to t = {self._last:g} s"
+            raise OSError(
+                exc.errno, f"{exc.strerror or exc} ({kept} kept)", str(self.path)
+            ) from None
         self._buf.seek(0)
         self._buf.truncate()
 
@@ -106,6 +111,8 @@ class CsvSink:
         self._writer.writerows(csv_row(t, row) for t, row in zip(time, rows, strict=True))
         self._emit()
         self.rows_written += len(time)
+        if len(time):
+            self._last = float(time[-1])
 
     def close(self) -> None:
         """Close the file (once)."""

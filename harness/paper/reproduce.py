@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -143,10 +144,22 @@ def run_all(
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for f in finished:
                         name = futures[f]
-                        results[name] = f.result()
+                        try:
+                            results[name] = f.result()
+                        except BrokenProcessPool:
+                            lost = [n for n in sources if n not in results]
+                            raise UserError(
+                                f"scenario {lost[0]}"
+                                + (f" (and {len(lost) - 1} more not finished)" if lost[1:] else "")
+                                + ": a worker process ended abruptly (killed, or out of "
+                                "memory); no report written, run the command again"
+                            ) from None
                         if bar:
                             bar.finish(name)
             except BaseException:
+                # Interrupted or failed: the running scenarios are not waited for.
+                for proc in list(pool._processes.values()):
+                    proc.terminate()
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
     finally:

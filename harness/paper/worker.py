@@ -9,6 +9,10 @@ simulation alone.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import signal
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -79,9 +83,27 @@ _PROGRESS_QUEUE: Any = None
 
 
 def init_worker(q: Any) -> None:
-    """Pool initializer: the queue on which workers report (name, simulated time)."""
+    """Pool initializer: the queue on which workers report (name, simulated time).
+
+    Ctrl-C reaches every process of the terminal's group: the parent alone handles it
+    (it stops the workers), so no worker prints a traceback of its own. A worker whose
+    parent is gone (killed with SIGKILL, say) ends itself instead of blocking forever
+    on a queue nobody reads.
+    """
     global _PROGRESS_QUEUE
     _PROGRESS_QUEUE = q
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not started by multiprocessing
+        return
+
+    def watch() -> None:
+        # The parent's sentinel reads end-of-file once the parent is gone, even if it
+        # went before this worker got here.
+        parent.join()
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_scenario(

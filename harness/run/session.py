@@ -11,12 +11,14 @@ watchdog. Memory does not grow with the length of the run.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -44,7 +46,7 @@ from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.slots import slot_component
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
-from capsule_cosim.harness.workspace import prepare_out
+from capsule_cosim.harness.workspace import atomic_path, prepare_out
 
 DEFAULT_TARGET_RAD = THETA_REF
 """Target when a scenario has no controller (the paper's 30 deg)."""
@@ -151,30 +153,56 @@ def record_run(
         loaded = load_scenario(path, backend=backend)
         try:
             apply_overrides(loaded, list(overrides))
-            return _record(
-                loaded,
-                backend,
-                out,
-                stop_time,
-                plot,
-                progress,
-                exchange,
-                control,
-                show_progress=show_progress,
-                step_timeout=step_timeout,
-                isolate=isolate,
-                confirmed=confirmed,
-                hard_stop=hard_stop,
-                pacer=None if realtime is None else RealTimePacer(realtime),
-            )
+            out = out or Path("results") / loaded.scenario.name
+            prepare_out(out)
+            with _exclusive(out):
+                return _record(
+                    loaded,
+                    backend,
+                    out,
+                    stop_time,
+                    plot,
+                    progress,
+                    exchange,
+                    control,
+                    show_progress=show_progress,
+                    step_timeout=step_timeout,
+                    isolate=isolate,
+                    confirmed=confirmed,
+                    hard_stop=hard_stop,
+                    pacer=None if realtime is None else RealTimePacer(realtime),
+                )
         finally:
             loaded.cleanup()
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Hold the output folder for one run: a second run into it is refused.
+
+    Two runs writing one ``results.csv`` would interleave their rows (and a shorter
+    run's truncation leaves NUL bytes in the longer one's), each reporting success.
+    The lock is the folder's own ``flock``, released by the kernel however the
+    process ends, so a killed run leaves no stale lock and no file behind.
+    """
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UserError(
+                f"--out {out}: another run is writing into this folder; "
+                "wait for it to end or use another folder"
+            ) from None
+        yield
+    finally:
+        os.close(fd)
 
 
 def _record(
     loaded: LoadedScenario,
     backend: str,
-    out: Path | None,
+    out: Path,
     stop_time: Fraction | None,
     plot: bool,
     progress: Callable[[float], None] | None,
@@ -190,8 +218,6 @@ def _record(
 ) -> RecordedRun:
     s = loaded.scenario
     name = s.name
-    out = out or Path("results") / name
-    prepare_out(out)
     stop = s.stop_time if stop_time is None else stop_time
     if stop <= s.start_time:
         raise UserError(f"stop time {float(stop)} s is not after the start time")
@@ -204,8 +230,10 @@ def _record(
     )
     if pacer is not None:
         pacer.stopped = lambda: control.stop is not None  # a stop ends the wait at once
-    # A figure left by an earlier run into this folder would sit beside other results.
+    # The figure and metrics of an earlier run into this folder would sit beside other
+    # results (after a kill, say): until this run writes its own, there are none.
     (out / "trajectory.png").unlink(missing_ok=True)
+    (out / "metrics.json").unlink(missing_ok=True)
     ref, t0 = controller_settings(loaded)
     sinks: dict[str, Any] = {}
 
@@ -305,5 +333,6 @@ def _write_metrics(
     metrics.update(extra or {})
     if stopped is not None:
         metrics["stopped"] = f"at t = {result.sim_s:.6f} s: {stopped.message}"
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    with atomic_path(out / "metrics.json") as tmp:  # a kill leaves the whole file or none
+        tmp.write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -17,7 +17,6 @@ cell run again) replaces the earlier one.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,6 +27,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.workspace import atomic_path
 
 TABLE = "results.parquet"
 CSV = "results.csv"
@@ -51,15 +51,13 @@ def schema(columns: Sequence[tuple[str, str]]) -> pa.Schema:
 
 
 def _write_atomic_parquet(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
 
 
 def _write_atomic_csv(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    pacsv.write_csv(table, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pacsv.write_csv(table, tmp)
 
 
 class ResultStore:
@@ -138,7 +136,10 @@ class ResultStore:
         held_digests, given = self.previous.get("scenarios", {}), dict(scenarios or {})
         digests = {**given, **held_digests} if self.rows else {**held_digests, **given}
         record = {**self.settings, "scenarios": digests}
-        path.write_text(json.dumps(record, indent=2) + "\n")
+        # Atomic, as the parts: a kill while writing must not leave a folder whose
+        # settings no longer read (every rerun into it would be refused).
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(record, indent=2) + "\n")
         numbers = [int(p.stem.split("-")[1]) for p in parts]
         self._part = max(numbers, default=0)
         _write_atomic_csv(self.table(), self.out / CSV)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import platformdirs
@@ -75,6 +77,23 @@ def build_output_hint(path: str | os.PathLike[str] | None) -> str:
     except (UserError, OSError, ValueError):
         return ""
     return f" (the build outputs are in {root}; {CACHE_ENV} may name another folder)"
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary file beside ``path``, under a name of its own, that takes ``path``
+    (mode 0644) once the block has written it: a reader, or a kill, sees the whole old
+    file or the whole new one, never part of one, and a failed write leaves ``path`` as
+    it was."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def prepare_out(out: Path, option: str = "--out") -> Path:
