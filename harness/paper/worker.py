@@ -23,7 +23,7 @@ import numpy as np
 from capsule_cosim.harness.master import Exchange
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
-from capsule_cosim.harness.run.session import controller_settings
+from capsule_cosim.harness.run.session import judged_target
 from capsule_cosim.harness.scenarios.catalogue import parse_name
 from capsule_cosim.harness.ssp import load_scenario
 
@@ -155,7 +155,7 @@ def run_scenario(
         result = run_loaded(
             loaded, backend, stop_time=stop_time, progress=report, exchange=exchange
         )
-        ref, t0 = controller_settings(loaded)
+        ref, t0 = judged_target(loaded, stop_time)
         ctl = loaded.scenario.component("controller")
         pre_i = float(ctl.parameter("preact_current", 0.0) or 0.0)  # type: ignore[arg-type]
         pre_d = float(ctl.parameter("preact_duration_s", 0.0) or 0.0)  # type: ignore[arg-type]

@@ -20,7 +20,7 @@ from capsule_cosim.components.closed_loop import LoopConfig
 from capsule_cosim.harness.master import Exchange, to_fraction
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
-from capsule_cosim.harness.run.session import controller_settings
+from capsule_cosim.harness.run.session import judged_target
 from capsule_cosim.harness.scenarios.catalogue import scenario_from_config
 from capsule_cosim.harness.ssp import load_scenario, write_sources
 
@@ -63,7 +63,7 @@ def run_case(
                 stop_time=to_fraction(stop_time),
                 exchange=exchange,
             )
-            ref, t0 = controller_settings(loaded)
+            ref, t0 = judged_target(loaded, to_fraction(stop_time))
         finally:
             loaded.cleanup()
     if result.error is not None:

@@ -20,7 +20,7 @@ from capsule_cosim.harness.bench.libcosim import run_libcosim
 from capsule_cosim.harness.master import to_fraction
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG, settling_time
-from capsule_cosim.harness.run.session import controller_settings
+from capsule_cosim.harness.run.session import judged_target
 from capsule_cosim.harness.ssp import load_scenario
 
 ENGINES = ("gauss-seidel", "jacobi", "libcosim", "fmpy")
@@ -55,7 +55,7 @@ def settling_of(archive: Path, engine: str, stop: float) -> float | None:
     """Settling time (s from control start; None: not settled) of one engine's run."""
     loaded = load_scenario(archive, backend="fmu")
     try:
-        ref, t0 = controller_settings(loaded)
+        ref, t0 = judged_target(loaded, to_fraction(stop))
     finally:
         loaded.cleanup()
     t, theta = pitch_record(archive, engine, stop)

@@ -67,6 +67,37 @@ def controller_settings(loaded: LoadedScenario) -> tuple[float, float]:
     )
 
 
+def judged_target(
+    loaded: LoadedScenario, stop: Fraction | float | None = None
+) -> tuple[float, float]:
+    """What a run's metrics judge: (theta_ref in force at the end, rad; the instant the
+    counts start, s).
+
+    The reference is the controller's start value, changed by the timed 'set' events
+    on its ``theta_ref`` (an unconnected input: the one action it takes) before
+    ``stop`` (default: the scenario's stop time). The counts start at control start, or
+    at the last change if that is later, so a reference step is judged by the response
+    to it.
+    """
+    ref, t0 = controller_settings(loaded)
+    try:
+        name = slot_component(loaded.scenario, "controller", loaded.label).name
+    except UserError:
+        return ref, t0
+    end = loaded.scenario.stop_time if stop is None else stop
+    changed = None
+    for event in sorted(loaded.scenario.events, key=lambda e: e.time):
+        if (
+            event.variable == f"{name}.theta_ref"
+            and event.action == "set"
+            and event.value is not None
+            and event.time < end
+            and float(event.value) != ref
+        ):
+            ref, changed = float(event.value), float(event.time)
+    return ref, t0 if changed is None else max(t0, changed)
+
+
 @dataclass(frozen=True)
 class RecordedRun:
     """What :func:`record_run` produced.
@@ -234,7 +265,7 @@ def _record(
     # results (after a kill, say): until this run writes its own, there are none.
     (out / "trajectory.png").unlink(missing_ok=True)
     (out / "metrics.json").unlink(missing_ok=True)
-    ref, t0 = controller_settings(loaded)
+    ref, t0 = judged_target(loaded, stop)
     sinks: dict[str, Any] = {}
 
     def make_sinks(variables: tuple[str, ...]) -> list[RowSink]:

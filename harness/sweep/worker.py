@@ -37,7 +37,7 @@ from capsule_cosim.components.closed_loop import paper_config, retarget
 from capsule_cosim.harness.master import SlaveError, UserError
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.run.metrics import compute_metrics
-from capsule_cosim.harness.run.session import controller_settings
+from capsule_cosim.harness.run.session import judged_target
 from capsule_cosim.harness.scenarios.catalogue import (
     paper_scenario,
     parse_name,
@@ -229,7 +229,7 @@ def run_cell(cell: Cell, settings: CellSettings, payload: Payload) -> dict[str, 
             result = run_loaded(
                 loaded, settings.backend, stop_time=settings.stop_time, exchange=settings.exchange
             )
-            ref, t0 = controller_settings(loaded)
+            ref, t0 = judged_target(loaded, settings.stop_time)
         finally:
             loaded.cleanup()
         row.update(wall_time_s=result.wall_s, sim_time_s=result.sim_s)
