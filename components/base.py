@@ -20,7 +20,7 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, TypeVar
 
@@ -69,11 +69,14 @@ def parameter(
     high: float | None = None,
     low_open: bool = False,
     fmi: bool = True,
+    tunable: bool = False,
 ) -> Any:
     """A dataclass field carrying unit, description, source and accepted range.
 
     ``low_open`` makes the lower bound exclusive (``value > low``). ``fmi=False``
     hides the field from FMU parameter lists (structural settings such as a table path).
+    ``tunable`` lets the running Block take a new value between steps
+    (:meth:`Block.tune`; FMI 2.0 variability 'tunable', else 'fixed').
     """
     return dataclasses.field(
         default=default,
@@ -85,8 +88,14 @@ def parameter(
             "high": high,
             "low_open": low_open,
             "fmi": fmi,
+            "tunable": tunable,
         },
     )
+
+
+def variability(meta: Mapping[str, Any]) -> str:
+    """FMI 2.0 variability of a parameter of this metadata: 'tunable' or 'fixed'."""
+    return "tunable" if meta.get("tunable") else "fixed"
 
 
 def unit_label(meta: dict[str, Any]) -> str:
@@ -293,6 +302,24 @@ class Block(ABC):
                 raise ValueError(f"{type(self).__name__}: invalid step t = {t!r} s, h = {h!r} s")
             self.check_inputs(t)
         self._step(t, h)
+
+    def tune(self, name: str, value: Any) -> None:
+        """Give the tunable parameter ``name`` a new value between steps.
+
+        Raises ValueError for a parameter that is not tunable, or a value out of its
+        accepted range (the parameters are checked as at construction); the Block then
+        keeps the old value.
+        """
+        # read and set by name: each Block types its own ``params``, the base declares none
+        params: Any = getattr(self, "params", None)
+        fields = {f.name: f for f in dataclasses.fields(params)} if params is not None else {}
+        if name not in fields or not fields[name].metadata.get("tunable"):
+            raise ValueError(f"{type(self).__name__}: parameter {name} is not tunable")
+        setattr(self, "params", dataclasses.replace(params, **{name: value}))  # noqa: B010
+        self.retuned(name)
+
+    def retuned(self, name: str) -> None:  # noqa: B027 (a hook for Blocks with tunables)
+        """Take the new value of the tunable parameter ``name`` into the running state."""
 
     @abstractmethod
     def _step(self, t: float, h: float) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from .base import TIME_EPS, Block, Port, SampleClock
-from .filters import FeedbackFilter
+from .filters import FeedbackFilter, FilteredEstimate
 from .parameters import CameraOnlyParams, EkfParams, G
 
 ESTIMATOR_INPUTS = (
@@ -87,7 +87,7 @@ def camera_jacobian(x: np.ndarray) -> np.ndarray:
     return np.array([[1.0, 0.0]])
 
 
-class Ekf(Block):
+class Ekf(FilteredEstimate, Block):
     """Extended Kalman filter on x = [theta, b_g] (paper III-C), on filterpy.
 
     At each sample t_k the prior is corrected with the measurements of t_k, the
@@ -295,7 +295,7 @@ class Ekf(Block):
         self.y["stale"] = float(stale)
 
 
-class CameraOnlyEstimator(Block):
+class CameraOnlyEstimator(FilteredEstimate, Block):
     """Camera-only feedback (paper IV-B, cases B and C).
 
     theta_hat is the latest held camera sample. omega_hat differences the held camera

@@ -52,6 +52,7 @@ class FeedbackFilterParams(Parameters):
         "derived: components.dynamics.pitch_mode_hz at the paper's 30 deg target on the "
         "diagonal pair; components.closed_loop.retarget sets it for another target",
         low=0.0,
+        tunable=True,  # a reference step moves the mode: the notch follows it
     )
     notch_damping: float = parameter(
         0.5,
@@ -159,6 +160,17 @@ class FeedbackFilter:
         self.t_last = t
         self._held = value
 
+    def retune(self, notch_hz: float) -> None:
+        """Move the notch's centre to ``notch_hz`` (Hz; 0: no notch) now: the low-pass
+        keeps its output and derivative, and the notch restarts at rest under the held
+        input, so the filtered estimate stays continuous."""
+        self.notch_hz = notch_hz
+        self._cache.clear()
+        if self.state is not None:
+            kept = self.state[:2].copy()
+            self.state = feedback_filter_rest(self._held, 0.0, notch_hz)
+            self.state[:2] = kept
+
     def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         key = round(dt, 12)
         hit = self._cache.get(key)
@@ -188,3 +200,17 @@ class FeedbackFilter:
         self.t_last = t
         self._held = x
         return float(self.state[0]), float(self.state[1])
+
+
+class FilteredEstimate:
+    """Mixin of the estimator Blocks whose published estimate passes their
+    :class:`FeedbackFilter` (``feedback``), set by their :class:`FeedbackFilterParams`
+    (``params``): a new ``notch_hz`` between steps moves the notch at once."""
+
+    def retuned(self, name: str) -> None:
+        """Take a tuned ``notch_hz`` into the running filter."""
+        if name == "notch_hz":
+            # read by name: the estimator types its own ``feedback`` and ``params``
+            feedback: FeedbackFilter = getattr(self, "feedback")  # noqa: B009
+            params: FeedbackFilterParams = getattr(self, "params")  # noqa: B009
+            feedback.retune(params.notch_hz)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .base import Block, Parameters
+from .base import Block, Parameters, variability
 
 Loader = Callable[[], tuple[type[Block], type]]
 """Imports a component's module on first use: (block class, parameter class)."""
@@ -97,6 +97,11 @@ class ComponentType:
             for f in dataclasses.fields(self.params)
             if f.metadata.get("fmi", True) and f.type in ("float", "int", float, int)
         ]
+
+    @staticmethod
+    def variability(f: dataclasses.Field[Any]) -> str:
+        """FMI 2.0 variability of a parameter field: 'tunable' or 'fixed'."""
+        return variability(f.metadata)
 
     def make(self, **params: float) -> Block:
         """Instantiate the block with parameters by name (ints are cast for int fields)."""

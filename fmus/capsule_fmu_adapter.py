@@ -59,7 +59,7 @@ from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from types import ModuleType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 from xml.etree.ElementTree import Element, tostring
 
 import pythonfmu
@@ -165,12 +165,20 @@ def _get(state: SlaveState, field: str, name: str) -> Any:
 
 def _set_param(state: SlaveState, name: str, value: Any) -> None:
     if state.block is not None:
-        if (owner := state.owner()) is not None:
-            owner.log(
-                escape_log(f"{owner.component}: parameter {name} is fixed after initialization"),
-                Fmi2Status.warning,
-            )
-        return
+        # A running Block takes a tunable parameter between steps, checked as at its
+        # construction; any other is fixed, and a refused value leaves the old one.
+        try:
+            state.block.tune(name, value)
+        except ValueError as exc:
+            if (owner := state.owner()) is not None:
+                field = next(f for f in owner.param_fields if f.name == name)
+                tunable = owner.ctype.variability(field) == "tunable"
+                text = str(exc) if tunable else f"parameter {name} is fixed after initialization"
+                owner.log(
+                    escape_log(f"{owner.component}: {text}"),
+                    Fmi2Status.error if tunable else Fmi2Status.warning,
+                )
+            return
     state.params[name] = value
 
 
@@ -183,28 +191,10 @@ def _in_state(field: str) -> Any:
     return property(lambda s: getattr(s._state, field), lambda s, v: setattr(s._state, field, v))
 
 
-@dataclasses.dataclass(frozen=True)
-class VarInfo:
-    """What the model description needs about one registered variable.
-
-    Attributes
-    ----------
-    name, kind, unit, causality : str
-        Variable name, 'Real' or 'Integer', unit ('' for Integer), FMI causality.
-    display_unit : str or None
-        Display unit.
-    low, high : float or None
-        Accepted range of a parameter (``min``/``max``; an exclusive bound is given as
-        ``min`` too, the Block refuses the bound itself at initialization).
-    """
-
-    name: str
-    kind: str
-    unit: str
-    causality: str
-    display_unit: str | None
-    low: float | None = None
-    high: float | None = None
+if TYPE_CHECKING:
+    from .capsule_fmu_description import VarInfo
+else:
+    VarInfo = _desc.VarInfo
 
 
 def _frozen_dataclass(obj: object) -> bool:
@@ -302,7 +292,7 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         var = cls(
             name,
             causality=Fmi2Causality.parameter,
-            variability=Fmi2Variability.fixed,
+            variability=Fmi2Variability[self.ctype.variability(f)],
             initial=Fmi2Initial.exact,
             description=desc,
             getter=getter,

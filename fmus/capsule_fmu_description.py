@@ -9,6 +9,7 @@ beside the adapter as ``resources/capsule_fmu_description_<bundle hash>.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from xml.etree.ElementTree import Element, SubElement
@@ -42,6 +43,30 @@ without a BaseUnit, which FMI 2.0 allows.
 
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {"rad": ("deg", DEG_PER_RAD)}
 """unit -> (display unit, factor): display value = factor * value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class VarInfo:
+    """What the model description needs about one registered variable.
+
+    Attributes
+    ----------
+    name, kind, unit, causality : str
+        Variable name, 'Real' or 'Integer', unit ('' for Integer), FMI causality.
+    display_unit : str or None
+        Display unit.
+    low, high : float or None
+        Accepted range of a parameter (``min``/``max``; an exclusive bound is given as
+        ``min`` too, the Block refuses the bound itself at initialization).
+    """
+
+    name: str
+    kind: str
+    unit: str
+    causality: str
+    display_unit: str | None
+    low: float | None = None
+    high: float | None = None
 
 
 def display_unit(unit: str) -> str | None:

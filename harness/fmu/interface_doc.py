@@ -138,7 +138,7 @@ def interface_markdown() -> str:
             row = [
                 f.name,
                 "parameter",
-                "fixed",
+                ct.variability(f),
                 "Integer" if integer else "Real",
                 unit,
                 str(f.metadata.get("description", "")).replace("|", "/"),

@@ -208,7 +208,10 @@ class BlockSlave(Slave):
         elif name in b.y:
             b.y[name] = float(value)
         else:
-            raise KeyError(f"{self.name}: cannot set {name!r} in process (not an input)")
+            try:
+                b.tune(name, value)  # a tunable parameter, as its FMU takes it
+            except ValueError as exc:
+                raise SlaveError(self.name, math.nan, f"setting {name}: {exc}") from exc
 
     def get_value(self, name: str) -> float:
         b = self._block

@@ -68,8 +68,8 @@ def block_variables(ctype: ComponentType) -> dict[str, Variable]:
     """The variables of a registry component (inputs, outputs, FMI parameters).
 
     Units are those its FMU declares (:mod:`fmus.capsule_fmu_adapter`): a Real's own,
-    '1' for a parameter without one, none for an Integer. Its parameters are fixed, as
-    in its FMU.
+    '1' for a parameter without one, none for an Integer. Its parameters are fixed or
+    tunable, as in its FMU.
     """
     out: dict[str, Variable] = {}
     for causality, ports in (("input", ctype.block.INPUTS), ("output", ctype.block.OUTPUTS)):
@@ -90,7 +90,7 @@ def block_variables(ctype: ComponentType) -> dict[str, Variable]:
             None if high is None else float(high),
             bool(f.metadata.get("low_open", False)),
             str(f.metadata.get("unit") or "1") if kind == "Real" else None,
-            "fixed",
+            ctype.variability(f),
         )
     return out
 

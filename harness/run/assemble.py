@@ -41,6 +41,7 @@ from capsule_cosim.harness.master import (
 )
 from capsule_cosim.harness.master.watchdog import Hang
 from capsule_cosim.harness.run.control import RunControl, Stop
+from capsule_cosim.harness.scenarios.operating_point import notch_events
 from capsule_cosim.harness.ssp import LoadedScenario
 
 BACKENDS = ("fmu", "inprocess")
@@ -150,8 +151,9 @@ def build_execution(
     obs = TimeSeriesObserver(names, record_step or s.record_step)
     obs.bind(alg)
     ex = Execution(alg, start_time=s.start_time, observers=[obs])
-    if s.events:
-        ex.manipulators.append(ScheduledEvents(s.events))
+    events = notch_events(s)  # a reference step moves the estimator's notch with it
+    if events:
+        ex.manipulators.append(ScheduledEvents(events))
     return ex, obs
 
 

@@ -41,30 +41,31 @@ step of lag per link under Jacobi exchange.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Iterator, Mapping
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.components.actuation import PITCH_RANGE_DEG
 from capsule_cosim.components.closed_loop import (
     MANEUVERS,
     STRATEGIES,
     LoopConfig,
-    operating_mode_hz,
     paper_config,
 )
 from capsule_cosim.components.labview import LabviewLink, LinkParams
 from capsule_cosim.components.parameters import EkfParams, MpcParams
 from capsule_cosim.components.registry import COMPONENTS
-from capsule_cosim.harness.fmu.native.codegen import NATIVE_MODELS
 from capsule_cosim.harness.master import (
     TimeError,
     UserError,
     gcd,
     rate_to_period,
     to_fraction,
+)
+from capsule_cosim.harness.scenarios.operating_point import (
+    own_params,
+    retarget_notch,
+    with_parameters,
 )
 from capsule_cosim.harness.ssp import ComponentSpec, ConnectionSpec, ConnectorSpec, Scenario
 from capsule_cosim.harness.ssp.model import ParamValue
@@ -292,7 +293,7 @@ def with_start_values(
     and, when one of them is a rate or a schedule instant (:data:`SCHEDULE_PARAMETERS`),
     the communication steps that follow from them (:func:`rederive_steps`)."""
     components = tuple(
-        _with_parameters(c, values[c.name]) if c.name in values else c for c in scenario.components
+        with_parameters(c, values[c.name]) if c.name in values else c for c in scenario.components
     )
     changed = dataclasses.replace(scenario, components=components)
     if "theta_ref" in values.get("controller", {}) and "notch_hz" not in values.get(
@@ -302,54 +303,6 @@ def with_start_values(
     if any(var in SCHEDULE_PARAMETERS for v in values.values() for var in v):
         return rederive_steps(changed)  # the steps follow the rates
     return changed
-
-
-def retarget_notch(scenario: Scenario) -> Scenario:
-    """``scenario`` with the estimator's notch at the pitch mode of the controller's
-    ``theta_ref`` (:func:`components.closed_loop.operating_mode_hz`), as
-    :func:`components.closed_loop.retarget` sets it, when the controller and the
-    estimator are this package's components in their own slots and the notch is on;
-    else unchanged (a model swapped in keeps what its scenario states).
-
-    A run that changes the target (``--param controller.theta_ref=0.1745``) thus
-    filters as the scenario generated for that target would.
-    """
-    by_role = {c.name: c for c in scenario.components}
-    controller, estimator = by_role.get("controller"), by_role.get("estimator")
-    if controller is None or estimator is None:
-        return scenario
-    ctl, est = _own_params(controller), _own_params(estimator)
-    theta_ref = controller.parameter("theta_ref")
-    if ctl is None or est is None or theta_ref is None or not getattr(est, "notch_hz", 0.0) > 0.0:
-        return scenario
-    lo, hi = (math.radians(d) for d in PITCH_RANGE_DEG)
-    if not lo <= float(theta_ref) <= hi:
-        return scenario  # beyond the table: the controller refuses it at control start
-    notch = operating_mode_hz(ctl, float(theta_ref))
-    updated = _with_parameters(estimator, {"notch_hz": notch})
-    components = tuple(updated if c is estimator else c for c in scenario.components)
-    return dataclasses.replace(scenario, components=components)
-
-
-def _with_parameters(c: ComponentSpec, values: Mapping[str, ParamValue]) -> ComponentSpec:
-    """``c`` with the start values ``values`` replaced or added."""
-    return dataclasses.replace(c, parameters=tuple({**dict(c.parameters), **values}.items()))
-
-
-def _own_params(c: ComponentSpec) -> Any | None:
-    """The parameters of ``c`` when it is this package's component in its own slot
-    (its FMU's model's role is the component's name; a native FMU counts as its Python
-    twin, whose variables and behaviour it has); else None."""
-    stem = Path(c.source).stem
-    native = NATIVE_MODELS.get(stem)
-    ct = COMPONENTS.get(native.component if native is not None else stem)
-    if ct is None or ct.role != c.name:
-        return None
-    fields = {f.name for f in dataclasses.fields(ct.params)}
-    try:
-        return ct.params(**{k: v for k, v in c.parameters if k in fields})
-    except ValueError as exc:  # a value out of its declared range
-        raise UserError(f"component {c.name}: {exc}") from None
 
 
 def check_sample_rate(where: str, rate: float) -> None:
@@ -381,7 +334,7 @@ def rederive_steps(scenario: Scenario) -> Scenario:
     """
     roles: dict[str, Any] = {}
     for c in scenario.components:
-        params = _own_params(c)
+        params = own_params(c)
         if params is None:
             return scenario
         roles[c.name] = params

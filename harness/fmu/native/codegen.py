@@ -123,6 +123,11 @@ def variables(model: NativeModel) -> list[Variable]:
     sampled = block.SAMPLE_RATE_ATTR is not None
     out: list[Variable] = []
     for f in ct.fmi_parameters():
+        if ct.variability(f) != "fixed":  # the C models are built once, at initialization
+            raise ValueError(
+                f"{model.name}: parameter {f.name} is tunable; a native FMU takes fixed "
+                "parameters only"
+            )
         integer = f.type in ("int", int)
         unit = "" if integer else str(f.metadata.get("unit") or "1")
         desc = str(f.metadata.get("description", f.name))
