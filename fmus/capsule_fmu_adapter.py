@@ -208,7 +208,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
     Subclasses set :attr:`component` (the registry name, which is also the class name
     and thus the FMU model identifier); a user's Block's script also extends
     :meth:`component_registry`. Variables: every FMI parameter of the component
-    (causality parameter, variability fixed, initial exact), its inputs
+    (causality parameter, variability fixed or, for a field declared so, tunable;
+    initial exact), its inputs
     (continuous Real / discrete Integer, initial exact) and outputs (initial
     calculated; continuous for the plant and driver, discrete for sampled blocks).
     The Block is built from the parameter values in ``exit_initialization_mode``.

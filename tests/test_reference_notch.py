@@ -21,7 +21,8 @@ from capsule_cosim.components.estimators import CameraOnlyEstimator
 from capsule_cosim.components.filters import FeedbackFilter
 from capsule_cosim.components.parameters import CameraOnlyParams, MpcParams
 from capsule_cosim.components.plant import Plant
-from capsule_cosim.harness.master import TimedEvent
+from capsule_cosim.harness.master import SlaveError, TimedEvent
+from capsule_cosim.harness.master.slaves import BlockSlave, FmuSlave, Slave
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario, with_start_values
 from capsule_cosim.harness.scenarios.operating_point import notch_events
@@ -75,6 +76,29 @@ def test_only_a_tunable_parameter_is_tuned_and_a_refused_value_is_not_kept() -> 
         est.tune("rate_hz", 10.0)
     with pytest.raises(ValueError, match="parameter theta0 is not tunable"):
         Plant().tune("theta0", 0.1)
+
+
+@pytest.mark.parametrize("backend", ["fmu", "inprocess"])
+def test_a_refused_tune_fails_the_set_on_both_backends(
+    backend: str, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    # The FMU refuses the value with an error message and fmi2OK (pythonfmu), keeping
+    # the old one; the master reports it as the in-process backend does, not silently.
+    slave: Slave
+    if backend == "fmu":
+        fmus = built_fmus(tmp_path_factory.getbasetemp())
+        slave = FmuSlave("estimator", fmus["CameraOnlyEstimator"], tmp_path_factory.mktemp("u"))
+    else:
+        slave = BlockSlave("estimator", "CameraOnlyEstimator")
+    slave.setup({}, 0.0)
+    try:
+        slave.set_value("notch_hz", 2.4)
+        assert slave.get_value("notch_hz") == 2.4
+        with pytest.raises(SlaveError, match="notch_hz"):
+            slave.set_value("notch_hz", -1.0)
+        assert slave.get_value("notch_hz") == 2.4
+    finally:
+        slave.terminate()
 
 
 # --- the scenario's events ---------------------------------------------------------------

@@ -3,6 +3,7 @@ beside new rows, no half-written metrics.json, one run at a time, a full disk na
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -80,6 +81,34 @@ def test_a_second_run_into_a_folder_in_use_is_refused_in_one_line(
         os.close(fd)
     _run(sources, out)  # free again: the lock goes with its holder
     assert (out / "metrics.json").is_file()
+
+
+@pytest.mark.parametrize("refusal", ["flock", "open"])
+def test_a_folder_that_cannot_be_locked_still_takes_the_run(
+    refusal: str, sources: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A network mount without locks (ENOLCK), or a folder writable but not readable
+    # (mode -wx, for a user other than root): the run goes on unheld, as before.
+    from capsule_cosim.harness.run import session
+
+    out = tmp_path / "r"
+    if refusal == "flock":
+
+        def no_locks(fd: int, op: int) -> None:
+            raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+
+        monkeypatch.setattr(session.fcntl, "flock", no_locks)
+    else:
+        real_open = os.open
+
+        def unreadable(path: Any, flags: int, *args: Any, **kwargs: Any) -> int:
+            if Path(path) == out and flags == os.O_RDONLY:
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+            return real_open(path, flags, *args, **kwargs)
+
+        monkeypatch.setattr(session.os, "open", unreadable)
+    _run(sources, out)
+    assert json.loads((out / "metrics.json").read_text())["completed"] is True
 
 
 def test_a_full_disk_names_the_csv_and_the_rows_it_keeps(tmp_path: Path) -> None:

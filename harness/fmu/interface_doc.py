@@ -98,8 +98,10 @@ def interface_markdown() -> str:
         "ports are sample counters. Extra variables are allowed. `capsule-cosim check-slot`",
         "checks an FMU against a slot, `capsule-cosim swap` puts it in (`docs/extending.md`).",
         "Every FMU is FMI 2.0 co-simulation; outputs change only in `doStep` (no direct",
-        "feedthrough), parameters are `fixed` (set before initialization). Sampled blocks act",
-        "at exactly k/rate whatever the communication step.",
+        "feedthrough), parameters are `fixed` (set before initialization) unless `tunable`",
+        "(a timed `set` may change them between steps, checked as at initialization: a value",
+        "refused keeps the old one). Sampled blocks act at exactly k/rate whatever the",
+        "communication step.",
         "",
     ]
     for name, ct in COMPONENTS.items():

@@ -534,10 +534,16 @@ class FmuSlave(Slave):
         return list(out)
 
     def set_value(self, name: str, value: float) -> None:
+        errors = self.errors_logged
         try:
             self._set_one(name, value)
         except Exception as exc:
             raise self._fail(f"setting {name}", exc) from exc
+        if self.errors_logged > errors:
+            # A pythonfmu FMU refuses a tuned value with an error message and fmi2OK (an
+            # exception would be fmi2Fatal), keeping the old one: the refusal is the
+            # event's failure, as the in-process backend's.
+            raise self._fail(f"setting {name}", RuntimeError("the FMU logged an error"))
 
     def get_value(self, name: str) -> float:
         var = self._variables[name]

@@ -214,9 +214,15 @@ def _exclusive(out: Path) -> Iterator[None]:
     Two runs writing one ``results.csv`` would interleave their rows (and a shorter
     run's truncation leaves NUL bytes in the longer one's), each reporting success.
     The lock is the folder's own ``flock``, released by the kernel however the
-    process ends, so a killed run leaves no stale lock and no file behind.
+    process ends, so a killed run leaves no stale lock and no file behind. Where no lock
+    can be had (a file system without locks, a folder that cannot be opened for
+    reading) the run goes on without one.
     """
-    fd = os.open(out, os.O_RDONLY)
+    try:
+        fd = os.open(out, os.O_RDONLY)
+    except OSError:  # a folder this process may write into but not read (mode -wx)
+        yield  # no lock to take: the run goes on unheld
+        return
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -225,6 +231,8 @@ def _exclusive(out: Path) -> Iterator[None]:
                 f"--out {out}: another run is writing into this folder; "
                 "wait for it to end or use another folder"
             ) from None
+        except OSError:
+            pass  # a file system without locks (ENOLCK, EOPNOTSUPP: some network mounts)
         yield
     finally:
         os.close(fd)
