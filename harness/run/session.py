@@ -44,6 +44,7 @@ from capsule_cosim.harness.run.control import (
 from capsule_cosim.harness.run.figures import plot_trajectory
 from capsule_cosim.harness.run.overrides import apply_overrides
 from capsule_cosim.harness.run.progress import SimTimeBar
+from capsule_cosim.harness.scenarios.operating_point import is_reference_step
 from capsule_cosim.harness.scenarios.slots import slot_component
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
 from capsule_cosim.harness.workspace import atomic_path, prepare_out
@@ -62,8 +63,8 @@ def controller_settings(loaded: LoadedScenario) -> tuple[float, float]:
     ref = ctl.parameter("theta_ref")
     start = ctl.parameter("control_start_s")
     return (
-        float(ref) if ref is not None else DEFAULT_TARGET_RAD,  # type: ignore[arg-type]
-        float(start) if start is not None else 0.0,  # type: ignore[arg-type]
+        float(ref) if ref is not None else DEFAULT_TARGET_RAD,
+        float(start) if start is not None else 0.0,
     )
 
 
@@ -73,9 +74,9 @@ def judged_target(
     """What a run's metrics judge: (theta_ref in force at the end, rad; the instant the
     counts start, s).
 
-    The reference is the controller's start value, changed by the timed 'set' events
-    on its ``theta_ref`` (an unconnected input: the one action it takes) before
-    ``stop`` (default: the scenario's stop time). The counts start at control start, or
+    The reference is the controller's start value, changed by its reference steps
+    (:func:`harness.scenarios.operating_point.is_reference_step`) before ``stop``
+    (default: the scenario's stop time). The counts start at control start, or
     at the last change if that is later, so a reference step is judged by the response
     to it.
     """
@@ -87,13 +88,7 @@ def judged_target(
     end = loaded.scenario.stop_time if stop is None else stop
     changed = None
     for event in sorted(loaded.scenario.events, key=lambda e: e.time):
-        if (
-            event.variable == f"{name}.theta_ref"
-            and event.action == "set"
-            and event.value is not None
-            and event.time < end
-            and float(event.value) != ref
-        ):
+        if is_reference_step(event, name) and event.time < end and float(event.value) != ref:
             ref, changed = float(event.value), float(event.time)
     return ref, t0 if changed is None else max(t0, changed)
 

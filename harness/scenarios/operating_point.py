@@ -70,6 +70,16 @@ def retarget_notch(scenario: Scenario) -> Scenario:
     return dataclasses.replace(scenario, components=components)
 
 
+def is_reference_step(event: TimedEvent, controller: str) -> bool:
+    """Is ``event`` a reference step of the component ``controller``: a 'set' of its
+    ``theta_ref`` (an unconnected input: the one action it takes) with a value?"""
+    return (
+        event.variable == f"{controller}.theta_ref"
+        and event.action == "set"
+        and event.value is not None
+    )
+
+
 def notch_events(scenario: Scenario) -> tuple[TimedEvent, ...]:
     """The scenario's timed events, with the estimator's notch moved to the new target's
     pitch mode at each reference step (a 'set' of ``controller.theta_ref``), as
@@ -86,11 +96,7 @@ def notch_events(scenario: Scenario) -> tuple[TimedEvent, ...]:
     out: list[TimedEvent] = []
     for e in events:
         out.append(e)
-        if (
-            e.variable == f"{controller.name}.theta_ref"
-            and e.action == "set"
-            and e.value is not None
-        ):
+        if is_reference_step(e, controller.name):
             notch = _mode_hz(ctl, float(e.value))
             if notch is not None:
                 out.append(TimedEvent(e.time, f"{estimator.name}.notch_hz", "set", notch))
