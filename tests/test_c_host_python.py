@@ -9,6 +9,7 @@ returns from ``main``. Each FMU runs in ten fresh processes, two at a time.
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -236,6 +237,31 @@ def test_on_the_building_machine_a_c_host_needs_no_setting(
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert_prints_fmpy_outputs(proc.stdout, fmus[name], folder, name, {})
+
+
+@needs_cc
+@pytest.mark.slow
+def test_another_python_first_on_path_does_not_replace_the_builders_stdlib(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    # A host's PATH whose first python3 is another installation (a system Python before
+    # pyenv's or conda's, say): the embedded interpreter must still be the building one.
+    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    other = tmp_path / "other"
+    (other / "bin").mkdir(parents=True)
+    (other / "lib" / version / "lib-dynload").mkdir(parents=True)
+    (other / "lib" / version / "os.py").write_text("")  # the landmark of a stdlib
+    python3 = other / "bin" / "python3"
+    python3.write_text("#!/bin/sh\n")
+    python3.chmod(0o755)
+    folder = Path(extract(str(fmus["Imu"]), unzipdir=str(tmp_path / "fmu")))
+    env = dict(native_host_env(), OPENBLAS_NUM_THREADS="1")
+    env["PATH"] = os.pathsep.join([str(other / "bin"), env.get("PATH", "")])
+    proc = subprocess.run(
+        c_host_args(host, folder, "Imu"), env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert_prints_fmpy_outputs(proc.stdout, fmus["Imu"], folder, "Imu", {})
 
 
 @needs_cc

@@ -19,13 +19,14 @@ The FMUs above run Python 3.11 code in the importer's process through pythonfmu'
 loader, `binaries/linux64/libpythonfmu-export.so`. The FMU's own binary,
 `binaries/linux64/<Model>.so` (`harness/fmu/c/python_loader.c`), loads the libpython
 of the Python that built the FMU where the process holds no interpreter yet (first its
-path, then its file name on the loader's search path), then pythonfmu's loader, and
-forwards every FMI function to it. The build also records that Python's version and
-site-packages folders (`resources/capsule_cosim_build.json`); in a host that is not
-Python, the FMU adds the recorded folders that exist to its interpreter's path, after
-the interpreter's own. A Python host (FMPy, this project's master) needs nothing more,
-and neither does a C or C++ host on the machine that built the FMU. Elsewhere a C or
-C++ host needs:
+path, then its file name on the loader's search path; the one at its path gets that
+Python's home unless the host sets `PYTHONHOME`, whatever `python3` comes first on the
+host's `PATH`), then pythonfmu's loader, and forwards every FMI function to it. The
+build also records that Python's version and site-packages folders
+(`resources/capsule_cosim_build.json`); in a host that is not Python, the FMU adds the
+recorded folders that exist to its interpreter's path, after the interpreter's own. A
+Python host (FMPy, this project's master) needs nothing more, and neither does a C or
+C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs:
 
 - `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
   and filterpy (the FMU stores the components and pythonfmu itself). Else

@@ -54,8 +54,14 @@ def identity() -> str | None:
     cc, lib = compiler(), _libpython()
     if cc is None or lib is None or platform_folder() != ("linux64", ".so"):
         return None
-    parts = (SOURCE.read_bytes().hex(), compiler_identity(cc), str(lib), *CFLAGS, *LIBS)
+    parts = (SOURCE.read_bytes().hex(), compiler_identity(cc), str(lib), home(), *CFLAGS, *LIBS)
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:12]
+
+
+def home() -> str:
+    """This interpreter's home, ``prefix:exec_prefix`` (the form of ``PYTHONHOME``): what
+    the binary gives the interpreter of the libpython it loads from its build path."""
+    return f"{sys.base_prefix}:{sys.base_exec_prefix}"
 
 
 def compile_loader(libpython: Path, out: Path) -> Path:
@@ -82,6 +88,7 @@ def compile_loader(libpython: Path, out: Path) -> Path:
     defines = (
         f'-DCAPSULE_LIBPYTHON="{libpython}"',
         f'-DCAPSULE_LIBPYTHON_NAME="{libpython.name}"',
+        f'-DCAPSULE_PYTHONHOME="{home()}"',
     )
     cmd = [*cc, *CFLAGS, f"-I{FMI2_DIR}", *defines, "-o", str(out), str(SOURCE), *LIBS]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)

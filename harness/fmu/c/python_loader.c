@@ -13,6 +13,11 @@
  *      LIBDIR/INSTSONAME, set when this file is compiled);
  *   3. else that library's file name through the dynamic loader's search path.
  *
+ * Where it loads the building Python's own library (2.), it also gives the interpreter
+ * that Python's home (CAPSULE_PYTHONHOME, its prefix:exec_prefix) unless the host set
+ * PYTHONHOME: an embedded interpreter otherwise derives its standard library from the
+ * first "python3" on the host's PATH, which may be another installation.
+ *
  * It then loads pythonfmu's loader and forwards every FMI 2.0 function to it. Neither
  * library is ever unloaded, as pythonfmu's interpreter lives until the process exits.
  * A failure is one line on stderr, also sent to the host's logger, and fmi2Instantiate
@@ -22,6 +27,7 @@
 #include <dlfcn.h>
 #include <pthread.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
@@ -31,6 +37,9 @@
 #endif
 #ifndef CAPSULE_LIBPYTHON_NAME
 #error "compile with -DCAPSULE_LIBPYTHON_NAME=\"libpython3.X.so.1.0\""
+#endif
+#ifndef CAPSULE_PYTHONHOME
+#error "compile with -DCAPSULE_PYTHONHOME=\"/prefix:/exec_prefix\" of that Python"
 #endif
 #define PYTHONFMU_LOADER "libpythonfmu-export.so"
 
@@ -69,11 +78,28 @@ static void own_folder(char *out, size_t size) {
     }
 }
 
+/* The building Python's home for the interpreter of its library lib, unless the host
+ * gave one (PYTHONHOME); the string stays allocated, as Py_SetPythonHome requires. */
+static void set_home(void *lib) {
+    void *(*decode)(const char *, size_t *);
+    void (*set)(const void *);
+    void *home;
+    *(void **)&decode = dlsym(lib, "Py_DecodeLocale");
+    *(void **)&set = dlsym(lib, "Py_SetPythonHome");
+    if (getenv("PYTHONHOME") != NULL || decode == NULL || set == NULL) return;
+    home = decode(CAPSULE_PYTHONHOME, NULL);
+    if (home != NULL) set(home);
+}
+
 /* 0 when the Python symbols are global; else 1, with the reason in why. */
 static int load_libpython(char *why, size_t size) {
     const char *first;
+    void *lib;
     if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) return 0;
-    if (dlopen(CAPSULE_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL) != NULL) return 0;
+    if ((lib = dlopen(CAPSULE_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL)) != NULL) {
+        set_home(lib);
+        return 0;
+    }
     first = dlerror();
     snprintf(why, size, "%s", first ? first : "not found");
     if (dlopen(CAPSULE_LIBPYTHON_NAME, RTLD_NOW | RTLD_GLOBAL) != NULL) return 0;
