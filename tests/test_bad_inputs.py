@@ -27,6 +27,7 @@ from bad_input_cases import (
     ssd,
     ssv,
 )
+from test_bad_inputs_analyze import ANALYZE_CASES
 from test_bad_inputs_archives import ARCHIVE_CASES
 
 from capsule_cosim.harness import workspace
@@ -393,31 +394,6 @@ CASES = [
         ("--step -1", "must be positive"),
     ),
     Case(
-        "analyze-step-zero",
-        good_folder,
-        lambda p, i: ["analyze", "--step-deg", "0", "--out", str(i.tmp / "a")],
-        2,
-        ("--step-deg 0", "(0, 90]"),
-    ),
-    *(
-        Case(
-            f"analyze-{option.lstrip('-')}-{rate}",
-            lambda i: i.tmp,
-            lambda p, i, option=option, rate=rate: [
-                *("analyze", "--no-margins", option, rate, "--out", str(i.tmp / "a")),
-            ],
-            2,
-            needles,
-        )
-        for option, rate, needles in (
-            ("--mpc-rates", "0.33333333", ("--mpc-rates: rate = 0.33333333 Hz", "no exact period")),
-            ("--mpc-rates", "150", ("--mpc-rates: rate = 150 Hz", "N_p = 300 is out of range")),
-            ("--camera-rates", "2000", ("--camera-rates: rate = 2000 Hz", "at most 1000 Hz")),
-            ("--camera-rates", "-1", ("--camera-rates: rate -1: expected a positive rate",)),
-            ("--mpc-rates", "nan", ("--mpc-rates: rate nan: expected a positive rate",)),
-        )
-    ),
-    Case(
         "peer-estimator-out-under-a-file",
         a_file,
         lambda p, i: [
@@ -530,7 +506,7 @@ def test_an_unwritable_build_output_is_named_with_the_folder_that_moves_it(
 
 
 def test_there_are_at_least_forty_cases() -> None:
-    every = CASES + ARCHIVE_CASES
+    every = CASES + ARCHIVE_CASES + ANALYZE_CASES
     assert len(every) >= 40
     assert len({c.id for c in every}) == len(every)
 

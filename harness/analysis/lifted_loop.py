@@ -25,6 +25,10 @@ from capsule_cosim.harness.analysis.loop_sim import LinearLoopSim, MeasurementRe
 from capsule_cosim.harness.analysis.mpc_gain import MpcFeedback, mpc_feedback
 from capsule_cosim.harness.master import gcd, rate_to_period, to_fraction
 
+MAX_PERIOD_S = 100.0
+"""Longest least common period the analysis builds a lifted loop over, s (one loop then
+takes seconds of CPU; its cost grows with the period)."""
+
 
 @dataclass
 class LiftedLoop:
@@ -103,6 +107,19 @@ def lifted_period(rates: Iterable[float], step: float) -> float:
     return float(_lcm([rate_to_period(r) for r in rates] + [to_fraction(step)]))
 
 
+def loop_period(case: LoopCase) -> float:
+    """Least common period T_L of the clocks of ``case`` (MPC, camera frames and hold,
+    IMU, estimator) and its communication step, s (:func:`lifted_period`)."""
+    rates = [
+        case.mpc.rate_hz,
+        case.camera.frame_rate_hz,
+        case.camera.hold_rate_hz,
+        case.imu.rate_hz,
+        case.estimator.rate_hz,
+    ]
+    return lifted_period(rates, case.step)
+
+
 def _ekf_periodic_gains(
     ops: list[tuple[str, float]],
     est: EkfParams,
@@ -174,14 +191,7 @@ def lifted_loop(case: LoopCase, input_gain: float = 1.0, input_delay: float = 0.
     """
     plant = case.pitch_model()
     fb = mpc_feedback(case.mpc, case.theta_ref, plant)
-    rates = [
-        case.mpc.rate_hz,
-        case.camera.frame_rate_hz,
-        case.camera.hold_rate_hz,
-        case.imu.rate_hz,
-        case.estimator.rate_hz,
-    ]
-    period = lifted_period(rates, case.step)
+    period = loop_period(case)
     h = case.step
     warm = (
         case.mpc.control_start_s

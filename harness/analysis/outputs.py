@@ -17,10 +17,14 @@ import numpy as np
 from capsule_cosim.components.parameters import MpcParams
 from capsule_cosim.harness.analysis import figures
 from capsule_cosim.harness.analysis.envelope import envelope_summary, operating_envelope
+from capsule_cosim.harness.analysis.lifted_loop import MAX_PERIOD_S, loop_period
 from capsule_cosim.harness.analysis.linearise import operating_points
+from capsule_cosim.harness.analysis.loop_case import ESTIMATORS
+from capsule_cosim.harness.analysis.settling import TRIAL_S
 from capsule_cosim.harness.analysis.stability_map import (
     DEFAULT_CAMERA_RATES,
     DEFAULT_MPC_RATES,
+    map_case,
     stability_map,
 )
 from capsule_cosim.harness.analysis.tables import (
@@ -47,7 +51,7 @@ all four). `i0_a` is the static-balance current alpha i0 tau_p(theta0) = m g L c
 (`i0_within_1a` flags |i0| <= 1 A). The linearisation of `components.dynamics.actuated_rhs`
 (x = [theta, omega, i], u = u_cmd) is a python-control `StateSpace`; `jacobian_error` is
 its distance to `control.linearize` of an `nlsys` on the same right-hand side.
-`pole1..3` (1/s, sorted by real part), `wn_rad_s` and `zeta` of the pitch pair (empty
+`pole1..3` (1/s, sorted by real part), `wn_rad_s` and `zeta` of the pitch pair (nan
 when the pair is real: a saddle), `growth_rate_1_s` the largest real part (> 0:
 unstable, e-folding rate), `controllable`, `observable_theta` (theta alone),
 `observable_theta_omega`.
@@ -87,7 +91,7 @@ criterion).
 The paper's three MPC cases (camera-only 30 Hz and 5 Hz, EKF with 1 Hz camera) at the
 default MPC rate (10 Hz): the lifted verdict, the MPC gain (K on [theta_hat, omega_hat,
 i], K_prev on the command in force, K_d on d, d_gain of its update), the margins and
-the settling prediction as above (delay margins searched up to 5.12 s), and
+the settling prediction as above (delay margins searched up to `delay_search_max_s`), and
 `control.margin` of an LTI approximation of the loop broken at the controller output
 at the MPC rate (measurement replaced by its mean delays, the low-pass in continuous
 time; `lti_stable` says whether that approximation agrees with the exact lifted
@@ -108,6 +112,10 @@ map's nonlinearity.
 """Text of the output folder's ``README.md``."""
 
 
+MIN_STEP_DEG = 0.01
+"""Finest theta0 grid step of the operating points, deg (9001 pitches per mode)."""
+
+
 def theta_grid(step_deg: float | None) -> np.ndarray | None:
     """Pitch grid 0..90 deg every ``step_deg``, rad (None for None: the actuation
     table's grid).
@@ -115,20 +123,21 @@ def theta_grid(step_deg: float | None) -> np.ndarray | None:
     Raises
     ------
     UserError
-        If ``step_deg`` is neither None nor in (0, 90].
+        If ``step_deg`` is neither None nor in [:data:`MIN_STEP_DEG`, 90].
     """
     if step_deg is None:
         return None
-    if not 0.0 < step_deg <= 90.0:
-        raise UserError(f"--step-deg {step_deg:g}: must be in (0, 90]")
+    if not MIN_STEP_DEG <= step_deg <= 90.0:
+        raise UserError(f"--step-deg {step_deg:g}: must be in [{MIN_STEP_DEG:g}, 90]")
     return np.radians(np.arange(0.0, 90.0 + 1e-9, step_deg))
 
 
 def check_map_rates(mpc_rates: Sequence[float], camera_rates: Sequence[float]) -> None:
     """Refuse, as a run refuses them, rates of the stability map no scenario could run:
     a camera or an MPC sampling more than once per base step, an MPC rate at which the
-    design's horizon is out of range; and rates with no exact period (p/q s with
-    q <= 1e6), whose clocks have no common period for the lifted model.
+    design's horizon is out of range; rates with no exact period (p/q s with
+    q <= 1e6), whose clocks have no common period for the lifted model; and pairs whose
+    cells' clocks repeat only after more than :data:`MAX_PERIOD_S`.
 
     Raises
     ------
@@ -148,6 +157,16 @@ def check_map_rates(mpc_rates: Sequence[float], camera_rates: Sequence[float]) -
                 ) from None
             if option == "--mpc-rates":
                 check_mpc_rate(f"{option}: rate", MpcParams(rate_hz=rate))
+    for mpc_rate in mpc_rates:
+        for camera_rate in camera_rates:
+            for estimator in ESTIMATORS:
+                period = loop_period(map_case(estimator, mpc_rate, camera_rate))
+                if period > MAX_PERIOD_S:
+                    raise UserError(
+                        f"--mpc-rates: rate {mpc_rate:.10g} Hz with --camera-rates: rate "
+                        f"{camera_rate:.10g} Hz: the loop's clocks repeat every {period:g} s, "
+                        f"beyond the lifted model's {MAX_PERIOD_S:g} s"
+                    )
 
 
 def run_analysis(
@@ -176,7 +195,8 @@ def run_analysis(
     jobs : int
         Processes for the stability map's cells.
     max_delay_s : float, optional
-        Delay-margin search limit of the paper cases and the map's cells, s (default:
+        Delay-margin search limit of the paper cases and the map's cells, s, at most the
+        trial's :data:`TRIAL_S` (default:
         :data:`PAPER_DELAY_SEARCH_S` and :data:`MAP_DELAY_SEARCH_S`).
     log : callable
         Receives one progress line per stage (default: standard error).
@@ -190,13 +210,15 @@ def run_analysis(
     ------
     UserError
         If the folder cannot be created, ``step_deg`` is out of range, a rate is one no
-        run could have (:func:`check_map_rates`), or ``jobs`` or ``max_delay_s`` is not
-        positive.
+        run could have (:func:`check_map_rates`), ``jobs`` is not positive or
+        ``max_delay_s`` is not in (0, :data:`TRIAL_S`].
     """
     thetas = theta_grid(step_deg)
     check_map_rates(mpc_rates, camera_rates)
-    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0.0):
-        raise UserError(f"--max-delay-s {max_delay_s}: expected a positive delay in s")
+    if max_delay_s is not None and not 0.0 < max_delay_s <= TRIAL_S:
+        raise UserError(
+            f"--max-delay-s {max_delay_s}: expected a delay in (0, {TRIAL_S:g}] s (the trial)"
+        )
     if jobs < 1:
         raise UserError(f"--jobs {jobs}: expected a positive number of processes")
     prepare_out(out)

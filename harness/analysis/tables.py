@@ -57,8 +57,9 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> Path:
 
 
 def lifted_columns(lifted: LiftedLoop) -> dict[str, float | bool]:
-    """The lifted loop's stability as table columns: ``spectral_radius`` (per period
-    ``period_s``), ``stable`` and ``growth_rate_1_s`` (ln rho / period, 1/s)."""
+    """The lifted loop's stability as table columns: ``spectral_radius`` (per MPC period
+    T_s, ``rho_L^(T_s / T_L)`` of the monodromy over ``period_s`` T_L), ``stable`` and
+    ``growth_rate_1_s`` (ln rho_L / T_L, 1/s)."""
     return {
         "spectral_radius": lifted.spectral_radius_per_sample,
         "stable": lifted.stable,

@@ -14,7 +14,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from capsule_cosim.harness.analysis.outputs import run_analysis
+from capsule_cosim.harness.analysis.outputs import MIN_STEP_DEG, run_analysis
+from capsule_cosim.harness.analysis.settling import TRIAL_S
 from capsule_cosim.harness.analysis.stability_map import DEFAULT_CAMERA_RATES, DEFAULT_MPC_RATES
 from capsule_cosim.harness.analysis.tables import (
     MAP_DELAY_SEARCH_S,
@@ -42,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--step-deg",
         type=float,
         default=None,
-        help="theta0 grid step, deg, in (0, 90] (default: the actuation table's grid)",
+        help=f"theta0 grid step, deg, in [{MIN_STEP_DEG:g}, 90] (default: the actuation "
+        "table's grid)",
     )
     parser.add_argument(
         "--mpc-rates",
@@ -68,22 +70,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-delay-s",
         type=float,
         default=None,
-        help=f"delay-margin search limit, s (default: {PAPER_DELAY_SEARCH_S:g} for the paper "
-        f"cases, {MAP_DELAY_SEARCH_S:g} for the map)",
+        help=f"delay-margin search limit, s, at most {TRIAL_S:g} (default: "
+        f"{PAPER_DELAY_SEARCH_S:g} for the paper cases, {MAP_DELAY_SEARCH_S:g} for the map)",
     )
 
 
-def _rates(text: str, default: Sequence[float]) -> list[float]:
-    """Comma-separated rates, Hz (``default`` when empty); the analysis checks each
-    (:func:`capsule_cosim.harness.analysis.outputs.check_map_rates`)."""
+def _rates(option: str, text: str, default: Sequence[float]) -> list[float]:
+    """Comma-separated rates of ``option``, Hz (``default`` when empty); the analysis
+    checks each (:func:`capsule_cosim.harness.analysis.outputs.check_map_rates`)."""
     if not text:
         return list(default)
     try:
         vals = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise UserError(f"rates {text!r}: expected comma-separated numbers") from None
+        raise UserError(f"{option} {text!r}: expected comma-separated numbers") from None
     if not vals:
-        raise UserError(f"rates {text!r}: expected at least one rate in Hz")
+        raise UserError(f"{option} {text!r}: expected at least one rate in Hz")
     return vals
 
 
@@ -92,8 +94,8 @@ def main(args: argparse.Namespace) -> int:
     table = run_analysis(
         args.out,
         step_deg=args.step_deg,
-        mpc_rates=_rates(args.mpc_rates, DEFAULT_MPC_RATES),
-        camera_rates=_rates(args.camera_rates, DEFAULT_CAMERA_RATES),
+        mpc_rates=_rates("--mpc-rates", args.mpc_rates, DEFAULT_MPC_RATES),
+        camera_rates=_rates("--camera-rates", args.camera_rates, DEFAULT_CAMERA_RATES),
         margins=not args.no_margins,
         jobs=args.jobs,
         max_delay_s=args.max_delay_s,
