@@ -262,6 +262,11 @@ class LabviewLink(Block):
         latest = None
         while (msg := conn.receive(0.0)) is not None:
             latest = self._command(msg, "in free-running mode")
+            if latest[0] not in (t_k for t_k, _ in self.unanswered):
+                raise ProtocolError(
+                    f"peer at {conn.label} answered with the command of t = {latest[0]!r} s, "
+                    "which answers no estimate awaiting its command, in free-running mode"
+                )
             while self.unanswered and self.unanswered[0][0] <= latest[0] + TIME_EPS:
                 self.unanswered.popleft()
         if latest is not None:

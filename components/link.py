@@ -31,6 +31,9 @@ PROTOCOL_VERSION = 1
 """Version carried by the hello message; both ends must speak the same."""
 MAX_FRAME = 65536
 """Largest payload accepted, bytes (a longer count is not this protocol)."""
+NO_LIMIT_S = 1e9
+"""A wait of at least this many seconds (about 32 years; ``inf`` too) has no limit: a
+socket's timeout must stay within the platform's time range (about 9.2e9 s)."""
 
 HELLO, ESTIMATE, COMMAND, ERROR, BYE = 1, 2, 3, 4, 5
 """Message kinds (the payload's leading I32)."""
@@ -211,6 +214,11 @@ def decode_payload(payload: bytes) -> Message:
 
 
 # --------------------------------------------------------------------------- transport
+def socket_timeout(timeout: float | None) -> float | None:
+    """``timeout`` (s) as a socket takes it: None (no limit) from :data:`NO_LIMIT_S` on."""
+    return None if timeout is None or timeout >= NO_LIMIT_S else timeout
+
+
 class Connection:
     """A connected TCP socket speaking the protocol, with timeouts on every call.
 
@@ -233,7 +241,7 @@ class Connection:
     def send(self, data: bytes, timeout: float | None) -> None:
         """Send a framed message within ``timeout`` s (None: wait)."""
         try:
-            self.sock.settimeout(timeout)
+            self.sock.settimeout(socket_timeout(timeout))
             self.sock.sendall(data)
         except TimeoutError:
             raise LinkError(
@@ -280,7 +288,7 @@ class Connection:
                 return msg
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:
-                self.sock.settimeout(remaining)
+                self.sock.settimeout(socket_timeout(remaining))
                 chunk = self.sock.recv(65536)
             except (TimeoutError, BlockingIOError):
                 return None
@@ -365,7 +373,9 @@ def handshake(conn: Connection, own: Hello, initiator: bool, timeout: float) -> 
         try:
             check_hello(own, other, conn.label)
         except LinkError as exc:
-            conn.send(encode_error(str(exc).replace(f"peer at {conn.label} ", "")), timeout)
+            # the peer is told what is wrong with its hello, without its own address
+            reason = str(exc).removeprefix(f"peer at {conn.label}").lstrip(": ")
+            conn.send(encode_error(reason), timeout)
             raise
         pc1_rate = other.rate_hz if own.role == PC2 else own.rate_hz
         conn.send(encode_hello(Hello(own.version, own.role, pc1_rate)), timeout)
@@ -378,7 +388,7 @@ def connect(host: str, port: int, timeout: float) -> Connection:
     """Open a TCP connection to ``host:port`` within ``timeout`` s."""
     label = f"{host}:{port}"
     try:
-        sock = socket.create_connection((host, port), timeout=timeout)
+        sock = socket.create_connection((host, port), timeout=socket_timeout(timeout))
     except ConnectionRefusedError:
         raise LinkError(
             f"cannot reach the peer at {label}: connection refused (nothing listens there; "
@@ -401,7 +411,7 @@ def accept(host: str, port: int, timeout: float) -> Connection:
     except OSError as exc:
         raise LinkError(f"cannot listen on {label}: {exc.strerror or exc}") from None
     try:
-        server.settimeout(timeout)
+        server.settimeout(socket_timeout(timeout))
         sock, addr = server.accept()
     except TimeoutError:
         raise LinkError(f"no peer connected to {label} within timeout_s = {timeout} s") from None

@@ -162,7 +162,10 @@ class PidController(Block):
         p, u = self.params, self.u
         T = 1.0 / p.rate_hz
         if self.reference is None:
-            self.reference = np.array([u["theta_hat"], 0.0])
+            # the plan starts at the estimate, within the pitch range: on the lower stop a
+            # noisy estimate reads a little below 0, outside the torque map
+            start = min(max(u["theta_hat"], 0.0), math.pi / 2)
+            self.reference = np.array([start, 0.0])
         elif not self.loading:
             a, b = self.prefilter
             self.reference = a @ self.reference + b * u["theta_ref"]

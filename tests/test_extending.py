@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -323,7 +324,18 @@ def test_component_name_must_not_shadow_a_builtin(tmp_path: Path) -> None:
     src = write_block(tmp_path, "Gain", CONTROLLER_PORTS["inputs"], CONTROLLER_PORTS["outputs"])
     result = cli("build", "--component", f"{src}:Gain", "--name", "MpcController", cwd=tmp_path)
     assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "MpcController is a built-in component" in result.stderr
+    assert "--name MpcController: MpcController is a built-in component" in result.stderr
+
+
+def test_a_class_named_as_a_builtin_is_named_without_blaming_name(tmp_path: Path) -> None:
+    src = write_block(tmp_path, "Ekf", *ESTIMATOR_PORTS.values())
+    result = cli("build", "--component", f"{src}:Ekf", "--dest", str(tmp_path), cwd=tmp_path)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    (line,) = result.stderr.strip().splitlines()
+    assert line.endswith(
+        "class Ekf (the model name without --name): Ekf is a built-in component; give the FMU "
+        "another name with --name"
+    )
 
 
 def test_a_parameter_the_fmu_cannot_expose_is_named_at_build(tmp_path: Path) -> None:
@@ -482,3 +494,20 @@ def test_pid_defaults_are_its_design() -> None:
     assert p.kd == 0.0
     assert p.ref_bandwidth_rad_s == pytest.approx(d.ref_bandwidth_rad_s, rel=0.02)
     assert max(d.ms.values()) <= 1.4 + 1e-9
+
+
+def test_pid_plan_starts_within_the_torque_map_from_an_estimate_below_the_stop() -> None:
+    """On the lower stop a noisy estimate reads a little below 0 deg; the plan starts at
+    the stop, so the torque map is never asked outside its table."""
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        from pid_controller import PidController, PidParams
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    block = PidController(PidParams())
+    block.set_inputs(theta_hat=-3e-4, omega_hat=0.0, theta_ref=0.5236)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for k in range(200):
+            block.do_step(0.01 * k, 0.01)
+    assert block.reference is not None and block.reference[0] >= 0.0

@@ -34,6 +34,7 @@ from capsule_cosim.components.link import (
     encode_hello,
     encode_values,
     frame,
+    handshake,
 )
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "labview.md"
@@ -213,6 +214,30 @@ def test_matching_hellos_pass_and_a_stated_rate_must_match() -> None:
         assert check_hello(own, other, "h:1") is None
     with pytest.raises(LinkError, match=re.escape("runs at 9.5 Hz")):
         check_hello(OWN, Hello(1, PC2, 9.5), "h:1")
+
+
+@pytest.mark.parametrize(
+    ("other", "prefix", "reason"),
+    [
+        (Hello(2, PC2, 0.0), "peer at h:1 ", "speaks protocol version 2; this end speaks 1"),
+        (Hello(1, PC2, 8.0), "peer at h:1: ", "PC 2 runs at 8.0 Hz but PC 1 exchanges at 10.0 Hz"),
+    ],
+)
+def test_the_accepting_end_tells_the_peer_what_is_wrong(
+    other: Hello, prefix: str, reason: str
+) -> None:
+    """The peer gets the reason without its own address; this end's error names it."""
+    a, b = socket.socketpair()
+    accepting, peer = Connection(a, "h:1"), Connection(b, "h:2")
+    try:
+        peer.send(encode_hello(other), 1.0)
+        with pytest.raises(LinkError, match=re.escape(prefix + reason)):
+            handshake(accepting, OWN, initiator=False, timeout=1.0)
+        msg = peer.receive(1.0)
+        assert msg is not None and msg.kind == ERROR and msg.text == reason
+    finally:
+        accepting.close()
+        peer.close()
 
 
 def test_link_parameters() -> None:

@@ -15,6 +15,7 @@ import math
 import sys
 from pathlib import Path
 
+from capsule_cosim.components.link import LinkError
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.link import (
     DEFAULT_SCENARIO,
@@ -72,7 +73,8 @@ def _say(line: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early."""
+    """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early or the link
+    of ``--connect`` was refused or broken."""
     if not (math.isfinite(args.delay_ms) and args.delay_ms >= 0):
         raise UserError(f"--delay-ms {args.delay_ms}: must be a finite delay >= 0")
     if math.isnan(args.timeout) or args.timeout <= 0:
@@ -96,7 +98,10 @@ def main(args: argparse.Namespace) -> int:
     if args.connect:
         conn = connect_with_retry(host, port, args.timeout)
         _say(f"{what} connected to {host}:{port}")
-        _say(str(ControllerSession(conn, factory, delay, initiator=True).run()))
+        report = ControllerSession(conn, factory, delay, initiator=True).run()
+        if report.failed:
+            raise LinkError(str(report))
+        _say(str(report))
         return 0
     server = PeerServer(host, port, controller_handler(factory, delay))
     _say(f"{what} listening on {server.address[0]}:{server.address[1]}")

@@ -81,17 +81,20 @@ def parse_component(text: str) -> tuple[Path, str]:
     return file, cls
 
 
-def check_name(name: str) -> str:
+def check_name(name: str, origin: str | None = None) -> str:
     """A model identifier for a user's component: an ASCII Python identifier (so also the
     C identifier FMI 2.0 asks of ``modelIdentifier``, the binary's name), not a registry
-    name."""
+    name. ``origin`` names where the name came from when ``--name`` did not give it (the
+    class name, its default)."""
+    where = origin or f"--name {name}"
     if not (name.isascii() and name.isidentifier()) or keyword.iskeyword(name):
         raise UserError(
-            f"--name {name}: the model name must be an ASCII identifier "
+            f"{where}: the model name must be an ASCII identifier "
             "(letters, digits and _, not starting with a digit)"
         )
     if name in COMPONENTS:
-        raise UserError(f"--name {name}: {name} is a built-in component; give the FMU another name")
+        hint = "give the FMU another name" + (" with --name" if origin else "")
+        raise UserError(f"{where}: {name} is a built-in component; {hint}")
     return name
 
 
@@ -217,10 +220,13 @@ def build_component(
     Returns
     -------
     Path
-        The FMU, validated with 0 problems by ``fmpy.validate_fmu``.
+        The FMU, validated with 0 problems by ``fmpy.validation.validate_fmu``.
     """
     path, class_name = parse_component(component)
-    name = check_name(name or class_name)
+    if name is None:
+        name = check_name(class_name, f"class {class_name} (the model name without --name)")
+    else:
+        name = check_name(name)
     ctype = load_block(path, class_name, name)
     exposed = {f.name for f in ctype.fmi_parameters()}
     for f in dataclasses.fields(ctype.params):

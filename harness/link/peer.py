@@ -69,6 +69,11 @@ class SessionReport:
     answered: int
     ended: str
 
+    @property
+    def failed(self) -> bool:
+        """True unless the other end said bye or closed the connection."""
+        return self.ended not in ("bye", "closed")
+
     def __str__(self) -> str:
         return f"link from {self.peer}: {self.answered} commands sent; ended: {self.ended}"
 

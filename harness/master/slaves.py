@@ -221,6 +221,14 @@ class BlockSlave(Slave):
             return b.y[name]
         return float(getattr(b.params, name))  # type: ignore[attr-defined]
 
+    def terminate(self) -> None:
+        """Release what the Block holds outside the process (its ``close``, if it has one:
+        the LabVIEW link says bye to its peer, as its FMU does at fmi2Terminate)."""
+        close = getattr(self.block, "close", None)
+        if callable(close):
+            with contextlib.suppress(Exception):
+                close()
+
 
 class FmuSlave(Slave):
     """FMU backend: an FMI 2.0 co-simulation FMU through FMPy's ``FMU2Slave``.

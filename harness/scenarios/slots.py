@@ -318,3 +318,33 @@ def replaced_component(
     return replace(
         s, components=components, connections=tuple(connections), events=events, recorded=recorded
     ), dropped
+
+
+def unconnected_inputs_dropped(s: Scenario, before: Scenario) -> tuple[Scenario, list[str]]:
+    """``s`` without the input connectors that a connection of ``before`` drove and none
+    of ``s`` drives (the other ends of the connections :func:`replaced_component`
+    dropped), unless a start value is given for them: each such input then takes its
+    model's start value, as an input no scenario connects does.
+
+    Returns
+    -------
+    (Scenario, list of str)
+        The new scenario, and one line per connector dropped.
+    """
+
+    def ends(scenario: Scenario) -> set[tuple[str, str]]:
+        return {(c.end_element, c.end_connector) for c in scenario.connections}
+
+    lost = ends(before) - ends(s)
+    components, dropped = [], []
+    for c in s.components:
+        bound = {k for k, _ in c.parameters}
+        gone = {
+            k.name
+            for k in c.connectors
+            if k.kind == "input" and (c.name, k.name) in lost and k.name not in bound
+        }
+        dropped += [f"connector {c.name}.{k}" for k in sorted(gone)]
+        connectors = tuple(k for k in c.connectors if k.name not in gone)
+        components.append(replace(c, connectors=connectors) if gone else c)
+    return replace(s, components=tuple(components)), dropped

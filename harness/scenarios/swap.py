@@ -7,8 +7,10 @@ scenario gave the slot's contract inputs (the controller's ``theta_ref``: a set-
 belongs to the scenario, not to the component). Everything else (the other
 components, their parameters, the connections, timed events and recording) is kept;
 connectors of the old component that the new FMU lacks (ports beyond the contract)
-are dropped with their connections, events and recorded variables, each with one
-line in the log. The new archive is loaded once, as ``capsule-cosim run`` will.
+are dropped with their connections, events and recorded variables, and so are the
+inputs of other components that only those connections drove (they take their start
+values), each with one line in the log. The new archive is loaded once, as
+``capsule-cosim run`` will.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from capsule_cosim.harness.scenarios.slots import (
     check_slot,
     replaced_component,
     slot_component,
+    unconnected_inputs_dropped,
 )
 from capsule_cosim.harness.ssp import load_scenario, write_sources
 from capsule_cosim.harness.ssp.models import check_fmu_binary
@@ -129,6 +132,7 @@ def swap(
             description=fit.description or fit.model,
         )
         swapped, dropped = replaced_component(s, old, new)
+        swapped, unconnected = unconnected_inputs_dropped(swapped, s)
         swapped = replace(
             swapped,
             name=out.stem,
@@ -136,6 +140,9 @@ def swap(
         )
         for line in dropped:
             log(f"dropped {line} ({fit.model} has no such variable)")
+        for line in unconnected:
+            log(f"dropped {line} (no longer connected: it takes its start value)")
+        dropped += unconnected
         with tempfile.TemporaryDirectory(prefix="capsule-cosim-swap-") as tmp:
             src, fmus = Path(tmp) / "src", Path(tmp) / "fmus"
             fmus.mkdir()
