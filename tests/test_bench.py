@@ -221,3 +221,98 @@ def test_timed_loop_rejects_a_non_mpc_controller() -> None:
 
     with pytest.raises(UserError, match="not an MPC"):
         run_timed_loop(paper_config("onoff", "90to30"), 0.1, MpcSamples())
+
+
+def test_the_sweep_scaling_is_reported_with_its_goals() -> None:
+    # docs/benchmarks.md: the bench measures the Dask sweep's scaling and writes it to
+    # bench.json and bench.md, with its goals (2 workers >= 1.8x one, <= 10 % per task).
+    stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
+    empty = {"median": None}
+    mpc = {
+        str(n): {
+            **stats,
+            "prepare": empty,
+            "update": empty,
+            "solve": empty,
+            "osqp_iterations": {"median": None, "max": None},
+        }
+        for n in HORIZONS
+    }
+    workers = {"run_s": 8.0, "cells_per_s": 2.0, "cluster_start_s": 0.5, "prepare_s": 1.0}
+    result = {
+        "machine": {
+            "cpu_model": "cpu",
+            "logical_cores": 2,
+            "physical_cores": 2,
+            "load_average_start": None,
+            "python": "3",
+            "packages": {},
+        },
+        "scenario": {"name": "x", "stop_time_s": 10.0},
+        "reps": 1,
+        "quick": False,
+        "quick_note": None,
+        "created": "now",
+        "mpc_case": "mpc_ekf_cam1_0to30",
+        "mpc_stop_time_s": 10.0,
+        "mpc_step_ms": mpc,
+        "engines": {},
+        "peers": {},
+        "rtf_fmu": None,
+        "overhead_us_per_step": None,
+        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": ""},
+        "libcosim_wall_ratio": None,
+        "sweep_scaling_2_workers": {
+            "scenario": "mpc_ekf_cam1_0to30",
+            "cells": 16,
+            "stop_time_s": 1.0,
+            "direct_s_per_cell": 0.5,
+            "task_s_per_cell": 0.51,
+            "workers_1": workers,
+            "workers_2": {**workers, "run_s": 4.2, "cells_per_s": 3.81},
+            "speedup_2_over_1": 1.9047,
+            "overhead_per_task": 0.125,
+            "outside_cell_s_per_task": 0.004,
+            "load_average_start": [1.0, 1.0, 1.0],
+            "load_average_end": [1.5, 1.0, 1.0],
+        },
+    }
+    result["goals"] = evaluate_goals(result)
+    by_goal = {g["goal"]: g for g in result["goals"]}
+    assert by_goal["sweep_speedup"]["measured"] == 1.9047 and by_goal["sweep_speedup"]["met"]
+    assert by_goal["sweep_overhead"]["met"] is False  # 12.5 % > 10 %
+    md = markdown(result)
+    assert "## Sweep scaling on Dask: 16 cells of mpc_ekf_cam1_0to30, 1 s each" in md
+    assert "Speedup 2 / 1 workers: **1.90**" in md and "+12.5 % over a direct run" in md
+    assert "| 2 | 4.200 | 3.81 |" in md
+    # without the measurement (--no-sweep): no section, the goals not measured
+    result["sweep_scaling_2_workers"] = None
+    result["goals"] = evaluate_goals(result)
+    assert {g["goal"]: g["met"] for g in result["goals"]}["sweep_speedup"] is None
+    assert "Sweep scaling" not in markdown(result)
+
+
+@pytest.mark.parametrize(
+    ("stop", "needle"),
+    [
+        (math.inf, "--stop-time inf: must be a positive number of seconds"),
+        (math.nan, "--stop-time nan: must be a positive number of seconds"),
+        (
+            0.0005,
+            "--stop-time 0.0005: not a whole number of base steps of 0.001 s after the start "
+            "of mpc_ekf_cam1_0to30",
+        ),
+    ],
+)
+def test_a_bad_stop_time_is_refused_before_anything_runs(
+    tmp_path: Path, stop: float, needle: str
+) -> None:
+    from capsule_cosim.harness.bench.suite import BenchConfig, run_bench
+    from capsule_cosim.harness.master import UserError
+
+    out = tmp_path / "bench"
+    config = BenchConfig(out=out, stop_time=stop, peers=False, sweep=False, native=False)
+    with pytest.raises(UserError) as info:
+        run_bench(config)
+    assert str(info.value) == needle
+    assert not out.exists()

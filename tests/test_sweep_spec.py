@@ -111,6 +111,18 @@ seed = 9
             "imu.seed is set by both 'imu.seed' and axis 'seed'",
         ),
         ("[seeds]\nvalues = [[1, -2]]\n", "seeds must be non-negative integers"),
+        # counts far beyond the cells accepted: refused before the values are made (not
+        # by the terabytes numpy would ask for)
+        (
+            '[[axes]]\nparameter = "plant.alpha"\nrange = {start = 1, stop = 2, num = 100000000000}\n',
+            "range: num 100000000000: at most 1000000 values",
+        ),
+        (
+            '[[axes]]\nparameter = "plant.alpha"\n'
+            "random = {low = 0, high = 1, samples = 100000000000, seed = 1}\n",
+            "random: samples 100000000000: at most 1000000 values",
+        ),
+        ("[seeds]\ncount = 100000000000\nseed = 1\n", "seeds: count 100000000000: at most"),
         ('[figures]\nheatmap = ["plant.alpha", "plant.c_theta"]\n', "is not a one-parameter axis"),
     ],
 )
@@ -219,7 +231,11 @@ def test_relative_values_scale_the_scenarios_start_value(tmp_path: Path) -> None
             re.escape("value 4294967301 is outside an FMI Integer's range [-2147483648"),
         ),
         ('parameter = "plant.alpha"\nvalues = ["big"]', "value 'big' is not a Real"),
-        ('parameter = "plant.i1"\nvalues = [0.1]', "not a parameter the paper scenario sets"),
+        (
+            'parameter = "controller.var_theta"\nvalues = [0.1]',
+            "not a parameter the paper scenario sets",
+        ),
+        ('parameter = "plant.i1"\nvalues = [0.1]', "plant.i1 is an input connected from driver.i1"),
         (
             'event = "controller.theta_ref"\nvalues = [0.1]',
             "no timed event on controller.theta_ref",
@@ -233,6 +249,25 @@ def test_values_a_scenario_cannot_take_are_refused(tmp_path: Path, body: str, ne
         expand(spec, prepare_bases(spec, log=lambda _: None))
     assert str(info.value).startswith(f"file {path}: axis ")
     assert f"scenario {NAME}" in str(info.value)
+
+
+@pytest.mark.parametrize("variant", ["override", "generate"])
+def test_a_connected_input_is_refused_in_either_variant(tmp_path: Path, variant: str) -> None:
+    # The master sets a connected input from its source at every step: a start value
+    # given to it would change nothing, and ``run --param`` refuses it the same way.
+    scenario = NAME if variant == "generate" else str(ROOT / "ssp_scenarios" / NAME)
+    path = spec_file(
+        tmp_path,
+        f'variant = "{variant}"\n[[axes]]\nparameter = "plant.i1"\nvalues = [0.1, 0.2]\n',
+        head=f'scenario = "{scenario}"\n',
+    )
+    spec = load_spec(path)
+    with pytest.raises(UserError) as info:
+        expand(spec, prepare_bases(spec, log=lambda _: None))
+    assert str(info.value) == (
+        f"file {path}: axis 'plant.i1', scenario {scenario}: plant.i1 is an input "
+        "connected from driver.i1, which sets it at every step"
+    )
 
 
 def test_event_values_of_a_scenario_file_are_overridden(tmp_path: Path) -> None:

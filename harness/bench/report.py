@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from capsule_cosim.harness.bench.sweep_scaling import OVERHEAD_GOAL, SPEEDUP_GOAL
+
 GOALS = (
     # key, description, quantity, comparison, target, heading
     (
@@ -44,6 +46,22 @@ GOALS = (
         20.0,
         None,
     ),
+    (
+        "sweep_speedup",
+        "Dask sweep throughput, 2 workers / 1 worker",
+        "sweep_speedup",
+        ">=",
+        SPEEDUP_GOAL,
+        None,
+    ),
+    (
+        "sweep_overhead",
+        "Dask task's extra wall time over a direct run (fraction)",
+        "sweep_overhead_per_task",
+        "<=",
+        OVERHEAD_GOAL,
+        None,
+    ),
 )
 """(key, description, measured quantity, comparison, goal, the value headed for)."""
 
@@ -70,10 +88,12 @@ def evaluate_goals(result: dict[str, Any]) -> list[dict[str, Any]]:
     ----------
     result : dict
         The benchmark result (``bench.json``) with ``mpc_step_ms``, ``rtf_fmu``,
-        ``overhead_us_per_step``, ``libcosim_wall_ratio`` and, if measured, ``native``.
+        ``overhead_us_per_step``, ``libcosim_wall_ratio`` and, if measured, ``native``
+        and ``sweep_scaling_2_workers``.
     """
     mpc20 = result["mpc_step_ms"].get("20", {})
     native = result.get("native") or {}
+    sweep = result.get("sweep_scaling_2_workers") or {}
     values = {
         "mpc_median_ms": mpc20.get("cpu_time", {}).get("median"),
         "mpc_p99_ms": mpc20.get("cpu_time", {}).get("p99"),
@@ -82,6 +102,8 @@ def evaluate_goals(result: dict[str, Any]) -> list[dict[str, Any]]:
         "libcosim_wall_ratio": result.get("libcosim_wall_ratio"),
         "rtf_native_fmu": native.get("rtf_native_fmu"),
         "native_plant_step_ratio": native.get("plant_step_ratio"),
+        "sweep_speedup": sweep.get("speedup_2_over_1"),
+        "sweep_overhead_per_task": sweep.get("overhead_per_task"),
     }
     out = []
     for key, desc, quantity, op, goal, heading in GOALS:
@@ -293,6 +315,37 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _sweep_lines(sweep: dict[str, Any]) -> list[str]:
+    """The sweep-scaling section (:mod:`capsule_cosim.harness.bench.sweep_scaling`)."""
+    lines = [
+        f"## Sweep scaling on Dask: {sweep['cells']} cells of {sweep['scenario']}, "
+        f"{_f(sweep['stop_time_s'], 0)} s each",
+        "",
+        "The whole sweep through run_sweep on a local cluster (scenario shipped, tasks, "
+        "results gathered and written); the cluster's start-up and the sweep's preparation "
+        "apart.",
+        "",
+        "| workers | sweep s | cells per s | cluster start-up s | preparation s |",
+        "|---|---|---|---|---|",
+    ]
+    for n in (1, 2):
+        e = sweep[f"workers_{n}"]
+        lines.append(
+            f"| {n} | {_f(e['run_s'])} | {_f(e['cells_per_s'], 2)} "
+            f"| {_f(e['cluster_start_s'], 2)} | {_f(e['prepare_s'], 2)} |"
+        )
+    lines += [
+        "",
+        f"Speedup 2 / 1 workers: **{_f(sweep['speedup_2_over_1'], 2)}**; a Dask task costs "
+        f"{100 * sweep['overhead_per_task']:+.1f} % over a direct run (the median ratio of "
+        f"the paired cells; medians {_f(sweep['direct_s_per_cell'])} s direct, "
+        f"{_f(sweep['task_s_per_cell'])} s as a task); outside the cells "
+        f"{_f(1e3 * sweep['outside_cell_s_per_task'], 1)} ms per "
+        f"task; load average {sweep['load_average_start']} -> {sweep['load_average_end']}.",
+    ]
+    return lines
+
+
 def _goal_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         "## Goals",
@@ -312,7 +365,8 @@ def _goal_lines(result: dict[str, Any]) -> list[str]:
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, native, goals."""
+    """The Markdown tables of ``bench.md``: machine, MPC step, co-simulation, native, sweep
+    scaling, goals."""
     m = result["machine"]
     profile = _profile_lines(result)
     profile = [*profile, ""] if profile else []
@@ -332,6 +386,11 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         *profile,
         *([*_native_lines(result["native"]), ""] if result.get("native") else []),
+        *(
+            [*_sweep_lines(result["sweep_scaling_2_workers"]), ""]
+            if result.get("sweep_scaling_2_workers")
+            else []
+        ),
         *_goal_lines(result),
     ]
     if result["quick"]:

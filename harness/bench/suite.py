@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import shutil
 import sys
 import tempfile
@@ -44,7 +45,7 @@ from capsule_cosim.harness.bench.mpc import HORIZONS, bench_mpc, mpc_parameters
 from capsule_cosim.harness.bench.native import bench_native
 from capsule_cosim.harness.bench.report import evaluate_goals, json_default, markdown
 from capsule_cosim.harness.bench.sweep_scaling import bench_sweep_scaling
-from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.master import TimeError, UserError, to_fraction
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
 from capsule_cosim.harness.ssp import load_scenario
 from capsule_cosim.harness.workspace import prepare_out
@@ -105,9 +106,20 @@ class BenchConfig:
 
 
 def _scenario_info(archive: Path, stop: float) -> dict[str, Any]:
+    """The scenario's entry of ``bench.json``; UserError if ``stop`` is off its base steps."""
     loaded = load_scenario(archive, backend="fmu")
     try:
         s = loaded.scenario
+        # as ``capsule-cosim run`` refuses it: every engine would step past such a stop
+        try:
+            exact = to_fraction(stop)
+        except TimeError as exc:
+            raise UserError(f"--stop-time {stop:g}: {exc}") from None
+        if ((exact - s.start_time) / s.base_step).denominator != 1:
+            raise UserError(
+                f"--stop-time {stop:g}: not a whole number of base steps of "
+                f"{float(s.base_step):g} s after the start of {s.name}"
+            )
         return {
             "name": s.name,
             "archive": str(archive),
@@ -137,14 +149,15 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
     Raises
     ------
     UserError
-        Repetitions below 1, a non-positive stop time, a scenario that is not an
-        archive, or an archive that changed while the benchmark started.
+        Repetitions below 1, a stop time that is not positive and finite or not on the
+        scenario's base steps, a scenario that is not an archive, or an archive that
+        changed while the benchmark started.
     """
     reps, stop = config.repetitions(), config.stop()
     if reps < 1:
         raise UserError(f"--reps {reps}: must be at least 1")
-    if not stop > 0:
-        raise UserError(f"--stop-time {stop}: must be positive")
+    if not (math.isfinite(stop) and stop > 0):
+        raise UserError(f"--stop-time {stop:g}: must be a positive number of seconds")
     archive = resolve_archive(config.scenario)
     scenario = _scenario_info(archive, stop)
     case = _mpc_case(scenario["name"])

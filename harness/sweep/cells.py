@@ -113,6 +113,8 @@ class Base:
         The scenario's timed events.
     generated : dict
         ``component -> parameter names`` of the generated paper scenario (empty if not paper).
+    connected : dict
+        ``component.variable -> source`` of every connected input (set at every step).
     payload : Payload
         What the workers receive.
     timing : Timing
@@ -126,6 +128,7 @@ class Base:
     parameters: Mapping[str, Mapping[str, ParamValue]]
     events: tuple[TimedEvent, ...]
     generated: Mapping[str, frozenset[str]]
+    connected: Mapping[str, str]
     payload: Payload
     timing: Timing
 
@@ -201,6 +204,10 @@ def prepare_bases(spec: SweepSpec, log: Callable[[str], None] = log_stderr) -> d
             variables = {c: dict(v) for c, v in loaded.variables.items()}
             parameters = {c.name: dict(c.parameters) for c in s.components}
             events = s.events
+            connected = {
+                f"{c.end_element}.{c.end_connector}": f"{c.start_element}.{c.start_connector}"
+                for c in s.connections
+            }
             timing = Timing.of(s)
         finally:
             loaded.cleanup()
@@ -219,6 +226,7 @@ def prepare_bases(spec: SweepSpec, log: Callable[[str], None] = log_stderr) -> d
             parameters,
             events,
             generated,
+            connected,
             Payload(hashlib.sha256(data).hexdigest(), data),
             timing,
         )
@@ -275,7 +283,8 @@ def check_value(base: Base, mode: str, target: str, value: Any, where: str) -> P
     Raises
     ------
     UserError
-        Unknown component or variable, an output, a value of the wrong type, a relative
+        Unknown component or variable, an output or a connected input, a value of the
+        wrong type, a relative
         value of a variable without a start value, or, for a generated variant, a
         variable the paper scenario does not set.
     """
@@ -293,6 +302,11 @@ def check_value(base: Base, mode: str, target: str, value: Any, where: str) -> P
     v = base.variables[comp][var]
     if v.causality == "output":
         raise UserError(f"{where}: {target} is an output and cannot be given a value")
+    if target in base.connected:
+        raise UserError(
+            f"{where}: {target} is an input connected from {base.connected[target]}, "
+            "which sets it at every step"
+        )
     if mode == "generate" and var not in base.generated.get(comp, ()):
         raise UserError(
             f"{where}: {target} is not a parameter the paper scenario sets; "

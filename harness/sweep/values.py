@@ -69,10 +69,16 @@ def number(table: Mapping[str, Any], key: str, where: str) -> float | int:
 
 
 def positive_int(table: Mapping[str, Any], key: str, where: str) -> int:
-    """``table[key]``, an integer >= 1."""
+    """``table[key]``, a count of values: an integer from 1 to :data:`MAX_CELLS`.
+
+    The bound is checked before the values are made, so that a typo (``num = 1e11``)
+    is refused in one line rather than by the memory it would take.
+    """
     v = table.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise UserError(f"{where}: {key} {v!r} must be a positive integer")
+    if v > MAX_CELLS:
+        raise UserError(f"{where}: {key} {v}: at most {MAX_CELLS} values")
     return v
 
 
