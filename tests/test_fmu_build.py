@@ -23,7 +23,11 @@ from capsule_cosim.harness.fmu.build import (
     stored_hash,
 )
 from capsule_cosim.harness.fmu.native import compiler
-from capsule_cosim.harness.fmu.python_loader import PYTHONFMU_LOADER, loader_binary
+from capsule_cosim.harness.fmu.python_loader import (
+    PYTHONFMU_LOADER,
+    VARIABLE_TABLE,
+    loader_binary,
+)
 
 
 @pytest.fixture(scope="module")
@@ -156,6 +160,28 @@ def test_capability_flags_match_implementation(fmus: dict[str, Path], name: str)
     assert cs.canSerializeFMUstate is False
     assert cs.canGetAndSetFMUstate is (name not in ("MpcController", "LabviewLink"))
     assert cs.canBeInstantiatedOnlyOncePerProcess is False
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_the_binarys_variable_table_is_the_model_descriptions(
+    fmus: dict[str, Path], name: str
+) -> None:
+    # read independently of the build: FMPy's reading of the model description
+    with zipfile.ZipFile(fmus[name]) as zf:
+        table = zf.read(f"resources/{VARIABLE_TABLE}").decode().splitlines()
+    md = read_model_description(str(fmus[name]))
+    cs = md.coSimulation
+    assert cs is not None
+    variables = sorted(md.modelVariables, key=lambda v: v.valueReference)
+    assert [v.valueReference for v in variables] == list(range(len(variables)))
+    assert table == [
+        "capsule-cosim variables 1",
+        f"guid {md.guid}",
+        f"canGetAndSetFMUstate {int(cs.canGetAndSetFMUstate)}",
+        f"canSerializeFMUstate {int(cs.canSerializeFMUstate)}",
+        f"size {len(variables)}",
+        *(f"{v.valueReference} {v.type} {v.causality} {v.name}" for v in variables),
+    ]
 
 
 def test_fmu_carries_its_sources(fmus: dict[str, Path]) -> None:

@@ -16,6 +16,8 @@ Archive layout (``<Model>.fmu``)::
     resources/capsule_block_loader_<hash>.py   fmus/capsule_block_loader.py, which imports it
     resources/pythonfmu/*.py                   pythonfmu's Python side
     resources/capsule_cosim_build.json         hashes of every source (rebuild check), the building Python
+    resources/capsule_cosim_variables.txt      GUID and variables of modelDescription.xml, which
+                                               the linux64 binary checks each call against
 
 Module names inside the FMU carry content hashes, and ``components`` is imported as
 a private alias per extracted FMU (:func:`fmus.capsule_fmu_host.private_registry`),
@@ -51,9 +53,10 @@ from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.ssp.archive import atomic_zip, write_member
 from capsule_cosim.harness.workspace import SOURCE_ROOT
 
-BUILDER_VERSION = "1"
+BUILDER_VERSION = "2"
 BUNDLE_DIR = "capsule-cosim-bundle"
 MANIFEST = f"resources/{BUILD_RECORD}"
+VARIABLES = f"resources/{python_loader.VARIABLE_TABLE}"
 GLUE = ("capsule_fmu_adapter", "capsule_fmu_host", "capsule_fmu_description")
 """Modules of ``fmus/`` shared by every FMU, stored as ``resources/<module>_<bundle hash>.py``."""
 
@@ -315,7 +318,8 @@ def build_source(
     """Build ``dest/<name>.fmu`` from ``source`` unless an up-to-date one exists.
 
     The staged slave is instantiated as an importer would (its ``to_xml`` is the model
-    description) and the archive is checked with ``fmpy.validate_fmu``.
+    description, from which the variable table of the binary is written) and the archive
+    is checked with ``fmpy.validate_fmu``.
 
     Parameters
     ----------
@@ -353,6 +357,7 @@ def build_source(
         except Exception as exc:
             raise UserError(f"FMU {name}: {type(exc).__name__}: {exc}") from None
         entries["modelDescription.xml"] = xml
+        entries[VARIABLES] = python_loader.variable_table(xml)
     _write_zip(target, entries)
     problems = validate_fmu(str(target))
     if problems:

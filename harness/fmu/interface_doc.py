@@ -21,12 +21,17 @@ loader, `binaries/linux64/libpythonfmu-export.so`. The FMU's own binary,
 of the Python that built the FMU where the process holds no interpreter yet (first its
 path, then its file name on the loader's search path; the one at its path gets that
 Python's home unless the host sets `PYTHONHOME`, whatever `python3` comes first on the
-host's `PATH`), then pythonfmu's loader, and forwards every FMI function to it. The
-build also records that Python's version and site-packages folders
-(`resources/capsule_cosim_build.json`); in a host that is not Python, the FMU adds the
-recorded folders that exist to its interpreter's path, after the interpreter's own. A
-Python host (FMPy, this project's master) needs nothing more, and neither does a C or
-C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs:
+host's `PATH`), then pythonfmu's loader, and forwards every FMI function to it. It
+checks value references, types, the GUID and the mode as the native FMUs do, against the
+model description's variables as the build writes them into
+`resources/capsule_cosim_variables.txt`: an unknown value reference, one of another type,
+an output set or an fmi2DoStep outside Step Mode returns fmi2Error with one message at
+`logStatusError` in the native FMUs' words, the instance staying usable, and a wrong GUID
+fails fmi2Instantiate. The build also records that Python's version and site-packages
+folders (`resources/capsule_cosim_build.json`); in a host that is not Python, the FMU
+adds the recorded folders that exist to its interpreter's path, after the interpreter's
+own. A Python host (FMPy, this project's master) needs nothing more, and neither does
+a C or C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs:
 
 - `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
   and filterpy (the FMU stores the components and pythonfmu itself). Else
@@ -34,7 +39,7 @@ C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs:
   `FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
   site-packages holding numpy, scipy, osqp, daqp, filterpy`;
 - `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
-  loader forwards none otherwise.
+  loader forwards none otherwise (the refusals above are sent either way).
 
 On another machine, where that libpython is neither at the build's path nor on the
 search path, fmi2Instantiate returns NULL with one line on stderr (and to the host's

@@ -4,11 +4,12 @@ pythonfmu's loader library runs an FMU's Python code in the importer's process b
 not linked against libpython, so a C host had to preload it. A Python FMU therefore
 ships two libraries in ``binaries/linux64/``: ``<modelIdentifier>.so``, compiled from
 ``c/python_loader.c``, which makes this interpreter's libpython available where the
-process has none (a C host) and forwards every FMI 2.0 function, and pythonfmu's own
-``libpythonfmu-export.so``. Where no C compiler is installed, the compiler fails on
-that file (one warning), or this Python has no shared libpython, the FMU ships
-pythonfmu's library alone under the model's name, and a C host preloads libpython
-(``docs/interface.md``).
+process has none (a C host) and forwards every FMI 2.0 function, checking each call
+against the FMU's variable table (:func:`variable_table`, ``c/guard.c``) as the native
+FMUs check theirs, and pythonfmu's own ``libpythonfmu-export.so``. Where no C compiler
+is installed, the compiler fails on these files (one warning), or this Python has no
+shared libpython, the FMU ships pythonfmu's library alone under the model's name, and a
+C host preloads libpython (``docs/interface.md``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,17 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from xml.etree import ElementTree
 
 SOURCE = Path(__file__).with_name("c") / "python_loader.c"
-"""C source of the FMU binary."""
+"""C source of the FMU binary (with :data:`SOURCES`)."""
+SOURCES = (SOURCE, SOURCE.with_name("guard.c"))
+"""The C files compiled into the FMU binary."""
+HEADER = SOURCE.with_name("guard.h")
+"""Their shared header, which also describes the format of :func:`variable_table`."""
+VARIABLE_TABLE = "capsule_cosim_variables.txt"
+"""File name, in an FMU's ``resources/``, of the table the binary reads (``VARIABLE_TABLE``
+in ``c/guard.h``)."""
 PYTHONFMU_LOADER = "libpythonfmu-export.so"
 """File name of pythonfmu's loader beside it (the name ``c/python_loader.c`` opens)."""
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
@@ -54,7 +63,8 @@ def identity() -> str | None:
     cc, lib = compiler(), _libpython()
     if cc is None or lib is None or platform_folder() != ("linux64", ".so"):
         return None
-    parts = (SOURCE.read_bytes().hex(), compiler_identity(cc), str(lib), home(), *CFLAGS, *LIBS)
+    code = [f.read_bytes().hex() for f in (*SOURCES, HEADER)]
+    parts = (*code, compiler_identity(cc), str(lib), home(), *CFLAGS, *LIBS)
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:12]
 
 
@@ -90,7 +100,7 @@ def compile_loader(libpython: Path, out: Path) -> Path:
         f'-DCAPSULE_LIBPYTHON_NAME="{libpython.name}"',
         f'-DCAPSULE_PYTHONHOME="{home()}"',
     )
-    cmd = [*cc, *CFLAGS, f"-I{FMI2_DIR}", *defines, "-o", str(out), str(SOURCE), *LIBS]
+    cmd = [*cc, *CFLAGS, f"-I{FMI2_DIR}", *defines, "-o", str(out), *map(str, SOURCES), *LIBS]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         errors = [ln for ln in proc.stderr.splitlines() if "error" in ln] or [proc.stderr]
@@ -124,3 +134,41 @@ def _compiled(made_of: str, libpython: Path) -> bytes | None:
             file=sys.stderr,
         )
         return None
+
+
+def variable_table(model_description: bytes) -> bytes:
+    """The table the FMU binary checks its calls against, from the FMU's model description.
+
+    The format is the one ``c/guard.h`` states: the GUID, the two FMU-state
+    capabilities, the number of value references, then one line per variable (value
+    reference, type, causality, name).
+
+    Parameters
+    ----------
+    model_description : bytes
+        The FMU's ``modelDescription.xml``.
+
+    Returns
+    -------
+    bytes
+        Text of ``resources/capsule_cosim_variables.txt``.
+    """
+    root = ElementTree.fromstring(model_description)
+    cosim = root.find("CoSimulation")
+    flags = {} if cosim is None else cosim.attrib
+    rows = []
+    for sv in root.iter("ScalarVariable"):
+        typed = next(iter(sv))
+        causality = sv.get("causality", "local")
+        rows.append((int(sv.attrib["valueReference"]), typed.tag, causality, sv.attrib["name"]))
+    lines = [
+        "capsule-cosim variables 1",
+        f"guid {root.attrib['guid']}",
+        *(
+            f"{f} {int(flags.get(f) == 'true')}"
+            for f in ("canGetAndSetFMUstate", "canSerializeFMUstate")
+        ),
+        f"size {max((r[0] for r in rows), default=-1) + 1}",
+        *(f"{vr} {kind} {causality} {name}" for vr, kind, causality, name in sorted(rows)),
+    ]
+    return ("\n".join(lines) + "\n").encode()

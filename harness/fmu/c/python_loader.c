@@ -22,15 +22,31 @@
  * library is ever unloaded, as pythonfmu's interpreter lives until the process exits.
  * A failure is one line on stderr, also sent to the host's logger, and fmi2Instantiate
  * returns NULL.
+ *
+ * pythonfmu checks nothing itself and turns a Python exception into fmi2Fatal, after
+ * which its next call can crash the host. So each instance is guarded as the native
+ * FMUs guard theirs (harness/fmu/native/c/capsule_fmu.c), with their messages: a value
+ * reference that names no variable, or one of another type, an output set, a step
+ * outside Step Mode, an FMU state the model description does not offer, are refused with
+ * fmi2Error and one message to the host's logger, and the instance stays usable; a GUID
+ * that is not the model description's fails fmi2Instantiate. The variables come from
+ * the table the build writes into the FMU's resources (guard.h), read at each
+ * fmi2Instantiate from beside this library, so that it is this FMU's whatever resource
+ * location the host passes. A host that gives no logger gets a silent one in its
+ * place, since pythonfmu calls the logger unchecked; the native FMUs likewise accept
+ * none and log nothing.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <limits.h>
 #include <pthread.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "guard.h"
 
 #ifndef CAPSULE_LIBPYTHON
 #error "compile with -DCAPSULE_LIBPYTHON=\"/path/to/libpython3.X.so.1.0\""
@@ -139,18 +155,56 @@ static void load(void) {
     FMI2_API_FUNCTIONS(RESOLVE)
 #undef RESOLVE
     *(void **)&loader.finalize = dlsym(lib, "finalizePythonInterpreter");
-    if (loader.Instantiate == NULL || loader.DoStep == NULL)
+#define REQUIRE(name) || loader.name == NULL
+    if (loader.Instantiate == NULL FMI2_API_FUNCTIONS(REQUIRE))
         snprintf(load_error, sizeof load_error, "%s lacks the FMI 2.0 functions", path);
+#undef REQUIRE
 }
 
 FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 FMI2_Export const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* A refused fmi2Instantiate: one line on stderr, as a failed load, and the same message
+ * to the host's logger (if any). */
+static fmi2Component refuse_instance(const fmi2CallbackFunctions *functions, const char *name,
+                                     const char *fmt, ...) {
+    char text[1024], escaped[2048];
+    va_list args;
+    va_start(args, fmt);
+    vsnprintf(text, sizeof text, fmt, args);
+    va_end(args);
+    fprintf(stderr, "FMU %s\n", text);
+    if (functions != NULL && functions->logger != NULL) {
+        escape_percent(text, escaped, sizeof escaped);
+        functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                          escaped);
+    }
+    return NULL;
+}
+
+/* The variable table of this library's own FMU: <fmu>/binaries/<platform>/../../resources. */
+static void table_path(char *out, size_t size) {
+    char real[PATH_MAX];
+    own_folder(out, size - sizeof "../../resources/" VARIABLE_TABLE);
+    strcat(out, "../../resources");
+    if (realpath(out, real) != NULL && strlen(real) + sizeof "/" VARIABLE_TABLE <= size)
+        strcpy(out, real);
+    strcat(out, "/" VARIABLE_TABLE);
+}
+
+static fmi2Status unsupported(const Guard *g, const char *function) {
+    guard_refuse(g, "%s: %s is not supported", model, function);
+    return fmi2Error;
+}
+
 FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                                           fmi2String fmuGUID, fmi2String fmuResourceLocation,
                                           const fmi2CallbackFunctions *functions,
                                           fmi2Boolean visible, fmi2Boolean loggingOn) {
+    const char *name = instanceName ? instanceName : model;
+    char path[4096], why[512];
+    Guard *g;
     pthread_once(&load_once, load);
     if (load_error[0] != '\0') {
         fprintf(stderr, "FMU %s: %s\n", model, load_error);
@@ -160,8 +214,26 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                               "%s", load_error);
         return NULL;
     }
-    return loader.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions,
-                              visible, loggingOn);
+    if (fmuType != fmi2CoSimulation)
+        return refuse_instance(functions, name, "%s: only co-simulation is supported", model);
+    /* this FMU's own table, whatever resource location the host passes */
+    table_path(path, sizeof path);
+    if ((g = guard_new(model, name, functions, path, why, sizeof why)) == NULL)
+        return refuse_instance(functions, name, "%s: cannot read the variable table %s (%s)",
+                               model, path, why);
+    if (fmuGUID == NULL || strcmp(fmuGUID, g->table.guid) != 0) {
+        refuse_instance(functions, name, "%s: GUID %s does not match this binary's %s", model,
+                        fmuGUID ? fmuGUID : "(null)", g->table.guid);
+        guard_free(g);
+        return NULL;
+    }
+    g->inner = loader.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &g->cb,
+                                  visible, loggingOn);
+    if (g->inner == NULL) {
+        guard_free(g);
+        return NULL;
+    }
+    return g;
 }
 
 /* pythonfmu's own teardown (the FMU registers it as an exit handler of the process) */
@@ -169,70 +241,208 @@ FMI2_Export void finalizePythonInterpreter(void) {
     if (loader.finalize != NULL) loader.finalize();
 }
 
-/* Every other function takes an instance, so it follows a successful load; a host that
- * calls one without (after a failed fmi2Instantiate, say) gets fmi2Error. */
+/* Every other function takes an instance, which only a successful load makes: a host
+ * that calls one without (after a failed fmi2Instantiate, say) gets fmi2Error. */
+#define GUARD(c)                                                                            \
+    Guard *g = (Guard *)(c);                                                                \
+    if (g == NULL) return fmi2Error
+
 #define FORWARD(name, params, args)                                                         \
     FMI2_Export fmi2Status fmi2##name params {                                              \
-        return loader.name != NULL ? loader.name args : fmi2Error;                          \
+        GUARD(c);                                                                           \
+        return loader.name args;                                                            \
+    }
+
+/* Get and set: the value references checked against the table, then forwarded. */
+#define ACCESS(name, value_type, type, set)                                                 \
+    FMI2_Export fmi2Status fmi2##name(fmi2Component c, const fmi2ValueReference vr[],       \
+                                      size_t n, value_type value[]) {                       \
+        GUARD(c);                                                                           \
+        if (guard_refused(g, vr, n, type, set, "fmi2" #name)) return fmi2Error;             \
+        return loader.name(g->inner, vr, n, value);                                         \
     }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c) {
-    if (loader.FreeInstance != NULL) loader.FreeInstance(c);
+    Guard *g = (Guard *)c;
+    if (g == NULL) return;
+    loader.FreeInstance(g->inner);
+    guard_free(g);
 }
 
 FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-        (c, on, n, cat))
+        (g->inner, on, n, cat))
 FORWARD(SetupExperiment,
         (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start, fmi2Boolean stopDef,
          fmi2Real stop),
-        (c, tolDef, tol, start, stopDef, stop))
-FORWARD(EnterInitializationMode, (fmi2Component c), (c))
-FORWARD(ExitInitializationMode, (fmi2Component c), (c))
-FORWARD(Terminate, (fmi2Component c), (c))
-FORWARD(Reset, (fmi2Component c), (c))
-FORWARD(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-        (c, vr, n, v))
-FORWARD(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(SetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(SetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(SetString,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
-        (c, vr, n, v))
-FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
-FORWARD(SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
-        (c, s, b, size))
-FORWARD(DeSerializeFMUstate,
-        (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (c, b, size, s))
+        (g->inner, tolDef, tol, start, stopDef, stop))
+
+FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    fmi2Status status;
+    GUARD(c);
+    status = loader.EnterInitializationMode(g->inner);
+    if (status <= fmi2Warning) g->mode = MODE_INITIALIZATION;
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    fmi2Status status;
+    GUARD(c);
+    if (g->mode != MODE_INITIALIZATION) {
+        guard_refuse(g, "%s: fmi2ExitInitializationMode outside initialization mode", model);
+        return fmi2Error;
+    }
+    status = loader.ExitInitializationMode(g->inner);
+    if (status <= fmi2Warning) g->mode = MODE_STEPPING;
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) {
+    GUARD(c);
+    g->mode = MODE_TERMINATED;
+    return loader.Terminate(g->inner);
+}
+
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
+    fmi2Status status;
+    GUARD(c);
+    status = loader.Reset(g->inner);
+    if (status <= fmi2Warning) g->mode = MODE_INSTANTIATED;
+    return status;
+}
+
+ACCESS(GetReal, fmi2Real, VAR_REAL, 0)
+ACCESS(GetInteger, fmi2Integer, VAR_INTEGER, 0)
+ACCESS(GetBoolean, fmi2Boolean, VAR_BOOLEAN, 0)
+ACCESS(GetString, fmi2String, VAR_STRING, 0)
+ACCESS(SetReal, const fmi2Real, VAR_REAL, 1)
+ACCESS(SetInteger, const fmi2Integer, VAR_INTEGER, 1)
+ACCESS(SetBoolean, const fmi2Boolean, VAR_BOOLEAN, 1)
+ACCESS(SetString, const fmi2String, VAR_STRING, 1)
+
+/* --- FMU state: what the model description declares, with the mode -------------- */
+
+/* An FMU state: pythonfmu's, with the mode it was taken in (restored with it, as the
+ * native FMUs restore theirs). */
+typedef struct {
+    fmi2FMUstate inner;
+    Mode mode;
+} SavedState;
+
+FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    SavedState *saved;
+    fmi2FMUstate inner = NULL;
+    fmi2Status status;
+    GUARD(c);
+    if (!g->table.can_get_set_state) return unsupported(g, "fmi2GetFMUstate");
+    if (FMUstate == NULL) return fmi2Error;
+    saved = (SavedState *)*FMUstate;
+    if (saved == NULL && (saved = (SavedState *)calloc(1, sizeof *saved)) == NULL)
+        return fmi2Error;
+    status = loader.GetFMUstate(g->inner, &inner);
+    if (status > fmi2Warning) {
+        if (*FMUstate == NULL) free(saved);
+        return status;
+    }
+    if (saved->inner != NULL) loader.FreeFMUstate(g->inner, &saved->inner);
+    saved->inner = inner;
+    saved->mode = g->mode;
+    *FMUstate = saved;
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    const SavedState *saved = (const SavedState *)FMUstate;
+    fmi2Status status;
+    GUARD(c);
+    if (!g->table.can_get_set_state) return unsupported(g, "fmi2SetFMUstate");
+    if (saved == NULL) return fmi2Error;
+    status = loader.SetFMUstate(g->inner, saved->inner);
+    if (status <= fmi2Warning) g->mode = saved->mode;
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    SavedState *saved;
+    fmi2Status status = fmi2OK;
+    GUARD(c);
+    if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
+    saved = (SavedState *)*FMUstate;
+    if (saved->inner != NULL) status = loader.FreeFMUstate(g->inner, &saved->inner);
+    free(saved);
+    *FMUstate = NULL;
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
+                                                  size_t *size) {
+    GUARD(c);
+    if (!g->table.can_serialize_state) return unsupported(g, "fmi2SerializedFMUstateSize");
+    if (FMUstate == NULL) return fmi2Error;
+    return loader.SerializedFMUstateSize(g->inner, ((SavedState *)FMUstate)->inner, size);
+}
+
+FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                             fmi2Byte bytes[], size_t size) {
+    GUARD(c);
+    if (!g->table.can_serialize_state) return unsupported(g, "fmi2SerializeFMUstate");
+    if (FMUstate == NULL) return fmi2Error;
+    return loader.SerializeFMUstate(g->inner, ((SavedState *)FMUstate)->inner, bytes, size);
+}
+
+/* pythonfmu's bytes do not hold the mode: a state read back takes the instance's. */
+FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[],
+                                               size_t size, fmi2FMUstate *FMUstate) {
+    SavedState *saved;
+    fmi2FMUstate inner = NULL;
+    fmi2Status status;
+    GUARD(c);
+    if (!g->table.can_serialize_state) return unsupported(g, "fmi2DeSerializeFMUstate");
+    if (FMUstate == NULL) return fmi2Error;
+    status = loader.DeSerializeFMUstate(g->inner, bytes, size, &inner);
+    if (status > fmi2Warning) return status;
+    if ((saved = (SavedState *)calloc(1, sizeof *saved)) == NULL) {
+        loader.FreeFMUstate(g->inner, &inner);
+        return fmi2Error;
+    }
+    saved->inner = inner;
+    saved->mode = g->mode;
+    *FMUstate = saved;
+    return status;
+}
+
+/* --- co-simulation ---------------------------------------------------------------- */
+
 FORWARD(GetDirectionalDerivative,
         (fmi2Component c, const fmi2ValueReference vU[], size_t nU,
          const fmi2ValueReference vK[], size_t nK, const fmi2Real dvK[], fmi2Real dvU[]),
-        (c, vU, nU, vK, nK, dvK, dvU))
+        (g->inner, vU, nU, vK, nK, dvK, dvU))
 FORWARD(SetRealInputDerivatives,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
          const fmi2Real value[]),
-        (c, vr, n, order, value))
+        (g->inner, vr, n, order, value))
 FORWARD(GetRealOutputDerivatives,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
          fmi2Real value[]),
-        (c, vr, n, order, value))
-FORWARD(DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
-FORWARD(CancelStep, (fmi2Component c), (c))
-FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
-FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (c, s, v))
-FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (c, s, v))
-FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
-FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (c, s, v))
+        (g->inner, vr, n, order, value))
+
+/* Only after fmi2ExitInitializationMode: the adapter (fmus/capsule_fmu_adapter.py) would
+ * otherwise build the model from the parameters set so far, and ignore those set later. */
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
+                                  fmi2Boolean noSetPrior) {
+    GUARD(c);
+    if (g->mode != MODE_STEPPING) {
+        guard_refuse(g, "%s: fmi2DoStep before initialization or after termination", model);
+        return fmi2Error;
+    }
+    return loader.DoStep(g->inner, t, h, noSetPrior);
+}
+
+FORWARD(CancelStep, (fmi2Component c), (g->inner))
+FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (g->inner, s, v))
+FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (g->inner, s, v))
+FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v),
+        (g->inner, s, v))
+FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v),
+        (g->inner, s, v))
+FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v),
+        (g->inner, s, v))
