@@ -160,3 +160,45 @@ def test_a_consumers_own_failure_stays_its_own() -> None:
     with pytest.raises(SlaveError) as err:
         Execution(alg).run(Fraction(1, 10))
     assert err.value.component == "dst" and "its own fault" in str(err.value)
+
+
+def _slow_to_fast(
+    exchange: str, events: Sequence[TimedEvent]
+) -> tuple[Counter, dict[float, float]]:
+    """A (20 ms) -> B (1 ms) with ``events``, run to 0.25 s; returns B and the recorded a.y."""
+    a, b = Counter("a"), Counter("b")
+    a.bind([], ["y"])
+    b.bind(["x"], ["y"])
+    alg = MultiRateAlgorithm(  # type: ignore[arg-type]
+        [a, b], [Fraction(1, 50), Fraction(1, 1000)], [Link(0, 0, 1, 0)], exchange
+    )
+    obs = TimeSeriesObserver(["a.y"], Fraction(1, 1000))
+    obs.bind(alg)
+    Execution(alg, observers=[obs], manipulators=[ScheduledEvents(events)]).run(Fraction(1, 4))
+    return b, {round(t, 6): row[0] for t, row in zip(obs.time, obs.rows, strict=True)}
+
+
+@pytest.mark.parametrize("exchange", ["gauss-seidel", "jacobi"])
+def test_a_released_output_is_the_slaves_own_again_at_the_release(exchange: str) -> None:
+    """Released at 0.2 s, on A's grid: the row at 0.2 s and B's steps from 0.2 s read A's
+    own output describing 0.2 s (10 steps), not the overridden value for one more step of A."""
+    events = [
+        TimedEvent(Fraction(1, 10), "a.y", "override", 99.0),
+        TimedEvent(Fraction(1, 5), "a.y", "release"),
+    ]
+    b, rows = _slow_to_fast(exchange, events)
+    assert rows[0.199] == 99.0 and rows[0.2] == 10.0
+    seen = dict(b.seen)
+    assert seen[0.199] == 99.0
+    # (in Gauss-Seidel order B's step at 0.219 s reads A's next output, of 0.22 s)
+    assert [seen[round(0.2 + k / 1000, 6)] for k in range(19)] == [10.0] * 19
+
+
+@pytest.mark.parametrize("exchange", ["gauss-seidel", "jacobi"])
+def test_a_frozen_input_keeps_the_value_it_reads(exchange: str) -> None:
+    """Frozen at 0.11 s, inside A's step [0.1, 0.12): B goes on reading A's output
+    describing 0.1 s (5 steps), not the one A's step in progress ends on."""
+    b, _ = _slow_to_fast(exchange, [TimedEvent(Fraction(11, 100), "b.x", "override")])
+    seen = dict(b.seen)
+    assert seen[0.109] == 5.0
+    assert {seen[round(0.11 + k / 1000, 6)] for k in range(100)} == {5.0}

@@ -170,6 +170,11 @@ class MultiRateAlgorithm:
             current = self.values[i][j]
         if e.action == "release":
             table.pop(j, None)
+            if table is self.output_overrides[i]:
+                # The recorder and the consumers read the slave's own output from now on:
+                # read it again (the overridden one would be held until its next step).
+                self.stale[i] = True
+                self.refresh((i,))
             return None
         value = current if e.value is None else float(e.value)
         table[j] = value
@@ -179,6 +184,11 @@ class MultiRateAlgorithm:
         return value
 
     def _input_value(self, i: int, j: int) -> float:
+        """The value input ``j`` of slave ``i`` holds now: the one it was last given (in
+        its step in progress), else the one its source offers."""
+        sent = self.sent[i]
+        if sent is not None:
+            return sent[j]
         a, b = self.sources[i][j]
         self.refresh((a,))
         return self.input_overrides[i].get(j, self.values[a][b])
