@@ -98,7 +98,9 @@ class Ekf(FilteredEstimate, Block):
 
     i.e. ``F = [[1, -dt], [0, 1]]``, ``B = [dt, 0]^T``, ``Q = diag(sigma_g^2 dt^2,
     sigma_w^2 dt)``. Each sample then updates with the accelerometer through
-    ``h_a = g [sin theta, cos theta]`` (R = sigma_acc^2 I) and, only when ``frame``
+    :func:`accel_model`, ``h_a = [g sin theta - L omega^2, g cos theta + L omega']``
+    with ``omega = y_g - b_g`` and ``L = lever_arm_m`` (``L = 0``: the paper's gravity
+    projection ``g [sin theta, cos theta]``; R = sigma_acc^2 I) and, only when ``frame``
     has changed, with the camera ``h_c = theta`` (R = sigma_cam^2).
     The bias estimate is projected onto ``|b_g| <= bias_limit``, the gyro's data-sheet
     offset range (a constrained EKF by estimate projection).
@@ -298,12 +300,16 @@ class Ekf(FilteredEstimate, Block):
 class CameraOnlyEstimator(FilteredEstimate, Block):
     """Camera-only feedback (paper IV-B, cases B and C).
 
-    theta_hat is the latest held camera sample. omega_hat differences the held camera
-    value over ``velocity_window_s`` (what a controller that only receives the latest
-    measurement can do: with a 10 Hz MPC and a 5 Hz camera it alternates between 0 and
-    twice the mean rate, the paper's "acting on stale state information"); with
-    ``velocity_window_s = 0`` it is the least-squares slope of the last ``window`` held
-    samples against their arrival times. The inputs are polled at ``rate_hz``.
+    With the feedback filter (``feedback_cutoff_hz > 0``, the default), theta_hat and
+    omega_hat are the output of :class:`components.filters.FeedbackFilter` on the held
+    camera sample and its derivative; ``velocity_window_s`` and ``window`` then do not
+    enter. With ``feedback_cutoff_hz = 0``, theta_hat is the latest held camera sample
+    and omega_hat differences the held camera value over ``velocity_window_s`` (what a
+    controller that only receives the latest measurement can do: with a 10 Hz MPC and a
+    5 Hz camera it alternates between 0 and twice the mean rate, the paper's "acting on
+    stale state information"); with ``velocity_window_s = 0`` it is the least-squares
+    slope of the last ``window`` held samples against their arrival times. The inputs
+    are polled at ``rate_hz``.
     bias_hat = 0 and var_theta = sigma_cam^2 while frames arrive; when ``frame`` has not
     advanced for longer than ``stale_timeout_s`` the camera is stale and
     ``var_theta = sigma_cam^2 + coast_noise^2 age`` grows with the age of the last frame

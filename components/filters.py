@@ -40,8 +40,10 @@ class FeedbackFilterParams(Parameters):
         1.0,
         "Hz",
         "natural frequency of the critically damped low-pass on theta_hat, omega_hat (0: none)",
-        "design: a third of the slowest pitch mode on the 0-30 deg path (2.9 Hz at 15 deg), "
-        "so the mode reaches the controller attenuated >= 9x (docs/calibration.md)",
+        "design: a third of the pitch mode at 15 deg (2.9 Hz), so the mode reaches the "
+        "controller attenuated 9.2x there, 4.3x at 0 deg (1.8 Hz, the slowest on the 0-30 deg "
+        "path) and 29x at 30 deg; the notch removes what is left at the target "
+        "(docs/calibration.md)",
         low=0.0,
     )
     notch_hz: float = parameter(
@@ -59,7 +61,7 @@ class FeedbackFilterParams(Parameters):
         "1",
         "damping ratio zeta_n of the notch's poles: its -3 dB width is 2 zeta_n times its centre",
         "design: +-50 % covers the model's error on the mode (the rim contact's 10-15 % "
-        "lower mode) and adds 7 deg of phase lag at a fifth of the mode",
+        "lower mode) and adds 12 deg of phase lag at a fifth of the mode",
         low=0.0,
         low_open=True,
     )

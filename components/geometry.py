@@ -166,7 +166,7 @@ class CapsuleGeometry:
     def inertia_contact(self) -> float:
         """I_p, moment of inertia about the contact point, kg m^2 (derived, parallel axis).
 
-        ``I_p = I_G + m L^2`` = 1.93e-6 kg m^2 with the defaults.
+        ``I_p = I_G + m L^2`` = 1.97e-6 kg m^2 with the defaults.
         """
         return self.inertia_com + self.mass * self.com_distance**2
 

@@ -122,3 +122,13 @@ def test_the_native_plant_takes_the_rest_speed_from_the_python_plant() -> None:
     assert constants(NATIVE_MODELS["CapsulePlantNative"])["PLANT_REST_SPEED"] is REST_SPEED
     source = (C_DIR / "plant.c").read_text()
     assert "#define PLANT_REST_SPEED" not in source and "PLANT_REST_SPEED" in source
+
+
+def test_the_ekf_propagates_at_the_imu_rate_from_its_home() -> None:
+    from capsule_cosim.components.parameters import EkfParams, ImuParams
+
+    # Both live in one module, whose equal float literals CPython merges into one
+    # object: identity alone cannot tell a repeated literal, the source names the home.
+    field = next(f for f in dataclasses.fields(EkfParams) if f.name == "rate_hz")
+    assert field.default is ImuParams.rate_hz
+    assert field.metadata["source"] == "= ImuParams.rate_hz"

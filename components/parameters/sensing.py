@@ -103,7 +103,12 @@ class EkfParams(EkfFaultParams, FeedbackFilterParams):
     """EKF on [theta, b_g] (paper III-C), tolerant of stale sensors and camera outliers."""
 
     rate_hz: float = parameter(
-        50.0, "Hz", "propagation rate (IMU rate)", "paper III-C", low=0.0, low_open=True
+        ImuParams.rate_hz,
+        "Hz",
+        "propagation rate (IMU rate)",
+        "= ImuParams.rate_hz",
+        low=0.0,
+        low_open=True,
     )
     sigma_gyro: float = parameter(
         ImuParams.gyro_noise,
@@ -184,7 +189,8 @@ class CameraOnlyParams(CameraOnlyFaultParams, FeedbackFilterParams):
     window: int = parameter(
         2,
         "1",
-        "number of held camera samples in the least-squares velocity fit",
+        "number of held camera samples in the least-squares velocity fit (used with "
+        "feedback_cutoff_hz = 0 and velocity_window_s = 0)",
         "assumed: finite difference of the last two samples",
         low=2,
         high=50,
@@ -200,7 +206,8 @@ class CameraOnlyParams(CameraOnlyFaultParams, FeedbackFilterParams):
     velocity_window_s: float = parameter(
         0.1,
         "s",
-        "omega_hat = (held theta now - held theta one window ago) / window; 0: fit over frames",
+        "with feedback_cutoff_hz = 0, omega_hat = (held theta now - held theta one window "
+        "ago) / window; 0: fit over frames (with the low-pass, omega_hat is its derivative)",
         "paper IV-B: the MPC differences the latest measurement at its own update (10 Hz)",
         low=0.0,
     )
