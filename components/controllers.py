@@ -38,7 +38,7 @@ class OnOffController(ScheduledController):
 
     The current is ``params.current`` or, when that is negative, the static
     equilibrium current at the reference from the table,
-    ``i_on = m g L cos(theta_ref) / (alpha tau_diag(theta_ref))``, clipped to 1 A.
+    ``i_on = m g L cos(theta_ref) / (alpha tau_diag(theta_ref))``, clipped to the drivers' ``i_max`` (1 A).
     """
 
     params: OnOffParams
@@ -48,7 +48,11 @@ class OnOffController(ScheduledController):
         self.params = params or OnOffParams()
         self.pattern = DIAGONAL
         self.model = controller_model(self.params, DIAGONAL, DriverParams().tau_c)
-        self.reach = (self.model.torque_map.theta_min, holding_reach(self.model, 1.0, False))
+        self.i_max = DriverParams().i_max
+        self.reach = (
+            self.model.torque_map.theta_min,
+            holding_reach(self.model, self.i_max, False),
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -59,15 +63,15 @@ class OnOffController(ScheduledController):
     def check_start(self, t: float) -> None:
         """A target beyond the coils' reach stops the set-up (a fixed current has none)."""
         if self.params.current < 0.0:
-            self.check_target(t, self.reach, 1.0)
+            self.check_target(t, self.reach, self.i_max)
 
     def compute(self, t: float) -> float:
         p = self.params
         if p.current >= 0.0:
             return p.current
-        self.check_target(t, self.reach, 1.0)
+        self.check_target(t, self.reach, self.i_max)
         i0 = self.model.equilibrium_current(self.u["theta_ref"])
-        return min(max(i0, 0.0), 1.0) if math.isfinite(i0) else 1.0
+        return min(max(i0, 0.0), self.i_max) if math.isfinite(i0) else self.i_max
 
 
 class MpcController(ScheduledController):
