@@ -168,6 +168,22 @@ def test_unknown_scenario_name(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert rc == 2 and "unknown scenario 'no_such_scenario'" in capsys.readouterr().err
 
 
+def test_a_name_beside_a_folder_spelt_the_same_is_the_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The same command gives the same run wherever it is typed: an earlier run's
+    # `--out NAME` in the working folder does not turn NAME into that folder.
+    monkeypatch.chdir(tmp_path)
+    args = ["run", NAME, "--backend", "inprocess", "--stop-time", "0.1", "--no-plot"]
+    assert main([*args, "--out", NAME]) == 0
+    first = (tmp_path / NAME / "results.csv").read_bytes()
+    assert main([*args, "--out", NAME]) == 0, capsys.readouterr().err
+    assert (tmp_path / NAME / "results.csv").read_bytes() == first
+    capsys.readouterr()
+    assert main(["run", f"./{NAME}", "--backend", "inprocess", "--out", "other"]) == 2
+    assert capsys.readouterr().err.strip().endswith(f"file {NAME}: no {SSD_NAME}")
+
+
 SSV_CASES: list[tuple[str, Callable[[str], str], tuple[str, ...]]] = [
     (
         "malformed",

@@ -184,6 +184,17 @@ def test_any_scenario_name_run_knows_is_a_sweeps_scenario(tmp_path: Path) -> Non
     assert cell.scenario == "fault_imu_freeze_ekf" and cell.mode == "override"
 
 
+def test_a_name_beside_a_folder_spelt_the_same_is_the_name(tmp_path: Path) -> None:
+    # A folder of that name beside the spec (a run's --out) leaves the name a name, as
+    # `run` does: the same spec sweeps the same scenario wherever it is kept.
+    (tmp_path / NAME).mkdir()
+    (tmp_path / NAME / "results.csv").write_text("time\n")
+    body = '[[axes]]\nparameter = "plant.alpha"\nvalues = [1.0]\n'
+    spec = load_spec(spec_file(tmp_path, body))
+    base = prepare_bases(spec, log=lambda _: None)[NAME]
+    assert base.paper and expand(spec, {NAME: base})[0].mode == "generate"
+
+
 def test_a_folder_scenarios_digest_ignores_its_files_time_stamps(tmp_path: Path) -> None:
     import os
 

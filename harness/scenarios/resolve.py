@@ -334,6 +334,8 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
     ----------
     scenario : str
         A ``.ssp`` path, a scenario folder, or a scenario name of :data:`KNOWN_NAMES`.
+        A name is the name wherever the command runs, even beside a file or folder
+        spelt the same (an earlier run's ``--out NAME``); ``./NAME`` is that path.
     backend : {'fmu', 'inprocess'}
         The slave backend the scenario will run on.
     log : callable
@@ -345,12 +347,12 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
         For a name whose sources were generated into a private folder, a copy of the
         archive in a fresh temporary folder that the caller may remove.
     """
-    p = Path(scenario)
-    if p.exists():
-        return p
-    if "/" in scenario or scenario.endswith(".ssp"):
-        raise UserError(f"file {scenario}: no such scenario archive or folder")
     if scenario not in KNOWN_NAMES:
+        p = Path(scenario)
+        if p.exists():
+            return p
+        if "/" in scenario or scenario.endswith(".ssp"):
+            raise UserError(f"file {scenario}: no such scenario archive or folder")
         raise UserError(f"unknown scenario {scenario!r}; known: {', '.join(KNOWN_NAMES)}")
     inputs = prepare_inputs(backend, [scenario], log=log)
     source = inputs.sources[scenario]

@@ -172,7 +172,7 @@ def _zip_folder(folder: Path) -> bytes:
 def _source(name: str, spec: SweepSpec, log: Callable[[str], None]) -> tuple[Path, bool]:
     """(archive or folder, is a paper scenario) of a scenario the spec names."""
     path = Path(name) if Path(name).is_absolute() else spec.path.parent / name
-    if name in KNOWN_NAMES and not path.exists():
+    if name in KNOWN_NAMES:  # a name, whatever lies beside the spec; ./NAME is a path
         return resolve(name, spec.backend, log), name in SCENARIO_NAMES
     if not path.exists():
         raise UserError(
