@@ -443,6 +443,9 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self._initializing = False
         try:
             self._make_block()
+            # a host may set other values after a refusal and try again, as with the
+            # native FMUs: the instance then steps
+            self.failed = None
         except BaseException as exc:
             self._fail("initialization", exc)
             if not isinstance(exc, Exception):

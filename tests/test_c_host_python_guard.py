@@ -3,8 +3,10 @@
 The host ``tests/c_host/calls.c`` makes the FMI calls it is given, in order, and prints
 each status. A call the Python FMU's binary refuses returns fmi2Error (3) with one
 message at ``logStatusError``, in the native twin's words, and the instance goes on as
-if the call had not been made. The host setup is the one of ``test_c_host_python.py``
-(``PYTHONPATH`` alone).
+if the call had not been made. A value the adapter refuses (a parameter out of range, a
+tunable parameter's value) is fmi2Error too, with the adapter's message, which reaches
+the host with logging off; the other messages follow the host's logging setting. The
+host setup is the one of ``test_c_host_python.py`` (``PYTHONPATH`` alone).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from capsule_cosim.harness.fmu.python_loader import VARIABLE_TABLE
 CALLS_SOURCE = Path(__file__).with_name("c_host") / "calls.c"
 LOGGED = "[calls] logStatusError (3): "
 """How the host prints a message its logger receives at logStatusError."""
+WARNED = "[calls] logStatusWarning (1): "
+"""How it prints one at logStatusWarning."""
 UNKNOWN = 100000
 """A value reference no FMU here has."""
 STEPS = ["step"] * 30
@@ -51,9 +55,10 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def extracted(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Imu and MpcController, extracted once (read only)."""
+    """Imu, MpcController and CameraOnlyEstimator, extracted once (read only)."""
     out = tmp_path_factory.mktemp("extracted")
-    return {n: Path(extract(str(fmus[n]), unzipdir=str(out / n))) for n in ("Imu", "MpcController")}
+    names = ("Imu", "MpcController", "CameraOnlyEstimator")
+    return {n: Path(extract(str(fmus[n]), unzipdir=str(out / n))) for n in names}
 
 
 def refs(folder: Path) -> dict[str, int]:
@@ -256,3 +261,102 @@ def test_the_refusals_are_the_native_twins(
     assert len(ours[2]) == (10 if logger else 0)
     assert ours[2] == [m.replace("ImuNative", "Imu", 1) for m in twin[2]]
     assert bool(ours[3]) is bool(twin[3]) is logger  # without a logger: nothing on stderr
+
+
+def test_a_parameter_out_of_range_fails_exit_with_its_message_with_logging_off(
+    calls_host: Path, extracted: dict[str, Path]
+) -> None:
+    vr = refs(extracted["Imu"])
+    calls = ["setup", "enter", f"setreal:{vr['dropout_prob']}=1.5", "exit", "step", "terminate"]
+    code, lines, logged, stderr = run_calls(calls_host, extracted["Imu"], *calls)
+    assert code == 0, stderr[-2000:]
+    assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "3", "3", "0"]
+    assert logged == [
+        "Imu initialization: ValueError: ImuParams.dropout_prob = 1.5 is out of range: "
+        "accepted >= 0.0 and <= 1.0",
+        "Imu: fmi2DoStep before initialization or after termination",
+    ]
+    assert stderr.splitlines() == [LOGGED + m for m in logged]
+
+
+@pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
+def test_after_a_refused_parameter_initialization_is_tried_again_as_the_native_twins(
+    calls_host: Path, extracted: dict[str, Path], tmp_path: Path
+) -> None:
+    native = Path(
+        extract(str(build_native_fmu("ImuNative", tmp_path)), unzipdir=str(tmp_path / "n"))
+    )
+    vr = refs(extracted["Imu"])
+    calls = ["setup", "enter", f"setreal:{vr['acc_noise']}=-1", "exit", "step"]
+    calls += [f"setreal:{vr['acc_noise']}=0.02", "exit", "step", "terminate"]
+    twin = run_calls(calls_host, native, *calls)
+    ours = run_calls(calls_host, extracted["Imu"], *calls)
+    assert twin[0] == ours[0] == 0, ours[3][-2000:]
+    status = [ln.split()[1] for ln in ours[1]]
+    assert status == [ln.split()[1] for ln in twin[1]]
+    assert status == ["0", "0", "0", "3", "3", "0", "0", "0", "0"]
+
+
+NOT_FINITE = (
+    "Imu do_step at t = 0.0 s: ValueError: Imu: input omega = nan at t = 0.000000 s is not finite"
+)
+"""The adapter's error message for the first step with omega = nan."""
+
+
+def test_with_logging_off_only_the_error_messages_reach_the_host(
+    calls_host: Path, extracted: dict[str, Path]
+) -> None:
+    vr = refs(extracted["Imu"])
+    late = f"setinteger:{vr['seed']}=3"  # a warning: the parameter is fixed by now
+    calls = ["setup", "enter", "exit", late, f"setreal:{vr['omega']}=nan", "step", "terminate"]
+    code, lines, _, stderr = run_calls(calls_host, extracted["Imu"], *calls)
+    assert code == 0, stderr[-2000:]
+    assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "0", "0", "2", "0"]
+    assert stderr.splitlines() == [LOGGED + NOT_FINITE]
+    _, _, _, logging_on = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
+    warning = WARNED + "Imu: parameter seed is fixed after initialization"
+    assert logging_on.splitlines() == [warning, LOGGED + NOT_FINITE]
+
+
+def test_with_logging_on_the_hosts_categories_select_all_but_errors(
+    calls_host: Path, extracted: dict[str, Path]
+) -> None:
+    # Each fixed parameter set in Step Mode is a warning naming it.
+    vr = refs(extracted["Imu"])
+    calls = ["setup", "enter", "exit"]
+    calls += ["debug:1=logStatusError", f"setreal:{vr['acc_noise']}=0.1"]
+    calls += ["debug:1=logAll,logStatusWarning", f"setreal:{vr['gyro_noise']}=0.1"]
+    calls += ["debug:0=logStatusWarning", f"setreal:{vr['latency_s']}=0.1"]
+    calls += ["debug:1", f"setreal:{vr['acc_offset_x']}=0.1"]
+    calls += ["debug:1=logStatusWarning", f"setreal:{vr['omega']}=nan", "step"]
+    code, lines, _, stderr = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
+    assert code == 0, stderr[-2000:]
+    assert [ln.split()[1] for ln in lines] == ["0"] * (len(calls) - 1) + ["2"]
+    assert stderr.splitlines() == [
+        WARNED + "Imu: parameter gyro_noise is fixed after initialization",
+        WARNED + "Imu: parameter acc_offset_x is fixed after initialization",
+        LOGGED + NOT_FINITE,
+    ]
+
+
+def test_a_tunable_value_refused_in_step_mode_is_an_error_and_keeps_the_old_one(
+    calls_host: Path, extracted: dict[str, Path]
+) -> None:
+    notch = refs(extracted["CameraOnlyEstimator"])["notch_hz"]
+    get = f"getreal:{notch}"
+    calls = ["setup", "enter", "exit", get, f"setreal:{notch}=-1", get, f"setreal:{notch}=2.5", get]
+    code, lines, logged, stderr = run_calls(
+        calls_host, extracted["CameraOnlyEstimator"], *calls, "step"
+    )
+    assert code == 0, stderr[-2000:]
+    assert lines[3].startswith(f"{get} 0 ")  # the value before
+    assert lines[4:] == [
+        f"setreal:{notch}=-1 3",
+        lines[3],
+        f"setreal:{notch}=2.5 0",
+        f"{get} 0 2.5",
+        "step 0",
+    ]
+    assert logged == [
+        "CameraOnlyEstimator: CameraOnlyParams.notch_hz = -1.0 Hz is out of range: accepted >= 0.0"
+    ]

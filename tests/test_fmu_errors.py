@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -11,15 +13,26 @@ import textwrap
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from test_fmu_support import NEEDS_PEER, FmuRun, built_fmus, temp_copy_of_sources
 
 from capsule_cosim.fmus.capsule_fmu_adapter import escape_log
 from capsule_cosim.harness.fmu.build import build_fmus
+from capsule_cosim.harness.fmu.native import compiler
+from capsule_cosim.harness.master.fmu_slave import FmuSlave
+from capsule_cosim.harness.master.slaves import SlaveError
 
 H = 1e-3
 NASTY = "load 100% %n %s %d"
+BOOM_AT_IMPORT = "CAPSULE_COSIM_TEST_BOOM_AT_IMPORT"
+needs_cc = pytest.mark.skipif(
+    compiler() is None, reason="no C compiler: the binary is pythonfmu's loader alone"
+)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +42,8 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def boom_driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A CurrentDriver FMU from a modified source copy whose step raises on u1 == 13."""
+    """A CurrentDriver FMU from a modified source copy whose step raises on u1 == 13, and
+    whose components fail to import where the environment names :data:`BOOM_AT_IMPORT`."""
     src = temp_copy_of_sources()
     try:
         driver = src / "components" / "driver.py"
@@ -48,6 +62,9 @@ def boom_driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
                 CurrentDriver._step = _boom
+
+                if __import__("os").environ.get({BOOM_AT_IMPORT!r}):
+                    raise RuntimeError({NASTY!r})
                 """
             )
         )
@@ -94,12 +111,141 @@ def test_exception_with_percent_is_logged_verbatim(boom_driver: Path) -> None:
     run.close()
 
 
-def test_invalid_parameter_is_an_error_not_fatal(fmus: dict[str, Path]) -> None:
+@pytest.fixture(scope="module")
+def bare(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """CurrentDriver and CameraOnlyEstimator built as where no C compiler is installed:
+    pythonfmu's loader alone is the binary."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CC", "no-such-cc-for-this-test")
+        out = tmp_path_factory.mktemp("bare")
+        return build_fmus(out, ["CurrentDriver", "CameraOnlyEstimator"])
+
+
+TAU_C = "CurrentDriver initialization: ValueError: DriverParams.tau_c = -1.0 s is out of range"
+"""The start of the message refusing tau_c = -1."""
+
+
+FAILED_INSTANTIATE = """
+import json
+import os
+import sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+log = []
+callbacks = fmi2CallbackFunctions()
+callbacks.logger = fmi2CallbackLoggerTYPE(lambda e, n, s, c, m: log.append([s, m.decode()]))
+callbacks.allocateMemory = defaultCallbacks.allocateMemory
+callbacks.freeMemory = defaultCallbacks.freeMemory
+md = read_model_description(sys.argv[1])
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1], unzipdir=sys.argv[2]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+try:
+    fmu.instantiate(callbacks=callbacks, loggingOn=False)
+except Exception as exc:
+    print(json.dumps([str(exc), log]))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+@needs_cc
+def test_pythonfmus_message_quoting_python_text_reaches_the_host_escaped(
+    boom_driver: Path, tmp_path: Path
+) -> None:
+    # pythonfmu's own message on an exception escaping the slave quotes the exception's
+    # text, its % as they are: the binary passes it on, with logging off, as a format
+    # that prints that text.
+    proc = subprocess.run(
+        [sys.executable, "-c", FAILED_INSTANTIATE, str(boom_driver), str(tmp_path / "fmu")],
+        env={**os.environ, BOOM_AT_IMPORT: "1"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    failure, log = json.loads(proc.stdout)
+    assert "instantiate" in failure
+    (fatal,) = [m for s, m in log if s == 4]
+    assert "%" not in fatal.replace("%%", ""), fatal
+    assert f"RuntimeError({NASTY!r})" in fatal.replace("%%", "%"), fatal
+
+
+@needs_cc
+def test_invalid_parameter_fails_exit_initialization_with_an_error_not_fatal(
+    fmus: dict[str, Path], tmp_path: Path
+) -> None:
+    # loggingOn false: the refusal reaches the logger all the same
+    path = fmus["CurrentDriver"]
+    md = read_model_description(str(path))
     log: list[tuple[int, str]] = []
-    run = FmuRun(fmus["CurrentDriver"], params={"tau_c": -1.0}, log=log)
+
+    def logger(env: Any, name: bytes, status: int, category: bytes, msg: bytes) -> None:
+        log.append((int(status), msg.decode()))
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = defaultCallbacks.allocateMemory
+    callbacks.freeMemory = defaultCallbacks.freeMemory
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=extract(str(path), unzipdir=str(tmp_path / "fmu")),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="driver",
+    )
+    fmu.instantiate(callbacks=callbacks, loggingOn=False)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    (tau_c,) = [v.valueReference for v in md.modelVariables if v.name == "tau_c"]
+    fmu.setReal([tau_c], [-1.0])
+    with pytest.raises(FMICallException) as refused:
+        fmu.exitInitializationMode()
+    assert (refused.value.function, refused.value.status) == ("fmi2ExitInitializationMode", 3)
+    assert fmu.dll.fmi2DoStep(fmu.component, 0.0, H, 1) == 3  # not in Step Mode
+    assert [s for s, _ in log] == [3, 3], log
+    assert log[0][1].startswith(TAU_C), log
+    assert log[1][1] == "CurrentDriver: fmi2DoStep before initialization or after termination"
+    fmu.freeInstance()
+
+
+def test_without_the_binary_an_invalid_parameter_is_logged_and_the_step_discarded(
+    bare: dict[str, Path],
+) -> None:
+    log: list[tuple[int, str]] = []
+    run = FmuRun(bare["CurrentDriver"], params={"tau_c": -1.0}, log=log)  # fmi2OK
     assert run.step(0.0, H) == 2
-    assert any(s == 3 and "tau_c" in m for s, m in log), log
+    assert any(s == 3 and m.startswith(TAU_C) for s, m in log), log
     run.close()
+
+
+def test_the_master_names_a_refused_value_alike_with_and_without_the_binary(
+    fmus: dict[str, Path], bare: dict[str, Path], tmp_path: Path
+) -> None:
+    def refusals(built: dict[str, Path], where: Path) -> tuple[str, str, float, float]:
+        driver = FmuSlave("driver", built["CurrentDriver"], where)
+        with pytest.raises(SlaveError) as initialisation:
+            driver.setup({"tau_c": -1.0}, 0.0)
+        driver.terminate()
+        estimator = FmuSlave("estimator", built["CameraOnlyEstimator"], where)
+        estimator.setup({}, 0.0)
+        before = estimator.get_value("notch_hz")
+        with pytest.raises(SlaveError) as tuned:
+            estimator.set_value("notch_hz", -1.0)
+        after = estimator.get_value("notch_hz")
+        estimator.terminate()
+        return str(initialisation.value), str(tuned.value), before, after
+
+    ours = refusals(fmus, tmp_path / "ours")
+    assert refusals(bare, tmp_path / "bare") == ours
+    assert ours[0].startswith(
+        "component driver failed during set-up: initialisation: the FMU logged an error; "
+        f"FMU log: {TAU_C}"
+    )
+    assert ours[1] == (
+        "component estimator failed at t = 0.000000 s: setting notch_hz: the FMU logged an "
+        "error; FMU log: CameraOnlyEstimator: CameraOnlyParams.notch_hz = -1.0 Hz is out of "
+        "range: accepted >= 0.0"
+    )
+    assert ours[2] == ours[3] != -1.0  # the old value kept
 
 
 def test_fmus_never_share_a_components_copy(

@@ -22,7 +22,8 @@ from capsule_cosim.components.filters import FeedbackFilter
 from capsule_cosim.components.parameters import CameraOnlyParams, MpcParams
 from capsule_cosim.components.plant import Plant
 from capsule_cosim.harness.master import SlaveError, TimedEvent
-from capsule_cosim.harness.master.slaves import BlockSlave, FmuSlave, Slave
+from capsule_cosim.harness.master.fmu_slave import FmuSlave
+from capsule_cosim.harness.master.slaves import BlockSlave, Slave
 from capsule_cosim.harness.run.assemble import run_loaded
 from capsule_cosim.harness.scenarios.catalogue import paper_scenario, with_start_values
 from capsule_cosim.harness.scenarios.operating_point import notch_events

@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM where a command asked for it
         print(f"{prog}: interrupted", file=sys.stderr)
         code = 128 + int(getattr(exc, "signum", signal.SIGINT))
-    slaves = sys.modules.get("capsule_cosim.harness.master.slaves")
+    slaves = sys.modules.get("capsule_cosim.harness.master.fmu_slave")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):
         # Every FMU is freed by now and every file closed; skip the interpreter's
         # teardown, where pythonfmu's runtime sometimes aborts.

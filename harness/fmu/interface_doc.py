@@ -27,19 +27,19 @@ model description's variables as the build writes them into
 `resources/capsule_cosim_variables.txt`: an unknown value reference, one of another type,
 an output set or an fmi2DoStep outside Step Mode returns fmi2Error with one message at
 `logStatusError` in the native FMUs' words, the instance staying usable, and a wrong GUID
-fails fmi2Instantiate. The build also records that Python's version and site-packages
+fails fmi2Instantiate. The messages of status fmi2Error or fmi2Fatal reach the host's
+logger whether or not the host turned logging on; the others only with logging on
+(`loggingOn` in fmi2Instantiate, or fmi2SetDebugLogging, whose list of categories, if
+not empty, selects them). The build also records that Python's version and site-packages
 folders (`resources/capsule_cosim_build.json`); in a host that is not Python, the FMU
 adds the recorded folders that exist to its interpreter's path, after the interpreter's
 own. A Python host (FMPy, this project's master) needs nothing more, and neither does
-a C or C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs:
-
-- `PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp
-  and filterpy (the FMU stores the components and pythonfmu itself). Else
-  fmi2Instantiate returns NULL and writes one line on stderr, such as
-  `FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
-  site-packages holding numpy, scipy, osqp, daqp, filterpy`;
-- `loggingOn = fmi2True` in fmi2Instantiate to receive log messages: pythonfmu's
-  loader forwards none otherwise (the refusals above are sent either way).
+a C or C++ host on the machine that built the FMU. Elsewhere a C or C++ host needs
+`PYTHONPATH` naming a Python 3.11 site-packages that holds numpy, scipy, osqp, daqp and
+filterpy (the FMU stores the components and pythonfmu itself). Else fmi2Instantiate
+returns NULL and writes one line on stderr, such as
+`FMU Imu: cannot import osqp (No module named 'osqp'); set PYTHONPATH to a Python 3.11
+site-packages holding numpy, scipy, osqp, daqp, filterpy`.
 
 On another machine, where that libpython is neither at the build's path nor on the
 search path, fmi2Instantiate returns NULL with one line on stderr (and to the host's
@@ -47,7 +47,9 @@ logger) naming the library; a libpython3.11 preloaded there
 (`LD_PRELOAD=$(python3.11 -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')/libpython3.11.so.1.0`)
 or linked into the host is used as it is. An FMU built where no C compiler was
 installed ships pythonfmu's loader alone as `<Model>.so`, and its host must preload
-libpython so (else dlopen fails with `undefined symbol: _Py_NoneStruct`).
+libpython so (else dlopen fails with `undefined symbol: _Py_NoneStruct`); such an FMU
+checks none of the calls above, and sends no message at all to a host that did not turn
+logging on.
 
 The first fmi2Instantiate starts the interpreter; it stops when the host process exits
 (`exit` or a return from `main`), before the static destructors of the Python extension
@@ -66,14 +68,20 @@ Python in the process) with the same variables.
 ## Failures
 
 A parameter outside its accepted range is refused when the model is built, in
-fmi2ExitInitializationMode, with one message at category `logStatusError` naming the
-component, the parameter, its value and the accepted range; so is a start value of an
-input that no step could accept (a controller's `theta_ref` beyond the coils' reach).
-The native FMUs return fmi2Error there. The Python FMUs log the same message and return fmi2OK, because
-pythonfmu's loader turns any Python exception into fmi2Fatal, after which fmi2Terminate
-can crash the host; such an instance answers its first fmi2DoStep with fmi2Discard.
-This package's master reads an error message logged there as the failure of the set-up,
-as it reads fmi2Error from a native FMU: the run stops before its first step.
+fmi2ExitInitializationMode, with fmi2Error and one message at category `logStatusError`
+naming the component, the parameter, its value and the accepted range, sent whether or
+not logging is on; so is a start value of an input that no step could accept (a
+controller's `theta_ref` beyond the coils' reach). The instance stays in Initialization
+Mode: fmi2DoStep is refused with fmi2Error, and fmi2ExitInitializationMode may be called
+again after other values are set. A value of a tunable parameter refused between steps
+is fmi2Error from fmi2SetReal or fmi2SetInteger, with its message, and the old value is
+kept. A Python FMU built without a C compiler (pythonfmu's loader alone as its binary)
+logs the same messages but returns fmi2OK from these calls, because pythonfmu's loader
+turns any Python exception into fmi2Fatal, after which fmi2Terminate can crash the host;
+it sends them only to a host that turned logging on, and such an instance answers its
+first fmi2DoStep with fmi2Discard. This package's master reads an error message logged
+in these calls as their failure, as it reads fmi2Error: a refused parameter stops the
+run before its first step.
 A step that fails (an input that is not finite, an exception in the model) returns
 fmi2Discard with the reason logged, and every later fmi2DoStep returns fmi2Discard with
 "not stepped, instance failed before this step"; the instance can still be terminated

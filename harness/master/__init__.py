@@ -16,6 +16,7 @@ from capsule_cosim.harness.master.algorithm import (
 )
 from capsule_cosim.harness.master.errors import UserError
 from capsule_cosim.harness.master.execution import Execution
+from capsule_cosim.harness.master.fmu_slave import FmuSlave
 from capsule_cosim.harness.master.isolation import ProcessSlave
 from capsule_cosim.harness.master.manipulators import Manipulator, ScheduledEvents, TimedEvent
 from capsule_cosim.harness.master.observers import (
@@ -26,7 +27,6 @@ from capsule_cosim.harness.master.observers import (
 )
 from capsule_cosim.harness.master.slaves import (
     BlockSlave,
-    FmuSlave,
     ParamValue,
     Slave,
     SlaveError,

@@ -31,7 +31,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from capsule_cosim.harness.master.slaves import FmuSlave, ParamValue, Slave, SlaveError
+from capsule_cosim.harness.master.fmu_slave import FmuSlave
+from capsule_cosim.harness.master.slaves import ParamValue, Slave, SlaveError
 from capsule_cosim.harness.master.variables import Variable, read_fmu_variables
 from capsule_cosim.harness.master.watchdog import DEFAULT_STEP_TIMEOUT_S
 

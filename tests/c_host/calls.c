@@ -6,7 +6,8 @@
  * CALL is one of: setup, enter, exit, step (from t = 0 by 1 ms each time), terminate,
  * reset, getstate, setstate, freestate, statesize, and getreal:VR, getinteger:VR,
  * getboolean:VR, getstring:VR, setreal:VR=X, setinteger:VR=N, setboolean:VR=N,
- * setstring:VR=TEXT. fmi2Instantiate comes first (with a NULL logger given --no-logger,
+ * setstring:VR=TEXT, debug:ON (fmi2SetDebugLogging, ON 0 or 1, no categories) and
+ * debug:ON=CATEGORY,... (with those categories). fmi2Instantiate comes first (with a NULL logger given --no-logger,
  * loggingOn given --logging-on), fmi2FreeInstance and dlclose last. Each call prints one line on stdout:
  * "<CALL> <status>", followed by the value read where a get returns fmi2OK. The logger
  * writes each message as one line on stderr. Exit code 0, or 1 where fmi2Instantiate
@@ -126,6 +127,21 @@ int main(int argc, char **argv) {
             s = SYMBOL(fmi2SetBooleanTYPE, "fmi2SetBoolean")(c, &vr, 1, &v);
         } else if (IS("setstring")) {
             s = SYMBOL(fmi2SetStringTYPE, "fmi2SetString")(c, &vr, 1, &value);
+        } else if (IS("debug")) {
+            char names[512];
+            const char *categories[16];
+            size_t count = 0;
+            if (arg != NULL && strchr(arg, '=') != NULL) {
+                char *next = names;
+                snprintf(names, sizeof names, "%s", value);
+                while (next != NULL && count < sizeof categories / sizeof categories[0]) {
+                    categories[count++] = next;
+                    next = strchr(next, ',');
+                    if (next != NULL) *next++ = '\0';
+                }
+            }
+            s = SYMBOL(fmi2SetDebugLoggingTYPE, "fmi2SetDebugLogging")(c, (fmi2Boolean)vr, count,
+                                                                      categories);
         } else {
             fprintf(stderr, "calls: unknown call %s\n", call);
             return 2;

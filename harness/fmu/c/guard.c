@@ -154,8 +154,50 @@ static void quiet_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     (void)message;
 }
 
+/* Does category pass the host's list? pythonfmu's rule: an empty list passes all, and a
+ * message without one is of category "". */
+static int category_passes(const Guard *g, fmi2String category) {
+    size_t k;
+    if (g->n_categories == 0) return 1;
+    for (k = 0; k < g->n_categories; k++)
+        if (strcmp(g->categories[k], category ? category : "") == 0) return 1;
+    return 0;
+}
+
+/* pythonfmu's message is a printf format without arguments ("%%" for '%': the adapter
+ * escapes its text so), formatted here once: a lone '%' (pythonfmu's own messages quote
+ * Python's text as it is) stays as written instead of converting an argument that was
+ * never passed. The text goes on with every '%' doubled, into out (size bytes) where it
+ * fits, else into memory the caller frees; NULL: no memory. */
+static char *host_text(const char *format, char *out, size_t size) {
+    size_t i, j = 0, n = strlen(format);
+    if (2 * n + 1 > size && (out = (char *)malloc(2 * n + 1)) == NULL) return NULL;
+    for (i = 0; i < n; i++) {
+        out[j++] = format[i];
+        if (format[i] != '%') continue;
+        out[j++] = '%';
+        if (format[i + 1] == '%') i++;
+    }
+    out[j] = '\0';
+    return out;
+}
+
+/* pythonfmu's logger (its componentEnvironment is the guard): see Guard. */
+static void guard_log(fmi2ComponentEnvironment env, fmi2String instanceName, fmi2Status status,
+                      fmi2String category, fmi2String message, ...) {
+    Guard *g = (Guard *)env;
+    char small[1024], *text;
+    (void)instanceName;
+    if (status >= fmi2Error) g->errors++;
+    else if (!g->logging_on || !category_passes(g, category)) return;
+    text = host_text(message ? message : "", small, sizeof small);
+    g->host.logger(g->host.componentEnvironment, g->name, status, category,
+                   text ? text : "(message lost: out of memory)");
+    if (text != small) free(text);
+}
+
 Guard *guard_new(const char *model, const char *name, const fmi2CallbackFunctions *functions,
-                 const char *table_path, char *why, size_t why_size) {
+                 int logging_on, const char *table_path, char *why, size_t why_size) {
     Guard *g = (Guard *)calloc(1, sizeof *g + strlen(name) + 1);
     if (g == NULL) {
         snprintf(why, why_size, "out of memory");
@@ -167,8 +209,12 @@ Guard *guard_new(const char *model, const char *name, const fmi2CallbackFunction
     }
     strcpy(g->name, name);
     g->model = model;
-    if (functions != NULL) g->cb = *functions;
-    if (g->cb.logger == NULL) g->cb.logger = quiet_logger;
+    if (functions != NULL) g->host = *functions;
+    if (g->host.logger == NULL) g->host.logger = quiet_logger;
+    g->cb = g->host;
+    g->cb.logger = guard_log;
+    g->cb.componentEnvironment = g;
+    g->logging_on = logging_on != 0;
     g->mode = MODE_INSTANTIATED;
     return g;
 }
@@ -176,7 +222,41 @@ Guard *guard_new(const char *model, const char *name, const fmi2CallbackFunction
 void guard_free(Guard *g) {
     if (g == NULL) return;
     table_free(&g->table);
+    free(g->categories);
     free(g);
+}
+
+int guard_set_logging(Guard *g, int on, size_t n, const fmi2String categories[]) {
+    size_t k, bytes = n * sizeof(char *);
+    char **copy = NULL, *text;
+    for (k = 0; k < n; k++) {
+        if (categories == NULL || categories[k] == NULL) {
+            guard_refuse(g, "%s: fmi2SetDebugLogging: category %lu is NULL", g->model,
+                         (unsigned long)k);
+            return 1;
+        }
+        bytes += strlen(categories[k]) + 1;
+    }
+    if (n > 0) {
+        if ((copy = (char **)malloc(bytes)) == NULL) {
+            guard_refuse(g, "%s: fmi2SetDebugLogging: out of memory", g->model);
+            return 1;
+        }
+        text = (char *)(copy + n);
+        for (k = 0; k < n; k++) {
+            copy[k] = strcpy(text, categories[k]);
+            text += strlen(text) + 1;
+        }
+    }
+    free(g->categories);
+    g->categories = copy;
+    g->n_categories = n;
+    g->logging_on = on != 0;
+    return 0;
+}
+
+fmi2Status guard_status(const Guard *g, unsigned long errors_before, fmi2Status status) {
+    return status <= fmi2Warning && g->errors != errors_before ? fmi2Error : status;
 }
 
 void escape_percent(const char *text, char *out, size_t size) {
@@ -195,7 +275,7 @@ void guard_refuse(const Guard *g, const char *fmt, ...) {
     vsnprintf(text, sizeof text, fmt, args);
     va_end(args);
     escape_percent(text, escaped, sizeof escaped);
-    g->cb.logger(g->cb.componentEnvironment, g->name, fmi2Error, "logStatusError", escaped);
+    g->host.logger(g->host.componentEnvironment, g->name, fmi2Error, "logStatusError", escaped);
 }
 
 /* The checks of the native FMUs (harness/fmu/native/c/capsule_fmu.c), in their words. */

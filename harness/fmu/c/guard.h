@@ -43,24 +43,46 @@ typedef struct {
     int has[VAR_KINDS];  /* some variable is of this type */
 } VariableTable;
 
-/* What the host holds as fmi2Component. pythonfmu's logger keeps a pointer to the
- * callbacks it is given: they live here, as long as its instance. */
+/* What the host holds as fmi2Component.
+ *
+ * pythonfmu forwards its messages only while its debug logging is on, and the adapter
+ * refuses a value with an error message, pythonfmu returning fmi2OK. So pythonfmu is
+ * given the guard's logger, with its logging always on, and the guard applies the host's
+ * logging switch and categories itself: a message goes to the host's logger when the
+ * host turned logging on and its category passes the host's list (pythonfmu's rule: an
+ * empty list passes all), and always when its status is fmi2Error or fmi2Fatal. Those
+ * are counted, so that a call during which pythonfmu logged one returns fmi2Error.
+ * pythonfmu keeps a pointer to the callbacks it is given: they live here, as long as its
+ * instance. */
 typedef struct {
-    fmi2Component inner; /* pythonfmu's instance */
-    fmi2CallbackFunctions cb;
+    fmi2Component inner;        /* pythonfmu's instance */
+    fmi2CallbackFunctions cb;   /* pythonfmu's: guard_log, with this guard as environment */
+    fmi2CallbackFunctions host; /* the host's (a silent logger for none) */
     VariableTable table;
     Mode mode;
+    int logging_on;      /* the host's switch, from fmi2Instantiate or fmi2SetDebugLogging */
+    size_t n_categories; /* and its categories, none: all */
+    char **categories;
+    unsigned long errors; /* messages pythonfmu logged with status fmi2Error or fmi2Fatal */
     const char *model;
     char name[]; /* the instance's */
 } Guard;
 
 /* A new instance's guard, in MODE_INSTANTIATED with no inner instance yet, the host's
- * callbacks copied (a silent logger for none) and the table read from table_path; NULL
- * with the reason in why. */
+ * callbacks copied (a silent logger for none), its logging switch logging_on with all
+ * categories, and the table read from table_path; NULL with the reason in why. */
 Guard *guard_new(const char *model, const char *name, const fmi2CallbackFunctions *functions,
-                 const char *table_path, char *why, size_t why_size);
+                 int logging_on, const char *table_path, char *why, size_t why_size);
 
 void guard_free(Guard *g);
+
+/* The host's fmi2SetDebugLogging: 0, or 1 (refused, logged, the old setting kept) for
+ * a NULL category or no memory for the copy. */
+int guard_set_logging(Guard *g, int on, size_t n, const fmi2String categories[]);
+
+/* status, or fmi2Error where it is fmi2OK or fmi2Warning and pythonfmu logged an error
+ * since its count was errors_before: how pythonfmu's adapter refuses a value. */
+fmi2Status guard_status(const Guard *g, unsigned long errors_before, fmi2Status status);
 
 /* A refused call: the message to the host's logger, at category logStatusError. */
 void guard_refuse(const Guard *g, const char *fmt, ...);

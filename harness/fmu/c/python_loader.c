@@ -29,12 +29,16 @@
  * reference that names no variable, or one of another type, an output set, a step
  * outside Step Mode, an FMU state the model description does not offer, are refused with
  * fmi2Error and one message to the host's logger, and the instance stays usable; a GUID
- * that is not the model description's fails fmi2Instantiate. The variables come from
+ * that is not the model description's fails fmi2Instantiate. The adapter refuses a value
+ * (a parameter out of range at fmi2ExitInitializationMode, a tunable parameter's value
+ * in Step Mode) with an error message, as an exception would be fmi2Fatal, and pythonfmu
+ * returns fmi2OK: the guard receives pythonfmu's messages (guard.h), and such a call
+ * returns fmi2Error, as the native FMUs' does; an error message reaches the host's
+ * logger whether or not the host turned logging on. The variables come from
  * the table the build writes into the FMU's resources (guard.h), read at each
  * fmi2Instantiate from beside this library, so that it is this FMU's whatever resource
  * location the host passes. A host that gives no logger gets a silent one in its
- * place, since pythonfmu calls the logger unchecked; the native FMUs likewise accept
- * none and log nothing.
+ * place; the native FMUs likewise accept none and log nothing.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -218,7 +222,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return refuse_instance(functions, name, "%s: only co-simulation is supported", model);
     /* this FMU's own table, whatever resource location the host passes */
     table_path(path, sizeof path);
-    if ((g = guard_new(model, name, functions, path, why, sizeof why)) == NULL)
+    if ((g = guard_new(model, name, functions, loggingOn, path, why, sizeof why)) == NULL)
         return refuse_instance(functions, name, "%s: cannot read the variable table %s (%s)",
                                model, path, why);
     if (fmuGUID == NULL || strcmp(fmuGUID, g->table.guid) != 0) {
@@ -227,8 +231,9 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         guard_free(g);
         return NULL;
     }
+    /* pythonfmu's logging always on: the guard filters its messages for the host */
     g->inner = loader.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &g->cb,
-                                  visible, loggingOn);
+                                  visible, fmi2True);
     if (g->inner == NULL) {
         guard_free(g);
         return NULL;
@@ -253,13 +258,16 @@ FMI2_Export void finalizePythonInterpreter(void) {
         return loader.name args;                                                            \
     }
 
-/* Get and set: the value references checked against the table, then forwarded. */
+/* Get and set: the value references checked against the table, then forwarded; a value
+ * the adapter refuses (a tunable parameter's, in Step Mode) is fmi2Error. */
 #define ACCESS(name, value_type, type, set)                                                 \
     FMI2_Export fmi2Status fmi2##name(fmi2Component c, const fmi2ValueReference vr[],       \
                                       size_t n, value_type value[]) {                       \
+        unsigned long errors;                                                               \
         GUARD(c);                                                                           \
         if (guard_refused(g, vr, n, type, set, "fmi2" #name)) return fmi2Error;             \
-        return loader.name(g->inner, vr, n, value);                                         \
+        errors = g->errors;                                                                 \
+        return guard_status(g, errors, loader.name(g->inner, vr, n, value));                \
     }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c) {
@@ -269,8 +277,14 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c) {
     guard_free(g);
 }
 
-FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-        (g->inner, on, n, cat))
+/* The host's setting is the guard's; pythonfmu's logging stays on, for all categories. */
+FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                           const fmi2String cat[]) {
+    GUARD(c);
+    if (guard_set_logging(g, on, n, cat) != 0) return fmi2Error;
+    return loader.SetDebugLogging(g->inner, fmi2True, 0, NULL);
+}
+
 FORWARD(SetupExperiment,
         (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start, fmi2Boolean stopDef,
          fmi2Real stop),
@@ -284,14 +298,18 @@ FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     return status;
 }
 
+/* A parameter the adapter refuses is an error message: fmi2Error, the instance staying in
+ * Initialization Mode, as the native FMUs'. */
 FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     fmi2Status status;
+    unsigned long errors;
     GUARD(c);
     if (g->mode != MODE_INITIALIZATION) {
         guard_refuse(g, "%s: fmi2ExitInitializationMode outside initialization mode", model);
         return fmi2Error;
     }
-    status = loader.ExitInitializationMode(g->inner);
+    errors = g->errors;
+    status = guard_status(g, errors, loader.ExitInitializationMode(g->inner));
     if (status <= fmi2Warning) g->mode = MODE_STEPPING;
     return status;
 }
