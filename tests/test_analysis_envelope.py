@@ -52,6 +52,7 @@ def test_envelope_summary_counts_the_unstable_cells() -> None:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.long
 def test_no_cell_of_the_envelope_is_unstable_with_the_design() -> None:
     rows = operating_envelope(jobs=2)

@@ -361,8 +361,8 @@ def test_kkt_factorisation_is_banded_and_refuses_a_singular_matrix() -> None:
     # Reordered, the KKT matrix of the horizon is banded: a few stages wide at N_p = 20.
     n = ctl.kkt.n + ctl.kkt.n_eq
     assert ctl.kkt.bandwidth < n // 8
+    values = ctl.qp.constraint_values(np.eye(3), np.zeros((3, 1)))
     with pytest.raises(RuntimeError, match="singular"):
-        values = ctl.qp.constraint_values(np.eye(3), np.zeros((3, 1)))
         ctl.kkt.factor(np.zeros_like(values))  # no constraint rows at all: E = 0
 
 

@@ -51,6 +51,8 @@ def test_native_variant_differs_only_in_the_four_sources() -> None:
         nat = generated_scenario(f"{name}_native")
         assert f"{name}_native" in KNOWN_NAMES
         assert nat.name == f"{name}_native"
+        swapped = {a.name for a, b in zip(py.components, nat.components, strict=True) if a != b}
+        assert swapped == {"plant", "driver", "imu", "camera"}, name
         for a, b in zip(py.components, nat.components, strict=True):
             assert a.name == b.name
             if a.name in NATIVE_SLOTS:

@@ -56,7 +56,11 @@ def fmus() -> dict[str, Path]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["CurrentDriver", "MpcController"])
+@pytest.mark.parametrize(
+    "name",
+    # the MPC's 500 set-ups take about 26 s of CPU: a whole-system check (make test-long)
+    ["CurrentDriver", pytest.param("MpcController", marks=pytest.mark.long)],
+)
 def test_500_instantiate_free_cycles_grow_rss_by_less_than_2_mb(
     name: str, fmus: dict[str, Path]
 ) -> None:

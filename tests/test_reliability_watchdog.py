@@ -281,6 +281,8 @@ def test_isolated_fmus_give_the_same_trajectory(sources: Path, tmp_path: Path) -
     loaded = load_scenario(archive)
     isolated = run_loaded(loaded, "fmu", Fraction(1), isolate=True)
     assert plain.error is None and isolated.error is None
+    assert plain.data.keys() == isolated.data.keys() and "plant.theta" in plain.data
+    assert plain.data["time"].size and plain.data["time"][-1] == pytest.approx(1.0)  # all of it
     for key, values in plain.data.items():
         assert np.array_equal(values, isolated.data[key]), key
 

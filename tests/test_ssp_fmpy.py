@@ -48,6 +48,8 @@ def test_fmu_and_inprocess_backends_identical(archive: Path) -> None:
     finally:
         fmu.cleanup()
     assert a.error is None and b.error is None
+    assert a.data.keys() == b.data.keys() and "plant.theta" in a.data
+    assert a.data["time"].size and a.data["time"][-1] == pytest.approx(3.0)  # all recorded
     for key in a.data:
         assert np.array_equal(a.data[key], b.data[key]), key
 
