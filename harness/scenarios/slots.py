@@ -264,7 +264,10 @@ def check_slot(fmu: Path | str, slot: str) -> SlotFit:
 
 
 def slot_component(s: Scenario, slot: str, label: str) -> ComponentSpec:
-    """The component filling ``slot``: the one named so, else the one whose model has that role."""
+    """The component filling ``slot``: the one named so, else the one whose model has that
+    role, else the one model outside the registry (a user's FMU, swapped into an instance
+    named otherwise) that declares the slot contract's outputs: what the slot gives the
+    others (its inputs may be start values, which declare no connector)."""
     named = [c for c in s.components if c.name == slot]
     if named:
         return named[0]
@@ -273,6 +276,14 @@ def slot_component(s: Scenario, slot: str, label: str) -> ComponentSpec:
     ]
     if len(by_role) == 1:
         return by_role[0]
+    contract = {(p.name, p.causality) for p in slot_contract(slot) if p.causality == "output"}
+    by_contract = [
+        c
+        for c in s.components
+        if c.model not in COMPONENTS and contract <= {(k.name, k.kind) for k in c.connectors}
+    ]
+    if not by_role and len(by_contract) == 1:
+        return by_contract[0]
     raise UserError(
         f"file {label}: no component fills slot {slot} "
         f"(components: {', '.join(c.name for c in s.components)})"
