@@ -11,6 +11,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -101,6 +102,49 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
     assert "## Profile of the FMU backend" in md and "| plant | fmi2DoStep |" in md
 
 
+def bench_result(
+    stop_time_s: float, reps: int, osqp_iterations: dict[str, Any], **fields: Any
+) -> dict[str, Any]:
+    """A bench result as ``run_bench`` writes it, its figures unmeasured but ``fields``."""
+    stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
+    empty = {"median": None}
+    mpc = {
+        str(n): {
+            **stats,
+            "prepare": empty,
+            "update": empty,
+            "solve": empty,
+            "osqp_iterations": osqp_iterations,
+        }
+        for n in HORIZONS
+    }
+    return {
+        "machine": {
+            "cpu_model": "cpu",
+            "logical_cores": 2,
+            "physical_cores": 2,
+            "load_average_start": None,
+            "python": "3",
+            "packages": {},
+        },
+        "scenario": {"name": "x", "stop_time_s": stop_time_s},
+        "reps": reps,
+        "quick": False,
+        "quick_note": None,
+        "created": "now",
+        "mpc_case": "mpc_ekf_cam1_0to30",
+        "mpc_stop_time_s": stop_time_s,
+        "mpc_step_ms": mpc,
+        "engines": {},
+        "peers": {},
+        "rtf_fmu": None,
+        "overhead_us_per_step": None,
+        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": "m"},
+        "libcosim_wall_ratio": None,
+        **fields,
+    }
+
+
 def test_max_pitch_diff() -> None:
     t = np.linspace(0.0, 2.0, 2001)
     ref = (t, np.zeros_like(t))
@@ -130,48 +174,16 @@ def test_unavailable_peer_is_null_with_reason() -> None:
         30.0,
     )  # the first run was the slowest: the profile is the median run's, 3.0 s
     assert profiled["fmu_calls_by_slave"]["plant fmi2DoStep"]["total_s"] == 1.5
-    stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
-    empty = {"median": None}
-    mpc = {
-        str(n): {
-            **stats,
-            "prepare": empty,
-            "update": empty,
-            "solve": empty,
-            "osqp_iterations": {"median": 25.0, "max": 40},
-        }
-        for n in HORIZONS
-    }
-    result = {
-        "machine": {
-            "cpu_model": "cpu",
-            "logical_cores": 2,
-            "physical_cores": 2,
-            "load_average_start": None,
-            "python": "3",
-            "packages": {},
-        },
-        "scenario": {"name": "x", "stop_time_s": 30.0},
-        "reps": 5,
-        "quick": False,
-        "quick_note": None,
-        "created": "now",
-        "mpc_case": "mpc_ekf_cam1_0to30",
-        "mpc_stop_time_s": 30.0,
-        "mpc_step_ms": mpc,
-        "engines": {"master_fmu": ok, "libcosim": failed},
-        "peers": {"libcosim": {"wall_ratio": None, "reason": failed["error"]}},
-        "rtf_fmu": 10.0,
-        "rtf_inprocess": None,
-        "overhead_us_per_step": None,
-        "overhead": {
-            "fmu_call_us_per_step": None,
-            "noop_slaves_us_per_step": None,
-            "method": "m",
-        },
-        "libcosim_wall_ratio": None,
-        "fmpy_ssp_wall_ratio": None,
-    }
+    result = bench_result(
+        stop_time_s=30.0,
+        reps=5,
+        osqp_iterations={"median": 25.0, "max": 40},
+        engines={"master_fmu": ok, "libcosim": failed},
+        peers={"libcosim": {"wall_ratio": None, "reason": failed["error"]}},
+        rtf_fmu=10.0,
+        rtf_inprocess=None,
+        fmpy_ssp_wall_ratio=None,
+    )
     result["goals"] = evaluate_goals(result)
     by_goal = {g["goal"]: g for g in result["goals"]}
     assert by_goal["libcosim"]["met"] is None and by_goal["rtf_fmu"]["met"] is False
@@ -226,43 +238,12 @@ def test_timed_loop_rejects_a_non_mpc_controller() -> None:
 def test_the_sweep_scaling_is_reported_with_its_goals() -> None:
     # docs/benchmarks.md: the bench measures the Dask sweep's scaling and writes it to
     # bench.json and bench.md, with its goals (2 workers >= 1.8x one, <= 10 % per task).
-    stats = {"median": 0.2, "p99": 0.5, "max": 1.0, "n": 3}
-    empty = {"median": None}
-    mpc = {
-        str(n): {
-            **stats,
-            "prepare": empty,
-            "update": empty,
-            "solve": empty,
-            "osqp_iterations": {"median": None, "max": None},
-        }
-        for n in HORIZONS
-    }
     workers = {"run_s": 8.0, "cells_per_s": 2.0, "cluster_start_s": 0.5, "prepare_s": 1.0}
-    result = {
-        "machine": {
-            "cpu_model": "cpu",
-            "logical_cores": 2,
-            "physical_cores": 2,
-            "load_average_start": None,
-            "python": "3",
-            "packages": {},
-        },
-        "scenario": {"name": "x", "stop_time_s": 10.0},
-        "reps": 1,
-        "quick": False,
-        "quick_note": None,
-        "created": "now",
-        "mpc_case": "mpc_ekf_cam1_0to30",
-        "mpc_stop_time_s": 10.0,
-        "mpc_step_ms": mpc,
-        "engines": {},
-        "peers": {},
-        "rtf_fmu": None,
-        "overhead_us_per_step": None,
-        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": ""},
-        "libcosim_wall_ratio": None,
-        "sweep_scaling_2_workers": {
+    result = bench_result(
+        stop_time_s=10.0,
+        reps=1,
+        osqp_iterations={"median": None, "max": None},
+        sweep_scaling_2_workers={
             "scenario": "mpc_ekf_cam1_0to30",
             "cells": 16,
             "stop_time_s": 1.0,
@@ -276,7 +257,7 @@ def test_the_sweep_scaling_is_reported_with_its_goals() -> None:
             "load_average_start": [1.0, 1.0, 1.0],
             "load_average_end": [1.5, 1.0, 1.0],
         },
-    }
+    )
     result["goals"] = evaluate_goals(result)
     by_goal = {g["goal"]: g for g in result["goals"]}
     assert by_goal["sweep_speedup"]["measured"] == 1.9047 and by_goal["sweep_speedup"]["met"]
