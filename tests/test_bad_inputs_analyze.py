@@ -17,6 +17,7 @@ ANALYZE_CASES = [
         Case(
             f"analyze-{option.lstrip('-')}-{value}",
             lambda i: i.tmp,
+            # a cheap analysis, the option under test given last (the last one counts)
             lambda p, i, option=option, value=value: [
                 *("analyze", "--no-margins", "--step-deg", "45", "--mpc-rates", "10"),
                 *("--camera-rates", "30", option, value, "--out", str(i.tmp / "a")),
@@ -33,19 +34,6 @@ ANALYZE_CASES = [
             ("--camera-rates", "abc", ("--camera-rates 'abc'", "comma-separated numbers")),
             # clocks of 4.995, 30 and 50 Hz repeat every 200 s (the last --mpc-rates counts)
             ("--mpc-rates", "4.995", ("--mpc-rates: rate 4.995 Hz", "repeat every 200 s")),
-        )
-    ),
-    *(
-        Case(
-            f"analyze-{option.lstrip('-')}-{rate}",
-            lambda i: i.tmp,
-            lambda p, i, option=option, rate=rate: [
-                *("analyze", "--no-margins", option, rate, "--out", str(i.tmp / "a")),
-            ],
-            2,
-            needles,
-        )
-        for option, rate, needles in (
             ("--mpc-rates", "0.33333333", ("--mpc-rates: rate = 0.33333333 Hz", "no exact period")),
             ("--mpc-rates", "150", ("--mpc-rates: rate = 150 Hz", "N_p = 300 is out of range")),
             ("--camera-rates", "2000", ("--camera-rates: rate = 2000 Hz", "at most 1000 Hz")),
