@@ -95,18 +95,8 @@ VERSION = "0.1.0"
 
 
 def escape_log(text: str) -> str:
-    """Make ``text`` safe as the printf format pythonfmu passes to the FMI logger.
-
-    Parameters
-    ----------
-    text : str
-        Message.
-
-    Returns
-    -------
-    str
-        ``text`` with every ``%`` doubled, so the logger prints it literally.
-    """
+    """``text`` with every ``%`` doubled: pythonfmu passes a message to the FMI logger as
+    a printf format, which then prints it literally."""
     return text.replace("%", "%%")
 
 
@@ -263,6 +253,8 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
         self._u = {p.name: float(p.start) for p in block_cls.INPUTS}
         self._y = {p.name: float(p.start) for p in block_cls.OUTPUTS}
         self._start_time = 0.0
+        self._time = 0.0
+        """Where the next step starts (s): the start time, then each step's end."""
         self._initializing = False
         self._preview_key: tuple[tuple[str, Any], ...] | None = None
         self._plans: tuple[dict[tuple[int, ...], Any], ...] = ({}, {}, {}, {})
@@ -410,8 +402,9 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
     def setup_experiment(
         self, start_time: float, stop_time: float | None = None, tolerance: float | None = None
     ) -> None:
-        """Keep the start time (s): the Block checks its start inputs at that instant."""
-        self._start_time = float(start_time)
+        """Keep the start time (s): the Block checks its start inputs at that instant, and
+        the first step starts there."""
+        self._start_time = self._time = float(start_time)
 
     def enter_initialization_mode(self) -> None:
         """Initialization Mode: the outputs read from now on are the initial ones."""
@@ -467,9 +460,14 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             self.log(escape_log(text), Fmi2Status.error)
             return False
         try:
+            if not _desc.step_starts_at(current_time, self._time):
+                raise ValueError(
+                    f"invalid step t = {current_time:.15g} s: the instance is at {self._time:.15g} s"
+                )
             if self._state.block is None:
                 self._make_block()
             self._state.block.do_step(current_time, step_size)
+            self._time = current_time + step_size
         except BaseException as exc:
             self._fail(f"do_step at t = {current_time!r} s", exc)
             if not isinstance(exc, Exception):
@@ -514,12 +512,14 @@ class BlockSlave(Fmi2Slave, metaclass=SlaveClass):
             "y": dict(self._y),
             "block": block,
             "failed": self.failed,
+            "time": self._time,
         }
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         """Restore a state from :meth:`_get_fmu_state` (the snapshot stays reusable)."""
         self.params = dict(state["params"])
         self.failed = state["failed"]
+        self._time = state["time"]
         if state["block"] is None:
             self.block = None
             self._u = dict(state["u"])

@@ -1,8 +1,8 @@
 """What every FMU's model description encodes the same way: units, values, structure.
 
 SI base-unit exponents and display units, the text of a start value or bound, and the
-model structure (no direct feedthrough; initial outputs depend on the parameters only).
-One encoding for the Python FMUs' descriptions (:mod:`fmus.capsule_fmu_adapter`) and the
+model structure (no direct feedthrough; initial outputs depend on the parameters only),
+and the one rule both kinds apply to the time of an fmi2DoStep. One encoding for the Python FMUs' descriptions (:mod:`fmus.capsule_fmu_adapter`) and the
 native FMUs' (``harness/fmu/native/description.py``). Inside an FMU this module is stored
 beside the adapter as ``resources/capsule_fmu_description_<bundle hash>.py``.
 """
@@ -43,6 +43,20 @@ without a BaseUnit, which FMI 2.0 allows.
 
 DISPLAY_UNITS: dict[str, tuple[str, float]] = {"rad": ("deg", DEG_PER_RAD)}
 """unit -> (display unit, factor): display value = factor * value."""
+
+STEP_START_TOLERANCE = 1e-9
+"""Relative tolerance (1) on where an fmi2DoStep starts: at the instance's time, the
+start time of fmi2SetupExperiment or the end of its last step, within
+``STEP_START_TOLERANCE * max(1 s, |time|)``. A host that keeps time as a float sum or as
+integer ticks lands within a few ulps of it; a step that starts elsewhere (a host that
+skipped or repeated a step without restoring an FMU state) is refused, as an invalid
+step, because the components' sample instants and states follow the instance's own
+time."""
+
+
+def step_starts_at(t: float, time: float) -> bool:
+    """True when a step from ``t`` (s) starts at the instance's ``time`` (s)."""
+    return abs(t - time) <= STEP_START_TOLERANCE * max(1.0, abs(time))
 
 
 @dataclasses.dataclass(frozen=True)

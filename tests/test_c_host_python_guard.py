@@ -209,6 +209,42 @@ def test_a_restored_fmu_state_brings_back_its_mode(
     assert logged == ["Imu: fmi2DoStep before initialization or after termination"]
 
 
+@pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
+@pytest.mark.parametrize(
+    ("start", "accepted"),
+    [
+        ("0.0020000000000001", True),  # a host's float rounding: within the tolerance
+        ("0.001", False),  # the last step repeated without restoring a state
+        ("0.003", False),  # a step skipped
+        ("0.0020001", False),  # 0.1 us off: far beyond rounding
+    ],
+)
+def test_a_step_starts_at_the_instances_time_in_both_twins(
+    calls_host: Path, extracted: dict[str, Path], tmp_path: Path, start: str, accepted: bool
+) -> None:
+    # Two steps bring the instance to 2 ms; the third starts at `start`.
+    calls = ["setup", "enter", "exit", "step", "step", f"stepfrom:{start}", "step"]
+    native_fmu = build_native_fmu("ImuNative", tmp_path)
+    native = Path(extract(str(native_fmu), unzipdir=str(tmp_path / "native")))
+    twin = run_calls(calls_host, native, *calls)
+    ours = run_calls(calls_host, extracted["Imu"], *calls)
+    assert twin[0] == ours[0] == 0, ours[3][-2000:]
+    expected = ["0"] * 6 + ["0"] if accepted else ["0"] * 5 + ["2", "2"]
+    assert [ln.split()[1] for ln in ours[1]] == [ln.split()[1] for ln in twin[1]] == expected
+    if accepted:
+        assert ours[2] == twin[2] == []
+    else:
+        at = f"invalid step t = {start} s: the instance is at 0.002 s"
+        assert twin[2] == [
+            f"ImuNative: {at}",
+            "ImuNative: not stepped, instance failed before this step",
+        ]
+        assert ours[2] == [
+            f"Imu do_step at t = {float(start)!r} s: ValueError: {at}",
+            "Imu: not stepped, instance failed before this step",
+        ]
+
+
 def test_an_fmu_state_the_model_description_does_not_offer_is_refused(
     calls_host: Path, extracted: dict[str, Path]
 ) -> None:

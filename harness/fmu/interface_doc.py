@@ -115,7 +115,11 @@ def interface_markdown() -> str:
         "feedthrough), parameters are `fixed` (set before initialization) unless `tunable`",
         "(a timed `set` may change them between steps, checked as at initialization: a value",
         "refused keeps the old one). Sampled blocks act at exactly k/rate whatever the",
-        "communication step.",
+        "communication step. A step starts at the instance's time, the start time of",
+        "`fmi2SetupExperiment` or the end of its last step, to the relative tolerance",
+        "`STEP_START_TOLERANCE` of `fmus/capsule_fmu_description.py`; one that starts",
+        "elsewhere is an invalid step: `fmi2Discard`, the reason logged, and the instance",
+        "refuses further steps.",
         "",
     ]
     for name, ct in COMPONENTS.items():

@@ -3,14 +3,17 @@
  * usage: calls <unzipped FMU folder> <modelIdentifier> <GUID> [--no-logger] [--logging-on]
  *              CALL ...
  *
- * CALL is one of: setup, enter, exit, step (from t = 0 by 1 ms each time), terminate,
- * reset, getstate, setstate, freestate, statesize, and getreal:VR, getinteger:VR,
+ * CALL is one of: setup, enter, exit, step (1 ms from the host's time t), stepfrom:T
+ * (1 ms from T s), terminate, reset, getstate, setstate, freestate, statesize, and
+ * getreal:VR, getinteger:VR,
  * getboolean:VR, getstring:VR, setreal:VR=X, setinteger:VR=N, setboolean:VR=N,
  * setstring:VR=TEXT, debug:ON (fmi2SetDebugLogging, ON 0 or 1, no categories) and
  * debug:ON=CATEGORY,... (with those categories). fmi2Instantiate comes first (with a NULL logger given --no-logger,
  * loggingOn given --logging-on), fmi2FreeInstance and dlclose last. Each call prints one line on stdout:
  * "<CALL> <status>", followed by the value read where a get returns fmi2OK. The logger
- * writes each message as one line on stderr. Exit code 0, or 1 where fmi2Instantiate
+ * writes each message as one line on stderr. The host's time t starts at 0, moves to the
+ * end of each step the FMU accepts (fmi2OK or fmi2Warning), goes back to 0 with setup
+ * and reset, and to the state's time with setstate. Exit code 0, or 1 where fmi2Instantiate
  * returns NULL ("instantiate NULL" on stdout) or the library cannot be loaded.
  */
 #include <dlfcn.h>
@@ -39,7 +42,7 @@ int main(int argc, char **argv) {
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2FMUstate state = NULL;
     fmi2Component c;
-    double t = 0.0;
+    double t = 0.0, t_state = 0.0;
     fmi2Boolean logging_on = fmi2False;
     void *lib;
     int a = 4;
@@ -79,21 +82,26 @@ int main(int argc, char **argv) {
         if (IS("setup")) {
             s = SYMBOL(fmi2SetupExperimentTYPE, "fmi2SetupExperiment")(c, fmi2False, 0.0, 0.0,
                                                                         fmi2False, 0.0);
+            t = 0.0;
         } else if (IS("enter")) {
             s = SYMBOL(fmi2EnterInitializationModeTYPE, "fmi2EnterInitializationMode")(c);
         } else if (IS("exit")) {
             s = SYMBOL(fmi2ExitInitializationModeTYPE, "fmi2ExitInitializationMode")(c);
-        } else if (IS("step")) {
-            s = SYMBOL(fmi2DoStepTYPE, "fmi2DoStep")(c, t, 1e-3, fmi2True);
-            t += 1e-3;
+        } else if (IS("step") || IS("stepfrom")) {
+            double from = IS("stepfrom") && arg ? atof(arg + 1) : t;
+            s = SYMBOL(fmi2DoStepTYPE, "fmi2DoStep")(c, from, 1e-3, fmi2True);
+            if (s <= fmi2Warning) t = from + 1e-3;
         } else if (IS("terminate")) {
             s = SYMBOL(fmi2TerminateTYPE, "fmi2Terminate")(c);
         } else if (IS("reset")) {
             s = SYMBOL(fmi2ResetTYPE, "fmi2Reset")(c);
+            t = 0.0;
         } else if (IS("getstate")) {
             s = SYMBOL(fmi2GetFMUstateTYPE, "fmi2GetFMUstate")(c, &state);
+            if (s <= fmi2Warning) t_state = t;
         } else if (IS("setstate")) {
             s = SYMBOL(fmi2SetFMUstateTYPE, "fmi2SetFMUstate")(c, state);
+            if (s <= fmi2Warning) t = t_state;
         } else if (IS("freestate")) {
             s = SYMBOL(fmi2FreeFMUstateTYPE, "fmi2FreeFMUstate")(c, &state);
         } else if (IS("statesize")) {

@@ -8,7 +8,8 @@
  *  - in initialization mode the outputs read are the initial ones computed from the
  *    parameters set so far (fmi2GetReal/fmi2GetInteger initialise a scratch copy);
  *  - outputs change only in fmi2DoStep; a failed step (an input that is not finite,
- *    an invalid step) returns fmi2Discard with the reason logged, and the instance then
+ *    an invalid step: not finite, not positive, or not starting at the instance's
+ *    time, STEP_START_TOLERANCE) returns fmi2Discard with the reason logged, and the instance then
  *    refuses further steps but can still be terminated and freed; it then answers
  *    fmi2GetBooleanStatus(fmi2Terminated) with true, and fmi2GetRealStatus
  *    (fmi2LastSuccessfulTime) with the end of its last successful step, as pythonfmu's
@@ -512,6 +513,14 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
     if (!(isfinite(t) && isfinite(h) && h > 0.0)) {
         fmu_log(inst, fmi2Error, "%s: invalid step t = %.17g s, h = %.17g s", MODEL_IDENTIFIER,
                 t, h);
+        inst->failed = 1;
+        return fmi2Discard;
+    }
+    /* a step starts at the instance's time (fmus/capsule_fmu_description.py, as the
+     * Python FMUs): the models' sample instants and states follow it */
+    if (fabs(t - inst->last_time) > STEP_START_TOLERANCE * fmax(1.0, fabs(inst->last_time))) {
+        fmu_log(inst, fmi2Error, "%s: invalid step t = %.15g s: the instance is at %.15g s",
+                MODEL_IDENTIFIER, t, inst->last_time);
         inst->failed = 1;
         return fmi2Discard;
     }
