@@ -3,7 +3,7 @@
 The pitch mode of the capsule is fast and very lightly damped (1.8-5.3 Hz between
 0 and 30 deg on the diagonal pair, damping ratio of a few 1e-3, from the contact's
 rolling resistance), and its frequency moves with the pitch. A 6-10 Hz controller
-whose measurement is 100-150 ms old (paper II-D) cannot know that mode's phase, so any
+whose measurement is 100-150 ms old (paper III-C) cannot know that mode's phase, so any
 loop gain at the mode adds damping of an unknown sign, and with a resonance of quality
 factor ``1/(2 zeta)`` of a few hundred even a small gain destabilises it. Near the
 surface a current ripple of a milliampere at the mode is enough: the holding current

@@ -1,4 +1,4 @@
-"""The PC 1 end of the TCP/IP link to LabVIEW as a component (paper II-D).
+"""The PC 1 end of the TCP/IP link to LabVIEW as a component (paper II-E).
 
 :class:`LabviewLink` stands in the controller slot: at each sample instant
 ``t_k = k / rate_hz`` it sends an estimate message to PC 2 (protocol:
@@ -45,7 +45,7 @@ from .link import (
     encode_values,
     handshake,
 )
-from .parameters import ScheduleParams
+from .parameters import MpcParams, ScheduleParams
 from .schedule import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 
 LOCKSTEP, FREE_RUNNING = 0, 1
@@ -65,7 +65,7 @@ def _octet(k: int, default: int) -> int:
 
 @dataclass(frozen=True)
 class LinkParams(Parameters):
-    """The PC 1 end of the TCP/IP link (paper II-D).
+    """The PC 1 end of the TCP/IP link (paper II-E).
 
     The peer's address is four Integer octets because FMI parameters of this project
     are Real or Integer; :attr:`host` gives the dotted form.
@@ -79,10 +79,11 @@ class LinkParams(Parameters):
         50100, "1", "TCP port of the peer (or to listen on)", "assumed", low=1, high=65535
     )
     rate_hz: float = parameter(
-        10.0,
+        MpcParams.rate_hz,
         "Hz",
         "exchange rate: an estimate is sent at each k / rate_hz",
-        "paper III-C: 6-10 Hz MPC loop; the scenario sets the controller's communication rate",
+        "= MpcParams.rate_hz (paper III-C: 6-10 Hz MPC loop); the scenario sets the "
+        "controller's communication rate",
         low=0.0,
         low_open=True,
     )

@@ -1,4 +1,4 @@
-"""Wire protocol of the TCP/IP link between the two PCs of the test bed (paper II-D).
+"""Wire protocol of the TCP/IP link between the two PCs of the test bed (paper II-E).
 
 PC 1 runs the camera, the BLE IMU and the EKF and sends the pitch estimate over TCP/IP
 to PC 2, where LabVIEW runs the MPC and commands the four NI 9505 current modules.

@@ -212,7 +212,7 @@ COMPONENTS: dict[str, ComponentType] = {
             "LabviewLink",
             _link,
             "controller",
-            "TCP/IP link to the LabVIEW MPC on PC 2 (paper II-D)",
+            "TCP/IP link to the LabVIEW MPC on PC 2 (paper II-E)",
         ),
     )
 }

@@ -40,7 +40,13 @@ from scipy.linalg import expm
 
 from capsule_cosim.components.base import Block, Parameters, Port, SampleClock, parameter
 from capsule_cosim.components.dynamics import PitchModel
-from capsule_cosim.components.parameters import DIAGONAL, PlantParams
+from capsule_cosim.components.parameters import (
+    DIAGONAL,
+    THETA_REF,
+    MpcParams,
+    PlantParams,
+    ScheduleParams,
+)
 
 
 def balance_slope(model: PitchModel, theta: float) -> float:
@@ -81,15 +87,26 @@ class PidParams(Parameters):
     rate_hz: float = parameter(
         50.0, "Hz", "sample rate 1/T", "the estimator's rate", low=0.0, low_open=True
     )
-    control_start_s: float = parameter(1.0, "s", "control starts", "paper IV-C: t = 1 s", low=0.0)
+    control_start_s: float = parameter(
+        ScheduleParams.control_start_s,
+        "s",
+        "control starts",
+        "= ScheduleParams.control_start_s (paper IV-C: t = 1 s)",
+        low=0.0,
+    )
     u_max: float = parameter(
-        1.0, "A", "amplitude limit |u|", "= MpcParams.u_max (paper III-B)", low=0.0, low_open=True
+        MpcParams.u_max,
+        "A",
+        "amplitude limit |u|",
+        "= MpcParams.u_max (paper III-B)",
+        low=0.0,
+        low_open=True,
     )
     slew_a_per_s: float = parameter(
-        0.5,
+        MpcParams.du_max / MpcParams.design_period_s,
         "A/s",
         "slew limit of the command",
-        "= MpcParams.du_max * MpcParams.rate_hz (NI 9505 slew)",
+        "= MpcParams.du_max / MpcParams.design_period_s (NI 9505 slew)",
         low=0.0,
         low_open=True,
     )
@@ -97,7 +114,7 @@ class PidParams(Parameters):
         1, "1", "1: add the static-balance current at theta_ref", "design option", low=0, high=1
     )
     alpha: float = parameter(
-        1.0,
+        PlantParams.alpha,
         "1",
         "torque-map scale in the feedforward's model",
         "= PlantParams.alpha",
@@ -110,7 +127,7 @@ class PidController(Block):
     """PID pitch controller with static-balance feedforward and the MPC's actuator limits."""
 
     INPUTS = (
-        Port("theta_ref", "rad", "pitch reference", math.radians(30.0), display_unit="deg"),
+        Port("theta_ref", "rad", "pitch reference", THETA_REF, display_unit="deg"),
         Port("theta_hat", "rad", "pitch estimate", display_unit="deg"),
         Port("omega_hat", "rad/s", "pitch-rate estimate"),
         *(Port(f"i{k}", "A", f"measured current of coil {k} (unused)") for k in range(1, 5)),

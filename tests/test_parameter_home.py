@@ -132,3 +132,36 @@ def test_the_ekf_propagates_at_the_imu_rate_from_its_home() -> None:
     field = next(f for f in dataclasses.fields(EkfParams) if f.name == "rate_hz")
     assert field.default is ImuParams.rate_hz
     assert field.metadata["source"] == "= ImuParams.rate_hz"
+
+
+def test_the_run_figure_takes_the_settling_band_from_its_home() -> None:
+    """trajectory.png draws the band the metrics count settling in."""
+    from capsule_cosim.harness.run.figures import plot_trajectory
+
+    default = inspect.signature(plot_trajectory).parameters["band_deg"].default
+    assert default is SETTLING_BAND_DEG
+
+
+def test_the_pid_example_takes_the_mpc_limits_and_the_schedule_from_their_homes() -> None:
+    """examples/pid_controller.py states its limits as the MPC's: it reads them there."""
+    import sys
+    from pathlib import Path
+
+    from capsule_cosim.components.parameters import MpcParams, PlantParams
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    sys.path.insert(0, str(examples))
+    try:
+        from pid_controller import PidController, PidParams
+    finally:
+        sys.path.remove(str(examples))
+    assert _default(PidParams, "u_max") is MpcParams.u_max
+    assert _default(PidParams, "alpha") is PlantParams.alpha
+    assert _default(PidParams, "control_start_s") is ScheduleParams.control_start_s
+    assert _default(PidParams, "slew_a_per_s") == MpcParams.du_max / MpcParams.design_period_s
+    slew_field = next(f for f in dataclasses.fields(PidParams) if f.name == "slew_a_per_s")
+    assert slew_field.metadata["source"].startswith(
+        "= MpcParams.du_max / MpcParams.design_period_s"
+    )
+    port = next(p for p in PidController.INPUTS if p.name == "theta_ref")
+    assert port.start is THETA_REF

@@ -185,14 +185,15 @@ class MpcParams(ScheduleParams, ModelKnowledge, FallbackParams, ReferenceParams)
         0.1,
         "rad/s",
         "largest |omega_hat| at which the pitch counts as at rest for the estimate of d",
-        "design: a tenth of the 10 deg/s reference rate, above the estimate's noise",
+        "design: 5.7 deg/s, about 0.6 of the 10 deg/s reference rate (ref_rate), above the "
+        "estimate's noise",
         low=0.0,
     )
     jitter_s: float = parameter(
         0.0,
         "s",
         "width of the uniform spread of the control period, [1/rate_hz, 1/rate_hz + jitter_s]",
-        "paper II-D: 100-150 ms per iteration (jitter_s = 0.05 at 10 Hz)",
+        "paper III-C and IV-A: 100-150 ms per iteration (jitter_s = 0.05 at 10 Hz)",
         low=0.0,
     )
     jitter_seed: int = parameter(3, "1", "seed of the control-period jitter", "scenario", low=0)

@@ -20,8 +20,9 @@ PATTERNS = {"diagonal": DIAGONAL, "vertical": VERTICAL}
 
 MIN_SUBSTEP_S = 1e-6
 """Shortest integration sub-step a model accepts, s: a thousand sub-steps per 1 ms base
-step, 500 times the plant's default work, where RK4's error is already 1e-7 deg at
-0.25 ms (the plant's ``substep_s``); shorter ones would only make a step take minutes."""
+step, 500 times the plant's default work (``PlantParams.substep_s``, 0.5 ms), where RK4's error
+is already 1.2e-6 deg (1.4e-7 deg at 0.25 ms); shorter ones would only make a step take
+minutes."""
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class PlantParams(Parameters):
         "viscous contact damping of the rolling contact on the silicone surface",
         "literature range: damping ratio c_theta / (2 I_p w_n) = 0.0015 at 30 deg, inside "
         "0.0005-0.012 for rim rolling on Shore A 18 silicone (loss factor 0.05-0.15, "
-        "Greenwood-Tabor hysteresis); the paper's 'low inherent damping' (VI-A) "
+        "Greenwood-Tabor hysteresis); the paper's 'low inherent damping' (IV-C) "
         "(docs/calibration.md, 'Physical model review')",
         low=0.0,
     )
@@ -72,8 +73,8 @@ class PlantParams(Parameters):
         5.0e-4,
         "s",
         "fixed RK4 sub-step inside a communication step",
-        "derived: 6e-7 deg max error over a 10 s oscillation against solve_ivp, "
-        "0.01 deg required (tests/test_plant.py); 0.25 ms cost 1.6x the time for 1e-7 deg; "
+        "derived: 1.2e-6 deg max error over a 10 s oscillation against solve_ivp, "
+        "0.01 deg required (tests/test_plant.py); 0.25 ms cost 1.6x the time for 1.4e-7 deg; "
         "at least 1 us (MIN_SUBSTEP_S)",
         low=MIN_SUBSTEP_S,
         high=0.01,
@@ -101,7 +102,7 @@ class PlantParams(Parameters):
 
     @property
     def m(self) -> float:
-        """m, kg (paper II-A: 7.42 g)."""
+        """m, kg (paper III-A: 7.42 g)."""
         return self.capsule.mass
 
     @property
@@ -145,7 +146,8 @@ class DriverParams(Parameters):
         6.1,
         "ohm",
         "coil resistance",
-        "derived: 1500 turns x pi (20+38)/2 mm of 0.7 mm copper (CoilGeometry.resistance)",
+        "derived: 1500 turns x pi (20+38)/2 mm of 0.7 mm copper (CoilGeometry.resistance): "
+        "6.108 ohm, rounded",
         low=0.0,
         low_open=True,
     )
@@ -153,7 +155,9 @@ class DriverParams(Parameters):
         0.18,
         "H",
         "coil inductance with its iron core",
-        "derived: mu0 mu_eff N^2 A / l with mu_eff = 10 for an open core of aspect 5 (assumed)",
+        "derived: mu0 mu_eff N^2 A / l = 0.187 H with A the mean turn's section pi (29 mm)^2 / 4, "
+        "l = 100 mm and mu_eff = 10 for an open core of aspect 5 (assumed); 0.18 H taken "
+        "(L/R = 29.5 ms with coil_r)",
         low=0.0,
         low_open=True,
     )

@@ -1,4 +1,4 @@
-"""The link between the two PCs of the test bed (paper II-D), seen from this project.
+"""The link between the two PCs of the test bed (paper II-E), seen from this project.
 
 The PC 1 end is a component (:class:`capsule_cosim.components.labview.LabviewLink`,
 protocol in :mod:`capsule_cosim.components.link`). Here are the stand-ins for the other

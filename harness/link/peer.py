@@ -1,4 +1,4 @@
-"""The stand-in for PC 2: this project's MPC answering estimates over the link (paper II-D).
+"""The stand-in for PC 2: this project's MPC answering estimates over the link (paper II-E).
 
 A :class:`ControllerSession` is one connection seen from PC 2: after the hellos it
 steps a fresh controller block (by default :class:`components.controllers.MpcController`

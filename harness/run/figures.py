@@ -8,13 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
+from capsule_cosim.components.parameters import SETTLING_BAND_DEG
+
 
 def plot_trajectory(
     data: Mapping[str, np.ndarray],
     path: Path,
     title: str,
     ref: float | None = None,
-    band_deg: float = 2.5,
+    band_deg: float = SETTLING_BAND_DEG,
 ) -> Path:
     """Pitch (true, estimate, camera) and coil currents against time.
 

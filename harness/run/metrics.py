@@ -15,7 +15,7 @@ from capsule_cosim.components.parameters import SETTLING_BAND_DEG
 
 SETTLING_DWELL_S = 1.0
 """Evidence of staying, s: a record counts as settled only if its final stretch inside
-the band lasts this long (paper IV-D ends a trial at a "sustained oscillation within a
+the band lasts this long (paper IV-A ends a trial at a "sustained oscillation within a
 +-2.5 deg band"; 1 s is five periods of the 5 Hz pitch mode). Without it a lightly
 damped oscillation whose envelope touches the band in the record's last cycle would
 count as settled there."""

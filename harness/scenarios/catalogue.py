@@ -436,7 +436,7 @@ LINK_EXTRA_INPUTS = (
 
 
 def labview_scenario() -> Scenario:
-    """``mpc_ekf_cam1_0to30`` with the MPC on PC 2 behind the link (paper II-D).
+    """``mpc_ekf_cam1_0to30`` with the MPC on PC 2 behind the link (paper II-E).
 
     The component ``link`` (:class:`components.labview.LabviewLink`) takes the
     controller's place, connections and ``theta_ref``; it exchanges at the controller's
