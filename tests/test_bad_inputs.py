@@ -211,6 +211,34 @@ CASES = [
         2,
         (SSD_FILE, "component camera", "../camera.ssv"),
     ),
+    Case(
+        "ssd-stop-before-start",
+        ssd('startTime="0.0" stopTime="20.0"', 'startTime="20.0" stopTime="5.0"'),
+        run_args(),
+        2,
+        (SSD_FILE, "DefaultExperiment stopTime 5.0 s", "startTime 20.0 s"),
+    ),
+    Case(
+        "ssd-parameter-mapping",
+        ssd(
+            '<ssd:ParameterBinding source="resources/plant.ssv"/>',
+            '<ssd:ParameterBinding source="resources/plant.ssv">'
+            '<ssd:ParameterMapping source="resources/plant.ssm"/></ssd:ParameterBinding>',
+        ),
+        run_args(),
+        2,
+        (SSD_FILE, "component plant", "ParameterMapping is not supported"),
+    ),
+    Case(
+        "ssd-binding-prefix",
+        ssd(
+            '<ssd:ParameterBinding source="resources/imu.ssv"/>',
+            '<ssd:ParameterBinding source="resources/imu.ssv" prefix="imu."/>',
+        ),
+        run_args(),
+        2,
+        (SSD_FILE, "component imu", "prefix 'imu.'", "not supported"),
+    ),
     # the command line
     Case(
         "stop-time-not-after-start",

@@ -3,6 +3,8 @@ naming the culprit (``bad_input_cases.check_refused``), before any FMU steps."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from bad_input_cases import (
     BINARY,
     DEG10_50,
@@ -10,6 +12,7 @@ from bad_input_cases import (
     NAME,
     RAD,
     Case,
+    Inputs,
     _param,
     archive_ssv,
     declare_max,
@@ -28,7 +31,35 @@ from test_lut_maxwell import MAP
 
 from capsule_cosim.harness.ssp import SSD_NAME, archive, reader
 
+SSM = b"""<?xml version="1.0" encoding="UTF-8"?>
+<ssm:ParameterMapping xmlns:ssm="http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0">
+  <ssm:MappingEntry source="theta0" target="theta0">
+    <ssc:LinearTransformation factor="0.0" offset="1.2"/>
+  </ssm:MappingEntry>
+</ssm:ParameterMapping>
+"""
+"""A mapping that moves the plant's theta0 to 1.2 rad."""
+
+
+def archive_mapping(i: Inputs) -> Path:
+    """The good archive with a ParameterMapping (and its .ssm) on the plant's binding."""
+    binding = '<ssd:ParameterBinding source="resources/plant.ssv"/>'
+    text = (i.sources / SSD_NAME).read_text()
+    assert binding in text
+    mapped = binding[:-2] + '><ssd:ParameterMapping source="resources/plant.ssm"/>'
+    edited = text.replace(binding, mapped + "</ssd:ParameterBinding>", 1)
+    return ssp({SSD_NAME: edited.encode()}, extra={"resources/plant.ssm": SSM})(i)
+
+
 ARCHIVE_CASES = [
+    Case(
+        "archive-parameter-mapping",
+        archive_mapping,
+        run_fmu(),
+        2,
+        (SSD_NAME, "component plant", "ParameterMapping is not supported"),
+    ),
     Case("archive-not-a-zip", not_a_zip, run_fmu(), 2, (f"{NAME}.ssp", "not a readable")),
     Case(
         "archive-zip-bomb",

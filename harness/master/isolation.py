@@ -167,6 +167,13 @@ class ProcessSlave(Slave):
             reply = conn.recv()
         except (EOFError, OSError) as exc:
             raise SlaveError(self.name, self._t, self._death()) from exc
+        except SlaveError:
+            raise
+        except BaseException:
+            # Left mid-call (a second signal): the child's state is unknown and it may be
+            # hung, so it is not asked to terminate (which waits for it) but killed.
+            self._end(kill=True)
+            raise
         if reply[0] == "error":
             t = reply[1] if not math.isnan(reply[1]) else self._t
             raise SlaveError(self.name, t, reply[2])

@@ -9,12 +9,16 @@ an interruptible system call (a sleep, a blocking read): the master then reports
 hang, naming the component and the simulated time. A step stuck in native code that
 ignores signals does not return even then; after a grace period the watchdog calls
 ``on_stuck`` from its own thread (the command line writes what ran, removes its
-temporary folders and ends the process there).
+temporary folders and ends the process there). Started from another thread (a Dask
+worker's), where no signal handler runs, the watchdog raises :class:`StepTimeout` in
+that thread as an asynchronous exception instead, which ends a step stuck in Python
+code; a step stuck in a blocking call or in native code is left to ``on_stuck``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import signal
 import threading
 import time as _time
@@ -120,6 +124,7 @@ class StepWatchdog:
         self._main = threading.main_thread().ident
         self._previous: Any = None
         self._handler_installed = False
+        self._runner: int | None = None
 
     def __enter__(self) -> StepWatchdog:
         self.start()
@@ -138,6 +143,8 @@ class StepWatchdog:
         if self.interrupt and threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(INTERRUPT, self._interrupted)
             self._handler_installed = True
+        elif self.interrupt:
+            self._runner = threading.get_ident()
         self._thread = threading.Thread(target=self._watch, name="step-watchdog", daemon=True)
         self._thread.start()
 
@@ -149,6 +156,9 @@ class StepWatchdog:
         if self._handler_installed:
             signal.signal(INTERRUPT, self._previous)
             self._handler_installed = False
+        if self._runner is not None and self._runner == threading.get_ident():
+            _async_raise(self._runner, None)  # an interrupt not yet delivered is dropped
+            self._runner = None
 
     def _interrupted(self, signum: int, frame: FrameType | None) -> None:
         if self.hang is not None and not self._done.is_set():
@@ -177,5 +187,14 @@ class StepWatchdog:
         if self._handler_installed and self._main is not None:
             with contextlib.suppress(OSError, ValueError):
                 signal.pthread_kill(self._main, INTERRUPT)
+        elif self._runner is not None:
+            _async_raise(self._runner, StepTimeout)
         if not self._done.wait(self.grace_s) and self.on_stuck is not None:
             self.on_stuck(self.hang)
+
+
+def _async_raise(thread: int, exc: type[BaseException] | None) -> None:
+    """Raise ``exc`` in the thread ``thread`` at its next bytecode (None: cancel it)."""
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(
+        ctypes.c_ulong(thread), None if exc is None else ctypes.py_object(exc)
+    )

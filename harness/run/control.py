@@ -108,6 +108,11 @@ class RunControl:
         if self.stop is not None:
             execution.halt = self.stop.reason
 
+    @property
+    def signal_count(self) -> int:
+        """SIGINT and SIGTERM received while :meth:`signals` was in force."""
+        return self._signals
+
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self._signals += 1
         if self._signals > 1:

@@ -327,6 +327,10 @@ def _record(
     record: SparseRecord = sinks["record"]
     data = record.arrays()
     result = dataclasses.replace(result, data=data)
+    if result.error is not None and control.stop is not None and control.signal_count > 1:
+        # The second signal raised inside an FMU's step, which the FMU reports as its own
+        # failure: the run was interrupted, the component is not at fault.
+        result = dataclasses.replace(result, error=None, stop=control.stop)
     extra = {}
     if pacer is not None:
         extra = {

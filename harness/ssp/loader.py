@@ -300,6 +300,11 @@ def _check(
     stop_text = DEFAULT_STOP if doc.stop_time is None else doc.stop_time
     start = _fraction(start_text, "startTime", doc.label, False)
     stop = _fraction(stop_text, "stopTime", doc.label)
+    if doc.stop_time is not None and stop <= start:
+        raise UserError(
+            f"file {doc.label}: DefaultExperiment stopTime {stop_text} s is not after "
+            f"its startTime {start_text} s"
+        )
     base = _fraction(
         doc.base_step or DEFAULT_BASE_STEP, "FixedStepAlgorithm baseStepSize", doc.label
     )

@@ -355,6 +355,17 @@ def _check_bindings(el: etree._Element, where: str, members: _Members) -> list[s
         member = PurePosixPath(src)
         if member.is_absolute() or ".." in member.parts:
             raise UserError(f"{where}: parameter source {src!r} must be a relative archive member")
+        # Both change which variable a value reaches (or the value): not applied, so refused.
+        if b.get("prefix"):
+            raise UserError(
+                f"{where}: parameter binding {src}: prefix {b.get('prefix')!r} is not "
+                "supported; name the variables in the .ssv as the FMU does"
+            )
+        if b.find("ssd:ParameterMapping", NS) is not None:
+            raise UserError(
+                f"{where}: parameter binding {src}: a ParameterMapping is not supported; "
+                "give the values in the .ssv under the variables' own names"
+            )
         if not members.has(src):
             raise UserError(f"{where}: parameter set {src} is missing")
         label = f"{members.label}/{src}"

@@ -23,6 +23,7 @@ import contextlib
 import dataclasses
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -190,6 +191,17 @@ def build_variant(cell: Cell, root: Path, backend: str, work: Path) -> LoadedSce
     return load_scenario(work, backend=backend)
 
 
+def end_worker(error: SlaveError) -> None:
+    """End this process: a cell's step that ignored the watchdog holds its thread for ever.
+
+    Called from the watchdog's thread. The Dask nanny starts a new worker, and the cell,
+    run again elsewhere, ends as a lost worker's after Dask's retries.
+    """
+    print(f"capsule-cosim sweep worker: {error}; ending this worker", file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(1)
+
+
 def describe(exc: BaseException) -> str:
     """One line for a failure: the message of a user or slave error, else type and message."""
     if isinstance(exc, UserError | SlaveError):
@@ -227,7 +239,11 @@ def run_cell(cell: Cell, settings: CellSettings, payload: Payload) -> dict[str, 
         loaded = build_variant(cell, root, settings.backend, work / "scenario")
         try:
             result = run_loaded(
-                loaded, settings.backend, stop_time=settings.stop_time, exchange=settings.exchange
+                loaded,
+                settings.backend,
+                stop_time=settings.stop_time,
+                exchange=settings.exchange,
+                on_stuck=end_worker,
             )
             ref, t0 = judged_target(loaded, settings.stop_time)
         finally:
