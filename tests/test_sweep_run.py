@@ -171,3 +171,41 @@ def test_a_bad_spec_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert proc.stderr.strip() == (
         f"capsule-cosim sweep: error: file {path}: stop_time: 'soon' is not a number"
     )
+
+
+class LosingClient:
+    """A client whose scatter fails ``losses`` times as a worker lost mid-broadcast does."""
+
+    def __init__(self, losses: int) -> None:
+        self.losses = losses
+        self.scatters = 0
+        self.waits = 0
+
+    def scatter(self, payload: Any, broadcast: bool, hash: bool) -> str:
+        self.scatters += 1
+        if self.scatters <= self.losses:
+            raise KeyError("tcp://127.0.0.1:46435")
+        return f"future of {payload}"
+
+    def wait_for_workers(self, n: int) -> None:
+        self.waits += 1
+
+
+def test_a_worker_lost_while_the_scenario_is_broadcast_is_tried_again() -> None:
+    from capsule_cosim.harness.sweep.runner import SCATTER_TRIES, _broadcast
+
+    c = LosingClient(SCATTER_TRIES - 1)
+    assert _broadcast(c, NAME, "payload") == "future of payload"
+    assert (c.scatters, c.waits) == (SCATTER_TRIES, SCATTER_TRIES - 1)
+
+
+def test_a_cluster_that_keeps_losing_workers_is_one_line() -> None:
+    from capsule_cosim.harness.master import UserError
+    from capsule_cosim.harness.sweep.runner import SCATTER_TRIES, _broadcast
+
+    with pytest.raises(UserError) as err:
+        _broadcast(LosingClient(SCATTER_TRIES), NAME, "payload")
+    assert str(err.value) == (
+        f"sweep: the cluster lost a worker while receiving scenario {NAME} "
+        f"({SCATTER_TRIES} attempts): KeyError: 'tcp://127.0.0.1:46435'"
+    )

@@ -410,6 +410,27 @@ def run_sweep(
     )
 
 
+SCATTER_TRIES = 3
+"""Attempts at giving the workers a scenario: a worker lost meanwhile fails one (its
+nanny starts another, or the cluster goes on with the others)."""
+
+
+def _broadcast(client: Any, name: str, payload: Any) -> Any:
+    """``payload`` on every worker, as one future (UserError when the cluster keeps
+    losing workers while receiving it)."""
+    for attempt in range(1, SCATTER_TRIES + 1):
+        try:
+            return client.scatter(payload, broadcast=True, hash=False)
+        except Exception as exc:
+            if attempt == SCATTER_TRIES:
+                raise UserError(
+                    f"sweep: the cluster lost a worker while receiving scenario {name} "
+                    f"({SCATTER_TRIES} attempts): {type(exc).__name__}: {exc}"
+                ) from None
+            client.wait_for_workers(1)
+    raise AssertionError("unreachable")
+
+
 def _gather(
     client: Any,
     todo: list[Cell],
@@ -420,7 +441,7 @@ def _gather(
 ) -> None:
     """Submit every cell, record each result as it completes."""
     payloads = {
-        name: client.scatter(bases[name].payload, broadcast=True, hash=False)
+        name: _broadcast(client, name, bases[name].payload)
         for name in dict.fromkeys(c.scenario for c in todo)
     }
     run = uuid.uuid4().hex[:8]  # a rerun's tasks never meet an earlier run's
