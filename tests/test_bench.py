@@ -283,6 +283,11 @@ def test_the_sweep_scaling_is_reported_with_its_goals() -> None:
             "--stop-time 0.0005: not a whole number of base steps of 0.001 s after the start "
             "of mpc_ekf_cam1_0to30",
         ),
+        (
+            1e6,  # 2e9 component steps: hours of wall time, as `capsule-cosim run` refuses
+            "mpc_ekf_cam1_0to30.ssp: stop time 1e+06 s means 2.16e+09 component steps, at "
+            "least 2.4 h of wall time; add --yes to run it",
+        ),
     ],
 )
 def test_a_bad_stop_time_is_refused_before_anything_runs(
@@ -295,5 +300,5 @@ def test_a_bad_stop_time_is_refused_before_anything_runs(
     config = BenchConfig(out=out, stop_time=stop, peers=False, sweep=False, native=False)
     with pytest.raises(UserError) as info:
         run_bench(config)
-    assert str(info.value) == needle
+    assert str(info.value).endswith(needle)
     assert not out.exists()

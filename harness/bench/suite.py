@@ -46,6 +46,7 @@ from capsule_cosim.harness.bench.native import bench_native
 from capsule_cosim.harness.bench.report import evaluate_goals, json_default, markdown
 from capsule_cosim.harness.bench.sweep_scaling import bench_sweep_scaling
 from capsule_cosim.harness.master import TimeError, UserError, to_fraction
+from capsule_cosim.harness.run.control import check_projection
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, parse_name
 from capsule_cosim.harness.ssp import load_scenario
 from capsule_cosim.harness.workspace import prepare_out
@@ -82,6 +83,9 @@ class BenchConfig:
         Measure the sweep scaling on Dask (1 and 2 workers).
     native : bool
         Measure native physics against Python (needs a C compiler, else skipped).
+    confirmed : bool
+        Run even if one run of the scenario is projected over an hour of wall time (as
+        ``capsule-cosim run --yes``).
     """
 
     out: Path = Path("bench")
@@ -93,6 +97,7 @@ class BenchConfig:
     profile: bool = False
     sweep: bool = True
     native: bool = True
+    confirmed: bool = False
 
     def repetitions(self) -> int:
         """Repetitions of each measurement."""
@@ -105,8 +110,9 @@ class BenchConfig:
         return QUICK_STOP_S if self.quick else FULL_STOP_S
 
 
-def _scenario_info(archive: Path, stop: float) -> dict[str, Any]:
-    """The scenario's entry of ``bench.json``; UserError if ``stop`` is off its base steps."""
+def _scenario_info(archive: Path, stop: float, confirmed: bool) -> dict[str, Any]:
+    """The scenario's entry of ``bench.json``; UserError if ``stop`` is off its base steps,
+    or if one run to ``stop`` is projected over an hour and not ``confirmed``."""
     loaded = load_scenario(archive, backend="fmu")
     try:
         s = loaded.scenario
@@ -120,6 +126,7 @@ def _scenario_info(archive: Path, stop: float) -> dict[str, Any]:
                 f"--stop-time {stop:g}: not a whole number of base steps of "
                 f"{float(s.base_step):g} s after the start of {s.name}"
             )
+        check_projection(loaded, exact, "fmu", confirmed)
         return {
             "name": s.name,
             "archive": str(archive),
@@ -150,8 +157,9 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
     ------
     UserError
         Repetitions below 1, a stop time that is not positive and finite or not on the
-        scenario's base steps, a scenario that is not an archive, or an archive that
-        changed while the benchmark started.
+        scenario's base steps, a scenario that is not an archive, an archive that
+        changed while the benchmark started, or one run projected over an hour of wall
+        time and not confirmed.
     """
     reps, stop = config.repetitions(), config.stop()
     if reps < 1:
@@ -159,7 +167,7 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
     if not (math.isfinite(stop) and stop > 0):
         raise UserError(f"--stop-time {stop:g}: must be a positive number of seconds")
     archive = resolve_archive(config.scenario)
-    scenario = _scenario_info(archive, stop)
+    scenario = _scenario_info(archive, stop, config.confirmed)
     case = _mpc_case(scenario["name"])
     out = prepare_out(config.out)
     t_start = time.perf_counter()

@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=f"co-simulation stop time, s (default {FULL_STOP_S:g})",
     )
+    parser.add_argument(
+        "--yes",
+        action="store_true",
+        help="run even if one run of the scenario is projected over 1 h of wall time",
+    )
     parser.add_argument("--no-peers", action="store_true", help="skip libcosim and fmpy.ssp")
     parser.add_argument(
         "--no-sweep", action="store_true", help="skip the sweep-scaling measurement on Dask"
@@ -71,6 +76,7 @@ def main(args: argparse.Namespace) -> int:
         profile=args.profile,
         sweep=not args.no_sweep,
         native=not args.no_native,
+        confirmed=args.yes,
     )
     print(markdown(run_bench(config)))
     return 0
