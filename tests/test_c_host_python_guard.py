@@ -4,8 +4,9 @@ The host ``tests/c_host/calls.c`` makes the FMI calls it is given, in order, and
 each status. A call the Python FMU's binary refuses returns fmi2Error (3) with one
 message at ``logStatusError``, in the native twin's words, and the instance goes on as
 if the call had not been made. A value the adapter refuses (a parameter out of range, a
-tunable parameter's value) is fmi2Error too, with the adapter's message, which reaches
-the host with logging off; the other messages follow the host's logging setting. The
+tunable parameter's value) is fmi2Error too, with the adapter's message, and a fixed
+parameter set in Step Mode is ignored with fmi2Warning and a warning; both reach the host
+with logging off, and the other messages follow the host's logging setting. The
 host setup is the one of ``test_c_host_python.py`` (``PYTHONPATH`` alone).
 """
 
@@ -193,7 +194,7 @@ def test_without_a_logger_the_instance_runs_and_logs_nothing(
         calls_host, extracted["Imu"], *calls, logger=False, logging_on=True
     )
     assert (code, stderr) == (0, "")
-    assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "0", "3", "0"]
+    assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "1", "3", "0"]
     _, _, _, with_logger = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
     warning = "[calls] logStatusWarning (1): Imu: parameter seed is fixed after initialization"
     assert warning in with_logger.splitlines()
@@ -276,6 +277,7 @@ def test_the_refusals_are_the_native_twins(
         f"setreal:{vr['acc_noise']}=0.01",
         "exit",
         f"setreal:{vr['omega']}=0.2",
+        f"setinteger:{vr['seed']}=3",  # fixed by now: ignored with a warning
         f"getinteger:{vr['gyro']}",
         f"setreal:{vr['sample']}=1",
         f"setinteger:{vr['acc_x']}=1",
@@ -296,6 +298,9 @@ def test_the_refusals_are_the_native_twins(
     assert status.count("3") == 10
     assert len(ours[2]) == (10 if logger else 0)
     assert ours[2] == [m.replace("ImuNative", "Imu", 1) for m in twin[2]]
+    warned = [[ln for ln in run[3].splitlines() if ln.startswith(WARNED)] for run in (ours, twin)]
+    assert warned[0] == [m.replace("ImuNative", "Imu", 1) for m in warned[1]]
+    assert len(warned[0]) == (1 if logger else 0)
     assert bool(ours[3]) is bool(twin[3]) is logger  # without a logger: nothing on stderr
 
 
@@ -339,25 +344,29 @@ NOT_FINITE = (
 """The adapter's error message for the first step with omega = nan."""
 
 
-def test_with_logging_off_only_the_error_messages_reach_the_host(
+def test_with_logging_off_the_warnings_and_errors_reach_the_host(
     calls_host: Path, extracted: dict[str, Path]
 ) -> None:
+    # A call that returns fmi2Warning or fmi2Error has called the logger (FMI 2.0, the
+    # status codes), as the native FMUs do.
     vr = refs(extracted["Imu"])
     late = f"setinteger:{vr['seed']}=3"  # a warning: the parameter is fixed by now
     calls = ["setup", "enter", "exit", late, f"setreal:{vr['omega']}=nan", "step", "terminate"]
-    code, lines, _, stderr = run_calls(calls_host, extracted["Imu"], *calls)
-    assert code == 0, stderr[-2000:]
-    assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "0", "0", "2", "0"]
-    assert stderr.splitlines() == [LOGGED + NOT_FINITE]
-    _, _, _, logging_on = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
     warning = WARNED + "Imu: parameter seed is fixed after initialization"
-    assert logging_on.splitlines() == [warning, LOGGED + NOT_FINITE]
+    for logging_on in (False, True):
+        code, lines, _, stderr = run_calls(
+            calls_host, extracted["Imu"], *calls, logging_on=logging_on
+        )
+        assert code == 0, stderr[-2000:]
+        assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "1", "0", "2", "0"]
+        assert stderr.splitlines() == [warning, LOGGED + NOT_FINITE]
 
 
-def test_with_logging_on_the_hosts_categories_select_all_but_errors(
+def test_the_hosts_categories_hold_back_no_warning_or_error(
     calls_host: Path, extracted: dict[str, Path]
 ) -> None:
-    # Each fixed parameter set in Step Mode is a warning naming it.
+    # Each fixed parameter set in Step Mode is a warning naming it, whatever the switch
+    # and the categories.
     vr = refs(extracted["Imu"])
     calls = ["setup", "enter", "exit"]
     calls += ["debug:1=logStatusError", f"setreal:{vr['acc_noise']}=0.1"]
@@ -367,10 +376,14 @@ def test_with_logging_on_the_hosts_categories_select_all_but_errors(
     calls += ["debug:1=logStatusWarning", f"setreal:{vr['omega']}=nan", "step"]
     code, lines, _, stderr = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
     assert code == 0, stderr[-2000:]
-    assert [ln.split()[1] for ln in lines] == ["0"] * (len(calls) - 1) + ["2"]
+    sets = [k for k, call in enumerate(calls) if call.startswith("setreal:")][:-1]
+    expected = ["1" if k in sets else "0" for k in range(len(calls) - 1)] + ["2"]
+    assert [ln.split()[1] for ln in lines] == expected
     assert stderr.splitlines() == [
-        WARNED + "Imu: parameter gyro_noise is fixed after initialization",
-        WARNED + "Imu: parameter acc_offset_x is fixed after initialization",
+        *(
+            WARNED + f"Imu: parameter {name} is fixed after initialization"
+            for name in ("acc_noise", "gyro_noise", "latency_s", "acc_offset_x")
+        ),
         LOGGED + NOT_FINITE,
     ]
 

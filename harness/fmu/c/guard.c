@@ -189,6 +189,7 @@ static void guard_log(fmi2ComponentEnvironment env, fmi2String instanceName, fmi
     char small[1024], *text;
     (void)instanceName;
     if (status >= fmi2Error) g->errors++;
+    else if (status == fmi2Warning) g->warnings++;
     else if (!g->logging_on || !category_passes(g, category)) return;
     text = host_text(message ? message : "", small, sizeof small);
     g->host.logger(g->host.componentEnvironment, g->name, status, category,
@@ -255,8 +256,15 @@ int guard_set_logging(Guard *g, int on, size_t n, const fmi2String categories[])
     return 0;
 }
 
-fmi2Status guard_status(const Guard *g, unsigned long errors_before, fmi2Status status) {
-    return status <= fmi2Warning && g->errors != errors_before ? fmi2Error : status;
+LogCount guard_count(const Guard *g) {
+    LogCount count = {g->errors, g->warnings};
+    return count;
+}
+
+fmi2Status guard_status(const Guard *g, LogCount before, fmi2Status status) {
+    if (status <= fmi2Warning && g->errors != before.errors) return fmi2Error;
+    if (status == fmi2OK && g->warnings != before.warnings) return fmi2Warning;
+    return status;
 }
 
 void escape_percent(const char *text, char *out, size_t size) {

@@ -50,8 +50,10 @@ typedef struct {
  * given the guard's logger, with its logging always on, and the guard applies the host's
  * logging switch and categories itself: a message goes to the host's logger when the
  * host turned logging on and its category passes the host's list (pythonfmu's rule: an
- * empty list passes all), and always when its status is fmi2Error or fmi2Fatal. Those
- * are counted, so that a call during which pythonfmu logged one returns fmi2Error.
+ * empty list passes all), and always when its status is fmi2Warning or worse, as the
+ * native FMUs send theirs. Those are counted, so that a call during which pythonfmu
+ * logged an error returns fmi2Error, and one during which it logged only a warning
+ * returns fmi2Warning.
  * pythonfmu keeps a pointer to the callbacks it is given: they live here, as long as its
  * instance. */
 typedef struct {
@@ -63,7 +65,8 @@ typedef struct {
     int logging_on;      /* the host's switch, from fmi2Instantiate or fmi2SetDebugLogging */
     size_t n_categories; /* and its categories, none: all */
     char **categories;
-    unsigned long errors; /* messages pythonfmu logged with status fmi2Error or fmi2Fatal */
+    unsigned long errors;   /* messages pythonfmu logged with status fmi2Error or fmi2Fatal */
+    unsigned long warnings; /* and with status fmi2Warning */
     const char *model;
     char name[]; /* the instance's */
 } Guard;
@@ -80,9 +83,18 @@ void guard_free(Guard *g);
  * a NULL category or no memory for the copy. */
 int guard_set_logging(Guard *g, int on, size_t n, const fmi2String categories[]);
 
+/* The counts of pythonfmu's messages before a call (guard_status). */
+typedef struct {
+    unsigned long errors, warnings;
+} LogCount;
+
+LogCount guard_count(const Guard *g);
+
 /* status, or fmi2Error where it is fmi2OK or fmi2Warning and pythonfmu logged an error
- * since its count was errors_before: how pythonfmu's adapter refuses a value. */
-fmi2Status guard_status(const Guard *g, unsigned long errors_before, fmi2Status status);
+ * since the count before: how pythonfmu's adapter refuses a value; or fmi2Warning where
+ * it is fmi2OK and pythonfmu logged a warning (a fixed parameter set in Step Mode,
+ * ignored). */
+fmi2Status guard_status(const Guard *g, LogCount before, fmi2Status status);
 
 /* A refused call: the message to the host's logger, at category logStatusError. */
 void guard_refuse(const Guard *g, const char *fmt, ...);

@@ -34,7 +34,8 @@
  * in Step Mode) with an error message, as an exception would be fmi2Fatal, and pythonfmu
  * returns fmi2OK: the guard receives pythonfmu's messages (guard.h), and such a call
  * returns fmi2Error, as the native FMUs' does; an error message reaches the host's
- * logger whether or not the host turned logging on. The variables come from
+ * logger whether or not the host turned logging on, and so does a warning (a fixed
+ * parameter set in Step Mode, ignored: fmi2Warning, as the native FMUs'). The variables come from
  * the table the build writes into the FMU's resources (guard.h), read at each
  * fmi2Instantiate from beside this library, so that it is this FMU's whatever resource
  * location the host passes. A host that gives no logger gets a silent one in its
@@ -263,11 +264,11 @@ FMI2_Export void finalizePythonInterpreter(void) {
 #define ACCESS(name, value_type, type, set)                                                 \
     FMI2_Export fmi2Status fmi2##name(fmi2Component c, const fmi2ValueReference vr[],       \
                                       size_t n, value_type value[]) {                       \
-        unsigned long errors;                                                               \
+        LogCount before;                                                                    \
         GUARD(c);                                                                           \
         if (guard_refused(g, vr, n, type, set, "fmi2" #name)) return fmi2Error;             \
-        errors = g->errors;                                                                 \
-        return guard_status(g, errors, loader.name(g->inner, vr, n, value));                \
+        before = guard_count(g);                                                            \
+        return guard_status(g, before, loader.name(g->inner, vr, n, value));                \
     }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c) {
@@ -302,14 +303,14 @@ FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
  * Initialization Mode, as the native FMUs'. */
 FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     fmi2Status status;
-    unsigned long errors;
+    LogCount before;
     GUARD(c);
     if (g->mode != MODE_INITIALIZATION) {
         guard_refuse(g, "%s: fmi2ExitInitializationMode outside initialization mode", model);
         return fmi2Error;
     }
-    errors = g->errors;
-    status = guard_status(g, errors, loader.ExitInitializationMode(g->inner));
+    before = guard_count(g);
+    status = guard_status(g, before, loader.ExitInitializationMode(g->inner));
     if (status <= fmi2Warning) g->mode = MODE_STEPPING;
     return status;
 }
