@@ -43,6 +43,7 @@ from pid_controller import balance_slope
 from capsule_cosim.components.dynamics import PitchModel, actuated_jacobian
 from capsule_cosim.components.estimators import CameraOnlyEstimator
 from capsule_cosim.components.parameters import (
+    SETTLING_BAND_DEG,
     CameraOnlyParams,
     CameraParams,
     DriverParams,
@@ -52,6 +53,8 @@ from capsule_cosim.components.sensors import Camera
 
 MS_MAX = 1.4
 """Maximum sensitivity allowed, 1 (Astrom and Hagglund's robust choice)."""
+EXCITATION_DEG = SETTLING_BAND_DEG / 5.0
+"""Largest excitation of the pitch mode by the prefilter, deg: a fifth of the settling band."""
 
 
 def linear_plant(theta_ref: float) -> control.StateSpace:
@@ -325,7 +328,9 @@ def design(
     return Design(
         kp=kp,
         ki=ki,
-        ref_bandwidth_rad_s=reference_bandwidth(0.0, math.radians(path_deg[-1]), math.radians(0.5)),
+        ref_bandwidth_rad_s=reference_bandwidth(
+            0.0, math.radians(path_deg[-1]), math.radians(EXCITATION_DEG)
+        ),
         ms={a: loop.fits(kp, ki)[1] for a, loop in zip(path_deg, loops, strict=True)},
         crossover_rad_s={
             a: loop.crossover(kp, ki) for a, loop in zip(path_deg, loops, strict=True)

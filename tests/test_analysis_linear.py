@@ -144,6 +144,18 @@ def test_mpc_gain_at_the_reference_equilibrium() -> None:
     assert fb.i_eq_slope == pytest.approx(slope, rel=1e-6)
 
 
+def test_the_fixed_point_without_the_input_target_is_offset_or_refused() -> None:
+    # Without the input target the R u^2 term leaves an offset: a small R gives a
+    # steady state below theta_ref; with the design's R there is none within the span,
+    # and the analysis must say so rather than linearise at theta_ref.
+    th0 = math.radians(30.0)
+    small = dataclasses.replace(MpcParams(), input_target=0, R=0.1)
+    assert math.radians(28.0) < an.mpc_fixed_point(small, th0) < th0 - math.radians(0.5)
+    design_r = dataclasses.replace(MpcParams(), input_target=0)
+    with pytest.raises(ValueError, match="holds the plant at no pitch within 5 deg"):
+        an.mpc_fixed_point(design_r, th0)
+
+
 def test_low_pass_step_matches_the_component() -> None:
     dt = 0.02
     A, b = an.low_pass_step(1.0, dt)

@@ -112,3 +112,11 @@ def test_table_round_trip(tmp_path: Path, coarse: fe_model.GenerationResult) -> 
     back = ActuationTable.from_csv(path)
     assert np.array_equal(back.tau, coarse.table.tau)
     assert back.provenance["dofs"] == coarse.table.provenance["dofs"]
+
+
+def test_a_solve_stopped_at_its_iteration_limit_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(fe_model, "CG_MAX_ITERATIONS", 3)
+    with pytest.raises(fe_model.SolverFailedError, match="FE solve of coil 1: CG stopped after"):
+        fe_model.solve_coil_fields(settings=fe_model.COARSE)

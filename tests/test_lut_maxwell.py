@@ -14,6 +14,7 @@ from capsule_cosim.components.actuation import ActuationTable, TableError
 from capsule_cosim.components.geometry import CapsuleGeometry
 from capsule_cosim.components.magnetics.maxwell import (
     MaxwellFormatError,
+    import_maxwell_table,
     parse_unit,
     read_maxwell_csv,
 )
@@ -76,6 +77,23 @@ def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:
 @pytest.fixture
 def good(tmp_path: Path) -> Path:
     return _write(tmp_path / "maxwell.csv", HEADER, _rows())
+
+
+def test_the_library_import_checks_the_layout_and_the_pitch_range(
+    good: Path, tmp_path: Path
+) -> None:
+    # What `capsule-cosim lut import` writes is what the library's import returns, with
+    # the same refusals for a script that imports an export itself.
+    t = import_maxwell_table(good, MAP)
+    assert np.array_equal(t.tau, read_maxwell_csv(good, MAP).tau)
+    semicolons = tmp_path / "semicolons.csv"
+    semicolons.write_text(good.read_text().replace(",", ";"))
+    with pytest.raises(TableError, match="separated by semicolons, not commas"):
+        import_maxwell_table(semicolons, MAP)
+    half = _write(tmp_path / "half.csv", HEADER, _rows()[: len(DEG) // 2 + 1])
+    read_maxwell_csv(half, MAP)  # a readable export ...
+    with pytest.raises(TableError, match="covers 0 to 45 deg, but the table must cover 0 to 90"):
+        import_maxwell_table(half, MAP)  # ... that does not span the pitch range
 
 
 def test_units() -> None:

@@ -50,7 +50,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -81,6 +81,46 @@ def fea_requirements() -> list[str]:
 
 class SolverMissingError(RuntimeError):
     """NGSolve (the optional ``fea`` extra) is not installed."""
+
+
+class SolverFailedError(RuntimeError):
+    """A CG solve stopped short of its tolerance: its field is not the FE solution."""
+
+
+CG_MAX_ITERATIONS = 2000
+"""Iterations a coil's CG solve may take (BDDC needs tens on the paper's meshes)."""
+
+
+def require_converged(residuals: Sequence[float], tol: float, what: str) -> None:
+    """Refuse a CG solve whose last residual is not within ``tol`` of its first.
+
+    NGSolve's ``CGSolver`` stops at its iteration limit (or on a breakdown) without
+    a word when it does not print its rates, and leaves its last iterate in the
+    solution vector: a table computed from it would look like any other.
+
+    Parameters
+    ----------
+    residuals : sequence of float
+        The solver's preconditioned residual norms, first to last (``solver.residuals``).
+    tol : float
+        Relative residual the solve was asked for.
+    what : str
+        The solve, for the message (e.g. ``'coil 2'``).
+
+    Raises
+    ------
+    SolverFailedError
+        The last residual exceeds ``tol`` times the first, or is not a number.
+    """
+    if not residuals or residuals[0] == 0.0:
+        return  # a zero right-hand side: the zero field is exact
+    ratio = residuals[-1] / residuals[0]
+    if ratio <= tol:
+        return
+    raise SolverFailedError(
+        f"FE solve of {what}: CG stopped after {len(residuals)} iterations at relative "
+        f"residual {ratio:.3g}, above its tolerance {tol:g}"
+    )
 
 
 @dataclass(frozen=True)
@@ -244,6 +284,8 @@ def solve_coil_fields(
     ------
     SolverMissingError
         NGSolve is not installed.
+    SolverFailedError
+        A coil's CG solve did not reach ``tol`` (:func:`require_converged`).
     """
     ngsolve, _ = _import_ngsolve()
     ng = ngsolve
@@ -294,9 +336,10 @@ def solve_coil_fields(
             f = ng.LinearForm(jcf * v * ng.dx(bonus_intorder=2)).Assemble()
             gf = ng.GridFunction(fes)
             solver = ng.solvers.CGSolver(
-                mat=a_form.mat, pre=pre.mat, tol=tol, maxiter=2000, printrates=False
+                mat=a_form.mat, pre=pre.mat, tol=tol, maxiter=CG_MAX_ITERATIONS, printrates=False
             )
             gf.vec.data = solver * f.vec
+            require_converged(solver.residuals, tol, f"coil {k + 1}")
             iters.append(solver.iterations)
             gfs.append(gf)
         t_solve = time.perf_counter() - t2

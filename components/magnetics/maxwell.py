@@ -45,7 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..actuation import N_COILS, N_MAGNETS, ActuationTable, TableError
+from ..actuation import (
+    N_COILS,
+    N_MAGNETS,
+    ActuationTable,
+    TableError,
+    check_import_layout,
+    check_pitch_coverage,
+)
 from ..geometry import CapsuleGeometry
 
 
@@ -263,6 +270,36 @@ def read_export_text(path: str | Path) -> str:
         line = text.count("\n", 0, nul) + 1
         raise MaxwellFormatError(f"{path}:{line}: NUL character: not a text file")
     return text
+
+
+def import_maxwell_table(
+    path: str | Path,
+    mapping: str | Mapping[str, str] | None = None,
+    angle_column: str | None = None,
+    current: float = 1.0,
+    capsule: CapsuleGeometry | None = None,
+) -> ActuationTable:
+    """A Maxwell export as a table the plant can load: :func:`read_maxwell_csv` between
+    the checks of the file and of the pitch range.
+
+    The encoding is checked first (:func:`read_export_text`): the layout check
+    (:func:`components.actuation.check_import_layout`) reads the header with
+    undecodable bytes replaced, and would name a separator inside a UTF-16 file. The
+    table must then span the capsule's pitch range
+    (:func:`components.actuation.check_pitch_coverage`). Parameters as
+    :func:`read_maxwell_csv`.
+
+    Raises
+    ------
+    TableError
+        A :class:`MaxwellFormatError`, a header not separated by commas, or a table
+        that does not cover 0 to 90 deg; the message names the file.
+    """
+    read_export_text(path)
+    check_import_layout(path)
+    table = read_maxwell_csv(path, mapping, angle_column, current, capsule)
+    check_pitch_coverage(table, str(path))
+    return table
 
 
 def read_maxwell_csv(

@@ -247,6 +247,13 @@ def mpc_fixed_point(
     point (0 without it). With the input target and the disturbance estimate the loop
     is offset-free (theta* = theta_ref) even when the controller's model differs from
     the plant; without them the ``R u^2`` term leaves an offset.
+
+    Raises
+    ------
+    ValueError
+        No theta* within 5 deg of ``theta_ref`` (the offset is larger, or the
+        unconstrained MPC holds the plant nowhere near it): there is no steady state
+        to linearise at.
     """
     model = model or _controller_pitch_model(mpc, theta_ref)
     plant = plant or model
@@ -261,10 +268,15 @@ def mpc_fixed_point(
     tm = model.torque_map
     span = math.radians(5.0)
     lo, hi = max(theta_ref - span, tm.theta_min), min(theta_ref + span, tm.theta_max)
-    try:
-        return float(brentq(g, lo, hi, xtol=1e-12))
-    except ValueError:
-        return theta_ref
+    g_lo, g_hi = g(lo), g(hi)
+    if not g_lo * g_hi <= 0.0:  # no sign change (or NaN): brentq has no bracket
+        raise ValueError(
+            f"mpc_fixed_point: the unconstrained MPC holds the plant at no pitch within "
+            f"{math.degrees(span):g} deg of theta_ref = {math.degrees(theta_ref):.4g} deg "
+            f"(u_mpc - i0 = {g_lo:.3g} A and {g_hi:.3g} A at the ends): no steady state "
+            "to linearise at"
+        )
+    return float(brentq(g, lo, hi, xtol=1e-12))
 
 
 def mpc_ltv_gain(

@@ -11,13 +11,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
-from capsule_cosim.components.actuation import (
-    TableError,
-    check_import_layout,
-    check_pitch_coverage,
-)
+from capsule_cosim.components.actuation import TableError
 from capsule_cosim.components.geometry import CoilGeometry, MagnetGeometry
 from capsule_cosim.components.magnetics.fe_model import PAPER_STEP_DEG
 from capsule_cosim.harness.cli.paths import path_arg
@@ -115,6 +112,9 @@ def _generate(args: argparse.Namespace) -> int:
         )
     except fe_model.SolverMissingError as exc:
         raise UserError(str(exc)) from None
+    except fe_model.SolverFailedError as exc:  # the solve, not an input: exit status 1
+        print(f"capsule-cosim lut: error: {exc}", file=sys.stderr)
+        return 1
     _write(result.table, args.out)
     p = result.table.provenance
     print(
@@ -132,17 +132,12 @@ def _write(table: object, out: Path) -> None:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from capsule_cosim.components.magnetics.maxwell import read_export_text, read_maxwell_csv
+    from capsule_cosim.components.magnetics.maxwell import import_maxwell_table
 
     try:
-        # The encoding first: the layout check reads the header with undecodable
-        # bytes replaced, and would name a separator inside a UTF-16 file.
-        read_export_text(args.maxwell_csv)
-        check_import_layout(args.maxwell_csv)
-        table = read_maxwell_csv(
+        table = import_maxwell_table(
             args.maxwell_csv, args.mapping, angle_column=args.angle_column, current=args.current
         )
-        check_pitch_coverage(table, str(args.maxwell_csv))
     except TableError as exc:
         raise UserError(str(exc)) from None
     _write(table, args.out)

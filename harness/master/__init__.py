@@ -2,7 +2,7 @@
 
 ``timebase`` (exact rational time), ``slaves`` (the component instances: FMU and
 in-process backends), the execution (owns time; calls the manipulators, then the
-algorithm, then the observers), the multi-rate algorithm (links and exchange order),
+observers, then the algorithm), the multi-rate algorithm (links and exchange order),
 manipulators (timed events), observers (recording, streamed to sinks as the run goes),
 the step watchdog and the isolation of FMUs in child processes. It knows nothing of
 SSP files, of the paper or of the command line.
