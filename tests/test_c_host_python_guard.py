@@ -246,6 +246,30 @@ def test_a_step_starts_at_the_instances_time_in_both_twins(
         ]
 
 
+@pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
+def test_the_start_time_does_not_move_once_the_instance_steps_in_both_twins(
+    calls_host: Path, extracted: dict[str, Path], tmp_path: Path
+) -> None:
+    # A second fmi2SetupExperiment would move the instance's time back to 0 s, and a
+    # repeated step from there would pass unnoticed; a second initialization would build
+    # the model anew at its start: both refused, the instance steps on from 1 ms.
+    calls = ["setup", "enter", "exit", "step", "setup", "enter", "stepfrom:0.001"]
+    calls += ["terminate", "setup", "enter"]
+    native_fmu = build_native_fmu("ImuNative", tmp_path)
+    native = Path(extract(str(native_fmu), unzipdir=str(tmp_path / "native")))
+    twin = run_calls(calls_host, native, *calls)
+    ours = run_calls(calls_host, extracted["Imu"], *calls)
+    assert twin[0] == ours[0] == 0, ours[3][-2000:]
+    expected = ["0", "0", "0", "0", "3", "3", "0", "0", "3", "3"]
+    assert [ln.split()[1] for ln in ours[1]] == [ln.split()[1] for ln in twin[1]] == expected
+    refusals = [
+        "fmi2SetupExperiment after initialization",
+        "fmi2EnterInitializationMode once initialized",
+    ]
+    assert twin[2] == [f"ImuNative: {r}" for r in refusals] * 2
+    assert ours[2] == [f"Imu: {r}" for r in refusals] * 2
+
+
 def test_an_fmu_state_the_model_description_does_not_offer_is_refused(
     calls_host: Path, extracted: dict[str, Path]
 ) -> None:

@@ -119,7 +119,9 @@ def interface_markdown() -> str:
         "`fmi2SetupExperiment` or the end of its last step, to the relative tolerance",
         "`STEP_START_TOLERANCE` of `fmus/capsule_fmu_description.py`; one that starts",
         "elsewhere is an invalid step: `fmi2Discard`, the reason logged, and the instance",
-        "refuses further steps.",
+        "refuses further steps. The start time does not move once the instance has left",
+        "Initialization Mode: `fmi2SetupExperiment` there, and a second",
+        "`fmi2EnterInitializationMode`, are refused (`fmi2Error`).",
         "",
     ]
     for name, ct in COMPONENTS.items():

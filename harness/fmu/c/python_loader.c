@@ -27,8 +27,9 @@
  * which its next call can crash the host. So each instance is guarded as the native
  * FMUs guard theirs (harness/fmu/native/c/capsule_fmu.c), with their messages: a value
  * reference that names no variable, or one of another type, an output set, a step
- * outside Step Mode, an FMU state the model description does not offer, are refused with
- * fmi2Error and one message to the host's logger, and the instance stays usable; a GUID
+ * outside Step Mode, fmi2SetupExperiment or fmi2EnterInitializationMode once the
+ * instance is initialized, an FMU state the model description does not offer, are
+ * refused with fmi2Error and one message to the host's logger, and the instance stays usable; a GUID
  * that is not the model description's fails fmi2Instantiate. The adapter refuses a value
  * (a parameter out of range at fmi2ExitInitializationMode, a tunable parameter's value
  * in Step Mode) with an error message, as an exception would be fmi2Fatal, and pythonfmu
@@ -286,14 +287,27 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size
     return loader.SetDebugLogging(g->inner, fmi2True, 0, NULL);
 }
 
-FORWARD(SetupExperiment,
-        (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start, fmi2Boolean stopDef,
-         fmi2Real stop),
-        (g->inner, tolDef, tol, start, stopDef, stop))
+/* The start time is the instance's time (fmus/capsule_fmu_adapter.py): it does not move
+ * once the instance steps, as the native FMUs'. */
+FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
+                                           fmi2Real start, fmi2Boolean stopDef, fmi2Real stop) {
+    GUARD(c);
+    if (g->mode == MODE_STEPPING || g->mode == MODE_TERMINATED) {
+        guard_refuse(g, "%s: fmi2SetupExperiment after initialization", model);
+        return fmi2Error;
+    }
+    return loader.SetupExperiment(g->inner, tolDef, tol, start, stopDef, stop);
+}
 
+/* Only once per start (after fmi2Instantiate or fmi2Reset): entered again, the model
+ * would be built anew at its start while the instance's time stays, as the native FMUs'. */
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     fmi2Status status;
     GUARD(c);
+    if (g->mode != MODE_INSTANTIATED) {
+        guard_refuse(g, "%s: fmi2EnterInitializationMode once initialized", model);
+        return fmi2Error;
+    }
     status = loader.EnterInitializationMode(g->inner);
     if (status <= fmi2Warning) g->mode = MODE_INITIALIZATION;
     return status;

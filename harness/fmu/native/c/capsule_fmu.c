@@ -14,6 +14,10 @@
  *    fmi2GetBooleanStatus(fmi2Terminated) with true, and fmi2GetRealStatus
  *    (fmi2LastSuccessfulTime) with the end of its last successful step, as pythonfmu's
  *    loader does for the Python FMU;
+ *  - the instance's time does not move once it steps: fmi2SetupExperiment after
+ *    initialization, and fmi2EnterInitializationMode once initialized (which would
+ *    build the model anew at its start), are refused (fmi2Error), as the Python FMU's
+ *    guard does;
  *  - the whole state (variables and model state) can be saved and restored.
  */
 #include <math.h>
@@ -121,18 +125,30 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c) {
 FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                            fmi2Real tolerance, fmi2Real startTime,
                                            fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    Instance *inst = (Instance *)c;
     (void)toleranceDefined;
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    if (c == NULL) return fmi2Error;
-    ((Instance *)c)->last_time = startTime;
+    if (inst == NULL) return fmi2Error;
+    /* the start time is the instance's time: it does not move once the instance steps */
+    if (inst->mode == MODE_STEPPING || inst->mode == MODE_TERMINATED) {
+        fmu_log(inst, fmi2Error, "%s: fmi2SetupExperiment after initialization",
+                MODEL_IDENTIFIER);
+        return fmi2Error;
+    }
+    inst->last_time = startTime;
     return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (inst == NULL) return fmi2Error;
+    if (inst->mode != MODE_INSTANTIATED) {
+        fmu_log(inst, fmi2Error, "%s: fmi2EnterInitializationMode once initialized",
+                MODEL_IDENTIFIER);
+        return fmi2Error;
+    }
     inst->mode = MODE_INITIALIZATION;
     return fmi2OK;
 }
