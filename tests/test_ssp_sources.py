@@ -171,3 +171,37 @@ def test_a_refused_archive_is_not_written_and_an_old_one_stays(tmp_path: Path) -
     assert text.endswith("(mpc_cam30_0to30.ssp not written)")
     assert archive.read_bytes() == b"the archive of an earlier build"
     assert sorted(p.name for p in archive.parent.iterdir()) == ["mpc_cam30_0to30.ssp"]
+
+
+PRIVATE_COPY = """
+import sys, tempfile
+from pathlib import Path
+from capsule_cosim.harness.scenarios import resolve as r
+
+def stale_inputs(backend, names, log):
+    # what prepare_inputs returns when the committed sources are stale: the run's
+    # archive in a private folder of generated scenarios
+    tmp = tempfile.TemporaryDirectory(prefix="capsule-cosim-sources-", dir=sys.argv[1])
+    archive = Path(tmp.name) / f"{names[0]}.ssp"
+    archive.write_bytes(b"archive")
+    return r.Inputs(sources={names[0]: archive}, tmp=tmp)
+
+r.prepare_inputs = stale_inputs
+tempfile.tempdir = sys.argv[1]
+path = r.resolve("mpc_cam30_0to30", "fmu", log=print)
+print(path, path.read_bytes().decode())
+"""
+"""A process that resolves a scenario name whose sources are stale, in a temporary folder."""
+
+
+def test_the_private_copy_of_a_resolved_scenario_goes_with_the_process(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", PRIVATE_COPY, str(tmp_path)], capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr
+    path, content = proc.stdout.split()
+    assert Path(path).parent.parent == tmp_path and content == "archive"
+    assert list(tmp_path.iterdir()) == []  # the copy and the generated sources are gone

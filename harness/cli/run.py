@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import argparse
 import math
-import shutil
 import sys
-import tempfile
 from fractions import Fraction
-from pathlib import Path
 
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import (
@@ -108,28 +105,21 @@ def _main(args: argparse.Namespace) -> int:
     if not (math.isfinite(timeout) and timeout > 0):
         raise UserError(f"--step-timeout {timeout:g}: must be a positive number of seconds")
     path = resolve(args.scenario, args.backend)
-    # A scenario named by the user may come back as a private copy in a fresh
-    # temporary folder, which is this command's to remove.
-    private = not Path(args.scenario).exists() and path.parent.parent == Path(tempfile.gettempdir())
-    try:
-        run = record_run(
-            path,
-            args.backend,
-            args.out,
-            stop,
-            plot=not args.no_plot,
-            exchange=args.exchange,
-            show_progress=sys.stderr.isatty(),
-            step_timeout=timeout,
-            isolate=args.isolate,
-            confirmed=args.yes,
-            hard_stop=True,
-            realtime=rt_factor if args.realtime else None,
-            overrides=args.param,
-        )
-    finally:
-        if private:
-            shutil.rmtree(path.parent, ignore_errors=True)
+    run = record_run(
+        path,
+        args.backend,
+        args.out,
+        stop,
+        plot=not args.no_plot,
+        exchange=args.exchange,
+        show_progress=sys.stderr.isatty(),
+        step_timeout=timeout,
+        isolate=args.isolate,
+        confirmed=args.yes,
+        hard_stop=True,
+        realtime=rt_factor if args.realtime else None,
+        overrides=args.param,
+    )
     result, metrics = run.result, run.metrics
     if result.stop is not None:
         what = result.stop.message

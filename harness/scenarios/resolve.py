@@ -17,6 +17,7 @@ FMU backend only, and where no C compiler exists it stops with one line saying s
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -344,8 +345,9 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
     Returns
     -------
     Path
-        For a name whose sources were generated into a private folder, a copy of the
-        archive in a fresh temporary folder that the caller may remove.
+        For a name whose sources were generated into a private folder (the committed
+        ones being stale), a copy of the archive in a fresh temporary folder, removed
+        when the process exits.
     """
     if scenario not in KNOWN_NAMES:
         p = Path(scenario)
@@ -358,7 +360,9 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
     source = inputs.sources[scenario]
     if inputs.tmp is None:
         return source
-    kept = Path(tempfile.mkdtemp(prefix="capsule-cosim-scenario-")) / source.name
+    folder = Path(tempfile.mkdtemp(prefix="capsule-cosim-scenario-"))
+    atexit.register(shutil.rmtree, folder, True)
+    kept = folder / source.name
     if source.is_dir():
         shutil.copytree(source, kept)
     else:
