@@ -8,20 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 
-import numpy as np
-from scipy.integrate import solve_ivp
-
-from capsule_cosim.components.dynamics import PitchModel, pitch_rhs
 from capsule_cosim.components.geometry import MU0, CoilGeometry
 from capsule_cosim.components.parameters import (
-    DIAGONAL,
     DriverParams,
     MpcParams,
-    PlantParams,
 )
-from capsule_cosim.components.plant import Plant
 
 
 def _source(cls: type, name: str) -> str:
@@ -54,34 +46,6 @@ def test_the_coil_inductance_source_states_the_figure_of_its_formula() -> None:
     assert f"= {inductance:.3f} H" in source
     assert f"pi ({mean_d * 1e3:.0f} mm)^2 / 4" in source
     assert f"L/R = {DriverParams.coil_l / DriverParams.coil_r * 1e3:.1f} ms" in source
-
-
-def test_the_plant_substep_source_states_its_integration_error() -> None:
-    """The error figure of ``PlantParams.substep_s`` is the one tests/test_plant.py measures."""
-    model = PitchModel.from_params(PlantParams())
-    theta_r = math.radians(30.0)
-    cur = tuple(d * model.equilibrium_current(theta_r) for d in DIAGONAL)
-    theta0 = math.radians(20.0)
-    plant = Plant(PlantParams(theta0=theta0), model=model)
-    for k, name in enumerate(("i1", "i2", "i3", "i4")):
-        plant.u[name] = cur[k]
-    traj = [plant.theta]
-    for k in range(10000):
-        plant.do_step(k * 1e-3, 1e-3)
-        traj.append(plant.theta)
-    ref = solve_ivp(
-        lambda t, x: pitch_rhs(t, (x[0], x[1]), cur, model),
-        (0.0, 10.0),
-        [theta0, 0.0],
-        method="DOP853",
-        rtol=1e-13,
-        atol=1e-14,
-        t_eval=np.linspace(0.0, 10.0, 10001),
-    )
-    err_deg = float(np.degrees(np.max(np.abs(np.array(traj) - ref.y[0]))))
-    stated = re.match(r"derived: ([0-9.e-]+) deg max error", _source(PlantParams, "substep_s"))
-    assert stated is not None
-    assert float(stated.group(1)) / 1.5 < err_deg < float(stated.group(1)) * 1.5
 
 
 def test_the_link_rate_defaults_to_the_mpc_rate_from_its_home() -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+import re
 
 import numpy as np
 import pytest
@@ -91,6 +93,11 @@ def test_integration_matches_solve_ivp_over_10_s(model: PitchModel) -> None:
     assert np.min(ref.y[0]) > 0.0 and np.max(ref.y[0]) < math.pi / 2
     err_deg = np.degrees(np.max(np.abs(traj[:, 0] - ref.y[0])))
     assert err_deg < 0.01
+    # the error PlantParams.substep_s states as its source is this one
+    source = next(f for f in dataclasses.fields(PlantParams) if f.name == "substep_s")
+    stated = re.match(r"derived: ([0-9.e-]+) deg max error", str(source.metadata["source"]))
+    assert stated is not None
+    assert float(stated.group(1)) / 1.5 < err_deg < float(stated.group(1)) * 1.5
 
 
 def test_rests_on_the_surface_until_the_current_lifts_it(model: PitchModel) -> None:
