@@ -45,7 +45,7 @@ test-fea: $(STAMP)
 test-long: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m long
 
-# The tests not marked slow: under a minute.
+# The tests not marked slow: one to two minutes.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 

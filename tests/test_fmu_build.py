@@ -43,6 +43,7 @@ def test_every_component_has_a_unique_script() -> None:
         assert (here / f"{stem}.py").is_file()
 
 
+@pytest.mark.slow  # builds every FMU again: over 10 s
 def test_build_all_deterministic_incremental(tmp_path: Path) -> None:
     first = build_fmus(tmp_path / "a")
     second = build_fmus(tmp_path / "b", force=True)
@@ -76,6 +77,7 @@ def test_two_writers_of_one_archive_never_share_a_file(tmp_path: Path) -> None:
     assert (path.stat().st_mode & 0o777) == 0o644
 
 
+@pytest.mark.slow  # builds every FMU again: over 10 s
 def test_only_changed_fmu_is_rebuilt(tmp_path: Path) -> None:
     src = temp_copy_of_sources()
     try:
