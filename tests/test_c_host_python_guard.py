@@ -62,6 +62,13 @@ def extracted(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -
     return {n: Path(extract(str(fmus[n]), unzipdir=str(out / n))) for n in names}
 
 
+@pytest.fixture(scope="module")
+def native_imu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The Imu's native twin, built and extracted once (read only)."""
+    out = tmp_path_factory.mktemp("native_imu")
+    return Path(extract(str(build_native_fmu("ImuNative", out)), unzipdir=str(out / "native")))
+
+
 def refs(folder: Path) -> dict[str, int]:
     """Variable name -> value reference of the extracted FMU ``folder``."""
     return {v.name: v.valueReference for v in read_model_description(str(folder)).modelVariables}
@@ -221,12 +228,11 @@ def test_a_restored_fmu_state_brings_back_its_mode(
     ],
 )
 def test_a_step_starts_at_the_instances_time_in_both_twins(
-    calls_host: Path, extracted: dict[str, Path], tmp_path: Path, start: str, accepted: bool
+    calls_host: Path, extracted: dict[str, Path], native_imu: Path, start: str, accepted: bool
 ) -> None:
     # Two steps bring the instance to 2 ms; the third starts at `start`.
     calls = ["setup", "enter", "exit", "step", "step", f"stepfrom:{start}", "step"]
-    native_fmu = build_native_fmu("ImuNative", tmp_path)
-    native = Path(extract(str(native_fmu), unzipdir=str(tmp_path / "native")))
+    native = native_imu
     twin = run_calls(calls_host, native, *calls)
     ours = run_calls(calls_host, extracted["Imu"], *calls)
     assert twin[0] == ours[0] == 0, ours[3][-2000:]
@@ -248,15 +254,14 @@ def test_a_step_starts_at_the_instances_time_in_both_twins(
 
 @pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
 def test_the_start_time_does_not_move_once_the_instance_steps_in_both_twins(
-    calls_host: Path, extracted: dict[str, Path], tmp_path: Path
+    calls_host: Path, extracted: dict[str, Path], native_imu: Path
 ) -> None:
     # A second fmi2SetupExperiment would move the instance's time back to 0 s, and a
     # repeated step from there would pass unnoticed; a second initialization would build
     # the model anew at its start: both refused, the instance steps on from 1 ms.
     calls = ["setup", "enter", "exit", "step", "setup", "enter", "stepfrom:0.001"]
     calls += ["terminate", "setup", "enter"]
-    native_fmu = build_native_fmu("ImuNative", tmp_path)
-    native = Path(extract(str(native_fmu), unzipdir=str(tmp_path / "native")))
+    native = native_imu
     twin = run_calls(calls_host, native, *calls)
     ours = run_calls(calls_host, extracted["Imu"], *calls)
     assert twin[0] == ours[0] == 0, ours[3][-2000:]
@@ -285,10 +290,9 @@ def test_an_fmu_state_the_model_description_does_not_offer_is_refused(
 @pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
 @pytest.mark.parametrize("logger", [True, False])
 def test_the_refusals_are_the_native_twins(
-    calls_host: Path, extracted: dict[str, Path], logger: bool, tmp_path: Path
+    calls_host: Path, extracted: dict[str, Path], logger: bool, native_imu: Path
 ) -> None:
-    native_fmu = build_native_fmu("ImuNative", tmp_path)
-    native = Path(extract(str(native_fmu), unzipdir=str(tmp_path / "native")))
+    native = native_imu
     python = extracted["Imu"]
     assert refs(native) == refs(python)
     vr = refs(python)
@@ -346,11 +350,9 @@ def test_a_parameter_out_of_range_fails_exit_with_its_message_with_logging_off(
 
 @pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
 def test_after_a_refused_parameter_initialization_is_tried_again_as_the_native_twins(
-    calls_host: Path, extracted: dict[str, Path], tmp_path: Path
+    calls_host: Path, extracted: dict[str, Path], native_imu: Path
 ) -> None:
-    native = Path(
-        extract(str(build_native_fmu("ImuNative", tmp_path)), unzipdir=str(tmp_path / "n"))
-    )
+    native = native_imu
     vr = refs(extracted["Imu"])
     calls = ["setup", "enter", f"setreal:{vr['acc_noise']}=-1", "exit", "step"]
     calls += [f"setreal:{vr['acc_noise']}=0.02", "exit", "step", "terminate"]
