@@ -26,6 +26,21 @@ import numpy as np
 from .base import Parameters, parameter
 
 
+def fault_seed_parameter(default: int) -> int:
+    """The ``fault_seed`` field of a sensor, with the sensor's own default.
+
+    Each sensor has its own default (the IMU 11, the camera 12), so that faults on both
+    at once draw from independent streams, as their measurement noise does (seeds 1, 2).
+    """
+    return parameter(
+        default,
+        "1",
+        "seed of the fault draws (apart from the measurement noise)",
+        "scenario: one per sensor, so faults on two sensors draw independently",
+        low=0,
+    )
+
+
 @dataclass(frozen=True)
 class SensorFaultParams(Parameters):
     """Faults of a sampled sensor over its fault window (all off by default)."""
@@ -58,9 +73,7 @@ class SensorFaultParams(Parameters):
     fault_duration_s: float = parameter(
         0.0, "s", "length of the fault window (0: to the end of the run)", "scenario", low=0.0
     )
-    fault_seed: int = parameter(
-        11, "1", "seed of the fault draws (apart from the measurement noise)", "scenario", low=0
-    )
+    fault_seed: int = fault_seed_parameter(11)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from scipy.stats import chi2
 
 from capsule_cosim.components.controllers import MpcController
 from capsule_cosim.components.estimators import STALE_CAMERA, STALE_IMU, CameraOnlyEstimator, Ekf
+from capsule_cosim.components.faults import FaultInjector
 from capsule_cosim.components.parameters import (
     CameraOnlyParams,
     CameraParams,
@@ -83,6 +84,17 @@ def test_imu_dropout_loses_samples_in_the_window_only_and_keeps_the_noise() -> N
     assert 0.12 < lost < 0.28, f"{lost:.0%} lost of the window's samples, expected 20 %"
     # every delivered sample is one of the fault-free run (the noise stream is unchanged)
     assert {g for g, _ in lossy} <= {g for g, _ in nominal}
+
+
+def test_imu_and_camera_faults_draw_independently_by_default() -> None:
+    """Faults on both sensors at their default seeds are not the same draws."""
+    imu = FaultInjector(ImuParams(dropout_prob=0.5))
+    camera = FaultInjector(CameraParams(dropout_prob=0.5))
+    instants = np.arange(40) * 0.1
+    imu_lost = [imu.lost(t) for t in instants]
+    camera_lost = [camera.lost(t) for t in instants]
+    assert imu_lost != camera_lost
+    assert 5 < sum(imu_lost) < 35 and 5 < sum(camera_lost) < 35
 
 
 def test_camera_latency_jitter_delays_held_samples_in_order() -> None:

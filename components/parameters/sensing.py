@@ -7,7 +7,12 @@ import math
 from dataclasses import dataclass
 
 from ..base import parameter
-from ..faults import CameraOnlyFaultParams, EkfFaultParams, SensorFaultParams
+from ..faults import (
+    CameraOnlyFaultParams,
+    EkfFaultParams,
+    SensorFaultParams,
+    fault_seed_parameter,
+)
 from ..filters import FeedbackFilterParams
 from .plant import PlantParams
 
@@ -96,6 +101,7 @@ class CameraParams(SensorFaultParams):
         low=0.0,
     )
     seed: int = parameter(2, "1", "random seed", "scenario", low=0)
+    fault_seed: int = fault_seed_parameter(12)
 
 
 @dataclass(frozen=True)
