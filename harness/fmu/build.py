@@ -45,6 +45,7 @@ from xml.dom import minidom
 from xml.etree.ElementTree import tostring
 
 import pythonfmu
+from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD
@@ -357,7 +358,9 @@ def build_source(
         except Exception as exc:
             raise UserError(f"FMU {name}: {type(exc).__name__}: {exc}") from None
         entries["modelDescription.xml"] = xml
-        entries[VARIABLES] = python_loader.variable_table(xml)
+        (stage / "modelDescription.xml").write_bytes(xml)
+        described = read_model_description(str(stage / "modelDescription.xml"), validate=False)
+        entries[VARIABLES] = python_loader.variable_table(described)
     _write_zip(target, entries)
     problems = validate_fmu(str(target))
     if problems:

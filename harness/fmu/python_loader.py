@@ -20,7 +20,10 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from xml.etree import ElementTree
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fmpy.model_description import ModelDescription
 
 SOURCE = Path(__file__).with_name("c") / "python_loader.c"
 """C source of the FMU binary (with :data:`SOURCES`)."""
@@ -136,7 +139,7 @@ def _compiled(made_of: str, libpython: Path) -> bytes | None:
         return None
 
 
-def variable_table(model_description: bytes) -> bytes:
+def variable_table(model_description: ModelDescription) -> bytes:
     """The table the FMU binary checks its calls against, from the FMU's model description.
 
     The format is the one ``c/guard.h`` states: the GUID, the two FMU-state
@@ -145,30 +148,26 @@ def variable_table(model_description: bytes) -> bytes:
 
     Parameters
     ----------
-    model_description : bytes
-        The FMU's ``modelDescription.xml``.
+    model_description : fmpy.model_description.ModelDescription
+        The FMU's model description, as FMPy reads it.
 
     Returns
     -------
     bytes
         Text of ``resources/capsule_cosim_variables.txt``.
     """
-    root = ElementTree.fromstring(model_description)
-    cosim = root.find("CoSimulation")
-    flags = {} if cosim is None else cosim.attrib
-    rows = []
-    for sv in root.iter("ScalarVariable"):
-        typed = next(iter(sv))
-        causality = sv.get("causality", "local")
-        rows.append((int(sv.attrib["valueReference"]), typed.tag, causality, sv.attrib["name"]))
+    cosim = model_description.coSimulation
+    rows = sorted(
+        (v.valueReference, v.type, v.causality, v.name) for v in model_description.modelVariables
+    )
     lines = [
         "capsule-cosim variables 1",
-        f"guid {root.attrib['guid']}",
+        f"guid {model_description.guid}",
         *(
-            f"{f} {int(flags.get(f) == 'true')}"
+            f"{f} {int(bool(cosim is not None and getattr(cosim, f)))}"
             for f in ("canGetAndSetFMUstate", "canSerializeFMUstate")
         ),
         f"size {max((r[0] for r in rows), default=-1) + 1}",
-        *(f"{vr} {kind} {causality} {name}" for vr, kind, causality, name in sorted(rows)),
+        *(f"{vr} {kind} {causality} {name}" for vr, kind, causality, name in rows),
     ]
     return ("\n".join(lines) + "\n").encode()
