@@ -6,17 +6,25 @@ import dataclasses
 import json
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import dask
 import pytest
+from distributed.client import FutureCancelledError
+from distributed.scheduler import KilledWorker
 
 from capsule_cosim.components.closed_loop import paper_config
 from capsule_cosim.harness import workspace
+from capsule_cosim.harness.master import SlaveError
 from capsule_cosim.harness.scenarios.catalogue import scenario_from_config
 from capsule_cosim.harness.ssp import pack, write_sources
 from capsule_cosim.harness.sweep import dask_client, load_spec, read_results, run_sweep
+from capsule_cosim.harness.sweep.cells import Cell
+from capsule_cosim.harness.sweep.runner import failed_row, stuck_steps
+from capsule_cosim.harness.sweep.worker import end_worker, stuck_step_reporter
 
 NAME = "mpc_ekf_cam1_0to30"
 STOP = "2.0"
@@ -209,3 +217,42 @@ def test_a_cluster_that_keeps_losing_workers_is_one_line() -> None:
         f"sweep: the cluster lost a worker while receiving scenario {NAME} "
         f"({SCATTER_TRIES} attempts): KeyError: 'tcp://127.0.0.1:46435'"
     )
+
+
+@pytest.mark.slow
+def test_a_worker_ended_by_a_stuck_step_names_the_hang_in_the_cells_row() -> None:
+    """A step stuck where the watchdog cannot interrupt it ends its worker
+    (:func:`end_worker`); the hang it publishes first becomes the cell's error. (One
+    worker, and no rescheduling of a task whose worker died, to keep it short.)"""
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+        dask_client(workers=1, dashboard_address=":0") as client,
+    ):
+        check_stuck_step_row(client)
+
+
+def check_stuck_step_row(client: Any) -> None:
+    hang = SlaveError("imu", 0.5, "its step did not return within 30 s of wall time")
+
+    def stuck_cell() -> None:
+        # as run_cell and the watchdog do: the reporter made in the task's thread, the
+        # worker ended from another thread
+        publish = stuck_step_reporter()
+        watchdog = threading.Thread(target=end_worker, args=(publish, hang))
+        watchdog.start()
+        watchdog.join()
+
+    task = "cell-stuck-step"
+    fut = client.submit(stuck_cell, key=task, pure=False)
+    with pytest.raises((KilledWorker, FutureCancelledError)) as lost:
+        fut.result()
+    published = stuck_steps(client)
+    assert published == {task: str(hang)}
+    cell = Cell(key="c0", scenario=NAME, mode="override", labels=(), values=())
+    row = failed_row(cell, lost.value, published.get(task))
+    assert row["status"] == "failed"
+    assert row["error"] == (
+        "component imu failed at t = 0.500000 s: its step did not return within 30 s of "
+        f"wall time; the worker running it was ended ({type(lost.value).__name__})"
+    )
+    assert stuck_step_reporter() is None  # outside a task: nothing to publish to

@@ -46,7 +46,12 @@ from capsule_cosim.harness.sweep.cells import (
 )
 from capsule_cosim.harness.sweep.spec import SweepSpec
 from capsule_cosim.harness.sweep.table import ResultStore
-from capsule_cosim.harness.sweep.worker import CellSettings, generated_variant, run_cell
+from capsule_cosim.harness.sweep.worker import (
+    HANG_TOPIC,
+    CellSettings,
+    generated_variant,
+    run_cell,
+)
 from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
 CONNECT_TIMEOUT_S = 20.0
@@ -281,13 +286,25 @@ def dashboard_line(client: Any) -> str:
     return f"Dask dashboard: {link}"
 
 
-def failed_row(cell: Cell, exc: BaseException) -> dict[str, Any]:
-    """The row of a cell whose task did not return (a worker lost, a task cancelled)."""
+def stuck_steps(client: Any) -> dict[str, str]:
+    """Task key -> the hang that ended its worker, as the workers published them."""
     return {
-        **cell.identification(),
-        "status": "failed",
-        "error": f"{type(exc).__name__}: {exc}",
+        str(msg["task"]): str(msg["error"])
+        for _, msg in client.get_events(HANG_TOPIC)
+        if isinstance(msg, dict) and "task" in msg and "error" in msg
     }
+
+
+def failed_row(cell: Cell, exc: BaseException, hang: str | None = None) -> dict[str, Any]:
+    """The row of a cell whose task did not return (a worker lost, a task cancelled).
+
+    ``hang`` is the stuck step that ended a worker running it, if one was published
+    (:func:`~capsule_cosim.harness.sweep.worker.end_worker`): the row names it.
+    """
+    error = f"{type(exc).__name__}: {exc}"
+    if hang is not None:
+        error = f"{hang}; the worker running it was ended ({type(exc).__name__})"
+    return {**cell.identification(), "status": "failed", "error": error}
 
 
 def _settings(spec: SweepSpec) -> dict[str, Any]:
@@ -459,7 +476,7 @@ def _gather(
             try:
                 row = fut.result()
             except Exception as exc:
-                row = failed_row(cell, exc)
+                row = failed_row(cell, exc, stuck_steps(client).get(str(fut.key)))
             fut.release()
             store.add(row)
             failed += row.get("status") != "ok"

@@ -21,12 +21,13 @@ from __future__ import annotations
 import atexit
 import contextlib
 import dataclasses
+import functools
 import os
 import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -191,14 +192,47 @@ def build_variant(cell: Cell, root: Path, backend: str, work: Path) -> LoadedSce
     return load_scenario(work, backend=backend)
 
 
-def end_worker(error: SlaveError) -> None:
+HANG_TOPIC = "capsule-cosim-stuck-step"
+"""Dask event topic on which a worker ended by a stuck step names its task and the hang
+(message ``{"task": key, "error": line}``; read by the sweep's runner)."""
+HANG_FLUSH_S = 0.5
+"""Wall time (s) a worker ended by a stuck step leaves its event to reach the scheduler
+(Dask sends a worker's messages in batches every few milliseconds)."""
+
+
+def stuck_step_reporter() -> Callable[[str], None] | None:
+    """What publishes a stuck step of the task this thread runs (None outside a task).
+
+    Called in the task's thread: the watchdog's thread, which calls the result, has
+    neither the worker nor the task (:func:`distributed.get_worker` is thread-local).
+    The line goes out on :data:`HANG_TOPIC` as ``{"task": key, "error": line}``.
+    """
+    try:
+        worker = get_worker()
+        task = str(worker.get_current_task())
+    except (ValueError, KeyError):
+        return None
+
+    def publish(line: str) -> None:
+        worker.log_event(HANG_TOPIC, {"task": task, "error": line})
+
+    return publish
+
+
+def end_worker(publish: Callable[[str], None] | None, error: SlaveError) -> None:
     """End this process: a cell's step that ignored the watchdog holds its thread for ever.
 
-    Called from the watchdog's thread. The Dask nanny starts a new worker, and the cell,
-    run again elsewhere, ends as a lost worker's after Dask's retries.
+    Called from the watchdog's thread. The hang is published first
+    (:func:`stuck_step_reporter`), so the sweep records it in the cell's row; the Dask
+    nanny starts a new worker, and the cell, if Dask runs it again elsewhere, fails as
+    a lost worker's after Dask's retries.
     """
     print(f"capsule-cosim sweep worker: {error}; ending this worker", file=sys.stderr)
     sys.stderr.flush()
+    if publish is not None:
+        with contextlib.suppress(Exception):  # the process ends whatever happens here
+            publish(str(error))
+            time.sleep(HANG_FLUSH_S)
     os._exit(1)
 
 
@@ -243,7 +277,7 @@ def run_cell(cell: Cell, settings: CellSettings, payload: Payload) -> dict[str, 
                 settings.backend,
                 stop_time=settings.stop_time,
                 exchange=settings.exchange,
-                on_stuck=end_worker,
+                on_stuck=functools.partial(end_worker, stuck_step_reporter()),
             )
             ref, t0 = judged_target(loaded, settings.stop_time)
         finally:
