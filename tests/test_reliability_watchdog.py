@@ -148,6 +148,8 @@ def hang(self, t, h):
         time.sleep(1e6)
     step(self, t, h)
 imu.do_step = hang
+from capsule_cosim.harness.workspace import process_folder
+process_folder("capsule-cosim-scenario-")  # as a scenario resolved from stale sources has
 from capsule_cosim.harness.cli.main import main
 sys.exit(main())
 """

@@ -47,7 +47,7 @@ from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.operating_point import is_reference_step
 from capsule_cosim.harness.scenarios.slots import slot_component
 from capsule_cosim.harness.ssp import LoadedScenario, load_scenario
-from capsule_cosim.harness.workspace import atomic_path, prepare_out
+from capsule_cosim.harness.workspace import atomic_path, prepare_out, remove_process_folders
 
 DEFAULT_TARGET_RAD = THETA_REF
 """Target when a scenario has no controller (the paper's 30 deg)."""
@@ -295,6 +295,7 @@ def _record(
         _write_metrics(out, name, backend, exchange, partial, sinks.get("metrics"), None)
         print(f"capsule-cosim run: error: {error} (results written to {out})", file=sys.stderr)
         loaded.cleanup()
+        remove_process_folders()  # os._exit skips the exit handlers
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(1)

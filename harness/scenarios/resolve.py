@@ -17,7 +17,6 @@ FMU backend only, and where no C compiler exists it stops with one line saying s
 
 from __future__ import annotations
 
-import atexit
 import os
 import shutil
 import tempfile
@@ -51,7 +50,7 @@ from capsule_cosim.harness.ssp import (
     source_files,
     write_sources,
 )
-from capsule_cosim.harness.workspace import SCENARIO_SOURCES, log_stderr
+from capsule_cosim.harness.workspace import SCENARIO_SOURCES, log_stderr, process_folder
 
 KNOWN_NAMES = (*SCENARIO_NAMES, LABVIEW_NAME, *FAULT_NAMES, *NATIVE_NAMES)
 """The scenario names that resolve: the eight paper scenarios, the LabVIEW-bridged one,
@@ -360,8 +359,7 @@ def resolve(scenario: str, backend: str, log: Callable[[str], None] = log_stderr
     source = inputs.sources[scenario]
     if inputs.tmp is None:
         return source
-    folder = Path(tempfile.mkdtemp(prefix="capsule-cosim-scenario-"))
-    atexit.register(shutil.rmtree, folder, True)
+    folder = process_folder("capsule-cosim-scenario-")
     kept = folder / source.name
     if source.is_dir():
         shutil.copytree(source, kept)

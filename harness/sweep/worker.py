@@ -18,7 +18,6 @@ never raised: the sweep records it and goes on.
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import dataclasses
 import functools
@@ -56,6 +55,7 @@ from capsule_cosim.harness.ssp import (
 from capsule_cosim.harness.ssp.model import ParamValue
 from capsule_cosim.harness.sweep.cells import Cell, Payload, find_event
 from capsule_cosim.harness.sweep.spec import EVENT_PREFIX
+from capsule_cosim.harness.workspace import process_folder, remove_process_folders
 
 _EXTRACTED: dict[str, Path] = {}
 """Payload digest -> its extraction folder, in this process."""
@@ -100,8 +100,7 @@ def scratch() -> Path:
     parent = None
     with contextlib.suppress(ValueError):
         parent = get_worker().local_directory
-    folder = Path(tempfile.mkdtemp(prefix="capsule-cosim-sweep-", dir=parent))
-    atexit.register(shutil.rmtree, folder, True)
+    folder = process_folder("capsule-cosim-sweep-", None if parent is None else Path(parent))
     _SCRATCH[:] = [folder]
     _EXTRACTED.clear()
     return folder
@@ -233,6 +232,7 @@ def end_worker(publish: Callable[[str], None] | None, error: SlaveError) -> None
         with contextlib.suppress(Exception):  # the process ends whatever happens here
             publish(str(error))
             time.sleep(HANG_FLUSH_S)
+    remove_process_folders()
     os._exit(1)
 
 

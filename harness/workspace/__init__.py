@@ -10,7 +10,9 @@ cache folder.
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -137,3 +139,27 @@ def fmu_dir() -> Path:
 def archive_dir() -> Path:
     """Folder the packed ``.ssp`` archives are written to and read from."""
     return output_root() / "ssp_scenarios"
+
+
+_PROCESS_FOLDERS: list[Path] = []
+
+
+def process_folder(prefix: str, parent: Path | None = None) -> Path:
+    """A new temporary folder that lives as long as this process.
+
+    It is removed at exit, and by :func:`remove_process_folders`, which a process ended
+    with ``os._exit`` (a step stuck in native code) calls first, since that skips the
+    exit handlers.
+    """
+    folder = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    _PROCESS_FOLDERS.append(folder)
+    return folder
+
+
+def remove_process_folders() -> None:
+    """Remove every folder :func:`process_folder` made in this process."""
+    while _PROCESS_FOLDERS:
+        shutil.rmtree(_PROCESS_FOLDERS.pop(), ignore_errors=True)
+
+
+atexit.register(remove_process_folders)
