@@ -37,3 +37,27 @@ def test_an_estimator_without_age_swaps_into_a_fault_scenario(tmp_path: Path) ->
         assert "var_theta" in {k.name for k in ctl.connectors}  # still driven: kept
     finally:
         loaded.cleanup()
+
+
+@pytest.mark.slow
+def test_a_variable_beyond_the_contract_of_another_causality_is_not_the_connector(
+    tmp_path: Path,
+) -> None:
+    """An estimator with an input ``age`` (the EKF's ``age`` is an output) fits the slot;
+    the swap drops the EKF's output connector and its connection instead of writing a
+    scenario whose connector contradicts the FMU."""
+    inputs = [*ESTIMATOR_PORTS["inputs"], ("age", "s", "Real")]
+    src = write_block(tmp_path, "AgeInput", inputs, ESTIMATOR_PORTS["outputs"])
+    fmu = build_component(f"{src}:AgeInput", dest=tmp_path)
+    lines: list[str] = []
+    out = tmp_path / "age_input.ssp"
+    done = swap("fault_imu_loss_ekf", "estimator", fmu, out, log=lines.append)
+    assert out.is_file()
+    assert "connector estimator.age" in done.dropped
+    assert "connection estimator.age -> controller.age" in done.dropped
+    loaded = load_scenario(out)
+    try:
+        est = loaded.scenario.component("estimator")
+        assert "age" not in {k.name for k in est.connectors}
+    finally:
+        loaded.cleanup()

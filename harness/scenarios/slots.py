@@ -133,6 +133,8 @@ class SlotFit:
         Accepted deviations (undeclared units).
     extra : tuple of str
         Inputs and outputs beyond the contract.
+    ports : tuple of (str, str, str)
+        Every input and output as (name, causality, type).
     parameters : tuple of (str, value)
         Its parameters with their start values (int, float, bool or str by FMI type).
     """
@@ -145,6 +147,7 @@ class SlotFit:
     mismatches: tuple[str, ...]
     notes: tuple[str, ...]
     extra: tuple[str, ...]
+    ports: tuple[tuple[str, str, str], ...]
     parameters: tuple[tuple[str, Any], ...]
 
     @property
@@ -259,6 +262,11 @@ def check_slot(fmu: Path | str, slot: str) -> SlotFit:
         mismatches=tuple(bad),
         notes=tuple(notes),
         extra=extra,
+        ports=tuple(
+            (v.name, v.causality, v.type)
+            for v in md.modelVariables
+            if v.causality in ("input", "output")
+        ),
         parameters=params,
     )
 

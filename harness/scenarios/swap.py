@@ -6,10 +6,10 @@ new archive in which the slot's component has the new FMU as its source and an
 scenario gave the slot's contract inputs (the controller's ``theta_ref``: a set-point
 belongs to the scenario, not to the component). Everything else (the other
 components, their parameters, the connections, timed events and recording) is kept;
-connectors of the old component that the new FMU lacks (ports beyond the contract)
-are dropped with their connections, events and recorded variables, and so are the
-inputs of other components that only those connections drove (they take their start
-values), each with one line in the log. The new archive is loaded once, as
+connectors of the old component that the new FMU lacks (ports beyond the contract),
+or has with another causality or type, are dropped with their connections, events and
+recorded variables, and so are the inputs of other components that only those
+connections drove (they take their start values), each with one line in the log. The new archive is loaded once, as
 ``capsule-cosim run`` will.
 """
 
@@ -119,7 +119,9 @@ def swap(
                 raise UserError(f"--step {step}: {exc}") from None
             if new_step <= 0:
                 raise UserError(f"--step {step}: a communication step must be positive")
-        names = {p.name for p in fit.checked} | set(fit.extra)
+        # an old connector is kept only where the FMU has its name, causality and type
+        # (the EKF's output age is no input age of a controller, and the reverse)
+        ports = set(fit.ports)
         inputs = {p.name for p in fit.checked if p.causality == "input"}
         start_inputs = tuple((k, v) for k, v in old.parameters if k in inputs)
         given = {k for k, _ in start_inputs}
@@ -127,7 +129,7 @@ def swap(
             old,
             source=member,
             step=Fraction(new_step),
-            connectors=tuple(k for k in old.connectors if k.name in names),
+            connectors=tuple(k for k in old.connectors if (k.name, k.kind, k.type) in ports),
             parameters=tuple((k, v) for k, v in fit.parameters if k not in given) + start_inputs,
             description=fit.description or fit.model,
         )
@@ -139,7 +141,7 @@ def swap(
             description=f"{s.description}; {slot}: {fit.model} ({fmu.name})",
         )
         for line in dropped:
-            log(f"dropped {line} ({fit.model} has no such variable)")
+            log(f"dropped {line} ({fit.model} has no such input or output of that type)")
         for line in unconnected:
             log(f"dropped {line} (no longer connected: it takes its start value)")
         dropped += unconnected
