@@ -9,8 +9,8 @@ components, their parameters, the connections, timed events and recording) is ke
 connectors of the old component that the new FMU lacks (ports beyond the contract),
 or has with another causality or type, are dropped with their connections, events and
 recorded variables, and so are the inputs of other components that only those
-connections drove (they take their start values), each with one line in the log. The new archive is loaded once, as
-``capsule-cosim run`` will.
+connections drove (they take their start values), each with one line in the log. The
+new archive is loaded once, as ``capsule-cosim run`` will.
 """
 
 from __future__ import annotations
