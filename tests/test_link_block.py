@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import threading
 import time
+from functools import partial
 
 import pytest
 from test_link_support import (
@@ -189,17 +190,17 @@ def test_free_running_publishes_the_newest_command_and_its_age() -> None:
 def test_listen_mode_serves_a_connecting_pc2() -> None:
     """PC 1 listens, PC 2 connects (LabVIEW's TCP Open Connection); equals the local block."""
     port = free_port()
-    ctype = COMPONENTS["OnOffController"]
+    make = partial(COMPONENTS["OnOffController"].make, rate_hz=RATE)  # the link's rate
     reports = []
 
     def pc2() -> None:
         conn = connect_with_retry("127.0.0.1", port, 10.0)
-        reports.append(ControllerSession(conn, ctype.make, initiator=True).run())
+        reports.append(ControllerSession(conn, make, initiator=True).run())
 
     thread = threading.Thread(target=pc2, daemon=True)
     thread.start()
     link = LabviewLink(LinkParams(port=port, listen=1, timeout_s=10.0, rate_hz=RATE))
-    local = ctype.make()
+    local = make()
     for k in range(20):
         for block in (link, local):
             block.u.update(theta_hat=0.02 * k, theta_ref=0.5)

@@ -56,8 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=60.0,
-        help="longest wait for the other PC to connect (and, as estimator, for each command), "
-        "s; a listening controller waits this long for each link (default %(default)g; inf: no limit)",
+        help="longest wait for the other PC to connect, s, and then for each of its messages "
+        "(the estimator's commands, the controller's estimates); a listening controller waits "
+        "this long for each link (default %(default)g; inf: no limit)",
     )
     parser.add_argument("--stop-time", default=None, help="estimator role: stop time, s")
     parser.add_argument(
@@ -73,8 +74,8 @@ def _say(line: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early or the link
-    of ``--connect`` was refused or broken."""
+    """Serve as the chosen PC; exit 0 when done, 1 if a run stopped early or a link
+    (of ``--connect``, or one of the ``--sessions`` served) was refused or broken."""
     if not (math.isfinite(args.delay_ms) and args.delay_ms >= 0):
         raise UserError(f"--delay-ms {args.delay_ms}: must be a finite delay >= 0")
     if math.isnan(args.timeout) or args.timeout <= 0:
@@ -94,21 +95,20 @@ def main(args: argparse.Namespace) -> int:
         host, port = parse_address(args.listen, "--listen")
     factory, model = controller_factory(args.scenario)
     delay = args.delay_ms / 1000.0
+    wait = args.timeout if math.isfinite(args.timeout) else None
     what = f"capsule-cosim peer: controller ({model} of {args.scenario})"
     if args.connect:
         conn = connect_with_retry(host, port, args.timeout)
         _say(f"{what} connected to {host}:{port}")
-        report = ControllerSession(conn, factory, delay, initiator=True).run()
+        report = ControllerSession(conn, factory, delay, initiator=True, timeout_s=wait).run()
         if report.failed:
             raise LinkError(str(report))
         _say(str(report))
         return 0
-    server = PeerServer(host, port, controller_handler(factory, delay))
+    server = PeerServer(host, port, controller_handler(factory, delay, wait))
     _say(f"{what} listening on {server.address[0]}:{server.address[1]}")
-    server.serve(
-        args.sessions, log=_say, wait_s=args.timeout if math.isfinite(args.timeout) else None
-    )
-    return 0
+    reports = server.serve(args.sessions, log=_say, wait_s=wait)
+    return 1 if any(report.failed for report in reports) else 0  # each was logged
 
 
 def _estimator(args: argparse.Namespace) -> int:

@@ -4,9 +4,11 @@ A :class:`ControllerSession` is one connection seen from PC 2: after the hellos 
 steps a fresh controller block (by default :class:`components.controllers.MpcController`
 with the parameters of a scenario's ``controller``) from each estimate's ``t`` over one
 exchange period ``1 / rate_hz`` and answers with the block's ``u1..u4``, which is what the
-same block in the controller slot would output. Answers can be held back by a fixed
-delay (the paper's 100-150 ms loop). :class:`PeerServer` accepts links one after the
-other; :func:`connect_with_retry` lets PC 2 be the connecting end instead.
+same block in the controller slot would output. Its hello announces the controller's own
+sample rate, so a PC 1 exchanging at another rate is refused when the link opens. Answers
+can be held back by a fixed delay (the paper's 100-150 ms loop). :class:`PeerServer`
+accepts links one after the other; :func:`connect_with_retry` lets PC 2 be the
+connecting end instead.
 """
 
 from __future__ import annotations
@@ -143,6 +145,9 @@ class ControllerSession:
         Each command is sent this long after its estimate arrived, s.
     initiator : bool
         True if this end connected (it then speaks first).
+    timeout_s : float, optional
+        Longest wait for each estimate, s (None: no limit); past it the session ends
+        with an error naming the wait.
     """
 
     def __init__(
@@ -151,28 +156,40 @@ class ControllerSession:
         make_controller: Callable[[], Block],
         delay_s: float = 0.0,
         initiator: bool = False,
+        timeout_s: float | None = None,
     ) -> None:
         self.conn = conn
         self.make_controller = make_controller
         self.delay_s = delay_s
         self.initiator = initiator
+        self.timeout_s = timeout_s
 
     def run(self) -> SessionReport:
         """Serve the link until the other end says bye, closes, or breaks the protocol."""
         conn, answered = self.conn, 0
         try:
-            own = Hello(PROTOCOL_VERSION, PC2, 0.0)
+            block = self.make_controller()
+            own = Hello(PROTOCOL_VERSION, PC2, controller_rate_hz(block))
             pc1 = handshake(conn, own, self.initiator, HELLO_TIMEOUT_S)
         except LinkError as exc:  # a mismatch was already answered with an error message
             conn.close()
             return SessionReport(conn.label, 0, f"refused at the hello: {exc}")
+        except BaseException:
+            conn.close()
+            raise
         try:
             period = 1.0 / pc1.rate_hz
-            block = self.make_controller()
             queue: deque[tuple[float, bytes]] = deque()
             while True:
-                wait = None if not queue else max(0.0, queue[0][0] - time.monotonic())
-                msg = conn.receive(wait)
+                if queue:
+                    msg = conn.receive(max(0.0, queue[0][0] - time.monotonic()))
+                else:
+                    msg = conn.receive(self.timeout_s)
+                    if msg is None:
+                        raise LinkError(
+                            f"peer at {conn.label} sent no estimate within {self.timeout_s:g} s "
+                            f"(--timeout) after {answered} commands"
+                        )
                 if msg is not None:
                     if msg.kind == ESTIMATE:
                         answer = self._answer(block, msg.values, period)
@@ -209,6 +226,17 @@ class ControllerSession:
         except Exception as exc:
             raise LinkError(f"the controller failed at t = {t!r} s: {exc}") from exc
         return encode_values(COMMAND, (t, *(block.y[f"u{k}"] for k in range(1, 5))))
+
+
+def controller_rate_hz(block: Block) -> float:
+    """The sample rate PC 2's hello announces for ``block``, Hz: its own (0 if it has none).
+
+    A sampled controller stepped over periods of another rate would not be the
+    controller of its scenario, so the hello makes a PC 1 at another rate fail at once.
+    """
+    attr = block.SAMPLE_RATE_ATTR
+    params = getattr(block, "params", None)
+    return float(getattr(params, attr)) if attr and params is not None else 0.0
 
 
 class PeerServer:
@@ -271,12 +299,12 @@ class PeerServer:
 
 
 def controller_handler(
-    make_controller: Callable[[], Block], delay_s: float = 0.0
+    make_controller: Callable[[], Block], delay_s: float = 0.0, timeout_s: float | None = None
 ) -> Callable[[Connection], SessionReport]:
     """The handler serving each accepted link with a :class:`ControllerSession`."""
 
     def handle(conn: Connection) -> SessionReport:
-        return ControllerSession(conn, make_controller, delay_s).run()
+        return ControllerSession(conn, make_controller, delay_s, timeout_s=timeout_s).run()
 
     return handle
 
