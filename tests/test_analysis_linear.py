@@ -82,9 +82,42 @@ def test_python_control_objects_and_linearize_cross_check() -> None:
     )
     L = an.loop_transfer(lf)
     assert isinstance(L, control.StateSpace) and L.dt == pytest.approx(1.0 / lf.case.mpc.rate_hz)
-    gm, pm, _, _ = control.margin(L)
+    gm, _, _, _ = control.margin(L)
     m = an.loop_margins(lf)
-    assert m.gain_margin == pytest.approx(gm) and m.phase_margin_deg == pytest.approx(pm)
+    assert m.gain_margin == pytest.approx(gm)  # the phase -180 deg at DC, |L(1)| = 0.91
+
+
+def test_lti_margins_are_crossings_of_the_loop_itself() -> None:
+    """The paper loop's |L| stays below 1 at every frequency: no gain crossover, so no
+    phase margin (``control.margin`` finds spurious roots of its 33-order polynomial);
+    the gain margin is 1 / |L(1)|, the phase being -180 deg at DC. On a loop of a few
+    states the confirmed margins are ``control.margin``'s."""
+    L = an.loop_transfer(an.lifted_loop(an.paper_case("mpc_cam30")))
+    w = np.linspace(0.0, math.pi / L.dt, 4001)[:-1]
+    assert np.max(np.abs(np.squeeze(L.frequency_response(w).complex))) < 0.95
+    gm, pm, wcg, wcp = an.confirmed_margins(L)
+    assert pm == math.inf and math.isnan(wcp)
+    dc = complex(np.squeeze(L(1.0)))
+    assert wcg == 0.0 and gm == pytest.approx(1.0 / abs(dc)) and dc.real < 0.0
+    # 2 / (s + 1) under a ZOH at 50 ms: |L| = 1 at about sqrt(3) rad/s, and 4 / s (s + 2)
+    for G in (control.tf([2.0], [1.0, 1.0]), control.tf([4.0], [1.0, 2.0, 0.0])):
+        Ld = control.ss(control.sample_system(G, 0.05))
+        expected = control.margin(Ld)
+        np.testing.assert_allclose(an.confirmed_margins(Ld), expected, rtol=1e-8)
+        assert abs(complex(np.squeeze(Ld(np.exp(1j * expected[3] * 0.05))))) == pytest.approx(1.0)
+
+
+def test_every_state_of_the_lifted_loop_is_rewritten_without_a_notch() -> None:
+    """Camera-only behind the low-pass alone (notch_hz 0): no stored signal keeps its
+    basis row over the period (a slot never written adds an eigenvalue 1 and makes any
+    loop look marginally unstable); at 30 deg the loop decays."""
+    case = an.paper_case("mpc_cam30")
+    case = dataclasses.replace(case, estimator=dataclasses.replace(case.estimator, notch_hz=0.0))
+    lf = an.lifted_loop(case)
+    Phi = lf.monodromy.A
+    dead = [n for k, n in enumerate(lf.state_names) if np.array_equal(Phi[k], np.eye(len(Phi))[k])]
+    assert dead == []
+    assert lf.stable and lf.spectral_radius_per_sample < 0.999
 
 
 def test_lifted_period_is_the_least_common_multiple_of_the_clocks_and_the_step() -> None:

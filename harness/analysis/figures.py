@@ -77,7 +77,7 @@ def plot_bode(
     loops : dict of str to control.StateSpace
         Label -> loop transfer L(z).
     margins : dict of str to tuple
-        Label -> (gm, pm_deg, w_gain, w_phase) from :func:`control.margin`.
+        Label -> (gm, pm_deg, w_gain, w_phase) from :func:`confirmed_margins`.
     path : Path
         PNG to write.
     """

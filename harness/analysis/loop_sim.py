@@ -220,7 +220,7 @@ class LinearLoopSim:
             names.append("lp_held")
         if self.notched:
             names += ["notch_q", "notch_dq"]
-        elif not self.is_ekf:
+        elif not (self.is_ekf or self.filtered):
             names.append("omega_hat")  # held between frames, copied to omega_pub
         if self.is_ekf:  # the camera-only estimator reads neither the IMU nor a bias
             names += ["gyro", "acc_x", "acc_z", "bias_hat", "theta_hat"]

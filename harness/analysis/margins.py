@@ -276,7 +276,7 @@ def loop_transfer(lifted: LiftedLoop) -> control.StateSpace:
 
 @dataclass(frozen=True)
 class LoopMargins:
-    """Margins of the LTI loop :func:`loop_transfer` (``control.margin``) and the lifted model.
+    """Margins of the LTI loop :func:`loop_transfer` (:func:`confirmed_margins`) and the lifted model.
 
     Attributes
     ----------
@@ -300,10 +300,52 @@ class LoopMargins:
     lifted_gain_range: tuple[float, float] = (math.nan, math.nan)
 
 
+CROSSING_TOL = 1e-3
+"""Relative tolerance on the state space of a crossing found by
+:func:`control.stability_margins` (|L| = 1, or L real and negative), 1."""
+
+
+def confirmed_margins(L: control.StateSpace) -> tuple[float, float, float, float]:
+    """:func:`control.margin` of ``L`` keeping only the crossings its state space confirms.
+
+    ``control.stability_margins`` finds the crossings as roots of polynomials of the
+    loop's transfer function; for a discrete loop of some thirty states these include
+    frequencies where ``|L|`` is far from 1 (the loop's own response there). Each
+    crossing is evaluated on the state space and kept when ``| |L| - 1 |`` (gain
+    crossover) or ``|Im L| / |L|`` with ``Re L < 0`` (phase crossover) is within
+    :data:`CROSSING_TOL`; of those, the smallest margins in the sense of
+    :func:`control.margin`.
+
+    Returns
+    -------
+    tuple of float
+        (gain margin 1, phase margin deg, phase-crossover rad/s, gain-crossover rad/s);
+        inf margins and nan frequencies when no crossing is confirmed.
+    """
+    _, _, _, w_180, w_c, _ = control.stability_margins(L, returnall=True)
+
+    def resp(w: float) -> complex:
+        return complex(np.squeeze(L(np.exp(1j * w * L.dt))))
+
+    gains: list[tuple[float, float]] = []  # (gain margin, phase crossover)
+    for w in w_180:
+        v = resp(float(w))
+        if v.real < 0.0 and abs(v.imag) <= CROSSING_TOL * abs(v):
+            gains.append((1.0 / abs(v), float(w)))
+    phases: list[tuple[float, float]] = []  # (phase margin, gain crossover)
+    for w in w_c:
+        v = resp(float(w))
+        if abs(abs(v) - 1.0) <= CROSSING_TOL:
+            phases.append((float(np.remainder(np.angle(v, deg=True), 360.0) - 180.0), float(w)))
+    gm, wcg = min(gains, key=lambda g: abs(math.log(g[0])), default=(math.inf, math.nan))
+    pm, wcp = min(phases, key=lambda p: abs(p[0]), default=(math.inf, math.nan))
+    return gm, pm, wcg, wcp
+
+
 def loop_margins(lifted: LiftedLoop, lifted_range: bool = False) -> LoopMargins:
-    """:func:`control.margin` of the LTI loop (and the lifted gain range)."""
+    """:func:`confirmed_margins` of the LTI loop (and the lifted gain range)."""
     L = loop_transfer(lifted)
-    gm, pm, wcg, wcp = control.margin(L)
+    gm, pm, wcg, wcp = confirmed_margins(L)
     cl = control.feedback(L, 1)
     rho = float(np.max(np.abs(cl.poles())))
     rng = lifted_gain_margin(lifted.case) if lifted_range else (math.nan, math.nan)

@@ -93,6 +93,7 @@ default MPC rate (10 Hz): the lifted verdict, the MPC gain (K on [theta_hat, ome
 i], K_prev on the command in force, K_d on d, d_gain of its update), the margins and
 the settling prediction as above (delay margins searched up to `delay_search_max_s`), and
 `control.margin` of an LTI approximation of the loop broken at the controller output
+(only the crossings its state space confirms: inf and nan when there are none)
 at the MPC rate (measurement replaced by its mean delays, the low-pass in continuous
 time; `lti_stable` says whether that approximation agrees with the exact lifted
 verdict). The Bode plot shows these loops; o marks |L| = 1, s marks the -180 deg

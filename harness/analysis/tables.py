@@ -109,7 +109,7 @@ class PaperCaseTable:
         Case description -> LTI loop L(z) broken at the plant input (:func:`loop_transfer`).
     margins : dict of str to tuple of float
         Case description -> (gain margin 1, phase margin deg, phase-crossover rad/s,
-        gain-crossover rad/s) from :func:`control.margin`.
+        gain-crossover rad/s) from :func:`confirmed_margins`.
     """
 
     rows: list[dict[str, object]]
