@@ -344,10 +344,10 @@ def check_hello(own: Hello, other: Hello, label: str) -> None:
         )
 
 
-def _expect_hello(conn: Connection, timeout: float) -> Hello:
+def _expect_hello(conn: Connection, timeout: float, limit: str) -> Hello:
     msg = conn.receive(timeout)
     if msg is None:
-        raise LinkError(f"peer at {conn.label} sent no hello within timeout_s = {timeout} s")
+        raise LinkError(f"peer at {conn.label} sent no hello within {limit} = {timeout} s")
     if msg.kind == ERROR:
         raise LinkError(f"peer at {conn.label} refused the link: {msg.text}")
     if msg.hello is None:
@@ -357,19 +357,22 @@ def _expect_hello(conn: Connection, timeout: float) -> Hello:
     return msg.hello
 
 
-def handshake(conn: Connection, own: Hello, initiator: bool, timeout: float) -> Hello:
+def handshake(
+    conn: Connection, own: Hello, initiator: bool, timeout: float, limit: str = "timeout_s"
+) -> Hello:
     """Exchange hellos: the connecting end speaks first, the accepting end answers.
 
     A mismatch found by the accepting end is sent back as an error message. Returns
-    the peer's hello; raises :class:`LinkError` naming the mismatch.
+    the peer's hello; raises :class:`LinkError` naming the mismatch, or the wait of
+    ``timeout`` s (the setting called ``limit``) that passed without a hello.
     """
     try:
         if initiator:
             conn.send(encode_hello(own), timeout)
-            other = _expect_hello(conn, timeout)
+            other = _expect_hello(conn, timeout, limit)
             check_hello(own, other, conn.label)
             return other
-        other = _expect_hello(conn, timeout)
+        other = _expect_hello(conn, timeout, limit)
         try:
             check_hello(own, other, conn.label)
         except LinkError as exc:

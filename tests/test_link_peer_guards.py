@@ -96,3 +96,24 @@ def test_cli_listening_peer_exits_1_when_its_session_failed(
     out = capsys.readouterr().out
     assert "garbage from the peer" in out, out
     assert code == 1
+
+
+def test_the_stand_in_names_its_own_wait_for_a_silent_hello(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A PC 1 that connects and says nothing: the report names the stand-in's hello wait,
+    not the link's ``timeout_s``."""
+    from capsule_cosim.harness.link import peer
+
+    monkeypatch.setattr(peer, "HELLO_TIMEOUT_S", 0.3)
+    server = PeerServer("127.0.0.1", 0, controller_handler(COMPONENTS["MpcController"].make))
+    thread, reports = serve_one(server)
+    conn = connect_with_retry("127.0.0.1", server.address[1], 10.0)
+    try:
+        thread.join(10.0)
+        assert not thread.is_alive()
+    finally:
+        conn.close()
+    [report] = reports
+    assert report.failed
+    assert report.ended.endswith("sent no hello within HELLO_TIMEOUT_S = 0.3 s")

@@ -178,6 +178,17 @@ def test_unrepresentable_time_is_refused() -> None:
         to_fraction("inf")
 
 
+def test_a_rate_is_refused_for_what_it_is() -> None:
+    from capsule_cosim.harness.master.timebase import rate_to_period
+
+    assert rate_to_period(30.0) == Fraction(1, 30)
+    with pytest.raises(ValueError, match=r"rate 1e-300 Hz is below the resolution .* 1/1000000"):
+        rate_to_period(1e-300)
+    for bad in (0.0, -2.0):
+        with pytest.raises(ValueError, match=rf"rate {bad!r} Hz is not positive"):
+            rate_to_period(bad)
+
+
 @pytest.mark.parametrize("periods", [(1, 20, 20, 100), (3, 7, 11), (5,), (2, 70000)])
 def test_replayed_schedule_equals_the_tick_by_tick_one(periods: tuple[int, ...]) -> None:
     from capsule_cosim.harness.master.timebase import _points

@@ -48,7 +48,7 @@ from capsule_cosim.harness.scenarios.resolve import resolve
 from capsule_cosim.harness.ssp import load_scenario
 
 HELLO_TIMEOUT_S = 10.0
-"""How long PC 2 waits for the other end's hello, s."""
+"""How long the stand-in PC 2 waits for the other end's hello once connected, s."""
 DEFAULT_SCENARIO = "mpc_ekf_cam1_0to30"
 """Scenario whose controller the stand-in runs by default."""
 
@@ -170,7 +170,7 @@ class ControllerSession:
         try:
             block = self.make_controller()
             own = Hello(PROTOCOL_VERSION, PC2, controller_rate_hz(block))
-            pc1 = handshake(conn, own, self.initiator, HELLO_TIMEOUT_S)
+            pc1 = handshake(conn, own, self.initiator, HELLO_TIMEOUT_S, "HELLO_TIMEOUT_S")
         except LinkError as exc:  # a mismatch was already answered with an error message
             conn.close()
             return SessionReport(conn.label, 0, f"refused at the hello: {exc}")

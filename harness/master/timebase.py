@@ -67,6 +67,11 @@ def to_fraction(value: str | float | int | Fraction) -> Fraction:
 def rate_to_period(rate_hz: float | Fraction) -> Fraction:
     """Exact period 1/rate, s, of a rate in Hz (see :func:`to_fraction`)."""
     r = to_fraction(rate_hz)
+    if r <= 0 < rate_hz:  # a positive rate read as 0: finer than the rationals allow
+        raise TimeError(
+            f"rate {rate_hz!r} Hz is below the resolution of the time base, "
+            f"1/{MAX_DENOMINATOR} Hz"
+        )
     if r <= 0:
         raise TimeError(f"rate {rate_hz!r} Hz is not positive")
     return 1 / r
