@@ -8,6 +8,7 @@ returns from ``main``. Each FMU runs in ten fresh processes, two at a time.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -23,6 +24,7 @@ from fmpy import extract, read_model_description
 from fmpy.model_description import ScalarVariable
 from test_fmu_support import FmuRun, built_fmus
 
+from capsule_cosim.components.labview import LinkParams
 from capsule_cosim.components.registry import COMPONENTS
 from capsule_cosim.fmus import capsule_fmu_host
 from capsule_cosim.fmus.capsule_fmu_host import BUILD_RECORD, DEPENDENCIES, missing_dependency
@@ -98,8 +100,10 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def peer() -> Iterator[int]:
-    """Port of a peer answering LabviewLink's estimates with the on-off controller."""
-    server = PeerServer("127.0.0.1", 0, controller_handler(COMPONENTS["OnOffController"].make))
+    """Port of a peer answering LabviewLink's estimates with the on-off controller (at
+    the link's rate: the peer refuses a link at another rate than its controller's)."""
+    make = functools.partial(COMPONENTS["OnOffController"].make, rate_hz=LinkParams().rate_hz)
+    server = PeerServer("127.0.0.1", 0, controller_handler(make))
     thread = threading.Thread(target=server.serve, daemon=True)
     thread.start()
     yield server.address[1]
