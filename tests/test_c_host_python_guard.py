@@ -12,6 +12,7 @@ host setup is the one of ``test_c_host_python.py`` (``PYTHONPATH`` alone).
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from test_c_host_python import HOST_SOURCE, c_host_args, host_env, refused_insta
 from test_fmu_support import built_fmus
 
 from capsule_cosim.harness.fmu.hosts import compile_host, site_packages
+from capsule_cosim.harness.fmu.interface_doc import interface_markdown
 from capsule_cosim.harness.fmu.native import build_native_fmu, compiler, skip_reason
 from capsule_cosim.harness.fmu.python_loader import VARIABLE_TABLE
 
@@ -75,12 +77,21 @@ def refs(folder: Path) -> dict[str, int]:
 
 
 def run_calls(
-    host: Path, folder: Path, *calls: str, logger: bool = True, logging_on: bool = False
+    host: Path,
+    folder: Path,
+    *calls: str,
+    logger: bool = True,
+    logging_on: bool = False,
+    name: bool = True,
+    resources: bool = True,
 ) -> tuple[int, list[str], list[str], str]:
     """Make ``calls`` on the extracted FMU ``folder``: (exit code, the host's line per
-    call, the messages logged at logStatusError, all of stderr)."""
+    call, the messages logged at logStatusError, all of stderr). ``name`` and
+    ``resources`` False: fmi2Instantiate gets NULL for the instance name or the resource
+    location."""
     md = read_model_description(str(folder))
     options = ([] if logger else ["--no-logger"]) + (["--logging-on"] if logging_on else [])
+    options += ([] if name else ["--no-name"]) + ([] if resources else ["--no-resources"])
     args = [str(host), str(folder), md.coSimulation.modelIdentifier, md.guid, *options, *calls]
     proc = subprocess.run(
         args, env=host_env(site_packages()), capture_output=True, text=True, timeout=120
@@ -205,6 +216,25 @@ def test_without_a_logger_the_instance_runs_and_logs_nothing(
     _, _, _, with_logger = run_calls(calls_host, extracted["Imu"], *calls, logging_on=True)
     warning = "[calls] logStatusWarning (1): Imu: parameter seed is fixed after initialization"
     assert warning in with_logger.splitlines()
+
+
+@pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason()))
+def test_a_null_instance_name_runs_as_the_native_twin_and_a_null_resource_location_is_one_line(
+    calls_host: Path, extracted: dict[str, Path], native_imu: Path
+) -> None:
+    # FMI 2.0 asks for both; the native FMUs take the model's name for none, and
+    # pythonfmu aborted the host on either (std::logic_error from a NULL string).
+    calls = ["setup", "enter", "exit", "step", f"getreal:{UNKNOWN}"]
+    for folder, model in ((extracted["Imu"], "Imu"), (native_imu, "ImuNative")):
+        code, lines, _, stderr = run_calls(calls_host, folder, *calls, name=False)
+        assert code == 0, stderr[-2000:]
+        assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "0", "3"]
+        text = f"{model}: fmi2GetReal: no variable with value reference {UNKNOWN}"
+        assert stderr.splitlines() == [f"[{model}] logStatusError (3): {text}"]
+    code, lines, _, stderr = run_calls(calls_host, extracted["Imu"], "setup", resources=False)
+    assert (code, lines) == (1, ["instantiate NULL"]), stderr[-2000:]
+    text = "Imu: fmuResourceLocation is NULL (the URI of the FMU's resources folder is needed)"
+    assert stderr.splitlines() == [f"FMU {text}", f"[calls] logStatusError (3): {text}"]
 
 
 def test_a_restored_fmu_state_brings_back_its_mode(
@@ -386,6 +416,25 @@ def test_with_logging_off_the_warnings_and_errors_reach_the_host(
         assert code == 0, stderr[-2000:]
         assert [ln.split()[1] for ln in lines] == ["0", "0", "0", "1", "0", "2", "0"]
         assert stderr.splitlines() == [warning, LOGGED + NOT_FINITE]
+
+
+def test_the_interface_doc_names_every_status_that_reaches_a_host_with_logging_off(
+    calls_host: Path, extracted: dict[str, Path]
+) -> None:
+    # docs/interface.md: "The messages of status ... reach the host's logger whether or
+    # not the host turned logging on": a warning and an error, with logging off.
+    text = " ".join(interface_markdown().split())
+    said = re.search(r"The messages of status (.+?) reach the host's logger whether or not", text)
+    assert said is not None
+    documented = set(re.findall(r"fmi2(\w+)", said.group(1)))
+    vr = refs(extracted["Imu"])
+    calls = ["setup", "enter", "exit", f"setinteger:{vr['seed']}=3", f"getreal:{UNKNOWN}"]
+    code, _, _, stderr = run_calls(calls_host, extracted["Imu"], *calls)
+    assert code == 0, stderr[-2000:]
+    names = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+    received = {names[int(s)] for s in re.findall(r"^\[calls\] \w+ \((\d)\): ", stderr, re.M)}
+    assert received == {"Warning", "Error"}
+    assert received <= documented, f"received {received}, documented {documented}"
 
 
 def test_the_hosts_categories_hold_back_no_warning_or_error(

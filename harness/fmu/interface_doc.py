@@ -27,8 +27,10 @@ model description's variables as the build writes them into
 `resources/capsule_cosim_variables.txt`: an unknown value reference, one of another type,
 an output set or an fmi2DoStep outside Step Mode returns fmi2Error with one message at
 `logStatusError` in the native FMUs' words, the instance staying usable, and a wrong GUID
-fails fmi2Instantiate. The messages of status fmi2Error or fmi2Fatal reach the host's
-logger whether or not the host turned logging on; the others only with logging on
+or a NULL `fmuResourceLocation` fails fmi2Instantiate (a NULL instance name is the
+model's, as in the native FMUs). The messages of status fmi2Warning, fmi2Error or
+fmi2Fatal reach the host's logger whether or not the host turned logging on, as the
+native FMUs send theirs; the others only with logging on
 (`loggingOn` in fmi2Instantiate, or fmi2SetDebugLogging, whose list of categories, if
 not empty, selects them). The build also records that Python's version and site-packages
 folders (`resources/capsule_cosim_build.json`); in a host that is not Python, the FMU

@@ -69,8 +69,7 @@ def rate_to_period(rate_hz: float | Fraction) -> Fraction:
     r = to_fraction(rate_hz)
     if r <= 0 < rate_hz:  # a positive rate read as 0: finer than the rationals allow
         raise TimeError(
-            f"rate {rate_hz!r} Hz is below the resolution of the time base, "
-            f"1/{MAX_DENOMINATOR} Hz"
+            f"rate {rate_hz!r} Hz is below the resolution of the time base, 1/{MAX_DENOMINATOR} Hz"
         )
     if r <= 0:
         raise TimeError(f"rate {rate_hz!r} Hz is not positive")

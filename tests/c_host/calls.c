@@ -1,7 +1,7 @@
 /* An FMI 2.0 host that makes the calls it is given, in order, and prints each status.
  *
  * usage: calls <unzipped FMU folder> <modelIdentifier> <GUID> [--no-logger] [--logging-on]
- *              CALL ...
+ *              [--no-name] [--no-resources] CALL ...
  *
  * CALL is one of: setup, enter, exit, step (1 ms from the host's time t), stepfrom:T
  * (1 ms from T s), terminate, reset, getstate, setstate, freestate, statesize, and
@@ -9,7 +9,8 @@
  * getboolean:VR, getstring:VR, setreal:VR=X, setinteger:VR=N, setboolean:VR=N,
  * setstring:VR=TEXT, debug:ON (fmi2SetDebugLogging, ON 0 or 1, no categories) and
  * debug:ON=CATEGORY,... (with those categories). fmi2Instantiate comes first (with a NULL logger given --no-logger,
- * loggingOn given --logging-on), fmi2FreeInstance and dlclose last. Each call prints one line on stdout:
+ * loggingOn given --logging-on, a NULL instanceName given --no-name and a NULL
+ * fmuResourceLocation given --no-resources), fmi2FreeInstance and dlclose last. Each call prints one line on stdout:
  * "<CALL> <status>", followed by the value read where a get returns fmi2OK. The logger
  * writes each message as one line on stderr. The host's time t starts at 0, moves to the
  * end of each step the FMU accepts (fmi2OK or fmi2Warning), goes back to 0 with setup
@@ -44,11 +45,13 @@ int main(int argc, char **argv) {
     fmi2Component c;
     double t = 0.0, t_state = 0.0;
     fmi2Boolean logging_on = fmi2False;
+    const char *name = "calls", *resources = uri;
     void *lib;
     int a = 4;
 
     if (argc < 4) {
-        fprintf(stderr, "usage: calls DIR MODEL GUID [--no-logger] [--logging-on] CALL ...\n");
+        fprintf(stderr, "usage: calls DIR MODEL GUID [--no-logger] [--logging-on] [--no-name] "
+                        "[--no-resources] CALL ...\n");
         return 2;
     }
     if (a < argc && strcmp(argv[a], "--no-logger") == 0) {
@@ -59,14 +62,22 @@ int main(int argc, char **argv) {
         logging_on = fmi2True;
         a++;
     }
+    if (a < argc && strcmp(argv[a], "--no-name") == 0) {
+        name = NULL;
+        a++;
+    }
+    if (a < argc && strcmp(argv[a], "--no-resources") == 0) {
+        resources = NULL;
+        a++;
+    }
     snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", argv[1], argv[2]);
     snprintf(uri, sizeof uri, "file://%s/resources", argv[1]);
     if ((lib = dlopen(path, RTLD_NOW | RTLD_LOCAL)) == NULL) {
         fprintf(stderr, "calls: %s\n", dlerror());
         return 1;
     }
-    c = SYMBOL(fmi2InstantiateTYPE, "fmi2Instantiate")("calls", fmi2CoSimulation, argv[3], uri,
-                                                        &cb, fmi2False, logging_on);
+    c = SYMBOL(fmi2InstantiateTYPE, "fmi2Instantiate")(name, fmi2CoSimulation, argv[3],
+                                                        resources, &cb, fmi2False, logging_on);
     if (c == NULL) {
         printf("instantiate NULL\n");
         return 1;

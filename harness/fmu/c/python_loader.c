@@ -30,7 +30,9 @@
  * outside Step Mode, fmi2SetupExperiment or fmi2EnterInitializationMode once the
  * instance is initialized, an FMU state the model description does not offer, are
  * refused with fmi2Error and one message to the host's logger, and the instance stays usable; a GUID
- * that is not the model description's fails fmi2Instantiate. The adapter refuses a value
+ * that is not the model description's fails fmi2Instantiate, and so does a NULL
+ * fmuResourceLocation (with one line); a NULL instance name is the model's, as in the
+ * native FMUs. The adapter refuses a value
  * (a parameter out of range at fmi2ExitInitializationMode, a tunable parameter's value
  * in Step Mode) with an error message, as an exception would be fmi2Fatal, and pythonfmu
  * returns fmi2OK: the guard receives pythonfmu's messages (guard.h), and such a call
@@ -208,20 +210,28 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                           fmi2String fmuGUID, fmi2String fmuResourceLocation,
                                           const fmi2CallbackFunctions *functions,
                                           fmi2Boolean visible, fmi2Boolean loggingOn) {
-    const char *name = instanceName ? instanceName : model;
+    const char *name;
     char path[4096], why[512];
     Guard *g;
     pthread_once(&load_once, load);
+    /* FMI 2.0 asks for a name; the native FMUs take the model's for none, and so does this
+     * one (pythonfmu would abort the host on a NULL one) */
+    name = instanceName ? instanceName : model;
     if (load_error[0] != '\0') {
         fprintf(stderr, "FMU %s: %s\n", model, load_error);
         if (functions != NULL && functions->logger != NULL)
-            functions->logger(functions->componentEnvironment,
-                              instanceName ? instanceName : model, fmi2Error, "logStatusError",
-                              "%s", load_error);
+            functions->logger(functions->componentEnvironment, name, fmi2Error,
+                              "logStatusError", "%s", load_error);
         return NULL;
     }
     if (fmuType != fmi2CoSimulation)
         return refuse_instance(functions, name, "%s: only co-simulation is supported", model);
+    /* pythonfmu finds the FMU's Python code there, and would abort the host on NULL */
+    if (fmuResourceLocation == NULL)
+        return refuse_instance(functions, name,
+                               "%s: fmuResourceLocation is NULL (the URI of the FMU's "
+                               "resources folder is needed)",
+                               model);
     /* this FMU's own table, whatever resource location the host passes */
     table_path(path, sizeof path);
     if ((g = guard_new(model, name, functions, loggingOn, path, why, sizeof why)) == NULL)
@@ -234,8 +244,8 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return NULL;
     }
     /* pythonfmu's logging always on: the guard filters its messages for the host */
-    g->inner = loader.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &g->cb,
-                                  visible, fmi2True);
+    g->inner = loader.Instantiate(name, fmuType, fmuGUID, fmuResourceLocation, &g->cb, visible,
+                                  fmi2True);
     if (g->inner == NULL) {
         guard_free(g);
         return NULL;
