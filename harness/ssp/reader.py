@@ -16,10 +16,16 @@ its ``SystemStructure.ssd`` and bound ``.ssv`` files.
 
 Refused here, each with the file and the element named: a component that is not an
 FMU (``type`` other than ``application/x-fmu-sharedlibrary``, e.g. a nested
-``application/x-ssp-definition``), a connector declared twice in one component, a
+``application/x-ssp-definition``) or not run as co-simulation (``implementation``
+``ModelExchange``), parameter bindings and signal dictionaries (or references to
+them) on the system, a binding of another ``type``
+than a ``.ssv``, with ``sourceBase="component"``, with inline values beside its
+source or a source that is not the member's plain name (a scheme, ``./``,
+percent-encoding), a connector declared twice in one component, a
 parameter given twice in one ``.ssv``, an OSP ``StepSizeHint`` or
 ``FixedStepAlgorithm`` without its value, and an SSD or SSV file larger than
-:data:`MAX_XML_BYTES`.
+:data:`MAX_XML_BYTES`. A component's ``source`` is a URI: it is percent-decoded into
+the archive member's name.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO
+from urllib.parse import unquote, urlsplit
 
 from fmpy.ssp import ssd as fmpy_ssd
 from lxml import etree
@@ -51,6 +58,10 @@ SSD_SCHEMA = "SystemStructureDescription.xsd"
 SSV_SCHEMA = "SystemStructureParameterValues.xsd"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 """The component type this master runs (the SSP default)."""
+SSV_MIME = "application/x-ssp-parameter-set"
+"""The parameter binding type this reader reads (the SSP default): a ``.ssv`` file."""
+IMPLEMENTATIONS = ("any", "CoSimulation")
+"""``ssd:Component/@implementation`` values this master runs (as co-simulation)."""
 MAX_XML_BYTES = 64 * 2**20
 """Largest SSD or SSV file read, bytes."""
 
@@ -117,7 +128,8 @@ class SsdComponent:
     Attributes
     ----------
     name, source, description : str
-        Instance name, FMU archive member and description.
+        Instance name, FMU archive member (the ``source`` URI percent-decoded) and
+        description.
     connectors : tuple of SsdConnector
         Declared connectors, in order.
     parameter_sets : tuple of SsvFile
@@ -355,6 +367,28 @@ def _check_bindings(el: etree._Element, where: str, members: _Members) -> list[s
         member = PurePosixPath(src)
         if member.is_absolute() or ".." in member.parts:
             raise UserError(f"{where}: parameter source {src!r} must be a relative archive member")
+        # FMPy, which reads the values, looks the source up as the member's name itself.
+        if str(member) != src or "%" in src or urlsplit(src).scheme:
+            raise UserError(
+                f"{where}: parameter source {src!r} is not supported: write the archive "
+                f"member's own name (e.g. resources/{unquote(member.name)}), "
+                "without a scheme, './' or percent-encoding"
+            )
+        if b.get("type", SSV_MIME) != SSV_MIME:
+            raise UserError(
+                f"{where}: parameter binding {src}: type {b.get('type')} is not supported "
+                f"(only {SSV_MIME}, a .ssv file)"
+            )
+        if b.get("sourceBase", "SSD") != "SSD":
+            raise UserError(
+                f"{where}: parameter binding {src}: sourceBase {b.get('sourceBase')!r} is not "
+                "supported (sources are archive members, resolved against the SSD)"
+            )
+        if b.find("ssd:ParameterValues", NS) is not None:
+            raise UserError(
+                f"{where}: parameter binding {src}: inline ParameterValues beside a source "
+                "(SSP 1.0 allows one or the other; inline values are not supported)"
+            )
         # Both change which variable a value reaches (or the value): not applied, so refused.
         if b.get("prefix"):
             raise UserError(
@@ -435,6 +469,18 @@ def read_ssp(path: Path | str) -> SsdDocument:
     assert system is not None  # the schema requires it
     if system.find("ssd:Elements/ssd:System", NS) is not None:
         raise UserError(f"file {ssd_label}: nested systems are not supported")
+    # SSP applies them to the components by hierarchical name; this reader does not.
+    if system.find("ssd:ParameterBindings", NS) is not None:
+        raise UserError(
+            f"file {ssd_label}: system {system.get('name', '')}: ParameterBindings on the "
+            "system are not supported; bind each component's .ssv in its ssd:Component"
+        )
+    for what in ("ssd:SignalDictionaries", "ssd:Elements/ssd:SignalDictionaryReference"):
+        if system.find(what, NS) is not None:
+            raise UserError(
+                f"file {ssd_label}: system {system.get('name', '')}: "
+                f"{what.split(':')[-1]} is not supported (connect components directly)"
+            )
     elements = system.findall("ssd:Elements/ssd:Component", NS)
     for el in elements:
         kind = el.get("type", FMU_TYPE)
@@ -442,6 +488,12 @@ def read_ssp(path: Path | str) -> SsdDocument:
             raise UserError(
                 f"file {ssd_label}: component {el.get('name', '')}: type {kind} is not "
                 f"supported (only FMUs, {FMU_TYPE})"
+            )
+        implementation = el.get("implementation", "any")
+        if implementation not in IMPLEMENTATIONS:
+            raise UserError(
+                f"file {ssd_label}: component {el.get('name', '')}: implementation "
+                f"{implementation} is not supported (FMUs run as CoSimulation)"
             )
     bound = [
         _check_bindings(el, f"file {ssd_label}: component {el.get('name', '')}", members)
@@ -471,7 +523,7 @@ def read_ssp(path: Path | str) -> SsdDocument:
         components.append(
             SsdComponent(
                 name=str(comp.name or ""),
-                source=str(comp.source or ""),
+                source=unquote(str(comp.source or "")),  # a URI: resources/My%20Model.fmu
                 description=el.get("description", ""),
                 connectors=connectors,
                 parameter_sets=tuple(sets),

@@ -18,6 +18,7 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from lxml import etree
 
@@ -64,30 +65,37 @@ def ssd_tree(s: Scenario) -> etree._ElementTree:
     elements = etree.SubElement(system, qname("ssd", "Elements"))
     for c in s.components:
         comp = etree.SubElement(
-            elements, qname("ssd", "Component"), name=c.name, type=FMU_TYPE, source=c.source
+            elements,
+            qname("ssd", "Component"),
+            name=c.name,
+            type=FMU_TYPE,
+            source=quote(c.source),  # a URI (the reader decodes it)
         )
         if c.description:
             comp.set("description", c.description)
-        conns = etree.SubElement(comp, qname("ssd", "Connectors"))
-        for k in c.connectors:
-            el = etree.SubElement(conns, qname("ssd", "Connector"), name=k.name, kind=k.kind)
-            etree.SubElement(el, qname("ssc", k.type))
+        # SSP 1.0: a Connectors or Connections element holds at least one child.
+        if c.connectors:
+            conns = etree.SubElement(comp, qname("ssd", "Connectors"))
+            for k in c.connectors:
+                el = etree.SubElement(conns, qname("ssd", "Connector"), name=k.name, kind=k.kind)
+                etree.SubElement(el, qname("ssc", k.type))
         if c.parameters:
             pbs = etree.SubElement(comp, qname("ssd", "ParameterBindings"))
             etree.SubElement(pbs, qname("ssd", "ParameterBinding"), source=c.ssv_member)
         ann = etree.SubElement(comp, qname("ssd", "Annotations"))
         a = etree.SubElement(ann, qname("ssc", "Annotation"), type=OSP_TYPE)
         etree.SubElement(a, qname("osp", "StepSizeHint"), value=format_seconds(c.step))
-    connections = etree.SubElement(system, qname("ssd", "Connections"))
-    for link in s.connections:
-        etree.SubElement(
-            connections,
-            qname("ssd", "Connection"),
-            startElement=link.start_element,
-            startConnector=link.start_connector,
-            endElement=link.end_element,
-            endConnector=link.end_connector,
-        )
+    if s.connections:
+        connections = etree.SubElement(system, qname("ssd", "Connections"))
+        for link in s.connections:
+            etree.SubElement(
+                connections,
+                qname("ssd", "Connection"),
+                startElement=link.start_element,
+                startConnector=link.start_connector,
+                endElement=link.end_element,
+                endConnector=link.end_connector,
+            )
     if s.events or s.recorded:
         ann = etree.SubElement(system, qname("ssd", "Annotations"))
         a = etree.SubElement(ann, qname("ssc", "Annotation"), type=CC_TYPE)
