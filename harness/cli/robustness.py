@@ -1,7 +1,10 @@
 """``capsule-cosim robustness [--out DIR] [--only NAME ...] [--jobs N]``: the robustness sweeps.
 
 Writes one CSV per sweep and ``summary.md`` with the verdict of every sweep whose
-table is in the folder (:mod:`capsule_cosim.harness.robustness`).
+table is in the folder (:mod:`capsule_cosim.harness.robustness`); a table there that is
+not its sweep's as this version writes it (another version's columns, no rows) is
+refused in one line before any sweep runs. SIGTERM, like Ctrl-C, stops the workers and
+keeps the tables of the sweeps that finished (exit 143 / 130).
 """
 
 from __future__ import annotations
@@ -13,7 +16,8 @@ from pathlib import Path
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.robustness.sweeps import SWEEPS, run_sweep
-from capsule_cosim.harness.robustness.verdicts import VERDICTS
+from capsule_cosim.harness.robustness.verdicts import VERDICTS, check_tables, table_problem
+from capsule_cosim.harness.run.control import interruptible
 from capsule_cosim.harness.workspace import prepare_out
 
 
@@ -41,23 +45,30 @@ def main(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: must be at least 1")
     prepare_out(args.out)  # before minutes of sweeps, not after them
-    for name in args.only or list(SWEEPS):
-        ok, text = VERDICTS[name](run_sweep(name, args.out, args.jobs))
-        print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)
-        write_summary(args.out)  # after each sweep: an interruption keeps what finished
+    names = tuple(args.only or SWEEPS)
+    check_tables(args.out, skip=names)  # the other tables the summary judges, likewise
+    with interruptible():  # SIGTERM, like Ctrl-C, stops the workers and says so
+        for i, name in enumerate(names):
+            ok, text = VERDICTS[name](run_sweep(name, args.out, args.jobs))
+            print(f"{name}: {'pass' if ok else 'FAIL'}: {text}", flush=True)
+            # after each sweep: an interruption keeps what finished
+            write_summary(args.out, pending=names[i + 1 :])
     return 0
 
 
-def write_summary(out: Path) -> None:
+def write_summary(out: Path, pending: tuple[str, ...] = ()) -> None:
     """``out/summary.md``: the verdict of every sweep table in ``out``.
 
     Every table in the folder is judged, so a partial re-run keeps the verdicts of the
-    sweeps it did not repeat.
+    sweeps it did not repeat. A table that is not its sweep's as this version writes it
+    is refused (:func:`capsule_cosim.harness.robustness.verdicts.table_problem`), or
+    left out if its sweep is one of ``pending``, those this run has still to write.
     """
+    check_tables(out, skip=pending)
     lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
     for name in SWEEPS:
         path = out / f"{name}.csv"
-        if path.is_file():
+        if path.is_file() and table_problem(path, name) is None:
             ok, text = VERDICTS[name](path)
             lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")

@@ -29,7 +29,7 @@ from typing import Any
 from capsule_cosim.components.parameters import ScheduleParams
 from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserError, to_fraction
 from capsule_cosim.harness.paper.document import Settings, write_report
-from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario
+from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario, stop_pool
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
@@ -157,10 +157,7 @@ def run_all(
                         if bar:
                             bar.finish(name)
             except BaseException:
-                # Interrupted or failed: the running scenarios are not waited for.
-                for proc in list(pool._processes.values()):
-                    proc.terminate()
-                pool.shutdown(wait=False, cancel_futures=True)
+                stop_pool(pool)  # interrupted or failed: the running ones are not waited for
                 raise
     finally:
         stop_reader.set()

@@ -14,6 +14,7 @@ import os
 import signal
 import threading
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -104,6 +105,18 @@ def init_worker(q: Any) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool`` without waiting for its running tasks (an interruption, a failure).
+
+    Its workers are terminated and the pool shut down. No future is cancelled: the
+    terminated workers leave the pool broken, which fails the pending futures, whereas
+    Python 3.11's pool fails in a thread of its own on a cancelled one.
+    """
+    for proc in list(pool._processes.values()):
+        proc.terminate()
+    pool.shutdown(wait=False)
 
 
 def run_scenario(

@@ -43,6 +43,7 @@ import csv
 import dataclasses
 import itertools
 import math
+import multiprocessing
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -62,6 +63,7 @@ from capsule_cosim.components.dynamics import pitch_mode_hz
 from capsule_cosim.components.parameters import DIAGONAL, G
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import LoopCase
+from capsule_cosim.harness.paper.worker import init_worker, stop_pool
 from capsule_cosim.harness.robustness.cases import run_case
 from capsule_cosim.harness.scenarios.catalogue import STOP_TIME
 
@@ -430,6 +432,19 @@ RESIDUAL_WINDOW_S = 5.0
 """The end of the trial over which ``residual_p2p_deg`` is taken, s."""
 
 
+def columns(name: str) -> list[str]:
+    """The header of sweep ``name``'s table, as :func:`_run` makes its rows.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SWEEPS`.
+    """
+    case = next(SWEEPS[name]())
+    figures = ["residual_p2p_deg", "rho_per_sample"] if case.loop_figures else []
+    return [*case.labels, "settling_time_s", "overshoot_deg", *figures]
+
+
 def _run(case: Case) -> dict[str, Any]:
     """One case's row: its labels, settling time (s, or '' if not settled), overshoot;
     with ``loop_figures``, the pitch's peak-to-peak over the trial's last
@@ -464,8 +479,20 @@ def run_sweep(name: str, out: Path, jobs: int = 1) -> Path:
     """
     cases = list(SWEEPS[name]())
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            rows = list(pool.map(_run, cases, chunksize=2))
+        # Spawned, so that they keep no signal handler of this process; they leave
+        # Ctrl-C to it and end when it is gone.
+        with ProcessPoolExecutor(
+            max_workers=jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=init_worker,
+            initargs=(None,),
+        ) as pool:
+            futures = [pool.submit(_run, case) for case in cases]
+            try:
+                rows = [future.result() for future in futures]
+            except BaseException:
+                stop_pool(pool)  # interrupted or failed: the running ones are not waited for
+                raise
     else:
         rows = [_run(c) for c in cases]
     out.mkdir(parents=True, exist_ok=True)

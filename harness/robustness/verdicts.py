@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from capsule_cosim.components.parameters import MpcParams
-from capsule_cosim.harness.robustness.sweeps import STOP_TIME_S
+from capsule_cosim.harness.master import UserError
+from capsule_cosim.harness.robustness.sweeps import STOP_TIME_S, SWEEPS, columns
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
 
 CAM30_BAND_S = (2.0, 6.0)
@@ -37,6 +38,56 @@ LEAVE_BAND_RADIUS = (2.0 * SETTLING_BAND_DEG / RESIDUAL_P2P_DEG) ** (
 )
 """Lifted radius per MPC period that grows the residual to the band's width within the
 trial (1.0085): below it an unstable 5 Hz loop still settles."""
+
+
+def table_problem(path: Path, name: str) -> str | None:
+    """What keeps ``path`` from being sweep ``name``'s table as this version writes it.
+
+    Parameters
+    ----------
+    path : Path
+        The table.
+    name : str
+        A key of :data:`capsule_cosim.harness.robustness.sweeps.SWEEPS`.
+
+    Returns
+    -------
+    str or None
+        One line naming the file and what is wrong (a header other than the sweep's
+        columns, as a table of another version of the sweep has, or no rows); None if
+        it is the sweep's table.
+    """
+    expected = columns(name)
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, [])
+            has_rows = next(reader, None) is not None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        header, has_rows, what = [], False, f"not a CSV table: {exc}"
+    else:
+        what = "no rows" if header == expected else f"columns {','.join(header) or 'none'}"
+    if header == expected and has_rows:
+        return None
+    return (
+        f"{path}: not a table of the {name} sweep ({what}; its columns are "
+        f"{','.join(expected)}): run the sweep again with --only {name}, or move the file"
+    )
+
+
+def check_tables(out: Path, skip: tuple[str, ...] = ()) -> None:
+    """Refuse a sweep's table in the folder ``out``, but ``skip``'s, that is not the
+    sweep's (:func:`table_problem`).
+
+    Raises
+    ------
+    UserError
+        The first table that is not its sweep's.
+    """
+    for name in SWEEPS:
+        path = out / f"{name}.csv"
+        if name not in skip and path.is_file() and (problem := table_problem(path, name)):
+            raise UserError(problem)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
