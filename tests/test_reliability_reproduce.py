@@ -47,7 +47,8 @@ os._exit(0)  # the parent is gone without a word, as after SIGKILL
 """
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Is process ``pid`` running (a zombie is not)?"""
     try:
         with open(f"/proc/{pid}/stat") as fh:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
@@ -68,9 +69,9 @@ def test_a_worker_whose_parent_is_gone_ends_itself(tmp_path: Path) -> None:
     pids = [int(p) for p in listed.read_text().split()]
     assert pids
     deadline = time.monotonic() + 30.0
-    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.2)
-    left = [p for p in pids if _alive(p)]
+    left = [p for p in pids if alive(p)]
     for p in left:  # never leave one behind, even when the check fails
         os.kill(p, 9)
     assert not left

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_reliability_reproduce import alive
 
 from capsule_cosim.harness.cli import robustness as cli
 
@@ -134,14 +135,6 @@ def _children(pid: int) -> list[int]:
         return [int(p) for p in fh.read().split()]
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_stops_the_workers_and_says_so(tmp_path: Path) -> None:
@@ -165,6 +158,6 @@ def test_sigterm_stops_the_workers_and_says_so(tmp_path: Path) -> None:
     assert proc.returncode == 143, stderr
     assert stderr == "capsule-cosim robustness: interrupted\n"
     end = time.monotonic() + 10
-    while any(_alive(p) for p in workers) and time.monotonic() < end:
+    while any(alive(p) for p in workers) and time.monotonic() < end:
         time.sleep(0.1)
-    assert not any(_alive(p) for p in workers)  # no worker left behind
+    assert not any(alive(p) for p in workers)  # no worker left behind
