@@ -374,32 +374,37 @@ def _check_bindings(el: etree._Element, where: str, members: _Members) -> list[s
                 f"member's own name (e.g. resources/{unquote(member.name)}), "
                 "without a scheme, './' or percent-encoding"
             )
-        if b.get("type", SSV_MIME) != SSV_MIME:
-            raise UserError(
-                f"{where}: parameter binding {src}: type {b.get('type')} is not supported "
-                f"(only {SSV_MIME}, a .ssv file)"
-            )
-        if b.get("sourceBase", "SSD") != "SSD":
-            raise UserError(
-                f"{where}: parameter binding {src}: sourceBase {b.get('sourceBase')!r} is not "
-                "supported (sources are archive members, resolved against the SSD)"
-            )
-        if b.find("ssd:ParameterValues", NS) is not None:
-            raise UserError(
-                f"{where}: parameter binding {src}: inline ParameterValues beside a source "
-                "(SSP 1.0 allows one or the other; inline values are not supported)"
-            )
-        # Both change which variable a value reaches (or the value): not applied, so refused.
-        if b.get("prefix"):
-            raise UserError(
-                f"{where}: parameter binding {src}: prefix {b.get('prefix')!r} is not "
-                "supported; name the variables in the .ssv as the FMU does"
-            )
-        if b.find("ssd:ParameterMapping", NS) is not None:
-            raise UserError(
-                f"{where}: parameter binding {src}: a ParameterMapping is not supported; "
-                "give the values in the .ssv under the variables' own names"
-            )
+        # What SSP 1.0 allows on a binding and this reader does not apply: refused.
+        # (A prefix or a mapping changes which variable a value reaches.)
+        unsupported = (
+            (
+                b.get("type", SSV_MIME) != SSV_MIME,
+                f"type {b.get('type')} is not supported (only {SSV_MIME}, a .ssv file)",
+            ),
+            (
+                b.get("sourceBase", "SSD") != "SSD",
+                f"sourceBase {b.get('sourceBase')!r} is not supported (sources are archive "
+                "members, resolved against the SSD)",
+            ),
+            (
+                b.find("ssd:ParameterValues", NS) is not None,
+                "inline ParameterValues beside a source (SSP 1.0 allows one or the other; "
+                "inline values are not supported)",
+            ),
+            (
+                bool(b.get("prefix")),
+                f"prefix {b.get('prefix')!r} is not supported; name the variables in the "
+                ".ssv as the FMU does",
+            ),
+            (
+                b.find("ssd:ParameterMapping", NS) is not None,
+                "a ParameterMapping is not supported; give the values in the .ssv under the "
+                "variables' own names",
+            ),
+        )
+        for refused, reason in unsupported:
+            if refused:
+                raise UserError(f"{where}: parameter binding {src}: {reason}")
         if not members.has(src):
             raise UserError(f"{where}: parameter set {src} is missing")
         label = f"{members.label}/{src}"
