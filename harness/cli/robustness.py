@@ -68,7 +68,8 @@ def write_summary(out: Path, pending: tuple[str, ...] = ()) -> None:
     lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
     for name in SWEEPS:
         path = out / f"{name}.csv"
-        if path.is_file() and table_problem(path, name) is None:
+        # check_tables has vouched for every table but the pending sweeps'
+        if path.is_file() and (name not in pending or table_problem(path, name) is None):
             ok, text = VERDICTS[name](path)
             lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
