@@ -302,3 +302,81 @@ def test_a_bad_stop_time_is_refused_before_anything_runs(
         run_bench(config)
     assert str(info.value).endswith(needle)
     assert not out.exists()
+
+
+def test_a_stop_time_is_reported_as_given_not_rounded() -> None:
+    # `bench --stop-time 2.5` runs 2.5 s: the report's headings say 2.5 s, not 2 s.
+    timed = {
+        "wall_s": 0.5,
+        "fmu_calls_by_slave": {
+            "plant fmi2DoStep": {"calls": 2500, "us_per_call": 9.0, "total_s": 0.02}
+        },
+    }
+    result = bench_result(
+        stop_time_s=2.5,
+        reps=1,
+        osqp_iterations={"median": None, "max": None},
+        engines={"master_fmu_timed": timed},
+    )
+    result["goals"] = evaluate_goals(result)
+    md = markdown(result)
+    assert "closed loop mpc_ekf_cam1_0to30 for 2.5 s" in md
+    assert "## Co-simulation: x, 2.5 s simulated" in md
+    assert "over the 2.5 s run" in md
+
+
+def test_a_quick_run_records_the_repetitions_it_ran(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # `bench --quick --reps 2`: two repetitions ran, and bench.json and bench.md say so.
+    from capsule_cosim.harness.bench import suite
+    from capsule_cosim.harness.bench.cosim import sha256
+
+    archive = tmp_path / "x.ssp"
+    archive.write_bytes(b"archive")
+    monkeypatch.setattr(suite, "resolve_archive", lambda scenario: archive)
+    scenario = {"name": "mpc_ekf_cam1_0to30", "stop_time_s": 2.0}
+    scenario["archive_sha256"] = sha256(archive)
+    monkeypatch.setattr(suite, "_scenario_info", lambda a, stop, confirmed: scenario)
+    monkeypatch.setattr(suite, "bench_mpc", lambda case, stop, reps: {})
+    monkeypatch.setattr(suite, "mpc_parameters", lambda case: {})
+    cosim = {
+        "engines": {},
+        "peers": {},
+        "rtf_fmu": None,
+        "overhead_us_per_step": None,
+        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": "m"},
+        "libcosim_wall_ratio": None,
+    }
+    monkeypatch.setattr(suite, "bench_cosim", lambda *args: cosim)
+    out = tmp_path / "bench"
+    config = suite.BenchConfig(
+        out=out, quick=True, reps=2, stop_time=2.0, sweep=False, native=False
+    )
+    result = suite.run_bench(config)
+    assert result["reps"] == 2
+    assert result["quick_note"].startswith("2 repetition(s) and a 2 s stop time instead of 5")
+    data = json.loads((out / "bench.json").read_text())
+    assert data["quick_note"] == result["quick_note"]
+    assert "(--quick: 2 repetition(s) and a 2 s stop time" in (out / "bench.md").read_text()
+
+
+def test_the_build_log_goes_to_stderr_not_into_the_report(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The CLI prints the Markdown report on stdout; the lines of a build the bench
+    # starts go to stderr with its progress, so that `bench > report.md` is the report.
+    from capsule_cosim.harness.bench.cosim import resolve_archive
+    from capsule_cosim.harness.master import UserError
+    from capsule_cosim.harness.scenarios import resolve as resolve_module
+
+    def building(backend: str, names: list[str], log: Any) -> None:
+        log("built FMUs: CapsulePlant")
+        raise UserError("stop here")
+
+    monkeypatch.setattr(resolve_module, "prepare_inputs", building)
+    with pytest.raises(UserError, match="stop here"):
+        resolve_archive("mpc_ekf_cam1_0to30")
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "built FMUs: CapsulePlant" in captured.err

@@ -53,8 +53,11 @@ def sha256(path: Path) -> str:
 
 
 def resolve_archive(scenario: str) -> Path:
-    """The ``.ssp`` archive of a scenario name or path (built or packed if missing or stale)."""
-    archive = resolve(scenario, "fmu", log=print)
+    """The ``.ssp`` archive of a scenario name or path (built or packed if missing or stale).
+
+    The build's lines go to stderr, with the bench's progress: stdout is the report.
+    """
+    archive = resolve(scenario, "fmu")
     if archive.is_dir():
         raise UserError(f"file {scenario}: bench needs a .ssp archive, not a folder")
     return archive.resolve()

@@ -136,10 +136,15 @@ def _f(x: Any, nd: int = 3) -> str:
     return str(x)
 
 
+def _s(seconds: float) -> str:
+    """A time in seconds as given (``2.5``, ``30``), not rounded to whole seconds."""
+    return f"{seconds:g}"
+
+
 def _mpc_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         f"## MPC step (prepare + update + solve), closed loop {result['mpc_case']} "
-        f"for {_f(result['mpc_stop_time_s'], 0)} s",
+        f"for {_s(result['mpc_stop_time_s'])} s",
         "",
         "prepare = linearise, discretise and fill the QP, and on an exactly solved step "
         "the KKT or DAQP solve (the step less the OSQP calls); exact = share of the steps "
@@ -172,7 +177,7 @@ def _mpc_lines(result: dict[str, Any]) -> list[str]:
 def _cosim_lines(result: dict[str, Any]) -> list[str]:
     sc = result["scenario"]
     lines = [
-        f"## Co-simulation: {sc['name']}, {_f(sc['stop_time_s'], 0)} s simulated",
+        f"## Co-simulation: {sc['name']}, {_s(sc['stop_time_s'])} s simulated",
         "",
         "Wall time of the simulation loop (set-up separate), median of the repetitions; "
         "ratio = this master's FMU-backend wall time / the engine's (below 1: this "
@@ -215,7 +220,7 @@ def _profile_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         "## Profile of the FMU backend (the timed run)",
         "",
-        f"Time inside each raw FMU call, per slave and call, over the {_f(stop, 0)} s run; "
+        f"Time inside each raw FMU call, per slave and call, over the {_s(stop)} s run; "
         "floors: an fmi2GetReal of no variable on the same FMU (the crossing into it) and "
         "a raw ctypes call of a trivial C function.",
         "",
@@ -273,7 +278,7 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
             )
         long = native["plant_long_step"]
         lines.append(
-            f"| plant model alone: one {_f(long['step_s'], 0)} s fmi2DoStep, per simulated ms "
+            f"| plant model alone: one {_s(long['step_s'])} s fmi2DoStep, per simulated ms "
             f"| {_f(long['python_us_per_ms'], 2)} | {_f(long['native_us_per_ms'], 2)} "
             f"| {_f(long['ratio'], 1)} | | | |"
         )
@@ -296,7 +301,7 @@ def _native_lines(native: dict[str, Any]) -> list[str]:
             lines += ["", f"C host not measured: {native['c_host_error']}."]
     lines += [
         "",
-        f"FMU backend, {_f(native['stop_time_s'], 0)} s simulated, median of the repetitions:",
+        f"FMU backend, {_s(native['stop_time_s'])} s simulated, median of the repetitions:",
         "",
         "| scenario | wall s | real-time factor | best / CPU-time RTF |",
         "|---|---|---|---|",
@@ -319,7 +324,7 @@ def _sweep_lines(sweep: dict[str, Any]) -> list[str]:
     """The sweep-scaling section (:mod:`capsule_cosim.harness.bench.sweep_scaling`)."""
     lines = [
         f"## Sweep scaling on Dask: {sweep['cells']} cells of {sweep['scenario']}, "
-        f"{_f(sweep['stop_time_s'], 0)} s each",
+        f"{_s(sweep['stop_time_s'])} s each",
         "",
         "The whole sweep through run_sweep on a local cluster (scenario shipped, tasks, "
         "results gathered and written); the cluster's start-up and the sweep's preparation "

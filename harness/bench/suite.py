@@ -176,7 +176,7 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "quick": config.quick,
         "quick_note": (
-            f"1 repetition and a {stop:g} s stop time instead of {FULL_REPS} and "
+            f"{reps} repetition(s) and a {stop:g} s stop time instead of {FULL_REPS} and "
             f"{FULL_STOP_S:g} s: a smoke run, not the reported figures"
             if config.quick
             else None
