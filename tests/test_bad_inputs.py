@@ -332,7 +332,7 @@ CASES = [
         good_folder,
         run_args("inprocess", "--param", "camera.frame_rate_hz=-5"),
         2,
-        ("component camera", "frame_rate_hz = -5.0 Hz", "accepted > 0.0"),
+        ("--param camera.frame_rate_hz=-5", "value -5", "minimum > 0", "camera.frame_rate_hz"),
     ),
     Case(
         "param-rate-beyond-the-base-step",

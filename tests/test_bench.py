@@ -301,7 +301,9 @@ def test_a_bad_stop_time_is_refused_before_anything_runs(
     with pytest.raises(UserError) as info:
         run_bench(config)
     assert str(info.value).endswith(needle)
-    assert not out.exists()
+    # The output folder is checked first (an unusable one stops the bench before a
+    # build); nothing is written into it.
+    assert not any(out.glob("*"))
 
 
 def test_a_stop_time_is_reported_as_given_not_rounded() -> None:

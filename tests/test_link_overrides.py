@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from fractions import Fraction
@@ -86,9 +87,29 @@ def test_override_changes_the_run(folder: Path) -> None:
     assert moved.data["plant.theta"][0] == pytest.approx(theta0, abs=1e-12)
 
 
-def test_ranges_are_checked_at_set_up_like_ssv_values(folder: Path) -> None:
-    loaded = apply_overrides(load(folder, "labview"), ["link.port=0"])
+def test_ranges_are_checked_like_ssv_values(folder: Path) -> None:
+    """A value outside the variable's declared range is refused naming the override, as an
+    ``.ssv`` value is refused naming its file."""
     with pytest.raises(
-        RuntimeError, match=r"component link failed during set-up: LinkParams.port = 0"
+        UserError,
+        match=re.escape("--param link.port=0: value 0 is below the minimum >= 1 declared for "),
     ):
-        run_loaded(loaded, "inprocess", Fraction(1, 10))
+        apply_overrides(load(folder, "labview"), ["link.port=0"])
+
+
+def test_a_declared_range_the_model_does_not_enforce_is_checked(folder: Path) -> None:
+    """A model that declares a narrower range than it enforces (an FMU of another tool
+    that checks nothing, say): its ``.ssv`` values outside it are refused at load, and so
+    is the same value given for one run."""
+    loaded = load(folder, "local")
+    camera = loaded.variables["camera"]
+    camera["noise"] = dataclasses.replace(camera["noise"], max=0.1)
+    with pytest.raises(
+        UserError,
+        match=re.escape(
+            "--param camera.noise=0.5: value 0.5 is above the maximum <= 0.1 declared for "
+            "camera.noise"
+        ),
+    ):
+        parse_overrides(loaded, ["camera.noise=0.5"])
+    assert [o.value for o in parse_overrides(loaded, ["camera.noise=0.1"])] == [0.1]

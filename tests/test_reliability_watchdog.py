@@ -404,3 +404,20 @@ def test_a_second_signal_inside_an_fmus_step_is_an_interruption(
     assert metrics["completed"] is False and metrics["error"] is None
     assert metrics["stopped"].endswith("SIGINT received")
     assert read_csv(str(out / "results.csv"))["time"][-1] == FAULT_AT
+
+
+def test_an_isolated_fmu_takes_a_step_timeout_longer_than_one_wait() -> None:
+    """A step timeout past the longest single wait of a connection (2^31 ms, about 24.8
+    days; ``--step-timeout 1e7`` to wait for ever, say) is waited in slices."""
+    fmus = build_fmus(workspace.fmu_dir())
+    slave = ProcessSlave("driver", fmus["CurrentDriver"], timeout_s=1e7)
+    try:
+        slave.setup({}, 0.0)
+        slave.bind(["u1"], ["i1"])
+        slave.set_inputs([0.5])
+        slave.do_step(0.0, 0.001)
+        (current,) = slave.get_outputs()
+        assert 0.0 < current < 0.5
+    finally:
+        slave.terminate()
+    assert slave.pid is None

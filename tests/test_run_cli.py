@@ -148,3 +148,27 @@ def test_a_run_without_a_figure_leaves_none_from_an_earlier_run(tmp_path: Path) 
     assert (out / "trajectory.png").is_file()
     assert cli_main.main([*base, "--out", str(out), "--no-plot"]) == 0
     assert (out / "results.csv").is_file() and not (out / "trajectory.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("refused", "needle"),
+    [
+        (["--stop-time", "0.2005"], "stop time 0.2005 s is not a whole number of base steps"),
+        (["--stop-time", "0.2", "--isolate"], "--isolate runs FMUs in child processes"),
+    ],
+)
+def test_a_refused_run_leaves_the_outputs_of_an_earlier_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], refused: list[str], needle: str
+) -> None:
+    """Bad input is refused before the run starts: the earlier run's metrics.json and
+    figure in the same folder stay as they were."""
+    out = tmp_path / "o"
+    base = ["run", "mpc_cam30_0to30", "--backend", "inprocess", "--out", str(out)]
+    assert cli_main.main([*base, "--stop-time", "0.2"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"results.csv", "metrics.json", "trajectory.png"} <= set(before)
+    capsys.readouterr()
+    assert cli_main.main([*base, *refused]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert needle in line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

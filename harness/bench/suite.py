@@ -166,10 +166,10 @@ def run_bench(config: BenchConfig) -> dict[str, Any]:
         raise UserError(f"--reps {reps}: must be at least 1")
     if not (math.isfinite(stop) and stop > 0):
         raise UserError(f"--stop-time {stop:g}: must be a positive number of seconds")
+    out = prepare_out(config.out)
     archive = resolve_archive(config.scenario)
     scenario = _scenario_info(archive, stop, config.confirmed)
     case = _mpc_case(scenario["name"])
-    out = prepare_out(config.out)
     t_start = time.perf_counter()
     result: dict[str, Any] = {
         "schema": 2,

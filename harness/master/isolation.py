@@ -26,6 +26,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -40,9 +41,23 @@ SETUP_TIMEOUT_S = 120.0
 """Wall time a child gets to start, load its FMU and initialise it, s."""
 END_TIMEOUT_S = 10.0
 """Wall time a child gets to terminate and free its FMU, s."""
+MAX_POLL_S = 86400.0
+"""Longest single wait for a child's answer, s: a connection's ``poll`` refuses a wait
+of more than about 24.8 days (2^31 ms), so a longer step timeout is waited in slices."""
 
 CHILD = "from capsule_cosim.harness.master.isolation import serve_main; serve_main()"
 """What the child interpreter runs; its arguments: the socket, the name, the FMU, the folder."""
+
+
+def _answered(conn: Connection, timeout_s: float) -> bool:
+    """Does ``conn`` have an answer within ``timeout_s`` s of wall time?"""
+    if timeout_s <= MAX_POLL_S:
+        return conn.poll(timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > MAX_POLL_S:
+        if conn.poll(MAX_POLL_S):
+            return True
+    return conn.poll(max(left, 0.0))
 
 
 def serve_main() -> None:
@@ -156,7 +171,7 @@ class ProcessSlave(Slave):
             raise SlaveError(self.name, self._t, "its process has already ended")
         try:
             conn.send(msg)
-            if not conn.poll(timeout_s):
+            if not _answered(conn, timeout_s):
                 self._end(kill=True)
                 raise SlaveError(
                     self.name,

@@ -47,6 +47,20 @@ from capsule_cosim.harness.ssp import LoadedScenario
 BACKENDS = ("fmu", "inprocess")
 
 
+def check_backend(backend: str, isolate: bool = False) -> None:
+    """Refuse an unknown ``backend``, or ``isolate`` with another backend than the FMUs'.
+
+    Raises
+    ------
+    UserError
+        Naming the backend or the option.
+    """
+    if backend not in BACKENDS:
+        raise UserError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+    if isolate and backend != "fmu":
+        raise UserError("--isolate runs FMUs in child processes; it needs --backend fmu")
+
+
 def make_slaves(
     loaded: LoadedScenario,
     backend: str,
@@ -59,10 +73,7 @@ def make_slaves(
     only), whose calls wait at most ``step_timeout`` s of wall time.
     """
     s = loaded.scenario
-    if backend not in BACKENDS:
-        raise UserError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
-    if isolate and backend != "fmu":
-        raise UserError("--isolate runs FMUs in child processes; it needs --backend fmu")
+    check_backend(backend, isolate)
     driven = {(c.end_element, c.end_connector) for c in s.connections}
     for c in s.components:
         if backend == "fmu" and c.name not in loaded.fmus:
@@ -203,6 +214,24 @@ class RunResult:
         return self.simulated_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+def check_stop_time(loaded: LoadedScenario, stop: Fraction) -> None:
+    """Refuse a stop time ``stop`` (s) the run of ``loaded`` cannot end on.
+
+    Raises
+    ------
+    UserError
+        ``stop`` is not after the start time, or not a whole number of base steps after it.
+    """
+    if stop <= loaded.scenario.start_time:
+        raise UserError(f"stop time {float(stop)} s is not after the start time")
+    base = loaded.scenario.base_step
+    if ((stop - loaded.scenario.start_time) / base).denominator != 1:
+        raise UserError(
+            f"stop time {float(stop)} s is not a whole number of base steps of "
+            f"{float(base)} s after the start"
+        )
+
+
 def run_loaded(
     loaded: LoadedScenario,
     backend: str = "fmu",
@@ -262,14 +291,7 @@ def run_loaded(
         representable.
     """
     stop = loaded.scenario.stop_time if stop_time is None else stop_time
-    if stop <= loaded.scenario.start_time:
-        raise UserError(f"stop time {float(stop)} s is not after the start time")
-    base = loaded.scenario.base_step
-    if ((stop - loaded.scenario.start_time) / base).denominator != 1:
-        raise UserError(
-            f"stop time {float(stop)} s is not a whole number of base steps of "
-            f"{float(base)} s after the start"
-        )
+    check_stop_time(loaded, stop)
     ex, obs = build_execution(
         loaded, backend, exchange=exchange, isolate=isolate, step_timeout=step_timeout
     )

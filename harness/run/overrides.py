@@ -5,7 +5,8 @@ scenario without touching its files. An override names a component of the scenar
 one of its model's variables that an ``.ssv`` may set (a parameter or an unconnected
 input, not an output); the value must parse as the variable's type (Real: a finite
 number; Integer: an integer within 32 bits; Boolean: true/false/1/0; String: as
-given). Ranges are checked where the ``.ssv`` values are, when the component is set up.
+given) and lie within the variable's declared ``min``/``max``, as an ``.ssv`` value
+must; what the component itself refuses is refused when it is set up.
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ def parse_overrides(loaded: LoadedScenario, items: Sequence[str]) -> list[Overri
     ------
     UserError
         Malformed text, unknown component or variable, an output, or a value that is
-        not of the variable's type; the message names the override.
+        not of the variable's type or outside its declared range; the message names the
+        override.
     """
     out = []
     components = [c.name for c in loaded.scenario.components]
@@ -108,7 +110,15 @@ def parse_overrides(loaded: LoadedScenario, items: Sequence[str]) -> list[Overri
                 f"--param {text}: {component}.{variable} is an input connected from "
                 f"{source}, which sets it at every step"
             )
-        out.append(Override(component, variable, _typed(text, value, var.type), text))
+        typed = _typed(text, value, var.type)
+        if isinstance(typed, (int, float)) and not isinstance(typed, bool):
+            reason = var.range_error(float(typed))
+            if reason is not None:
+                raise UserError(
+                    f"--param {text}: value {value.strip()} is {reason} declared for "
+                    f"{component}.{variable}"
+                )
+        out.append(Override(component, variable, typed, text))
     return out
 
 

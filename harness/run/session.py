@@ -34,7 +34,12 @@ from capsule_cosim.harness.master import (
 )
 from capsule_cosim.harness.master.pacing import RealTimePacer
 from capsule_cosim.harness.run.accumulate import MetricsSink, SparseRecord
-from capsule_cosim.harness.run.assemble import RunResult, run_loaded
+from capsule_cosim.harness.run.assemble import (
+    RunResult,
+    check_backend,
+    check_stop_time,
+    run_loaded,
+)
 from capsule_cosim.harness.run.control import (
     Interrupted,
     RunControl,
@@ -253,8 +258,9 @@ def _record(
     s = loaded.scenario
     name = s.name
     stop = s.stop_time if stop_time is None else stop_time
-    if stop <= s.start_time:
-        raise UserError(f"stop time {float(stop)} s is not after the start time")
+    # Bad input is refused before anything of an earlier run into ``out`` is removed.
+    check_backend(backend, isolate)
+    check_stop_time(loaded, stop)
     check_projection(
         loaded,
         stop,
