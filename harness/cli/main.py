@@ -126,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = _run(argv, selected, prog)
     except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM where a command asked for it
-        print(f"{prog}: interrupted", file=sys.stderr)
+        detail = getattr(exc, "detail", "")
+        print(f"{prog}: interrupted" + (f"; {detail}" if detail else ""), file=sys.stderr)
         code = 128 + int(getattr(exc, "signum", signal.SIGINT))
     slaves = sys.modules.get("capsule_cosim.harness.master.fmu_slave")
     if as_script and slaves is not None and getattr(slaves, "PYTHONFMU_LOADED", False):

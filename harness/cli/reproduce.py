@@ -9,6 +9,9 @@ then prints the results table and one line per claim.
 
 A failing claim is a finding, not an error: the exit status is 0 once everything is
 written. A simulation that fails is an error (exit 2) after the report is written.
+SIGTERM, like Ctrl-C, stops the workers and writes the report of the scenarios that
+finished (the claims that need the others inconclusive), saying so in one line (exit
+143 / 130).
 """
 
 from __future__ import annotations

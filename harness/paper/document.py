@@ -82,6 +82,8 @@ class Settings:
         Paragraphs about the inputs and failed runs.
     exchange : str
         Data-exchange order of the master.
+    native : bool
+        The scenarios ran with native physics (``--native``).
     """
 
     backend: str
@@ -92,6 +94,7 @@ class Settings:
     control_start: float = ScheduleParams.control_start_s
     notes: tuple[str, ...] = ()
     exchange: str = "gauss-seidel"
+    native: bool = False
 
 
 def _fmt(v: Any, digits: int = 2, unit: str = "") -> str:
@@ -192,6 +195,7 @@ def build_document(
             Code(
                 f"capsule-cosim reproduce --backend {settings.backend} --exchange "
                 f"{settings.exchange} --stop-time {settings.stop_time:g}"
+                + (" --native" if settings.native else "")
             ),
             f" ({settings.jobs} worker processes took {settings.wall_s:.1f} s).",
         ),
@@ -329,10 +333,9 @@ def write_report(
     labels = {**claims_mod.STRATEGY_LABELS, **claims_mod.MANEUVER_LABELS}
     any_run = next(iter(runs.values()))
     for m in claims_mod.MANEUVERS:
+        # every figure is drawn, empty where no scenario of it ran (an interruption)
         sel = {s: by_key[(s, m)] for s in claims_mod.STRATEGIES if (s, m) in by_key}
-        if not sel:
-            continue
-        first = next(iter(sel.values()))
+        first = next(iter(sel.values()), any_run)
         report_plots.plot_maneuver(
             {s: r.series for s, r in sel.items()},
             out / FIGURES[m],
@@ -341,7 +344,7 @@ def write_report(
             first.ref,
             first.control_start,
             settings.band_deg,
-            first.preact,
+            first.preact if sel else None,
         )
     report_plots.plot_currents(
         {k: r.series for k, r in by_key.items()},

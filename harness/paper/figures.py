@@ -150,7 +150,8 @@ def plot_currents(
                 ax.set_ylabel("current [A]")
             if i == len(strategies) - 1:
                 ax.set_xlabel("time [s]")
-    axes[0][0].legend(loc="upper right", fontsize=7, ncol=4)
+    if axes[0][0].get_legend_handles_labels()[0]:
+        axes[0][0].legend(loc="upper right", fontsize=7, ncol=4)
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -197,7 +198,7 @@ def plot_estimate(
     band_deg : float
         Settling band half-width, deg.
     """
-    n = len(runs)
+    n = max(len(runs), 1)  # an empty pair of axes when no run is given
     fig = Figure(figsize=(9.0, 3.9 * n), layout="constrained")
     axes = fig.subplots(
         2 * n, 1, sharex=True, squeeze=False, gridspec_kw={"height_ratios": [3, 1.3] * n}

@@ -7,7 +7,8 @@ the FMU backend), runs ``{onoff, mpc_cam30, mpc_cam5, mpc_ekf_cam1} x {0to30, 90
 tqdm bar) and writes the report (:func:`capsule_cosim.harness.paper.document.write_report`).
 
 A failing claim is a finding, not an error. A simulation that fails is a
-:class:`capsule_cosim.harness.master.UserError` raised after the report is written.
+:class:`capsule_cosim.harness.master.UserError` raised after the report is written; an
+interruption writes the report of the scenarios that finished, then ends the command.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import signal
 import sys
 import threading
 import time
@@ -31,7 +33,7 @@ from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserErr
 from capsule_cosim.harness.paper.document import Settings, write_report
 from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario, stop_pool
 from capsule_cosim.harness.run.assemble import BACKENDS
-from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S
+from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S, Interrupted
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
 from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME, paper_scenario
@@ -78,8 +80,13 @@ def run_all(
     jobs: int,
     bar: SimTimeBar | None = None,
     exchange: Exchange = "gauss-seidel",
+    done: dict[str, ScenarioRun] | None = None,
 ) -> dict[str, ScenarioRun]:
     """Run the scenarios, ``jobs`` at a time in worker processes (in-process if 1).
+
+    The workers start with SIGINT blocked until their initializer ignores it, so that a
+    Ctrl-C while they start reaches the parent alone (an interpreter still starting up
+    would print a traceback of its own).
 
     Parameters
     ----------
@@ -95,13 +102,15 @@ def run_all(
         Progress display.
     exchange : {'gauss-seidel', 'jacobi'}
         Data-exchange order of the master.
+    done : dict or None
+        Filled with each run as it ends: what an interruption leaves.
 
     Returns
     -------
     dict
         Scenario name -> :class:`ScenarioRun`, in the order of ``sources``.
     """
-    results: dict[str, ScenarioRun] = {}
+    results: dict[str, ScenarioRun] = {} if done is None else done
     if jobs <= 1:
         for name, src in sources.items():
             results[name] = run_scenario(
@@ -134,10 +143,17 @@ def run_all(
             initializer=init_worker,
             initargs=(q,),
         ) as pool:
-            futures: dict[Future[ScenarioRun], str] = {
-                pool.submit(run_scenario, name, str(src), backend, stop_time, None, exchange): name
-                for name, src in sources.items()
-            }
+            # submit starts the workers; they inherit this thread's signal mask
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                futures: dict[Future[ScenarioRun], str] = {
+                    pool.submit(
+                        run_scenario, name, str(src), backend, stop_time, None, exchange
+                    ): name
+                    for name, src in sources.items()
+                }
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             pending = set(futures)
             try:
                 while pending:
@@ -185,7 +201,7 @@ def check_stop_time(stop_time: Fraction, backend: str, jobs: int, confirmed: boo
     The claims compare the controlled parts of the runs, which begin at the controller's
     control start; the projection is each run's component steps times the least cost of
     one (:func:`capsule_cosim.harness.run.control.check_projection`'s bound), shared
-    among ``jobs`` workers.
+    among ``jobs`` workers (at most one per scenario).
 
     Raises
     ------
@@ -202,11 +218,13 @@ def check_stop_time(stop_time: Fraction, backend: str, jobs: int, confirmed: boo
     steps = sum(
         -(-stop_time // c.step) for n in SCENARIO_NAMES for c in paper_scenario(n).components
     )
-    wall = steps * STEP_COST_S[backend] / jobs
+    workers = min(jobs, len(SCENARIO_NAMES))
+    wall = steps * STEP_COST_S[backend] / workers
     if wall > MAX_WALL_S and not confirmed:
         raise UserError(
             f"--stop-time {float(stop_time):g}: {steps:.3g} component steps in the eight runs, "
-            f"at least {wall / 3600:.3g} h of wall time on {jobs} worker(s); add --yes to run it"
+            f"at least {wall / 3600:.3g} h of wall time on {workers} worker(s); add --yes to "
+            "run it"
         )
 
 
@@ -258,6 +276,9 @@ def reproduce(
     UserError
         Bad options, an output folder that cannot be written, or a
         simulation that failed (after the report is written).
+    Interrupted
+        SIGINT or SIGTERM during the runs, after the report of those that finished is
+        written (its ``detail`` says so).
     """
     if backend not in BACKENDS:
         raise UserError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
@@ -277,13 +298,21 @@ def reproduce(
     progress = sys.stderr.isatty() if show_progress is None else show_progress
     bar = SimTimeBar(list(sources), stop_f) if progress else None
     t0 = time.perf_counter()
+    finished: dict[str, ScenarioRun] = {}
+    interrupted: KeyboardInterrupt | None = None
     try:
-        runs = run_all(sources, backend, stop_time, n_jobs, bar, exchange)
+        runs = run_all(sources, backend, stop_time, n_jobs, bar, exchange, finished)
+    except KeyboardInterrupt as exc:  # the report of the runs that finished is kept
+        interrupted = exc
+        runs = {n: finished[n] for n in sources if n in finished}
     finally:
         if bar is not None:
             bar.close()
         inputs.cleanup()
     wall = time.perf_counter() - t0
+    signum = int(getattr(interrupted, "signum", signal.SIGINT))
+    if interrupted is not None and not runs:
+        raise Interrupted(signum, "no scenario had finished, no report written") from None
     first = next(iter(runs.values()))
     failed = [r for r in runs.values() if r.error is not None]
     notes = list(inputs.notes)
@@ -293,6 +322,12 @@ def reproduce(
             "FMUs of the plant, drivers, IMU and camera (their sensor noise is the Python "
             "sensors' in distribution, not in its draws)."
         )
+    not_run = [n for n in sources if n not in runs]
+    if not_run:
+        notes.append(
+            f"Interrupted: {len(runs)} of {len(sources)} scenarios finished; not run: "
+            f"{', '.join(not_run)} (the claims that need them are inconclusive)."
+        )
     if failed:
         notes.append(
             "Failed runs (metrics cover the time simulated before the failure): "
@@ -301,6 +336,7 @@ def reproduce(
     settings = Settings(
         backend=backend,
         exchange=exchange,
+        native=native,
         stop_time=float(first.metrics.get("stop_time_s") or stop_f),
         jobs=min(n_jobs, len(sources)),
         wall_s=wall,
@@ -312,6 +348,14 @@ def reproduce(
         metrics, claims = write_report(out, runs, settings)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot write the report ({exc})") from None
+    if interrupted is not None:
+        kept = (
+            f"the report of the {len(runs)} of {len(sources)} scenarios that finished "
+            f"written to {out} (not run: {', '.join(not_run)})"
+            if not_run
+            else f"the report of all {len(runs)} scenarios written to {out}"
+        )
+        raise Interrupted(signum, kept) from None
     if failed:
         r = failed[0]
         raise UserError(

@@ -87,13 +87,16 @@ def init_worker(q: Any) -> None:
     """Pool initializer: the queue on which workers report (name, simulated time).
 
     Ctrl-C reaches every process of the terminal's group: the parent alone handles it
-    (it stops the workers), so no worker prints a traceback of its own. A worker whose
+    (it stops the workers), so no worker prints a traceback of its own. The parent
+    starts its workers with SIGINT blocked (:func:`capsule_cosim.harness.paper.reproduce.run_all`),
+    so a Ctrl-C while this one starts up waits until it is ignored here. A worker whose
     parent is gone (killed with SIGKILL, say) ends itself instead of blocking forever
     on a queue nobody reads.
     """
     global _PROGRESS_QUEUE
     _PROGRESS_QUEUE = q
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # discards a Ctrl-C held while starting
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     parent = multiprocessing.parent_process()
     if parent is None:  # not started by multiprocessing
         return

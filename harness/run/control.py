@@ -38,11 +38,15 @@ measured with FMPy's ctypes calls, a socket round trip to a child, a Python call
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM that ends the command at once; ``signum`` is the signal."""
+    """SIGINT or SIGTERM that ends the command at once; ``signum`` is the signal.
 
-    def __init__(self, signum: int) -> None:
+    ``detail`` (one line, may be empty) says what the command kept, for its message.
+    """
+
+    def __init__(self, signum: int, detail: str = "") -> None:
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
+        self.detail = detail
 
 
 def _raise(signum: int, frame: FrameType | None) -> None:
