@@ -32,6 +32,11 @@ def die(*args: object) -> None:
     os._exit(9)
 
 
+def blocked_signals() -> set[int]:
+    """The signals blocked in this process's main thread (run in a child)."""
+    return {int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])}
+
+
 def echo(name: str, *args: object) -> str:
     """A scenario that returns its name (run in a worker, imported by name)."""
     return name
@@ -197,3 +202,22 @@ def test_the_projection_counts_one_worker_per_scenario_at_most() -> None:
     for jobs in (8, 1000):
         with pytest.raises(UserError, match=r"h of wall time on 8 worker\(s\); add --yes"):
             reproduce_module.check_stop_time(Fraction(10**7), "inprocess", jobs, False)
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_workers_start_with_sigint_blocked_and_the_parent_keeps_its_mask(method: str) -> None:
+    """The pools of reproduce (fork) and robustness (spawn) start their workers inside
+    ``workers_starting``: a worker's interpreter starts with SIGINT blocked, and the
+    parent's mask is as it was after."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from capsule_cosim.harness.paper.worker import workers_starting
+
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    ctx = multiprocessing.get_context(method)
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        with workers_starting():
+            future = pool.submit(blocked_signals)
+        assert int(signal.SIGINT) in future.result()
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == before
+    assert int(signal.SIGINT) not in {int(s) for s in before}

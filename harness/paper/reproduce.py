@@ -31,7 +31,13 @@ from typing import Any
 from capsule_cosim.components.parameters import ScheduleParams
 from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserError, to_fraction
 from capsule_cosim.harness.paper.document import Settings, write_report
-from capsule_cosim.harness.paper.worker import ScenarioRun, init_worker, run_scenario, stop_pool
+from capsule_cosim.harness.paper.worker import (
+    ScenarioRun,
+    init_worker,
+    run_scenario,
+    stop_pool,
+    workers_starting,
+)
 from capsule_cosim.harness.run.assemble import BACKENDS
 from capsule_cosim.harness.run.control import MAX_WALL_S, STEP_COST_S, Interrupted
 from capsule_cosim.harness.run.metrics import SETTLING_BAND_DEG
@@ -143,17 +149,13 @@ def run_all(
             initializer=init_worker,
             initargs=(q,),
         ) as pool:
-            # submit starts the workers; they inherit this thread's signal mask
-            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
+            with workers_starting():  # submit starts the workers
                 futures: dict[Future[ScenarioRun], str] = {
                     pool.submit(
                         run_scenario, name, str(src), backend, stop_time, None, exchange
                     ): name
                     for name, src in sources.items()
                 }
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             pending = set(futures)
             try:
                 while pending:

@@ -13,8 +13,9 @@ import multiprocessing
 import os
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -108,6 +109,22 @@ def init_worker(q: Any) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+@contextmanager
+def workers_starting() -> Iterator[None]:
+    """SIGINT blocked in this thread while a pool's workers start (its first submits).
+
+    A worker inherits the signal mask of the thread that starts it, so a Ctrl-C that
+    reaches the group while its interpreter starts up (before :func:`init_worker`
+    ignores it) waits, and is then discarded; this process receives its own once the
+    mask is restored.
+    """
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:

@@ -63,7 +63,7 @@ from capsule_cosim.components.dynamics import pitch_mode_hz
 from capsule_cosim.components.parameters import DIAGONAL, G
 from capsule_cosim.harness.analysis.lifted_loop import lifted_loop
 from capsule_cosim.harness.analysis.loop_case import LoopCase
-from capsule_cosim.harness.paper.worker import init_worker, stop_pool
+from capsule_cosim.harness.paper.worker import init_worker, stop_pool, workers_starting
 from capsule_cosim.harness.robustness.cases import run_case
 from capsule_cosim.harness.scenarios.catalogue import STOP_TIME
 
@@ -487,7 +487,8 @@ def run_sweep(name: str, out: Path, jobs: int = 1) -> Path:
             initializer=init_worker,
             initargs=(None,),
         ) as pool:
-            futures = [pool.submit(_run, case) for case in cases]
+            with workers_starting():  # submit starts the workers
+                futures = [pool.submit(_run, case) for case in cases]
             try:
                 rows = [future.result() for future in futures]
             except BaseException:
