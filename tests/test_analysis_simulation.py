@@ -28,6 +28,7 @@ import pytest
 
 from capsule_cosim.components.closed_loop import LoopConfig, paper_config
 from capsule_cosim.harness import analysis as an
+from capsule_cosim.harness.analysis.outputs import OUTPUT_FILES
 from capsule_cosim.harness.cli.main import main as cli_main
 from capsule_cosim.harness.robustness.cases import run_case
 
@@ -285,6 +286,8 @@ def test_analyze_command_writes_the_margins(tmp_path: Path) -> None:
     args = ["analyze", "--out", str(out), "--step-deg", "45", "--mpc-rates", "10"]
     args += ["--camera-rates", "30,5", "--max-delay-s", "0.04", "--jobs", "2"]
     assert cli_main(args) == 0
+    # every file analyze checks in --out before it writes, and no other
+    assert {p.name for p in out.iterdir()} == set(OUTPUT_FILES)
     with (out / "paper_cases.csv").open() as fh:
         paper = {r["case"]: r for r in csv.DictReader(fh)}
     with (out / "stability_map.csv").open() as fh:

@@ -148,8 +148,8 @@ def test_an_interrupted_reproduction_keeps_the_report_of_what_finished(
         f"capsule-cosim reproduce: interrupted; the report of the 2 of 8 scenarios that "
         f"finished written to {out} (not run: "
     )
-    for name in (*OUTPUT_FILES, *FIGURES.values()):
-        assert (out / name).is_file(), name
+    # every file reproduce checks in --out before it writes, and no other
+    assert {p.name for p in out.iterdir()} == {*OUTPUT_FILES, *FIGURES.values()}
     metrics = json.loads((out / "metrics.json").read_text())
     assert [m["scenario"] for m in metrics] == ran
     claims = {c["id"]: c for c in json.loads((out / "claims.json").read_text())}

@@ -37,7 +37,7 @@ from capsule_cosim.harness.analysis.tables import (
 )
 from capsule_cosim.harness.master import TimeError, UserError, rate_to_period
 from capsule_cosim.harness.scenarios.catalogue import check_mpc_rate, check_sample_rate
-from capsule_cosim.harness.workspace import log_stderr, prepare_out
+from capsule_cosim.harness.workspace import check_earlier_output, log_stderr, prepare_out
 
 README = """# Linear analysis of the capsule pitch loop
 
@@ -110,6 +110,18 @@ Linear results hold for small deviations only: the simulation adds the reference
 governor, the slew and amplitude limits, the hard stops, the EKF's gate and the torque
 map's nonlinearity.
 """
+
+OUTPUT_FILES = (
+    "operating_points.csv",
+    "pole_map.png",
+    "paper_cases.csv",
+    "bode_30deg.png",
+    "stability_map.csv",
+    "stability_map.png",
+    "envelope.csv",
+    "README.md",
+)
+"""The files the analysis writes into its folder (``envelope.csv`` with the margins)."""
 """Text of the output folder's ``README.md``."""
 
 
@@ -210,9 +222,11 @@ def run_analysis(
     Raises
     ------
     UserError
-        If the folder cannot be created, ``step_deg`` is out of range, a rate is one no
-        run could have (:func:`check_map_rates`), ``jobs`` is not positive or
-        ``max_delay_s`` is not in (0, :data:`TRIAL_S`].
+        If the folder cannot be created or holds files of another kind than an
+        analysis (:func:`~capsule_cosim.harness.workspace.check_earlier_output`),
+        ``step_deg`` is out of range, a rate is one no run could have
+        (:func:`check_map_rates`), ``jobs`` is not positive or ``max_delay_s`` is not in
+        (0, :data:`TRIAL_S`].
     """
     thetas = theta_grid(step_deg)
     check_map_rates(mpc_rates, camera_rates)
@@ -222,6 +236,7 @@ def run_analysis(
         )
     if jobs < 1:
         raise UserError(f"--jobs {jobs}: expected a positive number of processes")
+    check_earlier_output(out, OUTPUT_FILES, README.splitlines()[0].removeprefix("# "))
     prepare_out(out)
 
     log("operating points ...")

@@ -30,7 +30,13 @@ from typing import Any
 
 from capsule_cosim.components.parameters import ScheduleParams
 from capsule_cosim.harness.master import EXCHANGES, Exchange, TimeError, UserError, to_fraction
-from capsule_cosim.harness.paper.document import Settings, write_report
+from capsule_cosim.harness.paper.document import (
+    FIGURES,
+    OUTPUT_FILES,
+    TITLE,
+    Settings,
+    write_report,
+)
 from capsule_cosim.harness.paper.worker import (
     ScenarioRun,
     init_worker,
@@ -45,7 +51,7 @@ from capsule_cosim.harness.run.progress import SimTimeBar
 from capsule_cosim.harness.scenarios.catalogue import SCENARIO_NAMES, STOP_TIME, paper_scenario
 from capsule_cosim.harness.scenarios.native import NATIVE_SUFFIX
 from capsule_cosim.harness.scenarios.resolve import prepare_inputs
-from capsule_cosim.harness.workspace import log_stderr, prepare_out
+from capsule_cosim.harness.workspace import check_earlier_output, log_stderr, prepare_out
 
 
 @dataclass(frozen=True)
@@ -276,8 +282,9 @@ def reproduce(
     Raises
     ------
     UserError
-        Bad options, an output folder that cannot be written, or a
-        simulation that failed (after the report is written).
+        Bad options, an output folder that cannot be written or holds files of
+        another kind than a report (:func:`~capsule_cosim.harness.workspace.check_earlier_output`),
+        or a simulation that failed (after the report is written).
     Interrupted
         SIGINT or SIGTERM during the runs, after the report of those that finished is
         written (its ``detail`` says so).
@@ -291,6 +298,7 @@ def reproduce(
         raise UserError(f"--jobs {jobs}: must be at least 1")
     if stop_time is not None:
         check_stop_time(stop_time, backend, n_jobs, confirmed)
+    check_earlier_output(out, (*OUTPUT_FILES, *FIGURES.values()), TITLE)
     prepare_out(out)
     names = [f"{n}{NATIVE_SUFFIX}" for n in SCENARIO_NAMES] if native else None
     inputs = prepare_inputs(backend, names, regenerate=regenerate, log=log)

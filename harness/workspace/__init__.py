@@ -15,7 +15,7 @@ import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -129,6 +129,48 @@ def prepare_out(out: Path, option: str = "--out") -> Path:
     except OSError as exc:
         raise UserError(f"{option} {out}: cannot write there ({exc.strerror or exc})") from None
     return out
+
+
+def check_earlier_output(
+    out: Path, writes: Sequence[str], readme_title: str, option: str = "--out"
+) -> None:
+    """Refuse an output folder holding a file a command would overwrite, unless the
+    folder is an earlier output of that command.
+
+    An earlier output is recognised by its ``README.md``, whose first line is the
+    command's heading ``# readme_title``; any other folder holding one of ``writes``
+    (a project's own ``README.md`` under ``--out .``, say) is left untouched.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder (it may not exist yet).
+    writes : sequence of str
+        The names of the files the command writes into it.
+    readme_title : str
+        The title of the ``README.md`` the command writes.
+    option : str
+        The command-line option that named the folder, for the message.
+
+    Raises
+    ------
+    UserError
+        ``out`` holds one of ``writes`` and is not an earlier output of the command.
+    """
+    taken = [name for name in writes if (out / name).exists()]
+    if not taken:
+        return
+    try:
+        with open(out / "README.md", encoding="utf-8") as fh:
+            first = fh.readline().rstrip("\n")
+    except (OSError, UnicodeDecodeError):
+        first = ""
+    if first != f"# {readme_title}":
+        raise UserError(
+            f"{option} {out}: holds {taken[0]}, which is not from an earlier output of this "
+            "command (its README.md would start with "
+            f"'# {readme_title}'); choose an empty folder"
+        )
 
 
 def fmu_dir() -> Path:
