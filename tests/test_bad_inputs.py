@@ -495,6 +495,16 @@ CASES = [
         ("--out applies to --role estimator",),
     ),
     Case(
+        "peer-estimator-runs-no-other-scenario",
+        good_folder,
+        lambda p, i: [
+            *("peer", "--role", "estimator", "--listen", "127.0.0.1:50199"),
+            *("--scenario", "mpc_cam30_0to30", "--timeout", "1", "--out", str(i.tmp / "o")),
+        ],
+        2,
+        ("--scenario applies to --role controller", "labview_mpc_ekf_cam1_0to30"),
+    ),
+    Case(
         "peer-listens-past-its-timeout",
         good_folder,
         lambda p, i: [

@@ -142,6 +142,27 @@ def test_no_module_is_over_600_lines() -> None:
     assert long == []
 
 
+def test_a_command_module_offers_only_its_parser_and_its_main() -> None:
+    """A subcommand module parses and calls the library (docs/architecture.md): what a
+    command writes is the library's, so nothing but ``add_arguments`` and ``main`` is
+    public there (its private helpers format and check the options)."""
+    from capsule_cosim.harness.cli.main import SUBCOMMANDS
+
+    extra = []
+    for module, _ in SUBCOMMANDS.values():
+        tree = ast.parse(
+            (ROOT / f"{module.removeprefix(PKG + '.').replace('.', '/')}.py").read_text()
+        )
+        extra += [
+            f"{module}.{node.name}"
+            for node in tree.body
+            if isinstance(node, ast.FunctionDef | ast.ClassDef)
+            and not node.name.startswith("_")
+            and node.name not in ("add_arguments", "main")
+        ]
+    assert extra == []
+
+
 @pytest.mark.parametrize(
     "component, absent",
     [

@@ -46,6 +46,27 @@ def test_a_rerun_leaves_no_metrics_of_the_earlier_run_while_it_runs(
     assert json.loads((out / "metrics.json").read_text())["completed"] is True
 
 
+@pytest.mark.parametrize(
+    ("stop", "overrides", "needle"),
+    [
+        # refused by the master's own check of the stop time
+        (Fraction(1, 2000), (), "not a whole number of base steps"),
+        # refused by a component at its set-up (as a target beyond the coils' reach is)
+        (Fraction(1), ("plant.theta_max=0.1", "plant.theta_min=0.2"), "during set-up"),
+    ],
+)
+def test_a_refused_rerun_leaves_the_earlier_run_whole(
+    sources: Path, tmp_path: Path, stop: Fraction, overrides: tuple[str, ...], needle: str
+) -> None:
+    out = tmp_path / "r"
+    record_run(sources, "inprocess", out, Fraction(1), plot=True)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"metrics.json", "results.csv", "trajectory.png"} <= set(before)
+    with pytest.raises(UserError, match=needle):
+        record_run(sources, "inprocess", out, stop, plot=True, overrides=overrides)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 def test_a_run_killed_while_writing_its_metrics_leaves_no_half_file(
     sources: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -84,6 +84,19 @@ def test_run_end_to_end(tmp_path: Path) -> None:
                 ("fmu", ["check-slot", "--slot", "camera", ""]),
             )
         ),
+        # an empty SCENARIO would be the current folder: run it, and write results/ there
+        *(
+            (argv, f"argument {named}: an empty scenario (use . for the current folder)")
+            for named, argv in (
+                ("scenario", ["run", "", "--backend", "inprocess"]),
+                ("scenario", ["swap", " ", "--slot", "camera", "--fmu", "x", "--out", "x.ssp"]),
+                ("--scenario", ["bench", "--scenario", ""]),
+                (
+                    "--scenario",
+                    ["peer", "--role", "controller", "--listen", "127.0.0.1:0", "--scenario", ""],
+                ),
+            )
+        ),
     ],
 )
 def test_an_argument_the_parser_refuses_is_one_line(

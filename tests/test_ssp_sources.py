@@ -137,7 +137,9 @@ def test_an_installed_package_keeps_its_sources(
     monkeypatch.setattr(workspace, "is_checkout", lambda root=workspace.SOURCE_ROOT: False)
     before = {p: p.stat().st_mtime_ns for p in SCENARIO_DIR.rglob("*") if p.is_file()}
     assert main([*argv, *(["--out", str(tmp_path / "r")] if argv[0] == "reproduce" else [])]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    captured = capsys.readouterr()
+    assert captured.out == ""  # no FMU built (from a wheel's empty cache, seconds of them)
+    err = captured.err.strip().splitlines()
     assert err == [
         f"capsule-cosim {argv[0]}: error: {option} rewrites {what} of a source checkout; "
         "this is an installed package"

@@ -18,7 +18,7 @@ from capsule_cosim.harness.bench.suite import (
     BenchConfig,
     run_bench,
 )
-from capsule_cosim.harness.cli.paths import path_arg
+from capsule_cosim.harness.cli.paths import path_arg, scenario_arg
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--scenario",
+        type=scenario_arg,
         default=DEFAULT_SCENARIO,
         help=f"scenario name or .ssp path (default {DEFAULT_SCENARIO})",
     )

@@ -88,6 +88,8 @@ def main(args: argparse.Namespace) -> int:
         raise UserError("--name needs --component")
     if args.regenerate_sources and args.scenarios is None and not args.no_ssp:
         workspace.require_checkout("--regenerate-sources", "ssp_scenarios/")
+    if args.doc:  # before the FMUs are built, not after
+        workspace.require_checkout("--doc", "docs/interface.md")
     fmu_dir = args.dest or workspace.fmu_dir()
     scenario_dir = args.scenarios or SCENARIO_SOURCES
     archive_dir = args.dest or (args.scenarios if args.scenarios else workspace.archive_dir())
@@ -103,7 +105,6 @@ def main(args: argparse.Namespace) -> int:
         for name, path in build_fmus(fmu_dir, python_names or None, args.force).items():
             print(f"{name}: {path}")
     if args.doc:
-        workspace.require_checkout("--doc", "docs/interface.md")
         print(f"interface: {write_interface_doc()}")
     native_built = False
     if args.native or native_names:

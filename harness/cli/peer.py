@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from capsule_cosim.components.link import LinkError
-from capsule_cosim.harness.cli.paths import path_arg
+from capsule_cosim.harness.cli.paths import path_arg, scenario_arg
 from capsule_cosim.harness.link import (
     DEFAULT_SCENARIO,
     ControllerSession,
@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--scenario",
-        default=DEFAULT_SCENARIO,
+        type=scenario_arg,
+        default=None,
         help=f"controller role: scenario whose controller runs (default {DEFAULT_SCENARIO})",
     )
     parser.add_argument(
@@ -93,10 +94,11 @@ def main(args: argparse.Namespace) -> int:
         host, port = parse_address(args.connect, "--connect")
     else:
         host, port = parse_address(args.listen, "--listen")
-    factory, model = controller_factory(args.scenario)
+    scenario = args.scenario or DEFAULT_SCENARIO
+    factory, model = controller_factory(scenario)
     delay = args.delay_ms / 1000.0
     wait = args.timeout if math.isfinite(args.timeout) else None
-    what = f"capsule-cosim peer: controller ({model} of {args.scenario})"
+    what = f"capsule-cosim peer: controller ({model} of {scenario})"
     if args.connect:
         conn = connect_with_retry(host, port, args.timeout)
         _say(f"{what} connected to {host}:{port}")
@@ -118,6 +120,10 @@ def _estimator(args: argparse.Namespace) -> int:
         raise UserError("--delay-ms applies to --role controller")
     if args.sessions is not None:
         raise UserError("--sessions applies to --role controller")
+    if args.scenario is not None:
+        raise UserError(
+            f"--scenario applies to --role controller (the estimator runs {LABVIEW_NAME})"
+        )
     if not math.isfinite(args.timeout):
         raise UserError(f"--timeout {args.timeout}: the estimator waits a finite time, s")
     host, port = parse_address(args.listen, "--listen")

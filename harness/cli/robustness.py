@@ -16,7 +16,7 @@ from pathlib import Path
 from capsule_cosim.harness.cli.paths import path_arg
 from capsule_cosim.harness.master import UserError
 from capsule_cosim.harness.robustness.sweeps import SWEEPS, run_sweep
-from capsule_cosim.harness.robustness.verdicts import VERDICTS, check_tables, table_problem
+from capsule_cosim.harness.robustness.verdicts import VERDICTS, check_tables, write_summary
 from capsule_cosim.harness.run.control import interruptible
 from capsule_cosim.harness.workspace import prepare_out
 
@@ -54,22 +54,3 @@ def main(args: argparse.Namespace) -> int:
             # after each sweep: an interruption keeps what finished
             write_summary(args.out, pending=names[i + 1 :])
     return 0
-
-
-def write_summary(out: Path, pending: tuple[str, ...] = ()) -> None:
-    """``out/summary.md``: the verdict of every sweep table in ``out``.
-
-    Every table in the folder is judged, so a partial re-run keeps the verdicts of the
-    sweeps it did not repeat. A table that is not its sweep's as this version writes it
-    is refused (:func:`capsule_cosim.harness.robustness.verdicts.table_problem`), or
-    left out if its sweep is one of ``pending``, those this run has still to write.
-    """
-    check_tables(out, skip=pending)
-    lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
-    for name in SWEEPS:
-        path = out / f"{name}.csv"
-        # check_tables has vouched for every table but the pending sweeps'
-        if path.is_file() and (name not in pending or table_problem(path, name) is None):
-            ok, text = VERDICTS[name](path)
-            lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
-    (out / "summary.md").write_text("\n".join(lines) + "\n")

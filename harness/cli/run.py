@@ -16,7 +16,7 @@ import math
 import sys
 from fractions import Fraction
 
-from capsule_cosim.harness.cli.paths import path_arg
+from capsule_cosim.harness.cli.paths import path_arg, scenario_arg
 from capsule_cosim.harness.master import (
     DEFAULT_STEP_TIMEOUT_S,
     EXCHANGES,
@@ -32,7 +32,9 @@ from capsule_cosim.harness.scenarios.resolve import resolve
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim run``."""
-    parser.add_argument("scenario", help="a .ssp path, a scenario folder or a scenario name")
+    parser.add_argument(
+        "scenario", type=scenario_arg, help="a .ssp path, a scenario folder or a scenario name"
+    )
     parser.add_argument(
         "--backend", choices=BACKENDS, default="fmu", help="slave backend (default %(default)s)"
     )

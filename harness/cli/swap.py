@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import argparse
 
-from capsule_cosim.harness.cli.paths import path_arg
+from capsule_cosim.harness.cli.paths import path_arg, scenario_arg
 from capsule_cosim.harness.scenarios.slots import SLOTS
 from capsule_cosim.harness.scenarios.swap import swap
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``capsule-cosim swap``."""
-    parser.add_argument("scenario", help="a .ssp archive or a paper scenario name")
+    parser.add_argument(
+        "scenario", type=scenario_arg, help="a .ssp archive or a paper scenario name"
+    )
     parser.add_argument("--slot", required=True, choices=SLOTS, help="the slot to fill")
     parser.add_argument("--fmu", type=path_arg, required=True, help="the FMU to put in it")
     parser.add_argument("--out", type=path_arg, required=True, help="the new .ssp")

@@ -425,3 +425,22 @@ VERDICTS: dict[str, Callable[[Path], tuple[bool, str]]] = {
     "feedback_gain": feedback_gain,
     "stress": stress,
 }
+
+
+def write_summary(out: Path, pending: tuple[str, ...] = ()) -> None:
+    """``out/summary.md``: the verdict of every sweep table in ``out``.
+
+    Every table in the folder is judged, so a partial re-run keeps the verdicts of the
+    sweeps it did not repeat. A table that is not its sweep's as this version writes it
+    is refused (:func:`table_problem`), or left out if its sweep is one of ``pending``,
+    those this run has still to write.
+    """
+    check_tables(out, skip=pending)
+    lines = ["| sweep | verdict | figures |", "| --- | --- | --- |"]
+    for name in SWEEPS:
+        path = out / f"{name}.csv"
+        # check_tables has vouched for every table but the pending sweeps'
+        if path.is_file() and (name not in pending or table_problem(path, name) is None):
+            ok, text = VERDICTS[name](path)
+            lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {text} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")

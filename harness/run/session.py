@@ -258,7 +258,7 @@ def _record(
     s = loaded.scenario
     name = s.name
     stop = s.stop_time if stop_time is None else stop_time
-    # Bad input is refused before anything of an earlier run into ``out`` is removed.
+    # What no run could do is refused before its cost is projected.
     check_backend(backend, isolate)
     check_stop_time(loaded, stop)
     check_projection(
@@ -270,14 +270,16 @@ def _record(
     )
     if pacer is not None:
         pacer.stopped = lambda: control.stop is not None  # a stop ends the wait at once
-    # The figure and metrics of an earlier run into this folder would sit beside other
-    # results (after a kill, say): until this run writes its own, there are none.
-    (out / "trajectory.png").unlink(missing_ok=True)
-    (out / "metrics.json").unlink(missing_ok=True)
     ref, t0 = judged_target(loaded, stop)
     sinks: dict[str, Any] = {}
 
     def make_sinks(variables: tuple[str, ...]) -> list[RowSink]:
+        # Called once the stop time is checked and every component is set up, as
+        # results.csv is replaced: the figure and metrics of an earlier run into this
+        # folder would sit beside other results (after a kill, say), so until this run
+        # writes its own there are none. A refused run leaves the earlier run whole.
+        (out / "trajectory.png").unlink(missing_ok=True)
+        (out / "metrics.json").unlink(missing_ok=True)
         sinks["metrics"] = MetricsSink(variables, ref, t0)
         sinks["record"] = SparseRecord(variables)
         return [sinks["metrics"], sinks["record"]]
