@@ -422,6 +422,27 @@ CASES = [
         ("--step -1", "must be positive"),
     ),
     Case(
+        # the folder of --out is a file: refused before the scenario is loaded
+        "swap-out-under-a-file",
+        a_file,
+        lambda p, i: [
+            *("swap", str(i.archive), "--slot", "camera"),
+            *("--fmu", str(workspace.fmu_dir() / "Camera.fmu"), "--out", str(p / "x.ssp")),
+        ],
+        2,
+        ("--out", "taken/x.ssp: its folder", "is a file, not a folder"),
+    ),
+    Case(
+        "swap-out-a-folder",
+        lambda i: (i.tmp / "d.ssp").mkdir() or i.tmp,
+        lambda p, i: [
+            *("swap", str(i.archive), "--slot", "camera"),
+            *("--fmu", str(workspace.fmu_dir() / "Camera.fmu"), "--out", str(p / "d.ssp")),
+        ],
+        2,
+        ("--out", "d.ssp: is a folder, not a .ssp file"),
+    ),
+    Case(
         "peer-estimator-out-under-a-file",
         a_file,
         lambda p, i: [

@@ -33,7 +33,7 @@ from capsule_cosim.harness.scenarios.slots import (
 )
 from capsule_cosim.harness.ssp import load_scenario, write_sources
 from capsule_cosim.harness.ssp.models import check_fmu_binary
-from capsule_cosim.harness.workspace import log_stderr
+from capsule_cosim.harness.workspace import log_stderr, prepare_out
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,9 @@ def swap(
     fmu, out = Path(fmu), Path(out)
     if out.suffix != ".ssp":
         raise UserError(f"--out {out}: the new scenario must be a .ssp file")
+    if out.is_dir():
+        raise UserError(f"--out {out}: is a folder, not a .ssp file")
+    prepare_out(out.parent, f"--out {out}: its folder")
     fit = check_slot(fmu, slot).require()
     # The new archive is loaded before it is written: an FMU that cannot run here stops
     # the swap now, naming the FMU.
