@@ -194,6 +194,24 @@ def test_a_released_output_is_the_slaves_own_again_at_the_release(exchange: str)
     assert [seen[round(0.2 + k / 1000, 6)] for k in range(19)] == [10.0] * 19
 
 
+@pytest.mark.parametrize("start", [Fraction(1, 10), Fraction(21, 200)])
+def test_a_release_inside_the_sources_step_gives_its_own_output_back(start: Fraction) -> None:
+    """Released at 0.21 s, inside A's step [0.2, 0.22): in Gauss-Seidel order B's steps up
+    to 0.219 s read A's own output describing 0.2 s (10 steps), where the override had
+    stood, and the recorder A's own output (11 steps, of its step in progress). An
+    override begun inside A's step (0.105 s) is released alike."""
+    events = [
+        TimedEvent(start, "a.y", "override", 99.0),
+        TimedEvent(Fraction(21, 100), "a.y", "release"),
+    ]
+    b, rows = _slow_to_fast("gauss-seidel", events)
+    seen = dict(b.seen)
+    assert seen[0.209] == 99.0 and rows[0.209] == 99.0
+    assert [seen[round(0.21 + k / 1000, 6)] for k in range(9)] == [10.0] * 9
+    assert seen[0.219] == 11.0  # A's next output, of 0.22 s (rule 1)
+    assert rows[0.21] == 11.0
+
+
 @pytest.mark.parametrize("exchange", ["gauss-seidel", "jacobi"])
 def test_a_frozen_input_keeps_the_value_it_reads(exchange: str) -> None:
     """Frozen at 0.11 s, inside A's step [0.1, 0.12): B goes on reading A's output

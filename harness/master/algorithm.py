@@ -124,6 +124,11 @@ class MultiRateAlgorithm:
         keep their values until set)."""
         self.input_overrides: list[dict[int, float]] = [{} for _ in range(n)]
         self.output_overrides: list[dict[int, float]] = [{} for _ in range(n)]
+        self.own_values: list[dict[int, float]] = [{} for _ in range(n)]
+        self.own_prev_values: list[dict[int, float]] = [{} for _ in range(n)]
+        """Per slave, its own values of its overridden outputs, in ``values`` and in
+        ``prev_values``: a release in the middle of its step gives a faster consumer the
+        slave's own output at the step's start again, which the override had replaced."""
         self.steps_taken = [0] * n
         self.stale = [False] * n
         """Outputs not yet read since the slave's last step: they are read (fmi2Get*)
@@ -172,15 +177,23 @@ class MultiRateAlgorithm:
             table.pop(j, None)
             if table is self.output_overrides[i]:
                 # The recorder and the consumers read the slave's own output from now on:
-                # read it again (the overridden one would be held until its next step).
+                # read it again (the overridden one would be held until its next step),
+                # and the one its step in progress started from.
+                own_prev = self.own_prev_values[i].pop(j, None)
+                self.own_values[i].pop(j, None)
                 self.stale[i] = True
                 self.refresh((i,))
+                if own_prev is not None:
+                    self.prev_values[i][j] = own_prev
             return None
         value = current if e.value is None else float(e.value)
-        table[j] = value
         if table is self.output_overrides[i]:
+            if j not in table:  # the slave's own values, before the first override
+                self.own_values[i][j] = self.values[i][j]
+                self.own_prev_values[i][j] = self.prev_values[i][j]
             self.values[i][j] = value
             self.prev_values[i][j] = value
+        table[j] = value
         return value
 
     def _input_value(self, i: int, j: int) -> float:
@@ -204,18 +217,21 @@ class MultiRateAlgorithm:
         """``read(i)``: read slave ``i``'s outputs (with the output overrides in force),
         bound to the algorithm's lists, which keep their identity for its lifetime (a
         read, made at every step of a 1 kHz slave, looks none of them up)."""
-        slaves, values, stale, overrides = (
+        slaves, values, stale, overrides, own = (
             self.slaves,
             self.values,
             self.stale,
             self.output_overrides,
+            self.own_values,
         )
 
         def read(i: int) -> None:
             out = slaves[i].get_outputs()
             oo = overrides[i]
             if oo:
+                mine = own[i]
                 for j, v in oo.items():
+                    mine[j] = out[j]
                     out[j] = v
             values[i] = out
             stale[i] = False
@@ -290,6 +306,11 @@ class MultiRateAlgorithm:
         ]
         values, prev, t_end, sent = self.values, self.prev_values, self.t_end, self.sent
         stale, overrides, taken = self.stale, self.input_overrides, self.steps_taken
+        output_overrides, own, own_prev = (
+            self.output_overrides,
+            self.own_values,
+            self.own_prev_values,
+        )
         sources, source_slaves, held = self.sources, self.source_slaves, self.held
         refresh, read, crossing, start = self.refresh, self._read, self.crossing, self.start_tick
         jacobi = self.exchange == "jacobi"
@@ -338,6 +359,8 @@ class MultiRateAlgorithm:
                 except SlaveError as exc:
                     raise self._blame_source(i, vals, t) or exc from exc
                 prev[i] = values[i]
+                if output_overrides[i]:
+                    own_prev[i] = dict(own[i])
                 stale[i] = True
                 t_end[i] = limit
                 taken[i] += 1
