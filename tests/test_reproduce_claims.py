@@ -248,6 +248,34 @@ def test_short_runs_are_inconclusive_not_passing() -> None:
     assert c["mpc_cam30_fastest"]["status"] == "pass"
 
 
+ACCUMULATED = ("mpc_less_oscillation", "fusion_more_overshoot", "no_larger_current")
+"""The claims that compare a metric accumulated over the run (overshoot, IAE, peak)."""
+
+
+def test_accumulated_metrics_of_a_short_run_are_inconclusive() -> None:
+    """Overshoot, IAE and peak current over a 2 s run are lower bounds of the trial's:
+    neither a pass nor a fail follows from them; over the trial the same figures decide."""
+    for cid in ACCUMULATED:
+        assert status(cid, paper_like()) == "pass", cid
+        assert status(cid, paper_like(stop=2.0)) == "inconclusive", cid
+    more = (4.0, 3.5, 30.0, 500.0, 2.0)  # camera 30 Hz above on-off in all three
+    for cid in ("mpc_less_oscillation", "no_larger_current"):
+        assert status(cid, paper_like(mpc_cam30=more)) == "fail", cid
+        assert status(cid, paper_like(2.0, mpc_cam30=more)) == "inconclusive", cid
+    c = by_id(evaluate_claims(paper_like(stop=2.0)))
+    assert "over runs shorter than the 20 s trial: lower bounds" in c["no_larger_current"]["figure"]
+
+
+def test_an_unfinished_run_or_a_missing_value_is_inconclusive_for_a_comparison() -> None:
+    failed = paper_like()
+    failed[0]["completed"] = False  # onoff_0to30 stopped early: its peak so far is a bound
+    assert status("no_larger_current", failed, "0to30") == "inconclusive"
+    assert status("no_larger_current", failed, "90to30") == "pass"
+    missing = paper_like()
+    missing[2]["overshoot_deg"] = None  # mpc_cam30_0to30 without the figure
+    assert status("mpc_less_oscillation", missing, "0to30") == "inconclusive"
+
+
 def test_missing_scenario_and_failed_run() -> None:
     """A missing scenario is inconclusive; a failed run has not settled."""
     metrics = [m for m in paper_like() if m["strategy"] != "mpc_cam5"]

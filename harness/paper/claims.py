@@ -12,7 +12,9 @@ A settling time not reached by the end of a run is a lower bound ("settled withi
 trial" means settled at or before ``TRIAL_S - t0 - dwell``); a verdict that depends on
 where in the interval the true value lies is *inconclusive* (run longer with
 ``--stop-time``). A ratio against a baseline that never settles is therefore a lower
-bound.
+bound. Overshoot, IAE and peak current accumulate over the run: over a run shorter than
+the trial (or one that failed) they are lower bounds of the trial's, and a comparison of
+them is inconclusive.
 
 Tolerances on the paper's approximate figures are constants of this module, stated in
 each claim's ``criterion``; the tests assert the claims from these objects.
@@ -173,6 +175,7 @@ CLAIMS: tuple[ClaimSpec, ...] = (
             "mpc_cam30",
             "onoff",
             (("overshoot_deg", "overshoot (deg)"), ("iae_deg_s", "IAE (deg s)")),
+            TRIAL_S,
         ),
     ),
     ClaimSpec(
@@ -246,7 +249,11 @@ CLAIMS: tuple[ClaimSpec, ...] = (
         "VI-C",
         "overshoot of MPC + EKF (camera 1 Hz) >= that of MPC (camera 30 Hz) in both maneuvers",
         rules.at_least(
-            "mpc_ekf_cam1", "mpc_cam30", "overshoot_deg", "overshoot (deg), 30 Hz vs fusion"
+            "mpc_ekf_cam1",
+            "mpc_cam30",
+            "overshoot_deg",
+            "overshoot (deg), 30 Hz vs fusion",
+            TRIAL_S,
         ),
     ),
     ClaimSpec(
@@ -261,6 +268,7 @@ CLAIMS: tuple[ClaimSpec, ...] = (
             "peak_current_a",
             CURRENT_TOL_A,
             "peak current (A)",
+            TRIAL_S,
         ),
     ),
     ClaimSpec(

@@ -91,6 +91,13 @@ class MetricsIndex:
         v = self.get(strategy, maneuver).get(key)
         return math.nan if v is None else float(v)
 
+    def covers(self, strategy: str, maneuver: str, trial_s: float) -> bool:
+        """Did the run cover the whole ``trial_s`` trial (s)? A metric accumulated over
+        the run (overshoot, IAE, peak current) of a shorter or unfinished run is a lower
+        bound of the trial's."""
+        m = self.get(strategy, maneuver)
+        return bool(m.get("completed", True)) and float(m.get("stop_time_s") or 0.0) >= trial_s
+
 
 @dataclass(frozen=True)
 class Outcome:
@@ -372,23 +379,40 @@ def settling_cost(strategy: str, reference: str, maximum: float) -> Rule:
 
 
 def _compare(
-    ix: MetricsIndex, key: str, better: str, worse: str, tol: float, allow_equal: bool
+    ix: MetricsIndex,
+    key: str,
+    better: str,
+    worse: str,
+    tol: float,
+    allow_equal: bool,
+    trial_s: float,
 ) -> tuple[dict[str, Status], dict[str, Any], list[str]]:
-    """Per maneuver: is metric ``key`` of ``better`` below that of ``worse`` (+ ``tol``)?"""
+    """Per maneuver: is metric ``key`` of ``better`` below that of ``worse`` (+ ``tol``)
+    over the ``trial_s`` trial (s)?
+
+    The metric is one accumulated over the run: where either run ended before the trial
+    did (or failed), or a value is missing, the verdict is inconclusive.
+    """
     statuses: dict[str, Status] = {}
     sim: dict[str, Any] = {}
     parts = []
     for m in MANEUVERS:
         a, b = ix.value(better, m, key), ix.value(worse, m, key)
+        short = [s for s in (better, worse) if not ix.covers(s, m, trial_s)]
         ok = a <= b + tol if allow_equal else a < b
-        statuses[m] = "pass" if ok else "fail"
+        if short or math.isnan(a) or math.isnan(b):
+            statuses[m] = "inconclusive"
+        else:
+            statuses[m] = "pass" if ok else "fail"
         sim[m] = {f"{better}_{key}": _num(a), f"{worse}_{key}": _num(b)}
-        parts.append(f"{m}: {a:.3g} vs {b:.3g}")
+        why = f" (over runs shorter than the {trial_s:g} s trial: lower bounds)" if short else ""
+        parts.append(f"{m}: {a:.3g} vs {b:.3g}{why}")
     return statuses, sim, parts
 
 
-def below(better: str, worse: str, metrics: Sequence[tuple[str, str]]) -> Rule:
-    """Every metric of ``better`` strictly below that of ``worse`` in each maneuver.
+def below(better: str, worse: str, metrics: Sequence[tuple[str, str]], trial_s: float) -> Rule:
+    """Every metric of ``better`` strictly below that of ``worse`` in each maneuver, over
+    the ``trial_s`` trial (s).
 
     ``metrics`` holds (key, label) pairs: the metrics key and its label in the figure.
     """
@@ -398,7 +422,7 @@ def below(better: str, worse: str, metrics: Sequence[tuple[str, str]]) -> Rule:
         sim: dict[str, Any] = {m: {} for m in MANEUVERS}
         texts = []
         for key, label in metrics:
-            st, sm, parts = _compare(ix, key, better, worse, 0.0, allow_equal=False)
+            st, sm, parts = _compare(ix, key, better, worse, 0.0, False, trial_s)
             for m in MANEUVERS:
                 per[m].append(st[m])
                 sim[m].update(sm[m])
@@ -408,25 +432,29 @@ def below(better: str, worse: str, metrics: Sequence[tuple[str, str]]) -> Rule:
     return evaluate
 
 
-def at_least(larger: str, smaller: str, key: str, label: str) -> Rule:
-    """Metric ``key`` of ``larger`` at least that of ``smaller`` in each maneuver."""
+def at_least(larger: str, smaller: str, key: str, label: str, trial_s: float) -> Rule:
+    """Metric ``key`` of ``larger`` at least that of ``smaller`` in each maneuver, over the
+    ``trial_s`` trial (s)."""
 
     def evaluate(ix: MetricsIndex) -> Outcome:
-        st, sim, parts = _compare(ix, key, smaller, larger, 0.0, allow_equal=True)
+        st, sim, parts = _compare(ix, key, smaller, larger, 0.0, True, trial_s)
         return _outcome({m: [s] for m, s in st.items()}, sim, f"{label}: " + ", ".join(parts), [])
 
     return evaluate
 
 
-def no_larger(strategies: Sequence[str], baseline: str, key: str, tol: float, label: str) -> Rule:
-    """Metric ``key`` of each strategy at most that of ``baseline`` + ``tol`` in each maneuver."""
+def no_larger(
+    strategies: Sequence[str], baseline: str, key: str, tol: float, label: str, trial_s: float
+) -> Rule:
+    """Metric ``key`` of each strategy at most that of ``baseline`` + ``tol`` in each
+    maneuver, over the ``trial_s`` trial (s)."""
 
     def evaluate(ix: MetricsIndex) -> Outcome:
         per: dict[str, list[Status]] = {m: [] for m in MANEUVERS}
         sim: dict[str, Any] = {}
         texts = []
         for s in strategies:
-            st, sm, parts = _compare(ix, key, s, baseline, tol, allow_equal=True)
+            st, sm, parts = _compare(ix, key, s, baseline, tol, True, trial_s)
             for m in MANEUVERS:
                 per[m].append(st[m])
                 sim.setdefault(m, {}).update(sm[m])
