@@ -102,6 +102,17 @@ def test_bench_quick_shape(tmp_path: Path) -> None:
     assert "## Profile of the FMU backend" in md and "| plant | fmi2DoStep |" in md
 
 
+NO_COSIM: dict[str, Any] = {
+    "engines": {},
+    "peers": {},
+    "rtf_fmu": None,
+    "overhead_us_per_step": None,
+    "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": "m"},
+    "libcosim_wall_ratio": None,
+}
+"""The co-simulation part of a result with no engine measured."""
+
+
 def bench_result(
     stop_time_s: float, reps: int, osqp_iterations: dict[str, Any], **fields: Any
 ) -> dict[str, Any]:
@@ -135,12 +146,7 @@ def bench_result(
         "mpc_case": "mpc_ekf_cam1_0to30",
         "mpc_stop_time_s": stop_time_s,
         "mpc_step_ms": mpc,
-        "engines": {},
-        "peers": {},
-        "rtf_fmu": None,
-        "overhead_us_per_step": None,
-        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": "m"},
-        "libcosim_wall_ratio": None,
+        **NO_COSIM,
         **fields,
     }
 
@@ -342,15 +348,7 @@ def test_a_quick_run_records_the_repetitions_it_ran(
     monkeypatch.setattr(suite, "_scenario_info", lambda a, stop, confirmed: scenario)
     monkeypatch.setattr(suite, "bench_mpc", lambda case, stop, reps: {})
     monkeypatch.setattr(suite, "mpc_parameters", lambda case: {})
-    cosim = {
-        "engines": {},
-        "peers": {},
-        "rtf_fmu": None,
-        "overhead_us_per_step": None,
-        "overhead": {"fmu_call_us_per_step": None, "noop_slaves_us_per_step": None, "method": "m"},
-        "libcosim_wall_ratio": None,
-    }
-    monkeypatch.setattr(suite, "bench_cosim", lambda *args: cosim)
+    monkeypatch.setattr(suite, "bench_cosim", lambda *args: dict(NO_COSIM))
     out = tmp_path / "bench"
     config = suite.BenchConfig(
         out=out, quick=True, reps=2, stop_time=2.0, sweep=False, native=False
