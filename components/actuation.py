@@ -141,12 +141,14 @@ class ActuationTable:
             raise TableError(f"{path}: cannot read actuation table ({exc.strerror})") from exc
         provenance: dict[str, str] = {}
         body: list[str] = []
-        for line in text.splitlines():
+        numbers: list[int] = []  # the file line of each body line, for the messages
+        for number, line in enumerate(text.splitlines(), start=1):
             if line.startswith("#"):
                 key, _, value = line[1:].partition(":")
                 provenance[key.strip()] = value.strip()
             elif line.strip():
                 body.append(line)
+                numbers.append(number)
         rows = list(csv.reader(body))
         if not rows:
             raise TableError(f"{path}: actuation table has no header row")
@@ -156,15 +158,16 @@ class ActuationTable:
             raise TableError(f"{path}: actuation table lacks column {missing[0]!r}")
         idx = {name: header.index(name) for name in table_columns()}
         data = np.empty((len(rows) - 1, len(header)))
-        for r, row in enumerate(rows[1:], start=2):
+        for r, row in enumerate(rows[1:]):
+            line_no = numbers[r + 1]
             if len(row) != len(header):
-                raise TableError(f"{path}:{r}: expected {len(header)} cells, got {len(row)}")
+                raise TableError(f"{path}:{line_no}: expected {len(header)} cells, got {len(row)}")
             for c, cell in enumerate(row):
                 try:
-                    data[r - 2, c] = float(cell)
+                    data[r, c] = float(cell)
                 except ValueError:
                     raise TableError(
-                        f"{path}:{r}: column {header[c]!r} holds non-numeric cell {cell!r}"
+                        f"{path}:{line_no}: column {header[c]!r} holds non-numeric cell {cell!r}"
                     ) from None
         n = data.shape[0]
         fx = np.empty((n, N_COILS, N_MAGNETS))
@@ -217,10 +220,12 @@ def check_import_layout(path: str | Path) -> None:
 
 
 def check_pitch_coverage(table: ActuationTable, source: str) -> None:
-    """Refuse an imported table that does not span :data:`PITCH_RANGE_DEG`.
+    """Refuse an imported table that does not span :data:`PITCH_RANGE_DEG`, or that
+    spans more than a turn.
 
-    Angles written in radians under a ``[deg]`` header span at most 1.571 "deg": the
-    message then says so.
+    Angles written in radians under a ``[deg]`` header span at most 1.571 "deg", and
+    degrees under a ``[rad]`` header span up to 90 rad (5157 deg): the message then
+    says so.
 
     Raises
     ------
@@ -231,6 +236,19 @@ def check_pitch_coverage(table: ActuationTable, source: str) -> None:
     lo, hi = (math.degrees(float(x)) for x in (table.theta_rad[0], table.theta_rad[-1]))
     want_lo, want_hi = PITCH_RANGE_DEG
     tol = 1e-6
+    if hi - lo > 360.0 + tol:
+        # A pitch grid beyond a turn is no pitch grid: the spline would run across a
+        # handful of its nodes over the capsule's whole range.
+        hint = ""
+        if "rad" in column.lower() and math.radians(hi) <= 360.0 * (1 + 1e-3):
+            hint = (
+                f"; its values ({math.radians(lo):.4g} to {math.radians(hi):.4g}) look like "
+                "degrees: mark the column [deg] or convert them to radians"
+            )
+        raise TableError(
+            f"{source}: angle column {column!r} covers {lo:.4g} to {hi:.4g} deg, more "
+            f"than a turn; the table must cover {want_lo:g} to {want_hi:g} deg{hint}"
+        )
     if lo <= want_lo + tol and hi >= want_hi - tol:
         return
     hint = ""

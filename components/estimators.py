@@ -104,7 +104,11 @@ class Ekf(FilteredEstimate, Block):
     has changed, with the camera ``h_c = theta`` (R = sigma_cam^2).
     The bias estimate is projected onto ``|b_g| <= bias_limit``, the gyro's data-sheet
     offset range (a constrained EKF by estimate projection).
-    Outputs: theta_hat, bias_hat, omega_hat = y_g - bias_hat, var_theta = P[0, 0].
+    Outputs: bias_hat, var_theta = P[0, 0] (of the filter's own pitch) and, with
+    ``feedback_cutoff_hz > 0`` (1 Hz by default), theta_hat and omega_hat = the output
+    of the pre-sampling notch and low-pass (:class:`components.filters.FeedbackFilter`)
+    on the filter's pitch and that output's derivative; with ``feedback_cutoff_hz = 0``,
+    theta_hat = the filter's pitch and omega_hat = y_g - bias_hat.
 
     Faults (:class:`components.faults.EkfFaultParams`). ``imu_sample`` says whether the
     IMU sample on the inputs is new. One that is not (lost on the link) is not fused

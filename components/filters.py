@@ -14,7 +14,7 @@ notch at the pitch mode of the operating point and a critically damped second-or
 low-pass, run at the estimator's own sample rate, *before* the controller samples it
 (a filter after a 10 Hz sampler could not remove a 5 Hz component: it would already be
 aliased). The low-pass attenuates everything above the slow loop (the mode 7x at
-2.4 Hz, 28x at 5.3 Hz); the notch removes what is left at the mode, whose frequency is
+2.4 Hz, 29x at 5.3 Hz); the notch removes what is left at the mode, whose frequency is
 known from the plant model (:func:`components.dynamics.pitch_mode_hz`). The published
 rate is the low-pass's own derivative state, so it is the slow rate too.
 

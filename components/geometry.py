@@ -36,7 +36,8 @@ has a positive Z component, so ``i1 = i3 > 0`` gives a field along +45 deg and
 ``i1 = i2 = i3 = i4 > 0`` a field along +Z at W.
 
 The workspace centre W is *assumed* to be the capsule centre at theta = 45 deg,
-the middle of the 0..90 deg sweep, so the magnets stay within about 10 mm of W.
+the middle of the 0..90 deg sweep, so the capsule centre stays within about 10 mm of W
+(the magnet centres 10-17 mm).
 """
 
 from __future__ import annotations

@@ -75,3 +75,76 @@ def test_the_velocity_window_acts_only_without_the_feedback_low_pass() -> None:
     for name in ("velocity_window_s", "window"):
         assert "feedback_cutoff_hz = 0" in str(_meta(CameraOnlyParams, name)["description"])
     assert "velocity_window_s`` and ``window`` then do not" in (CameraOnlyEstimator.__doc__ or "")
+
+
+def _ekf_rates(**kwargs: float) -> tuple[float, float]:
+    """(omega_hat, y_g - bias_hat) of an EKF fed a 2 Hz gyro oscillation for 1 s."""
+    ekf = Ekf(EkfParams(**kwargs))
+    gyro = 0.0
+    for k in range(50):
+        t = 0.02 * k
+        gyro = 0.3 * math.sin(2.0 * math.pi * 2.0 * t)
+        ekf.set_inputs(gyro=gyro, acc_x=0.0, acc_z=9.81, imu_sample=k + 1, theta_cam=0.0, frame=1)
+        ekf.do_step(t, 0.02)
+    return ekf.y["omega_hat"], gyro - ekf.y["bias_hat"]
+
+
+def test_the_ekf_docstring_states_its_published_rate() -> None:
+    """omega_hat is y_g - bias_hat only without the feedback filter, as the docstring says."""
+    filtered, raw = _ekf_rates()
+    assert EkfParams.feedback_cutoff_hz > 0.0
+    assert abs(filtered - raw) > 0.01  # the default publishes the low-pass's derivative
+    assert _ekf_rates(feedback_cutoff_hz=0.0)[0] == raw
+    doc = " ".join((Ekf.__doc__ or "").split())
+    assert "omega_hat = y_g - bias_hat, var_theta" not in doc
+    assert (
+        "with ``feedback_cutoff_hz = 0``, theta_hat = the filter's pitch and omega_hat = y_g - bias_hat"
+        in doc
+    )
+
+
+def test_the_geometry_docstring_states_the_distances_to_the_workspace_centre() -> None:
+    from capsule_cosim.components import geometry
+
+    p = PlantParams()
+    w = geometry.workspace_center(p.capsule, p.coils)
+    thetas = np.radians(np.linspace(0.0, 90.0, 181))
+    centre = max(float(np.linalg.norm(p.L * geometry.body_axis(t) - w)) for t in thetas)
+    magnets = [
+        float(np.linalg.norm(r - w))
+        for t in thetas
+        for r in geometry.magnet_positions(p.capsule, float(t))
+    ]
+    doc = " ".join((geometry.__doc__ or "").split())
+    found = re.search(
+        r"the capsule centre stays within about (\d+) mm of W \(the magnet centres (\d+)-(\d+) mm\)",
+        doc,
+    )
+    assert found is not None
+    assert float(found.group(1)) == pytest.approx(centre * 1e3, abs=0.5)
+    assert float(found.group(2)) == pytest.approx(min(magnets) * 1e3, abs=0.5)
+    assert float(found.group(3)) == pytest.approx(max(magnets) * 1e3, abs=0.5)
+
+
+def test_the_low_pass_attenuations_the_filter_docstring_and_calibration_state() -> None:
+    """1 + (f / f_c)^2 of the 1 Hz low-pass, to the integer the texts round to."""
+    from pathlib import Path
+
+    from capsule_cosim.components import filters
+
+    fc = FeedbackFilterParams.feedback_cutoff_hz
+    doc = " ".join((filters.__doc__ or "").split())
+    claims = re.findall(r"(\d+)x at (\d+(?:\.\d+)?) Hz", doc)
+    assert len(claims) == 2
+    for factor, hz in claims:
+        assert float(factor) == pytest.approx(1.0 + (float(hz) / fc) ** 2, abs=0.5)
+    text = (Path(__file__).resolve().parents[1] / "docs" / "calibration.md").read_text()
+    found = re.search(
+        r"drops to (\d+)-(\d+) rad/s .*? attenuates it (\d+)-(\d+)x instead of (\d+)x", text
+    )
+    assert found is not None
+    lo, hi, att_lo, att_hi, pivot = (float(g) for g in found.groups())
+    for w, att in ((lo, att_lo), (hi, att_hi)):
+        assert att == pytest.approx(1.0 + (w / (2.0 * math.pi * fc)) ** 2, abs=0.5)
+    mode = pitch_mode_hz(PitchModel.from_params(PlantParams()), math.radians(30.0))
+    assert pivot == pytest.approx(1.0 + (mode / fc) ** 2, abs=0.5)

@@ -269,3 +269,56 @@ def test_a_mapping_that_maps_nothing_is_refused(
     line = _cli_error(["import", str(path), "--map", mapping, "--out", str(out)], capsys)
     assert str(path) in line and message in line
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("header", "rows", "message"),
+    [
+        (
+            # the same force for a second solution, after the last adaptive pass
+            [*HEADER, HEADER[1].replace("LastAdaptive", "Adaptive_1")],
+            [[*r, "999"] for r in _rows()],
+            "column 'F_magnet1.Force_x' appears 2 times (header cells 2 (Setup1 : "
+            "LastAdaptive), 9 (Setup1 : Adaptive_1))",
+        ),
+        (
+            ["theta [rad]", *HEADER],
+            [[repr(math.radians(float(r[0]))), *r] for r in _rows()],
+            "column 'theta' appears 2 times (header cells 1, 2)",
+        ),
+    ],
+    ids=["mapped", "angle"],
+)
+def test_a_column_name_the_header_repeats_is_refused(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    header: list[str],
+    rows: list[list[str]],
+    message: str,
+) -> None:
+    # Columns are mapped by name: which of two same-named columns was taken would be
+    # a silent choice (the later one, here the earlier adaptive pass).
+    path, out = _write(tmp_path / "maxwell.csv", header, rows), tmp_path / "t.csv"
+    with pytest.raises(MaxwellFormatError, match=re.escape(f"{path}:1: {message}")):
+        read_maxwell_csv(path, MAP)
+    line = _cli_error(["import", str(path), "--map", MAP, "--out", str(out)], capsys)
+    assert message in line
+    assert not out.exists()
+
+
+def test_degrees_under_a_rad_header_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 0..90 read as radians spans 5157 deg: it covers 0 to 90 deg, and the spline
+    # would run across two of its nodes over the capsule's whole range.
+    path = _write(tmp_path / "maxwell.csv", ["theta [rad]", *HEADER[1:]], _rows())
+    out = tmp_path / "t.csv"
+    message = (
+        "angle column 'theta [rad]' covers 0 to 5157 deg, more than a turn; the table must "
+        "cover 0 to 90 deg; its values (0 to 90) look like degrees"
+    )
+    with pytest.raises(TableError, match=re.escape(message)):
+        import_maxwell_table(path, MAP)
+    line = _cli_error(["import", str(path), "--map", MAP, "--out", str(out)], capsys)
+    assert str(path) in line and message in line
+    assert not out.exists()

@@ -131,3 +131,24 @@ def test_generate_refuses_threads_below_one(
     assert rc == 2
     assert len(err) == 1 and f"--threads {threads}" in err[0] and "Traceback" not in err[0]
     assert not out.exists()
+
+
+def test_a_bad_table_names_the_line_of_the_file(tmp_path: Path) -> None:
+    """The line named is the file's, counting the provenance lines above the header."""
+    from capsule_cosim.components.actuation import DEFAULT_TABLE_PATH, TableError
+
+    lines = DEFAULT_TABLE_PATH.read_text().splitlines()
+    header = next(n for n, line in enumerate(lines) if line.startswith("theta_rad"))
+    assert header > 0  # provenance lines come first
+    cells = lines[header + 3].split(",")
+    cells[2] = "abc"
+    lines[header + 3] = ",".join(cells)
+    lines[header + 5] += ",1"
+    bad = tmp_path / "table.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TableError, match=re.escape(f"{bad}:{header + 4}: column ")):
+        load_table(bad)
+    lines[header + 3] = lines[header + 2]
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TableError, match=re.escape(f"{bad}:{header + 6}: expected 29 cells")):
+        load_table(bad)

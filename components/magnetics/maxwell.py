@@ -15,7 +15,9 @@ names (without unit and suffix), values are targets ``coilK.magnetJ.Q`` with
 because theta turns from +X towards +Z), and optionally a scale ``*FACTOR``. A target
 ``coilsKL.magnetJ.Q`` (e.g. ``coils13``) splits the column equally among those coils:
 valid when they are always driven together with equal currents (the paper's diagonal
-pair). As text (the CLI's ``--map``): ``COL=TARGET,COL=TARGET,...``. Without a mapping,
+pair). As text (the CLI's ``--map``): ``COL=TARGET,COL=TARGET,...``. A column name that
+the header repeats (two solutions exported under one name) cannot be mapped and is
+refused. Without a mapping,
 columns named like the table's own (``coil1_magnet1_Fx``) are taken. Unmapped
 quantities are zero (a coil the export does not describe contributes nothing); they
 are listed in the provenance; a mapping that gives no load at all (no entry, or only
@@ -332,8 +334,9 @@ def read_maxwell_csv(
     Raises
     ------
     MaxwellFormatError
-        A file that is not UTF-8 text, missing column, unknown unit, unsorted or
-        repeated angles, NaN, non-numeric cell, bad or empty mapping, a table that is
+        A file that is not UTF-8 text, missing column, a needed column name that the
+        header repeats, unknown unit, unsorted or repeated angles, NaN, non-numeric
+        cell, bad or empty mapping, a table that is
         zero at every angle; the message names the file, line and column.
     """
     path = Path(path)
@@ -346,17 +349,21 @@ def read_maxwell_csv(
         raise MaxwellFormatError(f"{path}: empty file, no header row")
     header_line, header = rows[0]
     columns: dict[str, Column] = {}
+    repeated: dict[str, list[Column]] = {}
     for i, cell in enumerate(header):
         m = _HEADER.match(cell)
         if m is None:
-            columns[cell.strip()] = Column(i, cell.strip(), "", "", 1.0, "")
-            continue
-        name, unit = m["name"], m["unit"]
-        try:
-            dim, factor = parse_unit(unit)
-        except KeyError:
-            dim, factor = "unknown", math.nan
-        columns[name] = Column(i, name, unit, dim, factor, m["suffix"] or "")
+            column = Column(i, cell.strip(), "", "", 1.0, "")
+        else:
+            name, unit = m["name"], m["unit"]
+            try:
+                dim, factor = parse_unit(unit)
+            except KeyError:
+                dim, factor = "unknown", math.nan
+            column = Column(i, name, unit, dim, factor, m["suffix"] or "")
+        if column.name in columns:
+            repeated.setdefault(column.name, [columns[column.name]]).append(column)
+        columns[column.name] = column
     try:
         targets = default_mapping() if mapping is None else parse_mapping(mapping)
     except ValueError as exc:
@@ -380,6 +387,18 @@ def read_maxwell_csv(
     else:
         angle = columns[angle_column]
     needed = [angle] + [_need(path, header_line, columns, c) for c in targets]
+    for col in needed:
+        if col.name in repeated:
+            # Columns are mapped by name: of two solutions (or setups) exported under
+            # one name, either could be taken without a word.
+            cells = repeated[col.name]
+            where = ", ".join(
+                f"{c.index + 1}" + (f" ({c.suffix})" if c.suffix else "") for c in cells
+            )
+            raise MaxwellFormatError(
+                f"{path}:{header_line}: column {col.name!r} appears {len(cells)} times "
+                f"(header cells {where}); rename one, or export one solution per column name"
+            )
     expected = {"Fx": "force", "Fz": "force", "Ty": "torque"}
     for col in needed:
         if col.dimension == "unknown":
