@@ -4,7 +4,8 @@ Layers, bottom to top: ``components`` (pure models), ``fmus`` (adapters), then t
 harness's ``master``, ``ssp``, ``fmu``, ``workspace``, ``scenarios``, ``run``, the
 tools (``paper``, ``analysis``, ``bench``, ``link``, ``robustness``, ``sweep``) and ``cli`` at
 the top.
-Every ``import`` statement of every module is read (also those inside functions).
+Every ``import`` statement of every module is read (also those inside functions), and
+the models import neither FMI library (pythonfmu, fmpy).
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ for _tool in TOOLS:
     ALLOWED[_tool] = BELOW_TOOLS | set(TOOLS) - {_tool}
 ALLOWED["harness.cli"] = BELOW_TOOLS | set(TOOLS)
 
+# Outside packages a part may not import: the models are pure Python, no FMI
+# (docs/architecture.md); pythonfmu and fmpy belong to the adapters and the harness.
+FORBIDDEN: dict[str, set[str]] = {"components": {"pythonfmu", "fmpy"}}
+
 
 def _part(module: str) -> str:
     """The layer of a dotted module name inside the package (``harness.x`` or a top folder)."""
@@ -94,6 +99,22 @@ def _imports(path: Path, module: str) -> list[tuple[int, str]]:
     return out
 
 
+def _outside_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, top-level package) of every absolute import in ``path`` of a package other
+    than this one."""
+    tree = ast.parse(path.read_text(), str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names = [node.module]
+        else:
+            continue
+        out += [(node.lineno, top) for n in names if (top := n.split(".")[0]) != PKG]
+    return out
+
+
 def _is_module(dotted: str) -> bool:
     """Is ``dotted`` (``capsule_cosim.x.y`` or a relative-resolved ``x.y``) a module or package?"""
     parts = dotted.split(".")
@@ -129,6 +150,11 @@ def test_imports_run_downward(path: Path, module: str) -> None:
         f"{path.relative_to(ROOT)}:{line}: {mine} imports {target}"
         for line, target in _imports(path, module)
         if _part(target) != mine and _part(target) not in ALLOWED[mine]
+    ]
+    bad += [
+        f"{path.relative_to(ROOT)}:{line}: {mine} imports {name}"
+        for line, name in _outside_imports(path)
+        if name in FORBIDDEN.get(mine, set())
     ]
     assert bad == []
 
