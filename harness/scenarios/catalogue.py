@@ -324,6 +324,19 @@ def check_mpc_rate(where: str, params: MpcParams) -> None:
         raise UserError(f"{where} = {params.rate_hz:g} Hz: {exc}") from None
 
 
+def check_rates(roles: Mapping[str, Any]) -> None:
+    """Raise UserError, naming the component and the rate, for a rate of the loop's
+    ``roles`` (role -> parameters) that a run refuses: one sampling more than once per
+    base step (:func:`check_sample_rate`), an MPC whose horizon does not fit its rate
+    (:func:`check_mpc_rate`)."""
+    for role, params in roles.items():
+        for f in dataclasses.fields(params):
+            if f.name.endswith("rate_hz"):
+                check_sample_rate(f"component {role}: {f.name}", getattr(params, f.name))
+    if isinstance(roles.get("controller"), MpcParams):
+        check_mpc_rate("component controller: rate_hz", roles["controller"])
+
+
 def rederive_steps(scenario: Scenario) -> Scenario:
     """``scenario`` with the steps :func:`communication_steps` gives its parameters, when
     it is the loop of this package's components in their own slots; else unchanged (a
@@ -340,12 +353,7 @@ def rederive_steps(scenario: Scenario) -> Scenario:
         roles[c.name] = params
     if set(roles) != set(LOOP_ROLES):
         return scenario
-    for role, params in roles.items():
-        for f in dataclasses.fields(params):
-            if f.name.endswith("rate_hz"):
-                check_sample_rate(f"component {role}: {f.name}", getattr(params, f.name))
-    if isinstance(roles["controller"], MpcParams):
-        check_mpc_rate("component controller: rate_hz", roles["controller"])
+    check_rates(roles)
     steps = communication_steps(roles)
     components = tuple(dataclasses.replace(c, step=steps[c.name]) for c in scenario.components)
     base = gcd([BASE_STEP, *(c.step for c in components)])
@@ -353,9 +361,16 @@ def rederive_steps(scenario: Scenario) -> Scenario:
 
 
 def scenario_from_config(name: str, cfg: LoopConfig, description: str) -> Scenario:
-    """A scenario of the six-component loop with the parameters of ``cfg``."""
+    """A scenario of the six-component loop with the parameters of ``cfg``.
+
+    Raises
+    ------
+    UserError
+        A rate that a run of the scenario would refuse (:func:`check_rates`).
+    """
     # execution order, see capsule_cosim.harness.master.execution
     roles: dict[str, Any] = {role: getattr(cfg, role) for role in LOOP_ROLES}
+    check_rates(roles)  # the rates a run of the scenario would refuse
     used_in = {(d, v) for _, _, d, v in CONNECTIONS}
     used_out = {(s, v) for s, v, _, _ in CONNECTIONS}
     steps = communication_steps(roles)

@@ -119,6 +119,8 @@ class Base:
         What the workers receive.
     timing : Timing
         Its start and stop times and its steps.
+    scenario : Scenario
+        The scenario as loaded (its overridden variants' steps are checked from it).
     """
 
     name: str
@@ -131,6 +133,7 @@ class Base:
     connected: Mapping[str, str]
     payload: Payload
     timing: Timing
+    scenario: Scenario
 
 
 @dataclass(frozen=True)
@@ -229,6 +232,7 @@ def prepare_bases(spec: SweepSpec, log: Callable[[str], None] = log_stderr) -> d
             connected,
             Payload(hashlib.sha256(data).hexdigest(), data),
             timing,
+            s,
         )
     return bases
 

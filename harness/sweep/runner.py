@@ -50,6 +50,7 @@ from capsule_cosim.harness.sweep.worker import (
     HANG_TOPIC,
     CellSettings,
     generated_variant,
+    overridden,
     run_cell,
 )
 from capsule_cosim.harness.workspace import log_stderr, prepare_out
@@ -181,9 +182,9 @@ def check_stop_times(
     time after the start, a whole number of base steps after it, and the run's least
     wall time (its component steps times the least cost of one) within
     :data:`~capsule_cosim.harness.run.control.MAX_WALL_S` unless ``confirmed``. A
-    generated variant's steps follow its rates, so its scenario is generated here; one
-    whose configuration refuses its values is left to fail in its own run, where the
-    sweep records the error as it records any failed cell.
+    variant's steps follow its rates (generated or overridden alike), so its scenario
+    is made here; one whose configuration refuses its values is left to fail in its own
+    run, where the sweep records the error as it records any failed cell.
 
     Parameters
     ----------
@@ -207,17 +208,19 @@ def check_stop_times(
     variants: dict[tuple[str, tuple[tuple[str, Any], ...]], Timing | None] = {}
     for cell in cells:
         base = bases[cell.scenario]
-        timing: Timing | None = base.timing
-        if cell.mode == "generate":
-            # The seeds axis sets noise seeds, which do not enter the communication
-            # steps: cells that differ only by their seeds share one generated timing.
-            memo = (cell.scenario, tuple((t, v) for t, v in cell.values if t not in seeds))
-            if memo not in variants:
-                try:
-                    variants[memo] = Timing.of(generated_variant(cell.scenario, cell.values))
-                except ValueError:
-                    variants[memo] = None
-            timing = variants[memo]
+        # The seeds axis sets noise seeds, which do not enter the communication steps:
+        # cells that differ only by their seeds share one timing.
+        memo = (cell.scenario, tuple((t, v) for t, v in cell.values if t not in seeds))
+        if memo not in variants:
+            try:
+                if cell.mode == "generate":
+                    variant = generated_variant(cell.scenario, cell.values)
+                else:
+                    variant = overridden(base.scenario, cell.values)
+                variants[memo] = Timing.of(variant)
+            except (ValueError, UserError):
+                variants[memo] = None
+        timing = variants[memo]
         if timing is None or (cell.scenario, timing) in checked:
             continue
         checked.add((cell.scenario, timing))

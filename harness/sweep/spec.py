@@ -231,15 +231,20 @@ def spec_from_dict(data: Mapping[str, Any], path: Path) -> SweepSpec:
         raise UserError(f"{where}: axes must be an array of tables ([[axes]])")
     for i, raw in enumerate(raw_axes):
         axes.append(_axis(raw, f"{where}: axes[{i}]"))
+        if axes[-1].name == SEED_AXIS:  # the name marks the [seeds] table's axis
+            raise UserError(f"{where}: axes[{i}]: the name {SEED_AXIS!r} is the [seeds] table's")
     if "seeds" in data:
         axes.append(_seeds(data["seeds"], f"{where}: seeds"))
     _check_axes(axes, where)
     stop = None
     if "stop_time" in data:
         stop = _time(data["stop_time"], f"{where}: stop_time")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise UserError(f"{where}: description {description!r} is not a string")
     spec = SweepSpec(
         path=path,
-        description=str(data.get("description", "")),
+        description=description,
         axes=tuple(axes),
         stop_time=stop,
         backend=_choice(data, "backend", BACKENDS, "fmu", where),
@@ -411,6 +416,8 @@ def _cases(raw: Mapping[str, Any], where: str) -> Axis:
         for key, value in case.items():
             if key == "label":
                 continue
+            if key == SCENARIO and (not isinstance(value, str) or not value):
+                raise UserError(f"{cw}: scenario {value!r} is not a name or path")
             target = key if key == SCENARIO else _target(key, cw)
             values.append((target, scalar(value, f"{cw}: {key}")))
             if target not in targets:
@@ -456,12 +463,14 @@ def _heatmap(figures: Any, axes: Sequence[Axis], where: str) -> tuple[str, str] 
     pair = figures.get("heatmap")
     if pair is None:
         return None
-    one_target = {a.targets[0] for a in axes if len(a.targets) == 1 and not a.labelled}
+    one_target = {a.targets[0]: a for a in axes if len(a.targets) == 1 and not a.labelled}
     if not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]:
         raise UserError(f"{where}: figures.heatmap must name two different axes")
     for t in pair:
-        if t not in one_target:
+        if not isinstance(t, str) or t not in one_target:
             raise UserError(
                 f"{where}: figures.heatmap: {t!r} is not a one-parameter axis of this spec"
             )
+        if t == SCENARIO or not all(isinstance(p.label, int | float) for p in one_target[t].points):
+            raise UserError(f"{where}: figures.heatmap: {t!r} is not an axis of numbers")
     return (pair[0], pair[1])

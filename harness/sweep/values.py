@@ -127,6 +127,8 @@ def random_values(raw: Any, n: int, where: str) -> list[tuple[Any, ...]]:
         low, high = number(raw, "low", where), number(raw, "high", where)
         if not high > low:
             raise UserError(f"{where}: high {high} must exceed low {low}")
+        if not math.isfinite(high - low):  # numpy draws only within a finite span
+            raise UserError(f"{where}: low {low} and high {high} span more than a float holds")
         draws = rng.uniform(low, high, size=(samples, n))
     elif dist == "normal":
         mean, std = number(raw, "mean", where), number(raw, "std", where)

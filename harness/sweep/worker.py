@@ -140,6 +140,9 @@ def generated_variant(name: str, values: Sequence[tuple[str, ParamValue]]) -> Sc
     ------
     ValueError
         A value outside its parameter's range (the parameter dataclass's check).
+    UserError
+        A rate that a run refuses
+        (:func:`~capsule_cosim.harness.scenarios.catalogue.check_rates`).
     """
     cfg = paper_config(*parse_name(name))
     changes: dict[str, dict[str, ParamValue]] = {}
@@ -156,7 +159,20 @@ def generated_variant(name: str, values: Sequence[tuple[str, ParamValue]]) -> Sc
 
 def override(loaded: LoadedScenario, values: Sequence[tuple[str, ParamValue]]) -> LoadedScenario:
     """``loaded`` with the start values and event values of ``values`` replaced (in place)."""
-    s = loaded.scenario
+    loaded.scenario = overridden(loaded.scenario, values)
+    return loaded
+
+
+def overridden(s: Scenario, values: Sequence[tuple[str, ParamValue]]) -> Scenario:
+    """``s`` with the start values and event values of ``values`` replaced, and the
+    communication steps that follow a changed rate
+    (:func:`~capsule_cosim.harness.scenarios.catalogue.with_start_values`).
+
+    Raises
+    ------
+    UserError
+        A value that the scenario's components or rates refuse.
+    """
     events = list(s.events)
     params: dict[str, dict[str, ParamValue]] = {}
     for target, value in values:
@@ -167,8 +183,7 @@ def override(loaded: LoadedScenario, values: Sequence[tuple[str, ParamValue]]) -
             comp, _, var = target.partition(".")
             params.setdefault(comp, {})[var] = value
     with_events = dataclasses.replace(s, events=tuple(events))
-    loaded.scenario = with_start_values(with_events, params)
-    return loaded
+    return with_start_values(with_events, params)
 
 
 def build_variant(cell: Cell, root: Path, backend: str, work: Path) -> LoadedScenario:
