@@ -117,6 +117,8 @@ def test_a_full_disk_keeps_the_whole_rows_written_before_it(tmp_path: Path) -> N
     sink.close()  # closed already: nothing more is written
 
 
+@pytest.mark.slow
+@pytest.mark.long
 def test_a_streaming_recorder_keeps_memory_flat(tmp_path: Path) -> None:
     """The observer, the CSV file, the metrics and the figure's record hold a bounded
     number of rows (here small bounds): the peak memory of 100 000 rows is that of

@@ -68,6 +68,7 @@ def direct_metrics(tmp: Path, row: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_a_2x2x2_sweep_on_two_workers_matches_direct_runs(tmp_path: Path, client: Any) -> None:
     spec = load_spec(
         write_spec(
@@ -152,6 +153,7 @@ def test_a_failing_cell_is_recorded_and_the_sweep_goes_on(tmp_path: Path, client
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_the_command_line_runs_resumes_and_draws(tmp_path: Path) -> None:
     path = write_spec(
         tmp_path / "cli.toml",
