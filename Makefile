@@ -41,7 +41,7 @@ test-fea: $(STAMP)
 
 # The whole-system checks of tens of seconds each: other engines (libcosim, FMPy), the
 # C hosts, the wheel, the bench shapes, the analysis against simulation, native physics,
-# repeated exits, a Python host's exit under valgrind (about 4-5 min on 2 cores).
+# repeated exits, a Python host's exit under valgrind, Dask sweeps (about 4-9 min on 2 cores).
 test-long: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m long
 
