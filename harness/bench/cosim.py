@@ -166,7 +166,8 @@ COPIED_KEYS = (
     "empty_fmu_call_us",
 )
 """Keys of an engine's median run (by wall time) copied into its summary: its call
-profile then matches the summary's median wall time."""
+profile then matches the summary's median wall time (of an even number of repetitions,
+whose median lies between two runs, the lower middle run's profile)."""
 
 
 def summarize_engine(runs: Sequence[dict[str, Any]], stop: float) -> dict[str, Any]:
